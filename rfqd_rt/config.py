@@ -1,0 +1,461 @@
+"""Typed, validated experiment configuration.
+
+Every parameter of an experiment lives in one frozen dataclass per TOML table. Each field is
+declared with :func:`key`, which carries its allowed range and a one-line description; the
+loader checks every value against the field's type and range and fails with one line naming
+the key, the value and what is allowed. The defaults are the paper values and are restated,
+with the same comments, in the shipped ``config.toml`` (a test keeps the two equal).
+
+This module is pure: it parses TOML *text* and mappings; reading files is the caller's job.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import typing
+from collections.abc import Mapping, Sequence
+from typing import Any, Literal
+
+__all__ = [
+    "ArchiveConfig",
+    "BusConfig",
+    "ConfigError",
+    "ControllerConfig",
+    "EstimatorConfig",
+    "ExperimentConfig",
+    "MocapConfig",
+    "ModelConfig",
+    "QDConfig",
+    "RecordingConfig",
+    "RecoveryConfig",
+    "RobotConfig",
+    "RunConfig",
+    "SimConfig",
+    "VariationConfig",
+    "ZonesConfig",
+    "apply_overrides",
+    "config_from_mapping",
+    "config_to_mapping",
+    "key",
+    "parse_config",
+]
+
+
+class ConfigError(ValueError):
+    """A configuration value is unknown, of the wrong type or out of range (one-line message)."""
+
+
+def key(
+    default: Any,
+    doc: str,
+    *,
+    gt: float | None = None,
+    ge: float | None = None,
+    lt: float | None = None,
+    le: float | None = None,
+) -> Any:
+    """Declare a config field with its default, its description and its allowed range."""
+    bounds = {"gt": gt, "ge": ge, "lt": lt, "le": le}
+    return dataclasses.field(
+        default=default,
+        metadata={"doc": doc, "bounds": {k: v for k, v in bounds.items() if v is not None}},
+    )
+
+
+def _check_bounds(name: str, value: float, bounds: Mapping[str, float]) -> None:
+    if isinstance(value, float) and math.isnan(value):
+        raise ConfigError(f"config: {name} = nan: must be a number")
+    tests = {
+        "gt": (lambda v, b: v > b, "> {}"),
+        "ge": (lambda v, b: v >= b, ">= {}"),
+        "lt": (lambda v, b: v < b, "< {}"),
+        "le": (lambda v, b: v <= b, "<= {}"),
+    }
+    for op, bound in bounds.items():
+        if not tests[op][0](value, bound):
+            allowed = " and ".join(tests[o][1].format(b) for o, b in bounds.items())
+            raise ConfigError(f"config: {name} = {value!r}: must be {allowed}")
+
+
+# ---------------------------------------------------------------------------------------------
+# Sections
+# ---------------------------------------------------------------------------------------------
+
+# Later issues add the learning variants and the hardware robot to these.
+Variant = Literal["random"]
+RobotKind = Literal["sim"]
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class RunConfig:
+    """What to run and for how long."""
+
+    robot: RobotKind = key("sim", "which robot: 'sim' (the pybullet Qutee)")
+    name: str = key("qutee", "robot name: the bus keys live under rfqd/<name>/")
+    variant: Variant = key("random", "algorithm: random (random controllers, no learning)")
+    seed: int = key(0, "seed of every random generator of the run", ge=0)
+    evaluations: int = key(0, "stop after this many real evaluations (0: no limit)", ge=0)
+    duration_s: float = key(0.0, "stop after this much run time in seconds (0: no limit)", ge=0)
+    speed: float = key(1.0, "simulated seconds per wall second (inf: as fast as possible)", gt=0)
+
+    def __post_init__(self) -> None:
+        if not self.name or not all(c.isalnum() or c in "-_" for c in self.name):
+            raise ConfigError(
+                f"config: run.name = {self.name!r}: must be non-empty letters, digits, - or _"
+            )
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class ControllerConfig:
+    """The open-loop periodic gait of Cully et al. 2015, as on the Qutee."""
+
+    period_s: float = key(1.0, "period of the gait (s)", gt=0)
+    samples_per_period: int = key(100, "points sampled over one period", ge=4)
+    smoothing_half_width: int = key(
+        10, "half width of the Gaussian smoothing kernel (samples)", ge=0
+    )
+    smoothing_sigma: float = key(3.0, "standard deviation of the smoothing kernel (samples)", gt=0)
+    shoulder_amplitude_rad: float = key(
+        0.5,
+        "largest shoulder swing (rad); kept well inside +-pi/2 so the robot cannot flip",
+        gt=0,
+        le=1.5708,
+    )
+    leg_amplitude_rad: float = key(
+        0.7854, "largest elbow and wrist angle (rad); the joints allow +-pi/4", gt=0, le=0.7854
+    )
+    execution_s: float = key(5.0, "duration of one execution of a controller (s)", gt=0)
+
+    def __post_init__(self) -> None:
+        if 2 * self.smoothing_half_width + 1 > self.samples_per_period:
+            raise ConfigError(
+                f"config: controller.smoothing_half_width = {self.smoothing_half_width}: "
+                f"must be at most {(self.samples_per_period - 1) // 2} "
+                f"(the kernel must fit in samples_per_period)"
+            )
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class ZonesConfig:
+    """Safety zones around the start position."""
+
+    exploration_radius_m: float = key(0.5, "radius of the exploration disc (m)", gt=0)
+    recovery_radius_m: float = key(0.75, "outer radius of the recovery ring (m)", gt=0)
+    beta_m: float = key(0.3, "safety buffer of the exploration parameter (m)", ge=0)
+
+    def __post_init__(self) -> None:
+        if self.recovery_radius_m <= self.exploration_radius_m:
+            raise ConfigError(
+                f"config: zones.recovery_radius_m = {self.recovery_radius_m}: must be > "
+                f"zones.exploration_radius_m ({self.exploration_radius_m})"
+            )
+        if self.beta_m >= self.exploration_radius_m:
+            raise ConfigError(
+                f"config: zones.beta_m = {self.beta_m}: must be < "
+                f"zones.exploration_radius_m ({self.exploration_radius_m})"
+            )
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class ArchiveConfig:
+    """Unstructured archive (Cully & Demiris 2018)."""
+
+    l_m: float = key(0.045, "distance threshold between elites in descriptor space (m)", gt=0)
+    k: int = key(15, "neighbours averaged for novelty", ge=1)
+    eps: float = key(0.1, "exclusive epsilon-dominance margin", ge=0, lt=1)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class VariationConfig:
+    """Iso+LineDD (Vassiliades & Mouret 2018)."""
+
+    sigma_iso: float = key(0.01, "isotropic Gaussian mutation strength", ge=0)
+    sigma_line: float = key(0.2, "spread along the line between the two parents", ge=0)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class QDConfig:
+    """Quality-diversity loop."""
+
+    initial_random: int = key(10, "random controllers executed before variation starts", ge=1)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class ModelConfig:
+    """Probabilistic ensemble dynamics model."""
+
+    members: int = key(4, "ensemble members", ge=1)
+    hidden_layers: int = key(2, "hidden layers per member", ge=1)
+    hidden_units: int = key(500, "units per hidden layer", ge=1)
+    retrain_every: int = key(10, "retrain after this many new real evaluations", ge=1)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class RecoveryConfig:
+    """Recovery policy and controller update."""
+
+    alpha: float = key(0.8, "weight of a new measurement in the controller update", ge=0, le=1)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class RobotConfig:
+    """Properties shared by the simulated and the real robot."""
+
+    control_hz: float = key(50.0, "rate at which joint targets are streamed (Hz)", gt=0, le=1000)
+    fall_tilt_rad: float = key(1.0, "body tilt from upright that counts as a fall (rad)", gt=0)
+    stand_s: float = key(1.0, "time given to reach the neutral pose when standing (s)", ge=0)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class SimConfig:
+    """The pybullet Qutee."""
+
+    physics_hz: float = key(
+        250.0, "physics step rate (Hz); a multiple of robot.control_hz", ge=60, le=10000
+    )
+    solver_iterations: int = key(
+        20,
+        "contact solver iterations per step (Bullet's 50 gives the same gaits, slower)",
+        ge=1,
+        le=500,
+    )
+    foot_friction: float = key(0.6, "Coulomb friction between feet and floor", gt=0, le=5)
+    servo_max_torque_nm: float = key(0.52, "stall torque of an XL330-M288 at 5 V (N m)", gt=0)
+    servo_max_speed_rad_s: float = key(10.8, "no-load speed of an XL330-M288 (rad/s)", gt=0)
+    servo_position_gain: float = key(0.1, "pybullet position gain of the servo model", gt=0, le=1)
+    servo_velocity_gain: float = key(1.0, "pybullet velocity gain of the servo model", ge=0, le=2)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class MocapConfig:
+    """Motion capture (simulated stream, or the real system's expected behaviour)."""
+
+    rate_hz: float = key(100.0, "frames per second", gt=0, le=1000)
+    position_noise_m: float = key(0.001, "std of Gaussian noise on each position axis (m)", ge=0)
+    orientation_noise_rad: float = key(0.005, "std of Gaussian noise on orientation (rad)", ge=0)
+    latency_s: float = key(0.01, "delay between capture and delivery (s)", ge=0, le=1)
+    dropout_probability: float = key(0.01, "probability that a frame is lost", ge=0, lt=1)
+    outlier_probability: float = key(0.002, "probability that a frame is an outlier", ge=0, le=1)
+    outlier_offset_m: float = key(0.1, "position error of an outlier frame (m)", ge=0)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class EstimatorConfig:
+    """Kalman filter of the mocap pose."""
+
+    acceleration_noise_m_s2: float = key(
+        3.0, "std of the unmodelled body acceleration (m/s^2)", gt=0
+    )
+    angular_acceleration_noise_rad_s2: float = key(
+        30.0, "std of the unmodelled angular acceleration (rad/s^2)", gt=0
+    )
+    initial_velocity_std_m_s: float = key(0.3, "initial uncertainty of the velocity (m/s)", gt=0)
+    initial_angular_velocity_std_rad_s: float = key(
+        3.0, "initial uncertainty of the angular velocity (rad/s)", gt=0
+    )
+    gate_chi2: float = key(
+        22.46, "outlier gate: squared Mahalanobis distance (chi2, 6 dof, 99.9 %)", gt=0
+    )
+    max_consecutive_rejections: int = key(
+        10, "rejected frames in a row after which the filter restarts from the measurements", ge=1
+    )
+    reinit_after_s: float = key(
+        0.5, "a gap without accepted frames this long restarts the filter (s)", gt=0
+    )
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class BusConfig:
+    """zenoh session."""
+
+    mode: Literal["peer", "client"] = key("peer", "zenoh mode: peer or client (of a router)")
+    listen: tuple[str, ...] = key(("tcp/127.0.0.1:0",), "zenoh endpoints to listen on")
+    connect: tuple[str, ...] = key((), "zenoh endpoints to connect to (a router or a peer)")
+    multicast_scouting: bool = key(False, "discover peers by UDP multicast (off: no network)")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class RecordingConfig:
+    """Run directories and MCAP recording."""
+
+    root: str = key("runs", "folder that holds one sub-folder per run")
+    mcap: bool = key(True, "record every bus message to run.mcap")
+    flush_interval_s: float = key(1.0, "longest time between two flushes of run.mcap (s)", gt=0)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class ExperimentConfig:
+    """The whole experiment: one attribute per TOML table."""
+
+    run: RunConfig = dataclasses.field(default_factory=RunConfig)
+    controller: ControllerConfig = dataclasses.field(default_factory=ControllerConfig)
+    zones: ZonesConfig = dataclasses.field(default_factory=ZonesConfig)
+    archive: ArchiveConfig = dataclasses.field(default_factory=ArchiveConfig)
+    variation: VariationConfig = dataclasses.field(default_factory=VariationConfig)
+    qd: QDConfig = dataclasses.field(default_factory=QDConfig)
+    model: ModelConfig = dataclasses.field(default_factory=ModelConfig)
+    recovery: RecoveryConfig = dataclasses.field(default_factory=RecoveryConfig)
+    robot: RobotConfig = dataclasses.field(default_factory=RobotConfig)
+    sim: SimConfig = dataclasses.field(default_factory=SimConfig)
+    mocap: MocapConfig = dataclasses.field(default_factory=MocapConfig)
+    estimator: EstimatorConfig = dataclasses.field(default_factory=EstimatorConfig)
+    bus: BusConfig = dataclasses.field(default_factory=BusConfig)
+    recording: RecordingConfig = dataclasses.field(default_factory=RecordingConfig)
+
+    def __post_init__(self) -> None:
+        if self.robot.control_hz > self.sim.physics_hz:
+            raise ConfigError(
+                f"config: robot.control_hz = {self.robot.control_hz}: must be <= "
+                f"sim.physics_hz ({self.sim.physics_hz})"
+            )
+
+
+# ---------------------------------------------------------------------------------------------
+# Loading
+# ---------------------------------------------------------------------------------------------
+
+
+def _type_name(tp: Any) -> str:
+    if typing.get_origin(tp) is Literal:
+        return "one of " + ", ".join(repr(a) for a in typing.get_args(tp))
+    if typing.get_origin(tp) is tuple:
+        return "a list of strings"
+    return {float: "a number", int: "an integer", bool: "true or false", str: "a string"}.get(
+        tp, str(tp)
+    )
+
+
+def _coerce(name: str, value: Any, tp: Any) -> Any:
+    """Return ``value`` as type ``tp`` or raise ConfigError; never converts across kinds."""
+    origin = typing.get_origin(tp)
+    wrong = ConfigError(f"config: {name} = {value!r}: must be {_type_name(tp)}")
+    if origin is Literal:
+        if value not in typing.get_args(tp) or isinstance(value, bool):
+            raise wrong
+        return value
+    if origin is tuple:
+        if not isinstance(value, list | tuple) or not all(isinstance(v, str) for v in value):
+            raise wrong
+        return tuple(value)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise wrong
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise wrong
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise wrong
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise wrong
+        return value
+    raise TypeError(f"unsupported config type {tp!r} for {name}")  # a bug in this module
+
+
+def config_from_mapping(mapping: Mapping[str, Any], cls: type = ExperimentConfig, prefix: str = ""):
+    """Build and validate ``cls`` from a (TOML-like) mapping; missing keys take the defaults."""
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for name in mapping:
+        if name not in fields:
+            where = f"[{prefix[:-1]}]" if prefix else "the top level"
+            raise ConfigError(
+                f"config: unknown key '{prefix}{name}' in {where} (allowed: {', '.join(fields)})"
+            )
+    values: dict[str, Any] = {}
+    for name, field in fields.items():
+        if name not in mapping:
+            continue
+        full = prefix + name
+        tp = hints[name]
+        raw = mapping[name]
+        if dataclasses.is_dataclass(tp):
+            if not isinstance(raw, Mapping):
+                raise ConfigError(f"config: {full} = {raw!r}: must be a table [{full}]")
+            values[name] = config_from_mapping(raw, tp, prefix=full + ".")
+            continue
+        value = _coerce(full, raw, tp)
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            _check_bounds(full, value, field.metadata.get("bounds", {}))
+        values[name] = value
+    return cls(**values)
+
+
+Override = str | tuple[str, Any]
+
+
+def parse_config(text: str, overrides: Sequence[Override] = (), *, source: str = "config") -> Any:
+    """Parse TOML text, apply overrides (``"section.key=value"`` strings or
+    ``("section.key", value)`` pairs) and validate the result."""
+    try:
+        mapping = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{source}: not valid TOML: {err}") from None
+    return config_from_mapping(apply_overrides(mapping, overrides))
+
+
+def _parse_override_value(text: str) -> Any:
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text  # a bare word is a string: run.variant=rfqd
+
+
+def apply_overrides(mapping: Mapping[str, Any], overrides: Sequence[Override]) -> dict[str, Any]:
+    """Return a copy of ``mapping`` with each override set (see :func:`parse_config`)."""
+    result: dict[str, Any] = {
+        k: dict(v) if isinstance(v, Mapping) else v for k, v in mapping.items()
+    }
+    for item in overrides:
+        if isinstance(item, tuple):
+            path, value = item
+            sep = "="
+        else:
+            path, sep, raw = item.partition("=")
+            value = _parse_override_value(raw.strip())
+        parts = path.strip().split(".")
+        if not sep or len(parts) != 2 or not all(parts):
+            raise ConfigError(
+                f"config: override {item!r}: must look like section.key=value "
+                "(e.g. zones.beta_m=0.2)"
+            )
+        section, name = parts
+        table = result.setdefault(section, {})
+        if not isinstance(table, dict):
+            raise ConfigError(f"config: override {item!r}: '{section}' is not a table")
+        table[name] = value
+    return result
+
+
+def config_to_mapping(config: Any) -> dict[str, Any]:
+    """The config as plain TOML-compatible values (tuples become lists)."""
+    out: dict[str, Any] = {}
+    for field in dataclasses.fields(config):
+        value = getattr(config, field.name)
+        if dataclasses.is_dataclass(value):
+            out[field.name] = config_to_mapping(value)
+        elif isinstance(value, tuple):
+            out[field.name] = list(value)
+        else:
+            out[field.name] = value
+    return out
+
+
+def field_docs(cls: type = ExperimentConfig) -> dict[str, str]:
+    """``section.key`` -> one-line description, for help texts and the config test."""
+    docs: dict[str, str] = {}
+    hints = typing.get_type_hints(cls)
+    for field in dataclasses.fields(cls):
+        tp = hints[field.name]
+        if dataclasses.is_dataclass(tp):
+            for sub, doc in field_docs(tp).items():
+                docs[f"{field.name}.{sub}"] = doc
+        else:
+            docs[field.name] = field.metadata.get("doc", "")
+    return docs
