@@ -1,0 +1,1 @@
+"""The asyncio runtime: clock, session, command line (and later the zenoh bus and the daemon)."""

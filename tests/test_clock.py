@@ -1,0 +1,191 @@
+"""scheduler.clock: simulated time, absolute-deadline ticks, pacing, without wall waiting."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+
+import pytest
+
+from scheduler.clock import (
+    LoopClock,
+    SimulatedTimeEventLoop,
+    TimeOnlyWorld,
+    _WorldAdvancingSelector,
+    run_simulated,
+)
+
+
+def test_sleep_advances_the_world_not_the_wall() -> None:
+    world = TimeOnlyWorld()
+
+    async def main() -> float:
+        await asyncio.sleep(3600.0)  # an hour of simulated time
+        return asyncio.get_running_loop().time()
+
+    assert run_simulated(main, world) == pytest.approx(3600.0)
+    assert world.time_s == pytest.approx(3600.0)
+
+
+def test_world_steps_round_timers_up_to_the_next_step() -> None:
+    world = TimeOnlyWorld(step_s=0.004)
+
+    async def main() -> float:
+        await LoopClock().sleep_until(0.021)
+        return world.time_s
+
+    assert run_simulated(main, world) == pytest.approx(0.024)
+
+
+def test_timeouts_run_on_simulated_time() -> None:
+    world = TimeOnlyWorld()
+
+    async def main() -> float:
+        with pytest.raises(TimeoutError):
+            async with asyncio.timeout(2.5):
+                await asyncio.Event().wait()
+        return world.time_s
+
+    assert run_simulated(main, world) == pytest.approx(2.5)
+
+
+def test_ticks_are_on_absolute_deadlines_even_when_work_takes_time() -> None:
+    world = TimeOnlyWorld(step_s=0.001)
+    clock = LoopClock()
+
+    async def main() -> list:
+        ticks = []
+        async for tick in clock.ticks(0.02, start_s=1.0):
+            ticks.append(tick)
+            await asyncio.sleep(0.007)  # work that takes a third of the period
+            if len(ticks) == 50:
+                return ticks
+        return ticks
+
+    ticks = run_simulated(main, world)
+    assert [t.deadline_s for t in ticks] == pytest.approx([1.0 + 0.02 * i for i in range(50)])
+    assert max(t.lateness_s for t in ticks) < 0.001 + 1e-9
+    assert all(t.missed == 0 for t in ticks)
+
+
+def test_a_tick_late_by_more_than_a_period_skips_ahead_and_reports_it() -> None:
+    clock = LoopClock()
+
+    async def main() -> list:
+        ticks = []
+        async for tick in clock.ticks(0.1, start_s=0.0):
+            ticks.append(tick)
+            if tick.index == 2:
+                await asyncio.sleep(0.35)  # overrun: deadlines 0.3, 0.4, 0.5 pass
+            if len(ticks) == 5:
+                return ticks
+        return ticks
+
+    ticks = run_simulated(main, TimeOnlyWorld())
+    assert [t.index for t in ticks] == [0, 1, 2, 5, 6]
+    assert ticks[3].missed == 2
+    assert ticks[3].deadline_s == pytest.approx(0.5)
+    assert ticks[3].lateness_s == pytest.approx(0.05)
+
+
+def test_concurrent_tasks_interleave_in_time_order() -> None:
+    clock = LoopClock()
+    events: list[tuple[float, str]] = []
+
+    async def ticker(name: str, period: float, count: int) -> None:
+        async for tick in clock.ticks(period, start_s=0.0):
+            events.append((clock.now_s(), name))
+            if tick.index + 1 == count:
+                return
+
+    async def main() -> None:
+        async with asyncio.TaskGroup() as tasks:
+            tasks.create_task(ticker("fast", 0.02, 50))
+            tasks.create_task(ticker("slow", 0.1, 10))
+
+    run_simulated(main, TimeOnlyWorld())
+    times = [t for t, _ in events]
+    assert times == sorted(times)
+    assert sum(1 for _, n in events if n == "fast") == 50
+    assert sum(1 for _, n in events if n == "slow") == 10
+
+
+def test_threads_still_wake_the_simulated_loop() -> None:
+    world = TimeOnlyWorld()
+
+    async def main() -> int:
+        loop = asyncio.get_running_loop()
+        return await loop.run_in_executor(None, lambda: 42)
+
+    assert run_simulated(main, world) == 42
+
+
+class FakeInner:
+    """A selector stand-in that records how long it was asked to wait, on a fake wall."""
+
+    def __init__(self, wall: list[float]) -> None:
+        self.wall = wall
+        self.waits: list[float] = []
+
+    def select(self, timeout: float | None):
+        self.waits.append(timeout)
+        self.wall[0] += timeout or 0.0
+        return []
+
+
+def test_paced_selector_waits_simulated_time_divided_by_speed() -> None:
+    wall = [100.0]
+    world = TimeOnlyWorld()
+    selector = _WorldAdvancingSelector(world, speed=4.0, wall=lambda: wall[0])
+    selector._inner = FakeInner(wall)  # type: ignore[assignment]
+    selector.select(0.2)
+    selector.select(0.2)
+    assert selector._inner.waits == pytest.approx([0.05, 0.05])  # type: ignore[attr-defined]
+    assert world.time_s == pytest.approx(0.4)
+
+
+def test_paced_selector_subtracts_the_time_spent_working() -> None:
+    wall = [0.0]
+    world = TimeOnlyWorld()
+    selector = _WorldAdvancingSelector(world, speed=1.0, wall=lambda: wall[0])
+    selector._inner = FakeInner(wall)  # type: ignore[assignment]
+    selector.select(0.02)
+    wall[0] += 0.005  # the loop spent 5 ms computing
+    selector.select(0.02)
+    assert selector._inner.waits == pytest.approx([0.02, 0.015])  # type: ignore[attr-defined]
+
+
+def test_paced_selector_re_anchors_instead_of_racing_after_a_stall() -> None:
+    wall = [0.0]
+    world = TimeOnlyWorld()
+    selector = _WorldAdvancingSelector(world, speed=1.0, wall=lambda: wall[0])
+    selector._inner = FakeInner(wall)  # type: ignore[assignment]
+    selector.select(0.02)
+    wall[0] += 5.0  # a 5 s stall
+    selector.select(0.02)
+    selector.select(0.02)
+    assert selector._inner.waits[-1] == pytest.approx(0.02)  # type: ignore[attr-defined]
+
+
+def test_max_speed_never_waits() -> None:
+    wall = [0.0]
+    world = TimeOnlyWorld()
+    selector = _WorldAdvancingSelector(world, speed=math.inf, wall=lambda: wall[0])
+    selector._inner = FakeInner(wall)  # type: ignore[assignment]
+    selector.select(10.0)
+    assert selector._inner.waits == [0]  # type: ignore[attr-defined]
+    assert world.time_s == pytest.approx(10.0)
+
+
+def test_speed_must_be_positive() -> None:
+    with pytest.raises(ValueError, match="speed"):
+        SimulatedTimeEventLoop(TimeOnlyWorld(), speed=0.0)
+
+
+def test_tick_period_must_be_positive() -> None:
+    async def main() -> None:
+        async for _ in LoopClock().ticks(0.0):
+            pass
+
+    with pytest.raises(ValueError, match="period_s"):
+        run_simulated(main, TimeOnlyWorld())
