@@ -1,0 +1,1 @@
+"""Replay buffer, recordings, checkpoints and reports (filled in by later issues)."""
