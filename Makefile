@@ -35,6 +35,7 @@ format: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python bench/sim_speed.py
+	$(BIN)/python bench/archive_add.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -84,7 +84,7 @@ def _check_bounds(name: str, value: float, bounds: Mapping[str, float]) -> None:
 # ---------------------------------------------------------------------------------------------
 
 # Later issues add the learning variants and the hardware robot to these.
-Variant = Literal["random"]
+Variant = Literal["random", "map-elites"]
 RobotKind = Literal["sim"]
 
 
@@ -94,7 +94,7 @@ class RunConfig:
 
     robot: RobotKind = key("sim", "which robot: 'sim' (the pybullet Qutee)")
     name: str = key("qutee", "robot name: the bus keys live under rfqd/<name>/")
-    variant: Variant = key("random", "algorithm: random (random controllers, no learning)")
+    variant: Variant = key("map-elites", "algorithm: map-elites, or random (no learning)")
     seed: int = key(0, "seed of every random generator of the run", ge=0)
     evaluations: int = key(0, "stop after this many real evaluations (0: no limit)", ge=0)
     duration_s: float = key(0.0, "stop after this much run time in seconds (0: no limit)", ge=0)
@@ -165,6 +165,10 @@ class ArchiveConfig:
     l_m: float = key(0.045, "distance threshold between elites in descriptor space (m)", gt=0)
     k: int = key(15, "neighbours averaged for novelty", ge=1)
     eps: float = key(0.1, "exclusive epsilon-dominance margin", ge=0, lt=1)
+    coverage_range_m: float = key(
+        0.5, "coverage grid spans [-range, range] on each descriptor axis (m)", gt=0
+    )
+    coverage_cells: int = key(20, "coverage grid cells per descriptor axis", ge=1)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

@@ -18,6 +18,7 @@ from typing import Protocol
 import numpy as np
 
 from drivers.interface import MocapSource, RobotDriver
+from rfqd_rt.archive import AddResult, ArchiveMetrics
 from rfqd_rt.config import ExperimentConfig
 from rfqd_rt.controller import PeriodicGaitController
 from rfqd_rt.pose import Pose2D
@@ -38,9 +39,13 @@ __all__ = [
 
 
 class AskTell(Protocol):
+    """What a session needs of a QD loop (``rfqd_rt.qd``)."""
+
     def ask(self) -> np.ndarray: ...
 
-    def tell(self, genotype: np.ndarray, fitness: float, descriptor: np.ndarray) -> None: ...
+    def tell(self, genotype: np.ndarray, fitness: float, descriptor: np.ndarray) -> AddResult: ...
+
+    def metrics(self) -> ArchiveMetrics: ...
 
 
 class NoMocapError(RuntimeError):
@@ -65,6 +70,8 @@ class EpisodeReport:
     descriptor: np.ndarray
     fitness: float
     trace: ExecutionTrace
+    verdict: AddResult
+    metrics: ArchiveMetrics
 
     @property
     def distance_from_centre_m(self) -> float:
@@ -141,8 +148,20 @@ async def run_session(
                 bd = descriptor(start, end)
                 heading_change = end.relative_to(start).yaw_rad
                 fitness = arc_fitness(float(bd[0]), float(bd[1]), heading_change)
-                algorithm.tell(genotype, fitness, bd)
-                on_episode(EpisodeReport(index, genotype, start, end, bd, fitness, trace))
+                verdict = algorithm.tell(genotype, fitness, bd)
+                on_episode(
+                    EpisodeReport(
+                        index,
+                        genotype,
+                        start,
+                        end,
+                        bd,
+                        fitness,
+                        trace,
+                        verdict,
+                        algorithm.metrics(),
+                    )
+                )
                 index += 1
                 if state.tilt_rad > config.robot.fall_tilt_rad:
                     reason = StopReason.FALL

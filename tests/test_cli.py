@@ -47,7 +47,10 @@ def test_config_command_prints_the_resolved_config(capsys) -> None:
     [
         (["run", "--set", "zones.beta_m=2.0"], "zones.beta_m = 2.0: must be < zones.exploration"),
         (["run", "--config", "/nonexistent/x.toml"], "cannot read config /nonexistent/x.toml"),
-        (["run", "--variant", "best"], "run.variant = 'best': must be one of 'random'"),
+        (
+            ["run", "--variant", "best"],
+            "run.variant = 'best': must be one of 'random', 'map-elites'",
+        ),
         (["run", "--evaluations", "-3"], "run.evaluations = -3: must be >= 0"),
     ],
 )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import io
 import itertools
 
 import numpy as np
@@ -36,7 +37,9 @@ def session(config: ExperimentConfig, *, mocap_factory=None):
                 config=config,
                 robot=robot,
                 mocap=mocap,
-                algorithm=RandomControllers(rng=np.random.default_rng(config.run.seed)),
+                algorithm=RandomControllers.from_config(
+                    config, np.random.default_rng(config.run.seed)
+                ),
                 on_episode=on_episode,
             ),
             world,
@@ -110,7 +113,6 @@ def test_no_mocap_is_a_clear_error() -> None:
 
 
 def test_run_simulated_session_prints_one_line_per_execution(capsys) -> None:
-    import io
 
     out = io.StringIO()
     summary = run_simulated_session(

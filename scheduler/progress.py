@@ -1,0 +1,59 @@
+"""What a run prints: one line per execution and, on a terminal, a live status line.
+
+On a terminal the status line (evaluations, archive size, coverage, QD score, best fitness,
+distance from centre) stays at the bottom and is redrawn after every execution, with the
+execution lines scrolling above it. Elsewhere (a pipe, a log file) each execution line ends
+with the same status, so a log holds everything.
+"""
+
+from __future__ import annotations
+
+from typing import TextIO
+
+from scheduler.session import EpisodeReport
+
+__all__ = ["ProgressPrinter", "format_episode", "format_status"]
+
+_CLEAR_LINE = "\r\x1b[K"
+
+
+def format_episode(report: EpisodeReport) -> str:
+    bd = report.descriptor
+    return (
+        f"eval {report.index + 1:4d}  descriptor ({bd[0]:+.3f}, {bd[1]:+.3f}) m  "
+        f"fitness {report.fitness:+.3f}  {report.verdict.status.value:8s}  "
+        f"at ({report.end.x_m:+.3f}, {report.end.y_m:+.3f}) m, yaw {report.end.yaw_rad:+.2f} rad"
+    )
+
+
+def format_status(report: EpisodeReport) -> str:
+    m = report.metrics
+    return (
+        f"evals {report.index + 1}  archive {m.size}  coverage {100 * m.coverage:.1f}%  "
+        f"QD score {m.qd_score:.1f}  max fitness {m.max_fitness:+.3f}  "
+        f"{report.distance_from_centre_m:.3f} m from centre"
+    )
+
+
+class ProgressPrinter:
+    """Prints episodes to ``out``; ``live`` (default: ``out`` is a terminal) keeps a status line."""
+
+    def __init__(self, out: TextIO, *, live: bool | None = None) -> None:
+        self._out = out
+        self._live = out.isatty() if live is None else live
+        self._status_shown = False
+
+    def episode(self, report: EpisodeReport) -> None:
+        if self._live:
+            self._out.write(f"{_CLEAR_LINE}{format_episode(report)}\n{format_status(report)}")
+            self._status_shown = True
+        else:
+            self._out.write(f"{format_episode(report)}  |  {format_status(report)}\n")
+        self._out.flush()
+
+    def close(self) -> None:
+        """End the live line so what follows starts on a fresh line."""
+        if self._live and self._status_shown:
+            self._out.write("\n")
+            self._out.flush()
+            self._status_shown = False

@@ -1,0 +1,59 @@
+"""scheduler.progress: log lines off a terminal, a redrawn status line on one."""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+
+from rfqd_rt.archive import AddResult, AddStatus, ArchiveMetrics
+from rfqd_rt.pose import Pose2D
+from scheduler.execution import ExecutionTrace
+from scheduler.progress import ProgressPrinter
+from scheduler.session import EpisodeReport
+
+
+def report(index: int) -> EpisodeReport:
+    empty = np.zeros((0, 12))
+    trace = ExecutionTrace(0.0, 5.0, True, np.zeros(0), empty, empty, empty, 0, 0.0)
+    return EpisodeReport(
+        index=index,
+        genotype=np.zeros(24),
+        start=Pose2D(0.0, 0.0, 0.0),
+        end=Pose2D(0.3, 0.4, 0.1),
+        descriptor=np.array([0.1, -0.2]),
+        fitness=-0.5,
+        trace=trace,
+        verdict=AddResult(AddStatus.ADDED, 0, 0),
+        metrics=ArchiveMetrics(
+            size=3, coverage=0.0125, max_fitness=-0.1, mean_fitness=-1.0, qd_score=8.2
+        ),
+    )
+
+
+def test_off_a_terminal_each_execution_is_one_complete_line() -> None:
+    out = io.StringIO()
+    printer = ProgressPrinter(out, live=False)
+    printer.episode(report(0))
+    printer.episode(report(1))
+    printer.close()
+    lines = out.getvalue().splitlines()
+    assert len(lines) == 2
+    assert lines[1].startswith("eval    2  descriptor (+0.100, -0.200) m  fitness -0.500  added")
+    assert (
+        "evals 2  archive 3  coverage 1.2%  QD score 8.2  max fitness -0.100  0.500 m from centre"
+        in lines[1]
+    )
+    assert "\r" not in out.getvalue()
+
+
+def test_on_a_terminal_the_status_line_is_redrawn() -> None:
+    out = io.StringIO()
+    printer = ProgressPrinter(out, live=True)
+    printer.episode(report(0))
+    printer.episode(report(1))
+    text = out.getvalue()
+    assert text.count("\r\x1b[K") == 2
+    assert not text.endswith("\n")  # the status line waits to be redrawn
+    printer.close()
+    assert out.getvalue().endswith("m from centre\n")
