@@ -35,6 +35,7 @@ __all__ = [
     "PeriodicGaitController",
     "control_signals",
     "joint_target_table",
+    "step_actions",
     "validate_genotypes",
 ]
 
@@ -121,6 +122,34 @@ def sample_index(t_s: float | np.ndarray, config: ControllerConfig) -> np.ndarra
     phase = np.floor(np.asarray(t_s) / config.period_s * config.samples_per_period + _SAMPLE_EPS)
     index = phase.astype(np.int64) % config.samples_per_period
     return int(index) if index.ndim == 0 else index
+
+
+def step_actions(
+    genotypes: np.ndarray,
+    config: ControllerConfig,
+    *,
+    control_hz: float,
+    step_hz: float,
+    steps: int,
+) -> np.ndarray:
+    """What the model sees of the controller at each of its steps: (n, steps, 24).
+
+    Model step ``k`` covers the control ticks ``k*r .. (k+1)*r - 1`` (``r = control_hz /
+    step_hz``, an integer); its action is the 12 targets of its first tick followed by the
+    mean of the 12 targets over its ticks. Computed from the genotype, so training data and
+    imagined rollouts see the same numbers.
+    """
+    ratio = control_hz / step_hz
+    r = round(ratio)
+    if r < 1 or abs(ratio - r) > 1e-9:
+        raise ValueError(
+            f"control_hz / step_hz = {ratio!r}: must be a whole number (control ticks per step)"
+        )
+    table = joint_target_table(genotypes, config)  # (n, samples, 12)
+    ticks = np.arange(steps * r) / control_hz
+    targets = table[:, sample_index(ticks, config)]  # (n, steps * r, 12)
+    targets = targets.reshape(table.shape[0], steps, r, N_JOINTS)
+    return np.concatenate([targets[:, :, 0], targets.mean(axis=2)], axis=-1)
 
 
 class PeriodicGaitController:

@@ -15,7 +15,14 @@ import numpy as np
 
 from rfqd_rt.pose import Pose2D, wrap_angle
 
-__all__ = ["FITNESS_MAX", "FITNESS_MIN", "arc_fitness", "arc_heading_rad", "descriptor"]
+__all__ = [
+    "FITNESS_MAX",
+    "FITNESS_MIN",
+    "arc_fitness",
+    "arc_fitness_batch",
+    "arc_heading_rad",
+    "descriptor",
+]
 
 FITNESS_MIN = -math.pi
 FITNESS_MAX = 0.0
@@ -39,6 +46,15 @@ def arc_fitness(x_m: float, y_m: float, yaw_rad: float) -> float:
             raise ValueError(f"arc_fitness: {name} = {v!r}: must be finite")
     error = float(wrap_angle(yaw_rad - arc_heading_rad(x_m, y_m)))
     return -abs(error)
+
+
+def arc_fitness_batch(x_m: np.ndarray, y_m: np.ndarray, yaw_rad: np.ndarray) -> np.ndarray:
+    """:func:`arc_fitness` over arrays of equal shape (same definition at the origin)."""
+    x, y, yaw = np.broadcast_arrays(
+        np.asarray(x_m, float), np.asarray(y_m, float), np.asarray(yaw_rad, float)
+    )
+    heading = np.where((x == 0.0) & (y == 0.0), 0.0, 2.0 * np.arctan2(y, x))
+    return -np.abs(wrap_angle(yaw - heading))
 
 
 def descriptor(start: Pose2D, end: Pose2D) -> np.ndarray:

@@ -1,0 +1,45 @@
+"""Shared fixtures: data from the simulated robot, collected once per test session."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from drivers.sim_mocap import SimulatedMocap
+from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
+from replay.buffer import TransitionBuffer
+from rfqd_rt.algorithm import RFQD
+from rfqd_rt.config import parse_config
+from rfqd_rt.model import Transitions
+from scheduler.clock import run_simulated
+from scheduler.session import run_session
+
+
+def collect_transitions(evaluations: int, seed: int) -> Transitions:
+    """Transitions of ``evaluations`` random controllers on the simulated robot (no zones)."""
+    config = parse_config(
+        "",
+        [
+            "run.variant=random", f"run.seed={seed}", f"run.evaluations={evaluations}",
+            "zones.exploration_radius_m=50", "zones.recovery_radius_m=100",
+        ],
+    )  # fmt: skip
+    buffer = TransitionBuffer(10**6)
+    with QuteeSimulation(config.sim) as world:
+        run_simulated(
+            lambda: run_session(
+                config=config,
+                robot=SimulatedQutee(world, config.robot),
+                mocap=SimulatedMocap(world, config.mocap, np.random.default_rng(seed)),
+                algorithm=RFQD(config),
+                buffer=buffer,
+            ),
+            world,
+        )
+    return buffer.transitions()
+
+
+@pytest.fixture(scope="session")
+def robot_transitions() -> Transitions:
+    """600 model transitions (12 executions of 5 s) of the simulated Qutee."""
+    return collect_transitions(12, seed=11)

@@ -1,0 +1,161 @@
+"""rfqd_rt.model: the ensemble learns, normalises, disagrees off-data, saves safely."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from rfqd_rt.config import ControllerConfig, ModelConfig
+from rfqd_rt.model import (
+    OUTPUT_DIM,
+    ProbabilisticEnsemble,
+    Transitions,
+    execution_transitions,
+    model_targets,
+)
+from rfqd_rt.state import INVARIANT_DIM, join_state, split_state
+
+SMALL = ModelConfig(hidden_units=64, max_epochs=60, patience=8, batch_size=128, learning_rate=3e-3)
+
+
+def ensemble(config: ModelConfig = SMALL, seed: int = 0) -> ProbabilisticEnsemble:
+    return ProbabilisticEnsemble(config, ControllerConfig(), control_hz=50.0, seed=seed)
+
+
+def linear_system(n: int, rng: np.random.Generator) -> Transitions:
+    """inv' = inv + A inv + B a: a known linear system on the invariant state, pose fixed."""
+    A = rng.normal(0.0, 0.05, (INVARIANT_DIM, INVARIANT_DIM))
+    B = rng.normal(0.0, 0.05, (INVARIANT_DIM, 24))
+    inv = rng.normal(0.0, 1.0, (n, INVARIANT_DIM))
+    actions = rng.normal(0.0, 1.0, (n, 24))
+    pose = np.zeros((n, 3))
+    return Transitions(
+        join_state(pose, inv), actions, join_state(pose, inv + inv @ A.T + actions @ B.T)
+    )
+
+
+def test_learns_a_linear_system_far_below_the_data_variance() -> None:
+    rng = np.random.default_rng(0)
+    data = linear_system(4000, rng)
+    model = ensemble()
+    report = model.train(data, rng)
+    assert report.holdout_nll < report.holdout_nll_before
+    test = Transitions(*(a[:500] for a in (data.states, data.actions, data.next_states)))
+    test = linear_system(500, np.random.default_rng(0))  # same A, B (same seed), fresh points
+    truth = model_targets(test.states, test.next_states)[:, 3:]
+    mean, _ = model.predict(test.states, test.actions)
+    error = ((mean.mean(axis=0)[:, 3:] - truth) ** 2).mean()
+    assert error < 0.05 * truth.var(axis=0).mean()
+
+
+def test_normalisation_round_trips() -> None:
+    rng = np.random.default_rng(1)
+    model = ensemble()
+    model.train(linear_system(500, rng), rng)
+    y = torch.as_tensor(rng.normal(size=(7, OUTPUT_DIM)), dtype=torch.float32)
+    torch.testing.assert_close(model.denormalize_outputs(model.normalize_outputs(y)), y)
+    assert not torch.allclose(model.normalize_outputs(y), y)  # it does something
+
+
+def test_disagreement_is_larger_far_from_the_data() -> None:
+    rng = np.random.default_rng(2)
+    data = linear_system(3000, rng)
+    model = ensemble()
+    model.train(data, rng)
+    near = data.states[:300]
+    pose, inv = split_state(near)
+    far = join_state(pose, inv * 25.0)
+    spread_near = model.predict(near, data.actions[:300])[0].std(axis=0).mean()
+    spread_far = model.predict(far, data.actions[:300] * 25.0)[0].std(axis=0).mean()
+    assert spread_far > 5 * spread_near
+
+
+def test_save_and_load_give_identical_predictions() -> None:
+    rng = np.random.default_rng(3)
+    data = linear_system(1000, rng)
+    model = ensemble()
+    model.train(data, rng)
+    blob = model.to_bytes()
+    copy = ensemble(seed=99)  # different initial weights
+    copy.load_bytes(blob)
+    np.testing.assert_array_equal(
+        model.predict(data.states, data.actions)[0], copy.predict(data.states, data.actions)[0]
+    )
+    genotypes = rng.random((5, 24))
+    a, b = model.rollout(data.states[0], genotypes), copy.rollout(data.states[0], genotypes)
+    np.testing.assert_array_equal(a.descriptors, b.descriptors)
+    assert copy.version == model.version == 1
+    # The optimiser state travels too: one more identical training gives identical weights.
+    model.train(data, np.random.default_rng(5))
+    copy.train(data, np.random.default_rng(5))
+    np.testing.assert_allclose(
+        model.predict(data.states, data.actions)[0],
+        copy.predict(data.states, data.actions)[0],
+        atol=1e-5,
+    )
+
+
+def test_weights_are_not_pickled_and_bad_blobs_are_refused() -> None:
+    blob = ensemble().to_bytes()
+    assert b"pickle" not in blob
+    assert blob[8:9] == b"{"  # a safetensors JSON header, not a pickle stream
+    with pytest.raises(ValueError, match="not a readable safetensors blob"):
+        ensemble().load_bytes(b"\x80\x04junk")
+    other = ProbabilisticEnsemble(ModelConfig(hidden_units=32), ControllerConfig(), control_hz=50.0)
+    with pytest.raises(ValueError, match="does not match this model"):
+        other.load_bytes(blob)
+
+
+def test_training_on_the_robots_own_transitions_lowers_holdout_nll(robot_transitions) -> None:
+    model = ensemble()
+    report = model.train(robot_transitions, np.random.default_rng(0))
+    assert report.transitions == len(robot_transitions) == 600
+    assert report.holdout_nll < report.holdout_nll_before - 0.5
+    # Warm start: a second training starts from the trained weights, so it begins far lower.
+    again = model.train(robot_transitions, np.random.default_rng(1))
+    assert again.holdout_nll_before < report.holdout_nll_before - 0.5
+
+
+def test_rollout_is_batched_over_candidates_and_members(robot_transitions) -> None:
+    model = ensemble()
+    model.train(robot_transitions, np.random.default_rng(0))
+    genotypes = np.random.default_rng(4).random((9, 24))
+    rollout = model.rollout(robot_transitions.states[0], genotypes, keep_trajectories=True)
+    assert rollout.descriptors.shape == (9, 2)
+    assert rollout.member_descriptors.shape == (4, 9, 2)
+    assert rollout.trajectories.shape == (4, 9, 51, 3)
+    np.testing.assert_allclose(rollout.trajectories[:, :, 0], 0.0)  # starts at the origin
+    np.testing.assert_allclose(rollout.descriptors, rollout.member_descriptors.mean(axis=0))
+    assert np.all(rollout.disagreement >= 0.0)
+    assert np.all((-np.pi <= rollout.fitness) & (rollout.fitness <= 0.0))
+    one = model.rollout(robot_transitions.states[0], genotypes[3:4])
+    np.testing.assert_allclose(one.descriptors[0], rollout.descriptors[3], atol=1e-6)
+
+
+def test_execution_transitions_take_every_fifth_tick() -> None:
+    rng = np.random.default_rng(6)
+    ticks = rng.normal(size=(251, 37))
+    t = execution_transitions(
+        ticks, rng.random(24), ControllerConfig(), control_hz=50.0, step_hz=10.0
+    )
+    assert len(t) == 50
+    np.testing.assert_array_equal(t.states[1], ticks[5])
+    np.testing.assert_array_equal(t.next_states[-1], ticks[250])
+    short = execution_transitions(
+        ticks[:23], rng.random(24), ControllerConfig(), control_hz=50.0, step_hz=10.0
+    )
+    assert len(short) == 4  # a preempted execution keeps its complete steps
+
+
+def test_targets_are_in_the_heading_frame() -> None:
+    pose = np.array([[1.0, 2.0, np.pi / 2]])  # facing +y
+    inv = np.zeros((1, INVARIANT_DIM))
+    moved = np.array([[1.0, 2.1, np.pi / 2 + 0.2]])  # 10 cm forward, turned 0.2 rad
+    y = model_targets(join_state(pose, inv), join_state(moved, inv))
+    np.testing.assert_allclose(y[0, :3], [0.1, 0.0, 0.2], atol=1e-12)
+
+
+def test_transitions_validate_shapes() -> None:
+    with pytest.raises(ValueError, match="transitions: shapes"):
+        Transitions(np.zeros((3, 37)), np.zeros((3, 12)), np.zeros((3, 37)))
