@@ -1,0 +1,154 @@
+"""QD in imagination: an archive evolved on the model's predictions instead of the robot.
+
+The imagined archive follows the same rules as the real one (an
+:class:`~rfqd_rt.archive.UnstructuredArchive` with the same l, k, eps) and the same
+variation (Iso+LineDD), but its fitness and descriptors are the model's predictions from
+a *reference start state*, the robot's state when the imagination was last re-synced. Each
+entry also keeps its predicted disagreement.
+
+Work is done in bounded slices, one batched rollout per :meth:`ImaginedQD.step`:
+
+1. genotypes waiting to be (re)predicted go first: after :meth:`resync` (a new model or a
+   new reference state) these are every real elite and every imagined entry, so the
+   imagined archive is rebuilt on the newest model;
+2. otherwise ``batch_size`` Iso+LineDD offspring of two imagined elites.
+
+Executed genotypes stay in the imagined archive as parents, marked *executed*, and are
+no longer offered as candidates: the BSP picks among what the robot has not tried.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from rfqd_rt.archive import AddStatus, UnstructuredArchive
+from rfqd_rt.model import ProbabilisticEnsemble
+from rfqd_rt.variation import iso_line_dd
+
+__all__ = ["Candidates", "ImaginedQD"]
+
+
+@dataclass(frozen=True, slots=True)
+class Candidates:
+    """Imagined elites not yet executed, with their predictions."""
+
+    ids: np.ndarray  # (n,) ids in the imagined archive
+    genotypes: np.ndarray  # (n, 24)
+    descriptors: np.ndarray  # (n, 2) predicted displacement in the start frame (m)
+    fitness: np.ndarray  # (n,)
+    disagreement: np.ndarray  # (n,) (m)
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+
+class ImaginedQD:
+    """The imagined archive and its bounded-work evolution (see the module docstring)."""
+
+    def __init__(
+        self,
+        *,
+        archive: UnstructuredArchive,
+        model: ProbabilisticEnsemble,
+        rng: np.random.Generator,
+        batch_size: int = 256,
+        sigma_iso: float = 0.01,
+        sigma_line: float = 0.2,
+    ) -> None:
+        if batch_size < 1:
+            raise ValueError(f"batch_size = {batch_size!r}: must be >= 1")
+        self.archive = archive
+        self.model = model
+        self._rng = rng
+        self.batch_size = batch_size
+        self.sigma_iso = sigma_iso
+        self.sigma_line = sigma_line
+        self._empty_params = archive.state()["params"]
+        self._pending: deque[np.ndarray] = deque()
+        self._disagreement: dict[int, float] = {}
+        self._executed: set[int] = set()
+        self._executed_genotypes: list[np.ndarray] = []
+        self.reference_state: np.ndarray | None = None
+        self.model_version = -1
+        self.imagined_evaluations = 0
+
+    # -- syncing -------------------------------------------------------------------------------
+
+    def resync(self, real_archive: UnstructuredArchive, reference_state: np.ndarray) -> None:
+        """Rebuild on the current model from ``reference_state``: queue every real elite and
+        every imagined entry for prediction, and empty the imagined archive."""
+        queued = list(real_archive.genotypes) + list(self.archive.genotypes)
+        self.archive = UnstructuredArchive(**self._empty_params)
+        self._pending = deque(np.array(g) for g in queued)
+        self._disagreement.clear()
+        self._executed.clear()
+        self.reference_state = np.asarray(reference_state, dtype=np.float64).copy()
+        self.model_version = self.model.version
+
+    def mark_executed(self, genotype: np.ndarray, candidate_id: int | None = None) -> None:
+        """The robot ran ``genotype``: never offer it again (it stays a parent)."""
+        g = np.asarray(genotype, dtype=np.float64)
+        self._executed_genotypes.append(g.copy())
+        if candidate_id is not None:
+            self._executed.add(int(candidate_id))
+
+    @property
+    def pending(self) -> int:
+        return len(self._pending)
+
+    # -- work ----------------------------------------------------------------------------------
+
+    def step(self) -> int:
+        """One batched rollout (bounded work); returns how many entries it kept."""
+        if self.reference_state is None or not self.model.trained:
+            raise RuntimeError("imagination needs a trained model and a resync() first")
+        if self._pending:
+            count = min(self.batch_size, len(self._pending))
+            genotypes = np.stack([self._pending.popleft() for _ in range(count)])
+        elif len(self.archive) > 0:
+            parents = self.archive.sample(2 * self.batch_size, self._rng).reshape(2, -1)
+            g = self.archive.genotypes
+            genotypes = iso_line_dd(
+                g[parents[0]], g[parents[1]], self._rng,
+                sigma_iso=self.sigma_iso, sigma_line=self.sigma_line,
+            )  # fmt: skip
+        else:
+            return 0
+        rollout = self.model.rollout(self.reference_state, genotypes)
+        self.imagined_evaluations += len(genotypes)
+        kept = 0
+        executed = self._executed_lookup()
+        for i, genotype in enumerate(genotypes):
+            result = self.archive.add(genotype, float(rollout.fitness[i]), rollout.descriptors[i])
+            if result.status is AddStatus.REJECTED:
+                continue
+            kept += 1
+            if result.replaced_id is not None:
+                self._disagreement.pop(result.replaced_id, None)
+                self._executed.discard(result.replaced_id)
+            self._disagreement[result.id] = float(rollout.disagreement[i])
+            if executed is not None and np.any(np.all(executed == genotype, axis=1)):
+                self._executed.add(result.id)
+        return kept
+
+    def _executed_lookup(self) -> np.ndarray | None:
+        if not self._executed_genotypes:
+            return None
+        return np.stack(self._executed_genotypes)
+
+    # -- candidates ----------------------------------------------------------------------------
+
+    def candidates(self) -> Candidates:
+        """Imagined elites the robot has not executed."""
+        ids = self.archive.ids
+        offer = np.array([int(i) not in self._executed for i in ids], dtype=bool)
+        return Candidates(
+            ids=ids[offer].copy(),
+            genotypes=self.archive.genotypes[offer].copy(),
+            descriptors=self.archive.descriptors[offer].copy(),
+            fitness=self.archive.fitnesses[offer].copy(),
+            disagreement=np.array([self._disagreement[int(i)] for i in ids[offer]]),
+        )

@@ -1,0 +1,131 @@
+"""rfqd_rt.algorithm: the four variants' decisions, training and the controller update."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rfqd_rt.algorithm import RFQD, VARIANTS, Context, Outcome
+from rfqd_rt.config import parse_config
+from rfqd_rt.pose import Pose2D
+from rfqd_rt.recovery import Mode
+
+SMALL = ["model.hidden_units=64", "model.max_epochs=20", "imagination.batch_size=64"]
+CENTRE = Pose2D(0.0, 0.0, 0.0)
+
+
+def algorithm(variant: str) -> RFQD:
+    return RFQD(parse_config("", [*SMALL, f"run.variant={variant}"]))
+
+
+def context(pose: Pose2D, state: np.ndarray | None = None) -> Context:
+    return Context(pose=pose, state=np.zeros(37) if state is None else state)
+
+
+def run_random_start(alg: RFQD, robot_transitions) -> None:
+    rng = np.random.default_rng(0)
+    for i in range(10):
+        plan = alg.ask(context(CENTRE, robot_transitions.states[i]))
+        assert (plan.mode, plan.reason) == (Mode.EXPLORE, "random start")
+        alg.tell(plan, Outcome(fitness=-rng.random(), descriptor=rng.uniform(-0.25, 0.25, 2)))
+
+
+def test_variant_table() -> None:
+    assert set(VARIANTS) == {"rfqd", "no-da", "no-recovery", "map-elites", "random"}
+    table = {name: (v.uses_model, v.uses_recovery) for name, v in VARIANTS.items()}
+    assert table["rfqd"] == (True, True)
+    assert table["no-da"] == (False, True)
+    assert table["no-recovery"] == (True, False)
+    assert table["map-elites"] == (False, False)
+    with pytest.raises(ValueError, match="variant 'best'"):
+        RFQD(parse_config("", SMALL), variant="best")
+
+
+def test_map_elites_explores_by_variation_and_never_recovers(robot_transitions) -> None:
+    alg = algorithm("map-elites")
+    run_random_start(alg, robot_transitions)
+    assert not alg.training_due()
+    plan = alg.ask(context(Pose2D(0.6, 0.0, 0.0)))  # in the recovery ring
+    assert (plan.mode, plan.reason) == (Mode.EXPLORE, "variation")
+
+
+def test_rfqd_trains_imagines_and_selects_safely(robot_transitions) -> None:
+    alg = algorithm("rfqd")
+    run_random_start(alg, robot_transitions)
+    assert alg.training_due()
+    report = alg.train(robot_transitions, robot_transitions.states[0])
+    assert report.holdout_nll < report.holdout_nll_before
+    assert not alg.training_due()
+    real_elites = len(alg.archive)
+    assert alg.imagine(3) == real_elites + 2 * 64  # the real elites, then two batches
+    plan = alg.ask(context(CENTRE, robot_transitions.states[0]))
+    assert plan.mode is Mode.EXPLORE
+    assert plan.reason == "bsp"
+    assert plan.exploration > 0.0  # predicted to end safely
+    assert plan.candidate_id is not None
+    assert plan.predicted_descriptor is not None
+    assert np.linalg.norm(plan.predicted_descriptor) < 0.2  # within the buffer from the centre
+    told = alg.tell(plan, Outcome(fitness=-0.3, descriptor=np.array([0.05, 0.02])))
+    assert told.verdict.kept
+    assert plan.candidate_id not in alg.imagination.candidates().ids.tolist()
+
+
+def test_retraining_comes_every_ten_evaluations(robot_transitions) -> None:
+    alg = algorithm("rfqd")
+    run_random_start(alg, robot_transitions)
+    alg.train(robot_transitions, robot_transitions.states[0])
+    alg.imagine(1)
+    for _ in range(9):
+        alg.tell(alg.ask(context(CENTRE)), Outcome(fitness=-1.0, descriptor=np.array([0.01, 0.0])))
+        assert not alg.training_due()
+    alg.tell(alg.ask(context(CENTRE)), Outcome(fitness=-1.0, descriptor=np.array([0.01, 0.0])))
+    assert alg.training_due()
+
+
+@pytest.mark.parametrize("variant", ["rfqd", "no-da"])
+def test_recovery_variants_recover_and_update_the_controller(variant, robot_transitions) -> None:
+    alg = algorithm(variant)
+    run_random_start(alg, robot_transitions)
+    outside = Pose2D(0.55, 0.0, np.pi)  # beyond the zone, facing the centre
+    plan = alg.ask(context(outside))
+    assert (plan.mode, plan.reason) == (Mode.RECOVER, "recovery")
+    index = alg.archive.index_of(plan.archive_id)
+    before_f = float(alg.archive.fitnesses[index])
+    before_d = alg.archive.descriptors[index].copy()
+    measured = np.array([0.3, 0.0])
+    told = alg.tell(plan, Outcome(fitness=-0.2, descriptor=measured))
+    assert told.mode is Mode.RECOVER
+    if told.verdict.kept:
+        i = alg.archive.index_of(plan.archive_id)
+        assert alg.archive.fitnesses[i] == pytest.approx(0.2 * before_f + 0.8 * -0.2)
+        np.testing.assert_allclose(alg.archive.descriptors[i], 0.2 * before_d + 0.8 * measured)
+    assert alg.mode_counts[Mode.RECOVER] == 1
+    # Still recovering until past the buffer, then exploring again.
+    assert alg.ask(context(Pose2D(0.3, 0.0, np.pi))).mode is Mode.RECOVER
+    assert alg.ask(context(Pose2D(0.1, 0.0, np.pi))).mode is Mode.EXPLORE
+
+
+def test_outside_the_ring_recovery_variants_stop(robot_transitions) -> None:
+    alg = algorithm("rfqd")
+    run_random_start(alg, robot_transitions)
+    plan = alg.ask(context(Pose2D(0.8, 0.0, 0.0)))
+    assert plan.mode is Mode.STOP
+    with pytest.raises(ValueError, match="STOP"):
+        alg.tell(plan, Outcome(fitness=-1.0, descriptor=np.zeros(2)))
+
+
+def test_no_recovery_keeps_exploring_with_the_least_unsafe_candidate(robot_transitions) -> None:
+    alg = algorithm("no-recovery")
+    run_random_start(alg, robot_transitions)
+    alg.train(robot_transitions, robot_transitions.states[0])
+    alg.imagine(2)
+    plan = alg.ask(context(Pose2D(0.6, 0.0, 0.0)))  # in the ring, where nothing is safe
+    assert plan.mode is Mode.EXPLORE
+    assert plan.reason == "no safe candidate: least unsafe"
+
+
+def test_random_variant_is_random_forever(robot_transitions) -> None:
+    alg = algorithm("random")
+    run_random_start(alg, robot_transitions)
+    assert alg.ask(context(CENTRE)).reason == "random"
+    assert not alg.training_due()

@@ -1,0 +1,92 @@
+"""rfqd_rt.imagination: bounded slices, re-sync on a new model, executed controllers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rfqd_rt.config import parse_config
+from rfqd_rt.imagination import ImaginedQD
+from rfqd_rt.model import ProbabilisticEnsemble
+from rfqd_rt.qd import make_archive
+
+# A fine archive: the small test model predicts a compressed spread (about 5 cm).
+CONFIG = parse_config("", ["model.hidden_units=64", "model.max_epochs=20", "archive.l_m=0.01"])
+
+
+@pytest.fixture(scope="module")
+def model(robot_transitions) -> ProbabilisticEnsemble:
+    m = ProbabilisticEnsemble(CONFIG.model, CONFIG.controller, control_hz=50.0)
+    m.train(robot_transitions, np.random.default_rng(0))
+    return m
+
+
+def real_archive(n: int = 12, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    a = make_archive(CONFIG)
+    while len(a) < n:
+        a.add(rng.random(24), -rng.random() * 3, rng.uniform(-0.3, 0.3, 2))
+    return a
+
+
+def imagination(model, batch_size: int = 8) -> ImaginedQD:
+    return ImaginedQD(
+        archive=make_archive(CONFIG),
+        model=model,
+        rng=np.random.default_rng(1),
+        batch_size=batch_size,
+    )
+
+
+def test_needs_a_trained_model_and_a_resync(model, robot_transitions) -> None:
+    untrained = ProbabilisticEnsemble(CONFIG.model, CONFIG.controller, control_hz=50.0)
+    with pytest.raises(RuntimeError, match="trained model"):
+        imagination(untrained).step()
+    with pytest.raises(RuntimeError, match="resync"):
+        imagination(model).step()
+
+
+def test_resync_predicts_the_real_elites_first_in_bounded_slices(model, robot_transitions) -> None:
+    imagined = imagination(model, batch_size=5)
+    real = real_archive(12)
+    imagined.resync(real, robot_transitions.states[0])
+    assert imagined.pending == 12
+    imagined.step()
+    assert (imagined.pending, imagined.imagined_evaluations) == (7, 5)
+    imagined.step()
+    imagined.step()
+    assert (imagined.pending, imagined.imagined_evaluations) == (0, 12)
+    # What it holds is the model's prediction for those genotypes, not the real measurement.
+    rollout = model.rollout(robot_transitions.states[0], imagined.archive.genotypes)
+    np.testing.assert_allclose(imagined.archive.descriptors, rollout.descriptors, atol=1e-6)
+
+
+def test_offspring_grow_the_imagined_archive(model, robot_transitions) -> None:
+    imagined = imagination(model, batch_size=64)
+    imagined.resync(real_archive(12), robot_transitions.states[0])
+    imagined.step()  # the 12 real elites
+    before = len(imagined.archive)
+    for _ in range(5):
+        imagined.step()
+    assert imagined.imagined_evaluations == 12 + 5 * 64
+    assert len(imagined.archive) > before
+    c = imagined.candidates()
+    assert len(c) == len(imagined.archive)
+    assert np.all(c.disagreement >= 0)
+
+
+def test_executed_controllers_are_not_offered_again(model, robot_transitions) -> None:
+    imagined = imagination(model, batch_size=64)
+    imagined.resync(real_archive(12), robot_transitions.states[0])
+    imagined.step()
+    first = imagined.candidates()
+    imagined.mark_executed(first.genotypes[0], int(first.ids[0]))
+    assert int(first.ids[0]) not in imagined.candidates().ids.tolist()
+    # A new model: everything is re-predicted, and the executed genotype stays withheld.
+    imagined.resync(real_archive(12), robot_transitions.states[0])
+    imagined.step()
+    offered = imagined.candidates().genotypes
+    assert not np.any(np.all(offered == first.genotypes[0], axis=1))
+    assert np.any(
+        np.all(imagined.archive.genotypes == first.genotypes[0], axis=1)
+    )  # still a parent

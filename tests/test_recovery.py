@@ -1,0 +1,89 @@
+"""rfqd_rt.recovery: modes with hysteresis, the homing choice, the controller update."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from rfqd_rt.archive import AddStatus, UnstructuredArchive
+from rfqd_rt.pose import Pose2D
+from rfqd_rt.recovery import Mode, RecoveryPolicy, update_controller
+
+
+def policy() -> RecoveryPolicy:
+    return RecoveryPolicy(exploration_radius_m=0.5, recovery_radius_m=0.75, beta_m=0.3)
+
+
+def archive_of(
+    displacements: list[tuple[float, float]], fitness: float = -1.0
+) -> UnstructuredArchive:
+    a = UnstructuredArchive(l=0.01, k=3, eps=0.1, descriptor_dim=2, genotype_dim=24)
+    for i, d in enumerate(displacements):
+        a.add(np.full(24, i / 10), fitness, d)
+    return a
+
+
+def test_modes_follow_the_zones_with_a_beta_buffer() -> None:
+    p = policy()
+    assert p.update(Pose2D(0.1, 0.0, 0.0)) is Mode.EXPLORE
+    assert p.update(Pose2D(0.49, 0.0, 0.0)) is Mode.EXPLORE
+    assert p.update(Pose2D(0.51, 0.0, 0.0)) is Mode.RECOVER
+    # Back inside the zone but not past the beta buffer (0.5 - 0.3 = 0.2 m): keep recovering.
+    assert p.update(Pose2D(0.4, 0.0, 0.0)) is Mode.RECOVER
+    assert p.update(Pose2D(0.21, 0.0, 0.0)) is Mode.RECOVER
+    assert p.update(Pose2D(0.19, 0.0, 0.0)) is Mode.EXPLORE
+
+
+def test_outside_the_recovery_ring_is_stop() -> None:
+    p = policy()
+    assert p.update(Pose2D(0.0, 0.76, 0.0)) is Mode.STOP
+    q = policy()
+    q.update(Pose2D(0.6, 0.0, 0.0))
+    assert q.update(Pose2D(0.8, 0.0, 0.0)) is Mode.STOP
+
+
+def test_chooses_the_controller_that_homes() -> None:
+    # The robot at (0.6, 0) facing +x: walking *back* 0.5 m brings it nearest the centre.
+    archive = archive_of([(0.2, 0.0), (-0.5, 0.0), (0.0, 0.3), (-0.2, 0.1)])
+    assert policy().choose(Pose2D(0.6, 0.0, 0.0), archive) == 1
+    # Facing the centre (-x): walking forward is what homes now.
+    archive = archive_of([(0.55, 0.0), (-0.5, 0.0), (0.0, 0.3)])
+    assert policy().choose(Pose2D(0.6, 0.0, math.pi), archive) == 0
+
+
+def test_recovery_needs_an_archive() -> None:
+    with pytest.raises(ValueError, match="non-empty archive"):
+        policy().choose(Pose2D(0.6, 0.0, 0.0), archive_of([]))
+
+
+def test_zone_geometry_is_validated() -> None:
+    with pytest.raises(ValueError, match="zones"):
+        RecoveryPolicy(exploration_radius_m=0.5, recovery_radius_m=0.4, beta_m=0.1)
+
+
+def test_update_blends_and_re_judges() -> None:
+    archive = archive_of([(0.2, 0.0), (-0.3, 0.3)], fitness=-1.0)
+    entry = int(archive.ids[0])
+    result = update_controller(archive, 0, -0.5, np.array([0.1, 0.1]), alpha=0.8)
+    assert result.status is AddStatus.ADDED  # moved to where it now walks
+    assert result.id == entry
+    i = archive.index_of(entry)
+    assert archive.fitnesses[i] == pytest.approx(0.2 * -1.0 + 0.8 * -0.5)
+    np.testing.assert_allclose(archive.descriptors[i], [0.2 * 0.2 + 0.8 * 0.1, 0.8 * 0.1])
+
+
+def test_update_can_drop_a_controller_that_now_walks_into_a_better_ones_niche() -> None:
+    archive = UnstructuredArchive(l=0.05, k=3, eps=0.1, descriptor_dim=2, genotype_dim=24)
+    archive.add(np.zeros(24), -0.1, [0.0, 0.0])  # a good elite at the origin
+    moving = archive.add(np.ones(24), -2.0, [0.4, 0.0])
+    result = update_controller(archive, moving.index, -2.0, np.array([0.0, 0.0]), alpha=1.0)
+    assert result.status is AddStatus.REJECTED
+    assert len(archive) == 1
+
+
+def test_alpha_is_validated() -> None:
+    archive = archive_of([(0.2, 0.0)])
+    with pytest.raises(ValueError, match="alpha"):
+        update_controller(archive, 0, -1.0, np.zeros(2), alpha=1.5)
