@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import tomllib
 import typing
 from collections.abc import Mapping, Sequence
@@ -25,6 +26,7 @@ __all__ = [
     "ControllerConfig",
     "EstimatorConfig",
     "ExperimentConfig",
+    "ImaginationConfig",
     "MocapConfig",
     "ModelConfig",
     "QDConfig",
@@ -84,7 +86,7 @@ def _check_bounds(name: str, value: float, bounds: Mapping[str, float]) -> None:
 # ---------------------------------------------------------------------------------------------
 
 # Later issues add the learning variants and the hardware robot to these.
-Variant = Literal["random", "map-elites"]
+Variant = Literal["rfqd", "no-da", "no-recovery", "map-elites", "random"]
 RobotKind = Literal["sim"]
 
 
@@ -94,7 +96,9 @@ class RunConfig:
 
     robot: RobotKind = key("sim", "which robot: 'sim' (the pybullet Qutee)")
     name: str = key("qutee", "robot name: the bus keys live under rfqd/<name>/")
-    variant: Variant = key("map-elites", "algorithm: map-elites, or random (no learning)")
+    variant: Variant = key(
+        "rfqd", "algorithm: rfqd, no-da, no-recovery, map-elites, or random (no learning)"
+    )
     seed: int = key(0, "seed of every random generator of the run", ge=0)
     evaluations: int = key(0, "stop after this many real evaluations (0: no limit)", ge=0)
     duration_s: float = key(0.0, "stop after this much run time in seconds (0: no limit)", ge=0)
@@ -123,8 +127,9 @@ class ControllerConfig:
         gt=0,
         le=1.5708,
     )
+    # +-pi/4 (the joint limit) let evolved extreme postures flip the robot every time.
     leg_amplitude_rad: float = key(
-        0.7854, "largest elbow and wrist angle (rad); the joints allow +-pi/4", gt=0, le=0.7854
+        0.6, "largest elbow and wrist angle (rad); the joints allow +-pi/4", gt=0, le=0.7854
     )
     execution_s: float = key(5.0, "duration of one execution of a controller (s)", gt=0)
 
@@ -194,6 +199,42 @@ class ModelConfig:
     hidden_layers: int = key(2, "hidden layers per member", ge=1)
     hidden_units: int = key(500, "units per hidden layer", ge=1)
     retrain_every: int = key(10, "retrain after this many new real evaluations", ge=1)
+    step_hz: float = key(10.0, "model steps per second (a divisor of robot.control_hz)", gt=0)
+    learning_rate: float = key(
+        3e-3, "Adam learning rate (1e-3 in mbrl-lib; 3e-3 measured better here)", gt=0
+    )
+    weight_decay: float = key(5e-5, "Adam weight decay", ge=0)
+    batch_size: int = key(256, "transitions per member per training step", ge=1)
+    max_epochs: int = key(50, "most epochs of one retraining", ge=1)
+    patience: int = key(5, "epochs without holdout improvement before stopping", ge=1)
+    holdout_fraction: float = key(
+        0.1, "share of the transitions kept out for early stopping", gt=0, lt=1
+    )
+    max_holdout: int = key(5000, "most transitions in the holdout set", ge=1)
+    buffer_capacity: int = key(
+        200_000, "transitions kept in the replay buffer (oldest dropped first)", ge=1
+    )
+    device: str = key("cpu", "torch device of the model (cpu, cuda, cuda:1, ...)")
+    threads: int = key(0, "torch threads for training and rollouts (0: torch's default)", ge=0)
+
+    def __post_init__(self) -> None:
+        if not re.fullmatch(r"cpu|cuda(:\d+)?|mps", self.device):
+            raise ConfigError(
+                f"config: model.device = {self.device!r}: must be cpu, cuda, cuda:N or mps"
+            )
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class ImaginationConfig:
+    """QD in imagination and the behaviour selection policy."""
+
+    batch_size: int = key(256, "imagined offspring per batch (one batched rollout)", ge=1)
+    batches_per_evaluation: int = key(
+        4, "imagined batches between two real evaluations (sequential schedule)", ge=0
+    )
+    priority: Literal["novelty", "safety", "disagreement"] = key(
+        "novelty", "how the BSP ranks safe candidates: novelty, safety or disagreement"
+    )
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -249,11 +290,12 @@ class MocapConfig:
 class EstimatorConfig:
     """Kalman filter of the mocap pose."""
 
+    # 3 m/s^2 was too stiff for the Qutee's sway: the gate rejected 20 % of valid frames.
     acceleration_noise_m_s2: float = key(
-        3.0, "std of the unmodelled body acceleration (m/s^2)", gt=0
+        10.0, "std of the unmodelled body acceleration (m/s^2)", gt=0
     )
     angular_acceleration_noise_rad_s2: float = key(
-        30.0, "std of the unmodelled angular acceleration (rad/s^2)", gt=0
+        100.0, "std of the unmodelled angular acceleration (rad/s^2)", gt=0
     )
     initial_velocity_std_m_s: float = key(0.3, "initial uncertainty of the velocity (m/s)", gt=0)
     initial_angular_velocity_std_rad_s: float = key(
@@ -300,6 +342,7 @@ class ExperimentConfig:
     variation: VariationConfig = dataclasses.field(default_factory=VariationConfig)
     qd: QDConfig = dataclasses.field(default_factory=QDConfig)
     model: ModelConfig = dataclasses.field(default_factory=ModelConfig)
+    imagination: ImaginationConfig = dataclasses.field(default_factory=ImaginationConfig)
     recovery: RecoveryConfig = dataclasses.field(default_factory=RecoveryConfig)
     robot: RobotConfig = dataclasses.field(default_factory=RobotConfig)
     sim: SimConfig = dataclasses.field(default_factory=SimConfig)
@@ -309,6 +352,12 @@ class ExperimentConfig:
     recording: RecordingConfig = dataclasses.field(default_factory=RecordingConfig)
 
     def __post_init__(self) -> None:
+        ratio = self.robot.control_hz / self.model.step_hz
+        if ratio < 1 or abs(ratio - round(ratio)) > 1e-9:
+            raise ConfigError(
+                f"config: model.step_hz = {self.model.step_hz}: must divide robot.control_hz "
+                f"({self.robot.control_hz}) into whole control ticks"
+            )
         if self.robot.control_hz > self.sim.physics_hz:
             raise ConfigError(
                 f"config: robot.control_hz = {self.robot.control_hz}: must be <= "
