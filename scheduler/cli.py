@@ -92,7 +92,9 @@ def build_parser() -> argparse.ArgumentParser:
         "budget, on a fall, or when the robot leaves the recovery zone.",
     )
     _add_config_arguments(run)
-    run.add_argument("--variant", help="algorithm (run.variant): map-elites or random")
+    run.add_argument(
+        "--variant", help="algorithm (run.variant): rfqd, no-da, no-recovery, map-elites, random"
+    )
     run.add_argument("--robot", help="robot (run.robot): sim")
     run.add_argument("--seed", type=int, help="seed of every random generator (run.seed)")
     run.add_argument(

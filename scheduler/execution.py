@@ -1,22 +1,49 @@
 """Executing one controller: stream its joint targets at the control rate for one execution.
 
 The executor streams targets on absolute deadlines of the loop clock (``LoopClock.ticks``),
-reads the joints every tick, and returns what happened; it measures nothing about the body
-(that is the estimator's job) and never waits for anything but its own ticks.
+reads the joints every tick, asks ``observe_body`` (the estimator, owned by the caller) for
+the body's state, and returns the full state at every tick and at the end: the raw
+material of the model's transitions. It never waits for anything but its own ticks.
 """
 
 from __future__ import annotations
 
 import asyncio
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
-from drivers.interface import RobotDriver
+from drivers.interface import JointState, RobotDriver
 from rfqd_rt.controller import PeriodicGaitController
+from rfqd_rt.state import STATE_DIM, state_vector
 from scheduler.clock import LoopClock
 
-__all__ = ["ExecutionTrace", "execute_controller"]
+__all__ = ["BodyObserver", "BodyState", "ExecutionTrace", "execute_controller", "full_state"]
+
+
+class BodyObserver(Protocol):
+    """The body part of the state at the current time (the estimator's estimate)."""
+
+    def __call__(self) -> BodyState: ...
+
+
+class BodyState(Protocol):
+    position_m: tuple[float, float, float]
+    attitude_rad: tuple[float, float, float]  # roll, pitch, yaw
+    linear_velocity_m_s: tuple[float, float, float]
+    angular_velocity_rad_s: tuple[float, float, float]
+
+
+def full_state(body: BodyState, joints: JointState) -> np.ndarray:
+    """The 37-number state from the body estimate and the joints."""
+    roll, pitch, yaw = body.attitude_rad
+    return state_vector(
+        position_m=np.asarray(body.position_m), yaw_rad=yaw, roll_rad=roll, pitch_rad=pitch,
+        linear_velocity_m_s=np.asarray(body.linear_velocity_m_s),
+        angular_velocity_rad_s=np.asarray(body.angular_velocity_rad_s),
+        joint_positions_rad=joints.positions_rad, joint_velocities_rad_s=joints.velocities_rad_s,
+    )  # fmt: skip
 
 
 @dataclass(frozen=True, slots=True)
@@ -30,6 +57,7 @@ class ExecutionTrace:
     targets_rad: np.ndarray
     joint_positions_rad: np.ndarray
     joint_velocities_rad_s: np.ndarray
+    states: np.ndarray  # (ticks + 1, 37): at every tick, then at the end
     missed_ticks: int
     max_lateness_s: float
 
@@ -41,13 +69,17 @@ async def execute_controller(
     *,
     control_hz: float,
     duration_s: float,
+    observe_body: BodyObserver | None = None,
     stop: asyncio.Event | None = None,
 ) -> ExecutionTrace:
-    """Run ``controller`` for ``duration_s`` seconds, or until ``stop`` is set."""
+    """Run ``controller`` for ``duration_s`` seconds, or until ``stop`` is set.
+
+    Without ``observe_body`` the trace holds no states (``states`` has no rows).
+    """
     period = 1.0 / control_hz
     n_ticks = round(duration_s * control_hz)
     start = clock.now_s()
-    times, targets, positions, velocities = [], [], [], []
+    times, targets, positions, velocities, states = [], [], [], [], []
     missed = 0
     max_late = 0.0
     completed = True
@@ -59,13 +91,17 @@ async def execute_controller(
             break
         missed += tick.missed
         max_late = max(max_late, tick.lateness_s)
+        joints = await robot.read_joint_state()
+        if observe_body is not None:
+            states.append(full_state(observe_body(), joints))
         target = controller.targets_at(tick.deadline_s - start)
         await robot.send_joint_targets(target)
-        joints = await robot.read_joint_state()
         times.append(tick.deadline_s)
         targets.append(target)
         positions.append(joints.positions_rad)
         velocities.append(joints.velocities_rad_s)
+    if observe_body is not None:
+        states.append(full_state(observe_body(), await robot.read_joint_state()))
     shape = (0, len(robot.joint_limits_rad))
     return ExecutionTrace(
         start_s=start,
@@ -75,6 +111,7 @@ async def execute_controller(
         targets_rad=np.asarray(targets).reshape(-1, shape[1]),
         joint_positions_rad=np.asarray(positions).reshape(-1, shape[1]),
         joint_velocities_rad_s=np.asarray(velocities).reshape(-1, shape[1]),
+        states=np.asarray(states).reshape(-1, STATE_DIM),
         missed_ticks=missed,
         max_lateness_s=max_late,
     )

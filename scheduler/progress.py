@@ -10,19 +10,34 @@ from __future__ import annotations
 
 from typing import TextIO
 
+from rfqd_rt.model import TrainReport
 from scheduler.session import EpisodeReport
 
-__all__ = ["ProgressPrinter", "format_episode", "format_status"]
+__all__ = ["ProgressPrinter", "format_episode", "format_status", "format_training"]
 
 _CLEAR_LINE = "\r\x1b[K"
 
 
 def format_episode(report: EpisodeReport) -> str:
     bd = report.descriptor
+    plan = report.plan
+    predicted = ""
+    if plan.predicted_descriptor is not None:
+        p = plan.predicted_descriptor
+        predicted = f" (predicted {p[0]:+.3f}, {p[1]:+.3f})"
     return (
-        f"eval {report.index + 1:4d}  descriptor ({bd[0]:+.3f}, {bd[1]:+.3f}) m  "
+        f"eval {report.index + 1:4d}  {plan.mode.value:7s} {plan.reason:18s} "
+        f"descriptor ({bd[0]:+.3f}, {bd[1]:+.3f}) m{predicted}  "
         f"fitness {report.fitness:+.3f}  {report.verdict.status.value:8s}  "
         f"at ({report.end.x_m:+.3f}, {report.end.y_m:+.3f}) m, yaw {report.end.yaw_rad:+.2f} rad"
+    )
+
+
+def format_training(report: TrainReport, version: int | None = None) -> str:
+    return (
+        f"model trained on {report.transitions} transitions in {report.duration_s:.1f} s "
+        f"({report.epochs} epochs, holdout NLL {report.holdout_nll_before:+.2f} -> "
+        f"{report.holdout_nll:+.2f}, MSE {report.holdout_mse:.3f})"
     )
 
 
@@ -31,6 +46,7 @@ def format_status(report: EpisodeReport) -> str:
     return (
         f"evals {report.index + 1}  archive {m.size}  coverage {100 * m.coverage:.1f}%  "
         f"QD score {m.qd_score:.1f}  max fitness {m.max_fitness:+.3f}  "
+        f"model v{report.model_version}  "
         f"{report.distance_from_centre_m:.3f} m from centre"
     )
 
@@ -50,6 +66,11 @@ class ProgressPrinter:
         else:
             self._out.write(f"{format_episode(report)}  |  {format_status(report)}\n")
         self._out.flush()
+
+    def trained(self, report: TrainReport) -> None:
+        self._out.write(f"{_CLEAR_LINE if self._live else ''}{format_training(report)}\n")
+        self._out.flush()
+        self._status_shown = False
 
     def close(self) -> None:
         """End the live line so what follows starts on a fresh line."""

@@ -6,22 +6,19 @@ from typing import TextIO
 
 from drivers.sim_mocap import SimulatedMocap
 from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
+from rfqd_rt.algorithm import RFQD
 from rfqd_rt.config import ExperimentConfig
-from rfqd_rt.qd import MapElites, RandomControllers
 from rfqd_rt.seeding import rng_for
 from scheduler.clock import run_simulated
 from scheduler.progress import ProgressPrinter
-from scheduler.session import AskTell, SessionSummary, run_session
+from scheduler.session import SessionSummary, run_session
 
 __all__ = ["make_algorithm", "run_simulated_session"]
 
 
-def make_algorithm(config: ExperimentConfig) -> AskTell:
-    """The ask/tell loop of ``run.variant``."""
-    rng = rng_for(config.run.seed, "algorithm")
-    if config.run.variant == "random":
-        return RandomControllers.from_config(config, rng)
-    return MapElites.from_config(config, rng)
+def make_algorithm(config: ExperimentConfig) -> RFQD:
+    """The ask/tell object of ``run.variant``."""
+    return RFQD(config)
 
 
 def run_simulated_session(
@@ -40,6 +37,7 @@ def run_simulated_session(
                     mocap=mocap,
                     algorithm=make_algorithm(config),
                     on_episode=printer.episode if printer else lambda report: None,
+                    on_train=printer.trained if printer else lambda report: None,
                 ),
                 world,
                 speed=config.run.speed,

@@ -14,8 +14,8 @@ from scheduler.cli import build_parser, main, parse_duration_s, parse_speed
 def test_run_prints_each_execution_and_a_summary(capsys) -> None:
     assert main(["run", "--speed", "max", "--evaluations", "2", "--seed", "1"]) == 0
     out = capsys.readouterr().out.splitlines()
-    assert out[0].startswith("eval    1  descriptor (")
-    assert out[1].startswith("eval    2  descriptor (")
+    assert out[0].startswith("eval    1  explore random start")
+    assert out[1].startswith("eval    2  explore random start")
     assert out[-1].startswith("stopped after 2 evaluations: evaluation budget reached")
 
 
@@ -49,7 +49,7 @@ def test_config_command_prints_the_resolved_config(capsys) -> None:
         (["run", "--config", "/nonexistent/x.toml"], "cannot read config /nonexistent/x.toml"),
         (
             ["run", "--variant", "best"],
-            "run.variant = 'best': must be one of 'random', 'map-elites'",
+            "run.variant = 'best': must be one of 'rfqd', 'no-da'",
         ),
         (["run", "--evaluations", "-3"], "run.evaluations = -3: must be >= 0"),
     ],

@@ -74,7 +74,7 @@ def test_missing_keys_take_defaults() -> None:
         ("[run]\nseed = -1\n", r"run.seed = -1: must be >= 0"),
         ("[zones]\nexploration_radius_m = 0.0\n", r"must be > 0"),
         ("[recovery]\nalpha = 1.5\n", r"recovery.alpha = 1.5: must be >= 0 and <= 1"),
-        ('[run]\nvariant = "best"\n', r"run.variant = 'best': must be one of 'random', 'map"),
+        ('[run]\nvariant = "best"\n', r"run.variant = 'best': must be one of 'rfqd', 'no-da'"),
         ('[bus]\nlisten = "tcp/1.2.3.4:1"\n', r"bus.listen = 'tcp/1.2.3.4:1': must be a list"),
         ("zones = 3\n", r"zones = 3: must be a table \[zones\]"),
         ("[zones]\nrecovery_radius_m = 0.4\n", r"recovery_radius_m = 0.4: must be > zones.expl"),

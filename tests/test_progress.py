@@ -6,8 +6,10 @@ import io
 
 import numpy as np
 
+from rfqd_rt.algorithm import Plan, TellReport
 from rfqd_rt.archive import AddResult, AddStatus, ArchiveMetrics
 from rfqd_rt.pose import Pose2D
+from rfqd_rt.recovery import Mode
 from scheduler.execution import ExecutionTrace
 from scheduler.progress import ProgressPrinter
 from scheduler.session import EpisodeReport
@@ -15,19 +17,26 @@ from scheduler.session import EpisodeReport
 
 def report(index: int) -> EpisodeReport:
     empty = np.zeros((0, 12))
-    trace = ExecutionTrace(0.0, 5.0, True, np.zeros(0), empty, empty, empty, 0, 0.0)
+    trace = ExecutionTrace(
+        0.0, 5.0, True, np.zeros(0), empty, empty, empty, np.zeros((0, 37)), 0, 0.0
+    )
+    plan = Plan(
+        genotype=np.zeros(24), mode=Mode.EXPLORE, reason="bsp",
+        predicted_descriptor=np.array([0.1, -0.1]),
+    )  # fmt: skip
     return EpisodeReport(
         index=index,
-        genotype=np.zeros(24),
+        plan=plan,
         start=Pose2D(0.0, 0.0, 0.0),
         end=Pose2D(0.3, 0.4, 0.1),
         descriptor=np.array([0.1, -0.2]),
         fitness=-0.5,
         trace=trace,
-        verdict=AddResult(AddStatus.ADDED, 0, 0),
+        told=TellReport(AddResult(AddStatus.ADDED, 0, 0), Mode.EXPLORE),
         metrics=ArchiveMetrics(
             size=3, coverage=0.0125, max_fitness=-0.1, mean_fitness=-1.0, qd_score=8.2
         ),
+        model_version=2,
     )
 
 
@@ -39,10 +48,14 @@ def test_off_a_terminal_each_execution_is_one_complete_line() -> None:
     printer.close()
     lines = out.getvalue().splitlines()
     assert len(lines) == 2
-    assert lines[1].startswith("eval    2  descriptor (+0.100, -0.200) m  fitness -0.500  added")
+    assert lines[1].startswith("eval    2  explore bsp ")
     assert (
-        "evals 2  archive 3  coverage 1.2%  QD score 8.2  max fitness -0.100  0.500 m from centre"
+        "descriptor (+0.100, -0.200) m (predicted +0.100, -0.100)  fitness -0.500  added"
         in lines[1]
+    )
+    assert (
+        "evals 2  archive 3  coverage 1.2%  QD score 8.2  max fitness -0.100  model v2  "
+        "0.500 m from centre" in lines[1]
     )
     assert "\r" not in out.getvalue()
 

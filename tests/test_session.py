@@ -11,22 +11,24 @@ import pytest
 
 from drivers.sim_mocap import SimulatedMocap
 from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
+from replay.buffer import TransitionBuffer
+from rfqd_rt.algorithm import RFQD
 from rfqd_rt.config import ExperimentConfig, parse_config
-from rfqd_rt.qd import RandomControllers
+from rfqd_rt.recovery import Mode
 from rfqd_rt.task import descriptor
 from scheduler.clock import run_simulated
 from scheduler.session import EpisodeReport, NoMocapError, StopReason, run_session
 from scheduler.simulated_run import run_simulated_session
 
 
-def session(config: ExperimentConfig, *, mocap_factory=None):
+def session(config: ExperimentConfig, *, mocap_factory=None, buffer=None):
     reports: list[EpisodeReport] = []
     truths = []
     with QuteeSimulation(config.sim) as world:
         robot = SimulatedQutee(world, config.robot)
-        mocap = (
-            mocap_factory or (lambda w: SimulatedMocap(w, config.mocap, np.random.default_rng(0)))
-        )(world)
+        make_mocap = mocap_factory or (
+            lambda w: SimulatedMocap(w, config.mocap, np.random.default_rng(0))
+        )
 
         def on_episode(report: EpisodeReport) -> None:
             reports.append(report)
@@ -34,22 +36,22 @@ def session(config: ExperimentConfig, *, mocap_factory=None):
 
         summary = run_simulated(
             lambda: run_session(
-                config=config,
-                robot=robot,
-                mocap=mocap,
-                algorithm=RandomControllers.from_config(
-                    config, np.random.default_rng(config.run.seed)
-                ),
-                on_episode=on_episode,
+                config=config, robot=robot, mocap=make_mocap(world), algorithm=RFQD(config),
+                buffer=buffer, on_episode=on_episode,
             ),
             world,
-        )
+        )  # fmt: skip
     return summary, reports, truths
 
 
+RANDOM = ["run.variant=random"]
+
+
 def test_episodes_chain_without_reset_and_measure_the_robot() -> None:
-    config = parse_config("", ["run.evaluations=4"])
-    summary, reports, truths = session(config)
+    buffer = TransitionBuffer(10_000)
+    summary, reports, truths = session(
+        parse_config("", [*RANDOM, "run.evaluations=4"]), buffer=buffer
+    )
     assert summary.evaluations == 4
     assert summary.stop_reason == StopReason.EVALUATIONS
     for before, after in itertools.pairwise(reports):
@@ -60,6 +62,7 @@ def test_episodes_chain_without_reset_and_measure_the_robot() -> None:
         assert -np.pi <= report.fitness <= 0.0
         assert report.trace.completed
         assert len(report.trace.tick_times_s) == 250
+        assert report.trace.states.shape == (251, 37)
         assert report.trace.missed_ticks == 0
     # Measured steps agree with the ground truth's (the centre is where the robot stood).
     steps = zip(itertools.pairwise(reports), itertools.pairwise(truths), strict=True)
@@ -67,12 +70,24 @@ def test_episodes_chain_without_reset_and_measure_the_robot() -> None:
         measured = np.hypot(b.end.x_m - a.end.x_m, b.end.y_m - a.end.y_m)
         true = np.hypot(tb.x_m - ta.x_m, tb.y_m - ta.y_m)
         assert measured == pytest.approx(true, abs=0.005)
-    # Stand (1 s), four executions, stand again.
+    # Stand (1 s), four executions, stand again; 50 model transitions per execution.
     assert summary.simulated_s == pytest.approx(1.0 + 4 * 5.0 + 1.0, abs=0.1)
+    assert len(buffer) == 200
+    assert buffer.executions().tolist() == sorted(buffer.executions().tolist())
+
+
+def test_states_are_in_the_run_frame() -> None:
+    buffer = TransitionBuffer(10_000)
+    _, reports, _ = session(parse_config("", [*RANDOM, "run.evaluations=2"]), buffer=buffer)
+    first = buffer.transitions().states[0]
+    np.testing.assert_allclose(first[:2], 0.0, atol=0.005)  # starts at the origin...
+    assert first[3] == pytest.approx(1.0, abs=1e-3)  # ...heading along +x
+    last = reports[-1].trace.states[-1]
+    assert last[0] == pytest.approx(reports[-1].end.x_m, abs=0.005)
 
 
 def test_same_seed_same_session() -> None:
-    config = parse_config("", ["run.evaluations=2", "run.seed=5"])
+    config = parse_config("", [*RANDOM, "run.evaluations=2", "run.seed=5"])
     _, a, _ = session(config)
     _, b, _ = session(config)
     np.testing.assert_array_equal([r.descriptor for r in a], [r.descriptor for r in b])
@@ -80,7 +95,13 @@ def test_same_seed_same_session() -> None:
 
 def test_leaving_the_recovery_zone_ends_the_session() -> None:
     config = parse_config(
-        "", ["zones.exploration_radius_m=0.005", "zones.recovery_radius_m=0.01", "zones.beta_m=0.0"]
+        "",
+        [
+            *RANDOM,
+            "zones.exploration_radius_m=0.005",
+            "zones.recovery_radius_m=0.01",
+            "zones.beta_m=0.0",
+        ],
     )
     summary, reports, _ = session(config)
     assert summary.stop_reason == StopReason.LEFT_RECOVERY_ZONE
@@ -89,15 +110,15 @@ def test_leaving_the_recovery_zone_ends_the_session() -> None:
 
 
 def test_a_fall_ends_the_session() -> None:
-    config = parse_config("", ["robot.fall_tilt_rad=0.0001", "run.evaluations=5"])
-    summary, reports, _ = session(config)
+    summary, reports, _ = session(
+        parse_config("", [*RANDOM, "robot.fall_tilt_rad=0.0001", "run.evaluations=5"])
+    )
     assert summary.stop_reason == StopReason.FALL
     assert len(reports) == 1
 
 
 def test_time_budget() -> None:
-    config = parse_config("", ["run.duration_s=12.0"])
-    summary, reports, _ = session(config)
+    summary, reports, _ = session(parse_config("", [*RANDOM, "run.duration_s=12.0"]))
     assert summary.stop_reason == StopReason.DURATION
     assert len(reports) == 3  # starts at 1 s (standing), 6 s and 11 s
 
@@ -109,18 +130,48 @@ def test_no_mocap_is_a_clear_error() -> None:
             yield
 
     with pytest.raises(NoMocapError, match=r"no motion-capture frame within 2\.0 s"):
-        session(parse_config("", ["run.evaluations=1"]), mocap_factory=lambda w: SilentMocap())
+        session(
+            parse_config("", [*RANDOM, "run.evaluations=1"]), mocap_factory=lambda w: SilentMocap()
+        )
 
 
-def test_run_simulated_session_prints_one_line_per_execution(capsys) -> None:
-
+def test_map_elites_grows_its_archive_until_the_robot_leaves_the_recovery_zone() -> None:
     out = io.StringIO()
-    summary = run_simulated_session(
-        parse_config("", ["run.evaluations=2", "run.speed=inf"]), out=out
+    config = parse_config(
+        "", ["run.variant=map-elites", "run.seed=4", "run.evaluations=60", "run.speed=inf"]
     )
+    summary = run_simulated_session(config, out=out, live=False)
     lines = out.getvalue().splitlines()
-    assert summary.evaluations == 2
-    assert len(lines) == 2
-    assert lines[0].startswith("eval    1  descriptor (")
-    assert "fitness" in lines[0]
-    assert "m from centre" in lines[0]
+    assert summary.stop_reason == StopReason.LEFT_RECOVERY_ZONE
+    assert config.qd.initial_random < summary.evaluations < 60  # past the random phase
+    assert len(lines) == summary.evaluations
+    sizes = [int(line.split("archive ")[1].split()[0]) for line in lines]
+    assert sizes == sorted(sizes)
+    assert sizes[-1] >= 8
+    assert float(lines[-1].split("m from centre")[0].split()[-1]) > config.zones.recovery_radius_m
+
+
+# A smaller ensemble and fewer imagined batches keep this end-to-end run short; the
+# algorithm is the full RF-QD (model, imagination, BSP, recovery, controller update).
+SHORT_RFQD = [
+    "run.variant=rfqd", "run.seed=1", "run.evaluations=40", "model.hidden_units=128",
+    "model.max_epochs=30", "imagination.batch_size=128", "imagination.batches_per_evaluation=2",
+]  # fmt: skip
+
+
+@pytest.mark.slow
+def test_rfqd_stays_inside_the_recovery_zone_while_its_archive_grows() -> None:
+    config = parse_config("", SHORT_RFQD)
+    summary, reports, truths = session(config)
+    assert summary.stop_reason == StopReason.EVALUATIONS
+    assert summary.evaluations == 40
+    radius = config.zones.recovery_radius_m
+    assert max(r.distance_from_centre_m for r in reports) < radius
+    assert max(np.hypot(t.x_m, t.y_m) for t in truths) < radius  # the ground truth agrees
+    sizes = [r.metrics.size for r in reports]
+    assert sizes[-1] > sizes[config.qd.initial_random - 1]  # grew after the random start
+    assert summary.model_version >= 3  # retrained after 10, 20, 30 evaluations
+    assert summary.imagined_evaluations > 1000
+    reasons = {r.plan.reason for r in reports}
+    assert "bsp" in reasons
+    assert {r.mode for r in reports} <= {Mode.EXPLORE, Mode.RECOVER}
