@@ -36,6 +36,7 @@ format: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python bench/sim_speed.py
 	$(BIN)/python bench/archive_add.py
+	$(BIN)/python bench/model.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

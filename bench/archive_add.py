@@ -33,6 +33,7 @@ def lattice_archive(size: int, rng: np.random.Generator) -> tuple[UnstructuredAr
         "fitnesses": -rng.random(size) * math.pi,
         "descriptors": descriptors,
         "ids": np.arange(size),
+        "extras": np.empty((size, 0)),
         "next_id": size,
     }
     return UnstructuredArchive.from_state(state), side * spacing / 2

@@ -76,11 +76,8 @@ def collect(config: ExperimentConfig, evaluations: int, seed: int, source: str) 
                     )  # fmt: skip
                     end = frame.pose(estimator.estimate(clock.now_s()))
                     bd = descriptor(start, end)
-                    loop.tell(
-                        genotype,
-                        arc_fitness(float(bd[0]), float(bd[1]), end.relative_to(start).yaw_rad),
-                        bd,
-                    )
+                    turn = end.relative_to(start).yaw_rad
+                    loop.tell(genotype, arc_fitness(float(bd[0]), float(bd[1]), turn), bd, [turn])
                     records.append(
                         {
                             "genotype": genotype,

@@ -23,6 +23,8 @@ and, for the model variants, ``train(...)`` when :meth:`training_due` and ``imag
 between evaluations (bounded work per call). Without recovery, or with the model not yet
 trained, a model variant explores like MAP-Elites; when the BSP finds no safe candidate a
 recovery variant runs one recovery controller, ``no-recovery`` the least unsafe candidate.
+When no archive controller brings the robot nearer the centre, recovery tries a new one
+(see :meth:`RFQD._new_homing_plan`).
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ from rfqd_rt.controller import GENOTYPE_DIM, validate_genotypes
 from rfqd_rt.imagination import ImaginedQD
 from rfqd_rt.model import ProbabilisticEnsemble, TrainReport, Transitions
 from rfqd_rt.pose import Pose2D
-from rfqd_rt.qd import MapElites, RandomControllers, make_archive
+from rfqd_rt.qd import IMAGINED_EXTRAS, MapElites, RandomControllers, make_archive
 from rfqd_rt.recovery import Mode, RecoveryPolicy, update_controller
 from rfqd_rt.seeding import rng_for
 from rfqd_rt.selection import select_behaviour
@@ -91,6 +93,7 @@ class Outcome:
 
     fitness: float
     descriptor: np.ndarray  # (2,) final (x, y) in the start frame (m)
+    heading_change_rad: float  # final heading relative to the start heading
 
 
 @dataclass(frozen=True, slots=True)
@@ -127,7 +130,8 @@ class RFQD:
                 config.model, config.controller, control_hz=config.robot.control_hz, seed=seed
             )
             self.imagination = ImaginedQD(
-                archive=make_archive(config), model=self.model, rng=rng_for(seed, "imagination"),
+                archive=make_archive(config, IMAGINED_EXTRAS), model=self.model,
+                rng=rng_for(seed, "imagination"),
                 batch_size=config.imagination.batch_size, sigma_iso=config.variation.sigma_iso,
                 sigma_line=config.variation.sigma_line,
             )  # fmt: skip
@@ -183,13 +187,42 @@ class RFQD:
         return Plan(genotype=self.qd.ask(), mode=Mode.EXPLORE, reason=reason)
 
     def _recovery_plan(self, context: Context, reason: str) -> Plan:
-        index = self.recovery.choose(context.pose, self.archive)
+        choice = self.recovery.choose(context.pose, self.archive)
+        if not choice.makes_progress:
+            return self._new_homing_plan(context)
+        index = choice.index
         return Plan(
             genotype=self.archive.genotypes[index].copy(), mode=Mode.RECOVER, reason=reason,
             archive_id=int(self.archive.ids[index]),
             predicted_descriptor=self.archive.descriptors[index].copy(),
             predicted_fitness=float(self.archive.fitnesses[index]),
         )  # fmt: skip
+
+    def _new_homing_plan(self, context: Context) -> Plan:
+        """No archive controller brings the robot nearer: try a new one rather than repeat.
+
+        With a trained model, the imagined candidate predicted to end nearest the centre;
+        otherwise an exploration step. Either way the result joins the archive, which gives
+        later recoveries more to choose from.
+        """
+        if self.model is not None and self.model.trained and self.imagination is not None:
+            candidates = self.imagination.candidates()
+            if len(candidates) > 0:
+                z = self.config.zones
+                choice = select_behaviour(
+                    context.pose, candidates.descriptors, radius_m=z.exploration_radius_m,
+                    beta_m=z.beta_m, priority="safety",
+                )  # fmt: skip
+                i = int(np.argmax(choice.exploration))
+                return Plan(
+                    genotype=candidates.genotypes[i].copy(), mode=Mode.RECOVER,
+                    reason="recovery: imagined", candidate_id=int(candidates.ids[i]),
+                    predicted_descriptor=candidates.descriptors[i].copy(),
+                    predicted_fitness=float(candidates.fitness[i]),
+                    disagreement=float(candidates.disagreement[i]),
+                    exploration=float(choice.exploration[i]),
+                )  # fmt: skip
+        return Plan(genotype=self.qd.ask(), mode=Mode.RECOVER, reason="recovery: new controller")
 
     def ask(self, context: Context) -> Plan:
         """The next controller to execute from ``context``."""
@@ -256,10 +289,13 @@ class RFQD:
             if index is not None:
                 verdict = update_controller(
                     self.archive, index, outcome.fitness, outcome.descriptor,
-                    alpha=self.config.recovery.alpha,
+                    outcome.heading_change_rad, alpha=self.config.recovery.alpha,
                 )  # fmt: skip
                 return TellReport(verdict, plan.mode)
-        return TellReport(self.qd.tell(genotype, outcome.fitness, outcome.descriptor), plan.mode)
+        heading = np.array([outcome.heading_change_rad])
+        return TellReport(
+            self.qd.tell(genotype, outcome.fitness, outcome.descriptor, heading), plan.mode
+        )
 
     def metrics(self) -> ArchiveMetrics:
         return self.archive.metrics()

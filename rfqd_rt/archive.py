@@ -22,7 +22,9 @@ replaces ``nn`` only if its fitness is strictly higher.
 
 Positions (``index``) are rows of the array views and change when an entry is removed
 (the last row moves into the hole). Every entry also has a stable ``id`` that never
-changes while it lives, kept across :meth:`update`.
+changes while it lives, kept across :meth:`update`, and ``extra_dim`` numbers of payload
+(``extras``) that travel with it but take no part in the rules (RF-QD keeps each elite's
+heading change there; the imagined archive its disagreement too).
 """
 
 from __future__ import annotations
@@ -98,6 +100,7 @@ class UnstructuredArchive:
         grid_high: float = 0.5,
         grid_cells: int = 20,
         fitness_offset: float = math.pi,
+        extra_dim: int = 0,
         capacity: int = 1024,
     ) -> None:
         _check_positive("l", l)
@@ -114,6 +117,8 @@ class UnstructuredArchive:
             raise ValueError(f"grid_cells = {grid_cells!r}: must be an integer >= 1")
         if not math.isfinite(fitness_offset):
             raise ValueError(f"fitness_offset = {fitness_offset!r}: must be finite")
+        if not isinstance(extra_dim, int) or isinstance(extra_dim, bool) or extra_dim < 0:
+            raise ValueError(f"extra_dim = {extra_dim!r}: must be an integer >= 0")
         self.l = float(l)
         self.k = k
         self.eps = float(eps)
@@ -123,13 +128,31 @@ class UnstructuredArchive:
         self.grid_high = float(grid_high)
         self.grid_cells = grid_cells
         self.fitness_offset = float(fitness_offset)
+        self.extra_dim = extra_dim
         capacity = max(1, capacity)
-        self._genotypes = np.empty((capacity, genotype_dim))
-        self._fitnesses = np.empty(capacity)
-        self._descriptors = np.empty((capacity, descriptor_dim))
-        self._ids = np.empty(capacity, dtype=np.int64)
+        # One row per entry in every column; rows [0, size) are live.
+        self._columns: dict[str, np.ndarray] = {
+            "genotypes": np.empty((capacity, genotype_dim)),
+            "fitnesses": np.empty(capacity),
+            "descriptors": np.empty((capacity, descriptor_dim)),
+            "ids": np.empty(capacity, dtype=np.int64),
+            "extras": np.empty((capacity, extra_dim)),
+        }
         self._size = 0
         self._next_id = 0
+
+    # Internal shorthands for the columns used by the rules.
+    @property
+    def _fitnesses(self) -> np.ndarray:
+        return self._columns["fitnesses"]
+
+    @property
+    def _descriptors(self) -> np.ndarray:
+        return self._columns["descriptors"]
+
+    @property
+    def _ids(self) -> np.ndarray:
+        return self._columns["ids"]
 
     # -- views ---------------------------------------------------------------------------------
 
@@ -144,7 +167,7 @@ class UnstructuredArchive:
     @property
     def genotypes(self) -> np.ndarray:
         """(n, genotype_dim), read-only; invalidated by the next change to the archive."""
-        return self._view(self._genotypes)
+        return self._view(self._columns["genotypes"])
 
     @property
     def fitnesses(self) -> np.ndarray:
@@ -157,6 +180,11 @@ class UnstructuredArchive:
     @property
     def ids(self) -> np.ndarray:
         return self._view(self._ids)
+
+    @property
+    def extras(self) -> np.ndarray:
+        """(n, extra_dim) payload of each entry, read-only."""
+        return self._view(self._columns["extras"])
 
     def index_of(self, entry_id: int) -> int:
         """Current position of the entry with stable id ``entry_id`` (KeyError if absent)."""
@@ -192,31 +220,28 @@ class UnstructuredArchive:
 
     # -- adding --------------------------------------------------------------------------------
 
-    def _append(
-        self, genotype: np.ndarray, fitness: float, descriptor: np.ndarray, entry_id: int
-    ) -> int:
+    def _extra(self, value: Any) -> np.ndarray:
+        if value is None:
+            if self.extra_dim:
+                raise ValueError(f"extra: this archive carries {self.extra_dim} numbers per entry")
+            return np.empty(0)
+        return self._vector("extra", value, self.extra_dim)
+
+    def _append(self, row: dict[str, Any]) -> int:
         if self._size == len(self._fitnesses):
-            grow = len(self._fitnesses)
-            self._genotypes = np.concatenate(
-                [self._genotypes, np.empty_like(self._genotypes[:grow])]
-            )
-            self._fitnesses = np.concatenate([self._fitnesses, np.empty(grow)])
-            self._descriptors = np.concatenate(
-                [self._descriptors, np.empty_like(self._descriptors[:grow])]
-            )
-            self._ids = np.concatenate([self._ids, np.empty(grow, dtype=np.int64)])
+            for name, column in self._columns.items():
+                self._columns[name] = np.concatenate([column, np.empty_like(column)])
         i = self._size
-        self._write(i, genotype, fitness, descriptor, entry_id)
+        self._write(i, row)
         self._size += 1
         return i
 
-    def _write(
-        self, i: int, genotype: np.ndarray, fitness: float, descriptor: np.ndarray, entry_id: int
-    ) -> None:
-        self._genotypes[i] = genotype
-        self._fitnesses[i] = fitness
-        self._descriptors[i] = descriptor
-        self._ids[i] = entry_id
+    def _write(self, i: int, row: dict[str, Any]) -> None:
+        for name, value in row.items():
+            self._columns[name][i] = value
+
+    def _row(self, i: int) -> dict[str, Any]:
+        return {name: column[i].copy() for name, column in self._columns.items()}
 
     def _new_id(self) -> int:
         entry_id = self._next_id
@@ -227,34 +252,35 @@ class UnstructuredArchive:
         diff = self._descriptors[: self._size] - descriptor
         return np.einsum("ij,ij->i", diff, diff)
 
-    def _judge(
-        self, genotype: np.ndarray, fitness: float, descriptor: np.ndarray, entry_id: int | None
-    ) -> AddResult:
+    def _judge(self, row: dict[str, Any]) -> AddResult:
+        """Apply the rules to ``row`` (its id may be set already, as in :meth:`update`)."""
         n = self._size
         if n == 0:
-            return self._append_new(genotype, fitness, descriptor, entry_id)
-        d2 = self._squared_distances(descriptor)
+            return self._append_new(row)
+        d2 = self._squared_distances(row["descriptors"])
         nn = int(np.argmin(d2))
         if d2[nn] > self.l * self.l:
-            return self._append_new(genotype, fitness, descriptor, entry_id)
+            return self._append_new(row)
         if n >= 2:
             second = np.partition(d2, 1)[1]
             if second < ((1.0 - self.eps) * self.l) ** 2:
                 return AddResult(AddStatus.REJECTED)
-        if not self._dominates(fitness, d2, nn):
+        if not self._dominates(float(row["fitnesses"]), d2, nn):
             return AddResult(AddStatus.REJECTED)
         replaced = int(self._ids[nn])
-        entry_id = self._new_id() if entry_id is None else entry_id
-        self._write(nn, genotype, fitness, descriptor, entry_id)
-        return AddResult(AddStatus.REPLACED, nn, entry_id, replaced)
+        row = self._with_id(row)
+        self._write(nn, row)
+        return AddResult(AddStatus.REPLACED, nn, int(row["ids"]), replaced)
 
-    def _append_new(
-        self, genotype: np.ndarray, fitness: float, descriptor: np.ndarray, entry_id: int | None
-    ) -> AddResult:
-        entry_id = self._new_id() if entry_id is None else entry_id
-        return AddResult(
-            AddStatus.ADDED, self._append(genotype, fitness, descriptor, entry_id), entry_id
-        )
+    def _with_id(self, row: dict[str, Any]) -> dict[str, Any]:
+        if row.get("ids") is None:
+            row = {**row, "ids": self._next_id}
+            self._next_id += 1
+        return row
+
+    def _append_new(self, row: dict[str, Any]) -> AddResult:
+        row = self._with_id(row)
+        return AddResult(AddStatus.ADDED, self._append(row), int(row["ids"]))
 
     def _mean_of_k_smallest_distances(self, squared: np.ndarray, k: int) -> float:
         return float(np.sqrt(np.partition(squared, k - 1)[:k]).mean())
@@ -280,40 +306,48 @@ class UnstructuredArchive:
             and (fitness - f_nn) * abs(novelty_nn) > -(novelty - novelty_nn) * abs(f_nn)
         )
 
-    def add(self, genotype: np.ndarray, fitness: float, descriptor: np.ndarray) -> AddResult:
+    def add(
+        self,
+        genotype: np.ndarray,
+        fitness: float,
+        descriptor: np.ndarray,
+        extra: np.ndarray | None = None,
+    ) -> AddResult:
         """Judge one candidate (see the module doc); bad input raises and changes nothing."""
-        g = self._vector("genotype", genotype, self.genotype_dim)
-        f = self._scalar("fitness", fitness)
-        d = self._vector("descriptor", descriptor, self.descriptor_dim)
-        return self._judge(g, f, d, None)
+        row = {
+            "genotypes": self._vector("genotype", genotype, self.genotype_dim),
+            "fitnesses": self._scalar("fitness", fitness),
+            "descriptors": self._vector("descriptor", descriptor, self.descriptor_dim),
+            "extras": self._extra(extra),
+            "ids": None,
+        }
+        return self._judge(row)
 
     def remove(self, index: int) -> None:
         """Drop the entry at ``index``; the last entry moves into its place."""
         i = self._check_index(index)
         last = self._size - 1
         if i != last:
-            self._write(
-                i,
-                self._genotypes[last],
-                self._fitnesses[last],
-                self._descriptors[last],
-                int(self._ids[last]),
-            )
+            self._write(i, self._row(last))
         self._size = last
 
-    def update(self, index: int, fitness: float, descriptor: np.ndarray) -> AddResult:
+    def update(
+        self, index: int, fitness: float, descriptor: np.ndarray, extra: np.ndarray | None = None
+    ) -> AddResult:
         """Give entry ``index`` new measurements and re-judge it against the other elites.
 
-        It keeps its genotype and id; it may stay (``ADDED``, at a new position), take the
-        place of a neighbour it dominates (``REPLACED``), or be dropped (``REJECTED``).
+        It keeps its genotype, its id (and its extras unless new ones are given); it may
+        stay (``ADDED``, at a new position), take the place of a neighbour it dominates
+        (``REPLACED``), or be dropped (``REJECTED``).
         """
         i = self._check_index(index)
-        f = self._scalar("fitness", fitness)
-        d = self._vector("descriptor", descriptor, self.descriptor_dim)
-        genotype = self._genotypes[i].copy()
-        entry_id = int(self._ids[i])
+        row = self._row(i)
+        row["fitnesses"] = self._scalar("fitness", fitness)
+        row["descriptors"] = self._vector("descriptor", descriptor, self.descriptor_dim)
+        if extra is not None:
+            row["extras"] = self._extra(extra)
         self.remove(i)
-        return self._judge(genotype, f, d, entry_id)
+        return self._judge(row)
 
     # -- queries -------------------------------------------------------------------------------
 
@@ -384,31 +418,27 @@ class UnstructuredArchive:
                 "descriptor_dim": self.descriptor_dim, "genotype_dim": self.genotype_dim,
                 "grid_low": self.grid_low, "grid_high": self.grid_high,
                 "grid_cells": self.grid_cells, "fitness_offset": self.fitness_offset,
+                "extra_dim": self.extra_dim,
             },
             "next_id": self._next_id,
-            "genotypes": self._genotypes[:n].copy(),
-            "fitnesses": self._fitnesses[:n].copy(),
-            "descriptors": self._descriptors[:n].copy(),
-            "ids": self._ids[:n].copy(),
+            **{name: column[:n].copy() for name, column in self._columns.items()},
         }  # fmt: skip
 
     @classmethod
     def from_state(cls, state: Mapping[str, Any]) -> UnstructuredArchive:
         """Rebuild an archive from :meth:`state` (entries restored as they were)."""
-        params = dict(state["params"])
-        archive = cls(**params, capacity=max(1, len(state["fitnesses"])))
-        genotypes = np.asarray(state["genotypes"], dtype=np.float64)
-        fitnesses = np.asarray(state["fitnesses"], dtype=np.float64)
-        descriptors = np.asarray(state["descriptors"], dtype=np.float64)
-        ids = np.asarray(state["ids"], dtype=np.int64)
-        n = len(fitnesses)
-        if (
-            genotypes.shape != (n, archive.genotype_dim)
-            or descriptors.shape != (n, archive.descriptor_dim)
-            or ids.shape != (n,)
-        ):
-            raise ValueError("archive state: arrays of inconsistent shapes")
-        for i in range(n):
-            archive._append(genotypes[i], float(fitnesses[i]), descriptors[i], int(ids[i]))
+        n = len(state["fitnesses"])
+        archive = cls(**dict(state["params"]), capacity=max(1, n))
+        expected = {name: (n, *column.shape[1:]) for name, column in archive._columns.items()}
+        columns = {}
+        for name, shape in expected.items():
+            default = np.empty((n, 0)) if name == "extras" else None  # states before extras
+            value = np.asarray(state.get(name, default), dtype=archive._columns[name].dtype)
+            if value.shape != shape:
+                raise ValueError(f"archive state: {name} has shape {value.shape}, expected {shape}")
+            columns[name] = value
+        for name, value in columns.items():
+            archive._columns[name][:n] = value
+        archive._size = n
         archive._next_id = int(state["next_id"])
         return archive

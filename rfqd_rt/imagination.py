@@ -4,7 +4,8 @@ The imagined archive follows the same rules as the real one (an
 :class:`~rfqd_rt.archive.UnstructuredArchive` with the same l, k, eps) and the same
 variation (Iso+LineDD), but its fitness and descriptors are the model's predictions from
 a *reference start state*, the robot's state when the imagination was last re-synced. Each
-entry also keeps its predicted disagreement.
+entry also keeps its predicted heading change and disagreement (the archive's extras,
+:data:`rfqd_rt.qd.IMAGINED_EXTRAS`).
 
 Work is done in bounded slices, one batched rollout per :meth:`ImaginedQD.step`:
 
@@ -39,6 +40,7 @@ class Candidates:
     genotypes: np.ndarray  # (n, 24)
     descriptors: np.ndarray  # (n, 2) predicted displacement in the start frame (m)
     fitness: np.ndarray  # (n,)
+    heading_change: np.ndarray  # (n,) predicted (rad)
     disagreement: np.ndarray  # (n,) (m)
 
     def __len__(self) -> int:
@@ -68,7 +70,6 @@ class ImaginedQD:
         self.sigma_line = sigma_line
         self._empty_params = archive.state()["params"]
         self._pending: deque[np.ndarray] = deque()
-        self._disagreement: dict[int, float] = {}
         self._executed: set[int] = set()
         self._executed_genotypes: list[np.ndarray] = []
         self.reference_state: np.ndarray | None = None
@@ -83,7 +84,6 @@ class ImaginedQD:
         queued = list(real_archive.genotypes) + list(self.archive.genotypes)
         self.archive = UnstructuredArchive(**self._empty_params)
         self._pending = deque(np.array(g) for g in queued)
-        self._disagreement.clear()
         self._executed.clear()
         self.reference_state = np.asarray(reference_state, dtype=np.float64).copy()
         self.model_version = self.model.version
@@ -121,15 +121,16 @@ class ImaginedQD:
         self.imagined_evaluations += len(genotypes)
         kept = 0
         executed = self._executed_lookup()
+        extras = np.stack([rollout.heading_change, rollout.disagreement], axis=1)
         for i, genotype in enumerate(genotypes):
-            result = self.archive.add(genotype, float(rollout.fitness[i]), rollout.descriptors[i])
+            result = self.archive.add(
+                genotype, float(rollout.fitness[i]), rollout.descriptors[i], extras[i]
+            )
             if result.status is AddStatus.REJECTED:
                 continue
             kept += 1
             if result.replaced_id is not None:
-                self._disagreement.pop(result.replaced_id, None)
                 self._executed.discard(result.replaced_id)
-            self._disagreement[result.id] = float(rollout.disagreement[i])
             if executed is not None and np.any(np.all(executed == genotype, axis=1)):
                 self._executed.add(result.id)
         return kept
@@ -150,5 +151,6 @@ class ImaginedQD:
             genotypes=self.archive.genotypes[offer].copy(),
             descriptors=self.archive.descriptors[offer].copy(),
             fitness=self.archive.fitnesses[offer].copy(),
-            disagreement=np.array([self._disagreement[int(i)] for i in ids[offer]]),
+            heading_change=self.archive.extras[offer, 0].copy(),
+            disagreement=self.archive.extras[offer, 1].copy(),
         )

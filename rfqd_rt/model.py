@@ -103,6 +103,7 @@ class TrainReport:
 class Rollout:
     descriptors: np.ndarray  # (n, 2): members' mean final (x, y) in the start frame (m)
     fitness: np.ndarray  # (n,): arc fitness of the mean final pose
+    heading_change: np.ndarray  # (n,): members' circular-mean final heading (rad)
     disagreement: np.ndarray  # (n,): RMS distance of members' final (x, y) to their mean (m)
     member_descriptors: np.ndarray  # (members, n, 2)
     trajectories: np.ndarray | None  # (members, n, steps + 1, 3): x, y, yaw; None if not asked
@@ -400,6 +401,7 @@ class ProbabilisticEnsemble:
         return Rollout(
             descriptors=descriptors,
             fitness=fitness,
+            heading_change=mean_yaw.cpu().numpy(),
             disagreement=spread.cpu().numpy(),
             member_descriptors=members_xy.cpu().numpy(),
             trajectories=(

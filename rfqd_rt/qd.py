@@ -26,15 +26,22 @@ from rfqd_rt.config import ExperimentConfig
 from rfqd_rt.controller import GENOTYPE_DIM, validate_genotypes
 from rfqd_rt.variation import iso_line_dd
 
-__all__ = ["MapElites", "RandomControllers", "make_archive"]
+__all__ = ["IMAGINED_EXTRAS", "REAL_EXTRAS", "MapElites", "RandomControllers", "make_archive"]
+
+# What each archive entry carries besides genotype, fitness and descriptor.
+REAL_EXTRAS = ("heading_change_rad",)  # measured turn of the execution: recovery plans with it
+IMAGINED_EXTRAS = ("heading_change_rad", "disagreement_m")
 
 
-def make_archive(config: ExperimentConfig) -> UnstructuredArchive:
-    """The archive of the configured experiment (2-D descriptors, 24-D genotypes)."""
+def make_archive(
+    config: ExperimentConfig, extras: tuple[str, ...] = REAL_EXTRAS
+) -> UnstructuredArchive:
+    """An archive of the configured experiment (2-D descriptors, 24-D genotypes)."""
     a = config.archive
     return UnstructuredArchive(
         l=a.l_m, k=a.k, eps=a.eps, descriptor_dim=2, genotype_dim=GENOTYPE_DIM,
         grid_low=-a.coverage_range_m, grid_high=a.coverage_range_m, grid_cells=a.coverage_cells,
+        extra_dim=len(extras),
     )  # fmt: skip
 
 
@@ -81,10 +88,14 @@ class MapElites:
             g[a][None], g[b][None], self._rng, sigma_iso=self.sigma_iso, sigma_line=self.sigma_line
         )[0]
 
-    def tell(self, genotype: np.ndarray, fitness: float, descriptor: np.ndarray) -> AddResult:
-        """Report one execution's measurements; returns the archive's verdict."""
+    def tell(
+        self, genotype: np.ndarray, fitness: float, descriptor: np.ndarray,
+        extra: np.ndarray | None = None,
+    ) -> AddResult:  # fmt: skip
+        """Report one execution's measurements (``extra``: the archive's payload, e.g. the
+        heading change); returns the archive's verdict."""
         g = validate_genotypes(genotype)[0]
-        result = self.archive.add(g, fitness, descriptor)
+        result = self.archive.add(g, fitness, descriptor, extra)
         self.evaluations += 1
         return result
 

@@ -9,25 +9,52 @@ Modes, from the robot's distance ``d`` to the centre of the run frame:
 - ``stop`` once ``d > R`` (recovery radius): stop the robot, stop learning.
 
 In recovery the policy picks the real-archive controller whose current (updated)
-displacement, applied from the current pose, ends closest to the centre.
+displacement, applied from the current pose, best brings the robot back: each elite's
+displacement *and heading change* (its archive payload) predict where it ends and where
+it faces, and the choice looks two controllers ahead, because with a small archive no
+single controller may walk towards the centre from where the robot faces, while one that
+turns followed by one that walks does. In order of preference:
+
+1. the controller that ends within ``r - beta`` of the centre (back to exploring), nearest;
+2. else the first of a pair that ends within ``r - beta``, nearest after the pair;
+3. else the controller whose best one- or two-step end is nearest the centre.
+
+With a single-step choice available it is the greedy homing controller of the paper. The
+choice also says whether it makes progress at all (ends nearer the centre than the robot is
+now): when it does not, repeating it would only walk the robot out, and the caller
+(:mod:`rfqd_rt.algorithm`) tries a new controller instead.
 
 Controller update (after each recovery execution): the executed controller's stored
-fitness and descriptor are blended with what was just measured,
-``f = (1 - a) f + a f'`` and ``b = (1 - a) b + a b'`` with ``a = recovery.alpha``, and the
-entry is re-judged by the archive (it may stay, move or be dropped).
+fitness, descriptor and heading change are blended with what was just measured,
+``f = (1 - a) f + a f'`` and ``b = (1 - a) b + a b'`` (the heading along the shorter way
+round) with ``a = recovery.alpha``, and the entry is re-judged by the archive (it may stay,
+move or be dropped).
 """
 
 from __future__ import annotations
 
 import enum
+from dataclasses import dataclass
 
 import numpy as np
 
 from rfqd_rt.archive import AddResult, UnstructuredArchive
-from rfqd_rt.pose import Pose2D
-from rfqd_rt.selection import predicted_ends
+from rfqd_rt.pose import Pose2D, wrap_angle
 
-__all__ = ["Mode", "RecoveryPolicy", "update_controller"]
+__all__ = ["Mode", "RecoveryChoice", "RecoveryPolicy", "update_controller"]
+
+
+@dataclass(frozen=True, slots=True)
+class RecoveryChoice:
+    """The elite to execute, and the nearest distance to the centre its plan reaches."""
+
+    index: int
+    best_distance_m: float  # after one or two controllers, whichever is nearer
+    current_distance_m: float
+
+    @property
+    def makes_progress(self) -> bool:
+        return self.best_distance_m < self.current_distance_m
 
 
 class Mode(enum.Enum):
@@ -65,12 +92,39 @@ class RecoveryPolicy:
             self.mode = Mode.RECOVER  # back inside the ring, not yet past the buffer
         return self.mode
 
-    def choose(self, pose: Pose2D, archive: UnstructuredArchive) -> int:
-        """Position of the elite whose displacement from ``pose`` ends nearest the centre."""
-        if len(archive) == 0:
+    def choose(self, pose: Pose2D, archive: UnstructuredArchive) -> RecoveryChoice:
+        """The elite to execute next (module docstring)."""
+        n = len(archive)
+        if n == 0:
             raise ValueError("recovery needs a non-empty archive")
-        ends = predicted_ends(pose, archive.descriptors)
-        return int(np.argmin(np.linalg.norm(ends, axis=1)))
+        d = archive.descriptors
+        turn = archive.extras[:, 0] if archive.extra_dim else np.zeros(n)
+        c, s = np.cos(pose.yaw_rad), np.sin(pose.yaw_rad)
+        x1 = pose.x_m + c * d[:, 0] - s * d[:, 1]
+        y1 = pose.y_m + s * d[:, 0] + c * d[:, 1]
+        dist1 = np.hypot(x1, y1)
+        target = self.exploration_radius_m - self.beta_m
+        here = pose.distance_from_origin_m()
+        if np.any(dist1 < target):
+            i = int(np.argmin(dist1))
+            return RecoveryChoice(i, float(dist1[i]), here)
+        # Two steps, from the most promising first steps (bounds the n^2 work).
+        first = np.argsort(dist1, kind="stable")[: min(n, _LOOKAHEAD_FIRST_STEPS)]
+        yaw1 = pose.yaw_rad + turn[first]
+        c1, s1 = np.cos(yaw1)[:, None], np.sin(yaw1)[:, None]
+        x2 = x1[first, None] + c1 * d[None, :, 0] - s1 * d[None, :, 1]
+        y2 = y1[first, None] + s1 * d[None, :, 0] + c1 * d[None, :, 1]
+        best2 = np.hypot(x2, y2).min(axis=1)
+        overall = np.minimum(dist1[first], best2)
+        if np.any(best2 < target):
+            k = int(np.argmin(np.where(best2 < target, best2, np.inf)))
+        else:
+            k = int(np.argmin(overall))
+        return RecoveryChoice(int(first[k]), float(overall[k]), here)
+
+
+# First steps considered for the two-step lookahead: 256 x n pairs is a few ms at n = 5000.
+_LOOKAHEAD_FIRST_STEPS = 256
 
 
 def update_controller(
@@ -78,14 +132,21 @@ def update_controller(
     index: int,
     fitness: float,
     descriptor: np.ndarray,
+    heading_change_rad: float | None = None,
     *,
     alpha: float,
 ) -> AddResult:
-    """Blend a new measurement into elite ``index`` and re-judge it (module docstring)."""
+    """Blend a new measurement into elite ``index`` and re-judge it (module docstring).
+
+    ``heading_change_rad`` updates the first extra (the heading change) when given.
+    """
     if not 0.0 <= alpha <= 1.0:
         raise ValueError(f"alpha = {alpha!r}: must be in [0, 1]")
     f = (1.0 - alpha) * float(archive.fitnesses[index]) + alpha * float(fitness)
-    b = (1.0 - alpha) * archive.descriptors[index] + alpha * np.asarray(
-        descriptor, dtype=np.float64
-    )
-    return archive.update(index, f, b)
+    measured = np.asarray(descriptor, dtype=np.float64)
+    b = (1.0 - alpha) * archive.descriptors[index] + alpha * measured
+    extra = None
+    if heading_change_rad is not None and archive.extra_dim:
+        extra = archive.extras[index].copy()
+        extra[0] = float(wrap_angle(extra[0] + alpha * wrap_angle(heading_change_rad - extra[0])))
+    return archive.update(index, f, b, extra)

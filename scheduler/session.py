@@ -222,7 +222,8 @@ async def run_session(
                 state = estimator.estimate(clock.now_s())
                 end = frame.pose(state)
                 bd = descriptor(start, end)
-                fitness = arc_fitness(float(bd[0]), float(bd[1]), end.relative_to(start).yaw_rad)
+                turn = end.relative_to(start).yaw_rad
+                fitness = arc_fitness(float(bd[0]), float(bd[1]), turn)
                 buffer.add(
                     execution_transitions(
                         trace.states, plan.genotype, config.controller,
@@ -230,7 +231,8 @@ async def run_session(
                     ),
                     execution=index,
                 )  # fmt: skip
-                told = algorithm.tell(plan, Outcome(fitness=fitness, descriptor=bd))
+                outcome = Outcome(fitness=fitness, descriptor=bd, heading_change_rad=turn)
+                told = algorithm.tell(plan, outcome)
                 on_episode(
                     EpisodeReport(
                         index=index, plan=plan, start=start, end=end, descriptor=bd,

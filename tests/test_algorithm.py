@@ -27,7 +27,14 @@ def run_random_start(alg: RFQD, robot_transitions) -> None:
     for i in range(10):
         plan = alg.ask(context(CENTRE, robot_transitions.states[i]))
         assert (plan.mode, plan.reason) == (Mode.EXPLORE, "random start")
-        alg.tell(plan, Outcome(fitness=-rng.random(), descriptor=rng.uniform(-0.25, 0.25, 2)))
+        alg.tell(
+            plan,
+            Outcome(
+                fitness=-rng.random(),
+                descriptor=rng.uniform(-0.25, 0.25, 2),
+                heading_change_rad=rng.uniform(-1, 1),
+            ),
+        )
 
 
 def test_variant_table() -> None:
@@ -65,7 +72,9 @@ def test_rfqd_trains_imagines_and_selects_safely(robot_transitions) -> None:
     assert plan.candidate_id is not None
     assert plan.predicted_descriptor is not None
     assert np.linalg.norm(plan.predicted_descriptor) < 0.2  # within the buffer from the centre
-    told = alg.tell(plan, Outcome(fitness=-0.3, descriptor=np.array([0.05, 0.02])))
+    told = alg.tell(
+        plan, Outcome(fitness=-0.3, descriptor=np.array([0.05, 0.02]), heading_change_rad=0.1)
+    )
     assert told.verdict.kept
     assert plan.candidate_id not in alg.imagination.candidates().ids.tolist()
 
@@ -76,9 +85,15 @@ def test_retraining_comes_every_ten_evaluations(robot_transitions) -> None:
     alg.train(robot_transitions, robot_transitions.states[0])
     alg.imagine(1)
     for _ in range(9):
-        alg.tell(alg.ask(context(CENTRE)), Outcome(fitness=-1.0, descriptor=np.array([0.01, 0.0])))
+        alg.tell(
+            alg.ask(context(CENTRE)),
+            Outcome(fitness=-1.0, descriptor=np.array([0.01, 0.0]), heading_change_rad=0.0),
+        )
         assert not alg.training_due()
-    alg.tell(alg.ask(context(CENTRE)), Outcome(fitness=-1.0, descriptor=np.array([0.01, 0.0])))
+    alg.tell(
+        alg.ask(context(CENTRE)),
+        Outcome(fitness=-1.0, descriptor=np.array([0.01, 0.0]), heading_change_rad=0.0),
+    )
     assert alg.training_due()
 
 
@@ -93,7 +108,7 @@ def test_recovery_variants_recover_and_update_the_controller(variant, robot_tran
     before_f = float(alg.archive.fitnesses[index])
     before_d = alg.archive.descriptors[index].copy()
     measured = np.array([0.3, 0.0])
-    told = alg.tell(plan, Outcome(fitness=-0.2, descriptor=measured))
+    told = alg.tell(plan, Outcome(fitness=-0.2, descriptor=measured, heading_change_rad=0.4))
     assert told.mode is Mode.RECOVER
     if told.verdict.kept:
         i = alg.archive.index_of(plan.archive_id)
@@ -105,13 +120,35 @@ def test_recovery_variants_recover_and_update_the_controller(variant, robot_tran
     assert alg.ask(context(Pose2D(0.1, 0.0, np.pi))).mode is Mode.EXPLORE
 
 
+def test_recovery_tries_a_new_controller_when_the_archive_cannot_home(robot_transitions) -> None:
+    alg = algorithm("no-da")
+    rng = np.random.default_rng(0)
+    for _ in range(10):  # elites that all walk forward
+        plan = alg.ask(context(CENTRE))
+        alg.tell(
+            plan,
+            Outcome(
+                fitness=-1.0,
+                descriptor=np.array([rng.uniform(0.05, 0.3), 0.0]),
+                heading_change_rad=0.0,
+            ),
+        )
+    plan = alg.ask(context(Pose2D(0.6, 0.0, 0.0)))  # facing away from the centre
+    assert (plan.mode, plan.reason) == (Mode.RECOVER, "recovery: new controller")
+    assert plan.archive_id is None
+    size = len(alg.archive)
+    alg.tell(plan, Outcome(fitness=-0.5, descriptor=np.array([-0.4, 0.1]), heading_change_rad=0.0))
+    assert len(alg.archive) == size + 1  # judged as a new controller: now recovery can home
+    assert alg.ask(context(Pose2D(0.6, 0.0, 0.0))).reason == "recovery"
+
+
 def test_outside_the_ring_recovery_variants_stop(robot_transitions) -> None:
     alg = algorithm("rfqd")
     run_random_start(alg, robot_transitions)
     plan = alg.ask(context(Pose2D(0.8, 0.0, 0.0)))
     assert plan.mode is Mode.STOP
     with pytest.raises(ValueError, match="STOP"):
-        alg.tell(plan, Outcome(fitness=-1.0, descriptor=np.zeros(2)))
+        alg.tell(plan, Outcome(fitness=-1.0, descriptor=np.zeros(2), heading_change_rad=0.0))
 
 
 def test_no_recovery_keeps_exploring_with_the_least_unsafe_candidate(robot_transitions) -> None:

@@ -281,3 +281,34 @@ def test_capacity_grows() -> None:
         a.add(G, -1.0, [i, 0.0])
     assert len(a) == 50
     assert a.descriptors[49, 0] == 49
+
+
+def test_extras_travel_with_their_entry() -> None:
+    a = archive(l=0.1, extra_dim=1)
+    a.add(G, -1.0, [0.0, 0.0], [0.5])
+    a.add(G, -1.0, [0.5, 0.0], [0.7])
+    a.add(G, -1.0, [1.0, 0.0], [0.9])
+    a.remove(0)  # the last entry moves into row 0, with its payload
+    assert a.extras[:, 0].tolist() == [0.9, 0.7]
+    result = a.add(G, -0.1, [0.52, 0.0], [0.3])  # replaces the elite at 0.5
+    assert result.status is AddStatus.REPLACED
+    assert a.extras[result.index, 0] == 0.3
+    moved = a.update(0, -1.0, [-0.6, 0.0])  # keeps its payload unless given a new one
+    assert a.extras[moved.index, 0] == 0.9
+    again = a.update(moved.index, -1.0, [-0.6, 0.1], [1.5])
+    assert a.extras[again.index, 0] == 1.5
+    b = UnstructuredArchive.from_state(a.state())
+    np.testing.assert_array_equal(b.extras, a.extras)
+
+
+def test_extras_are_required_and_validated() -> None:
+    a = archive(extra_dim=2)
+    with pytest.raises(ValueError, match="carries 2 numbers per entry"):
+        a.add(G, -1.0, [0.0, 0.0])
+    with pytest.raises(ValueError, match=r"extra: shape \(1,\), must be \(2,\)"):
+        a.add(G, -1.0, [0.0, 0.0], [1.0])
+    with pytest.raises(ValueError, match="extra: contains NaN"):
+        a.add(G, -1.0, [0.0, 0.0], [1.0, np.nan])
+    assert len(a) == 0
+    with pytest.raises(ValueError, match="extra_dim"):
+        archive(extra_dim=-1)

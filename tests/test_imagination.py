@@ -8,7 +8,7 @@ import pytest
 from rfqd_rt.config import parse_config
 from rfqd_rt.imagination import ImaginedQD
 from rfqd_rt.model import ProbabilisticEnsemble
-from rfqd_rt.qd import make_archive
+from rfqd_rt.qd import IMAGINED_EXTRAS, make_archive
 
 # A fine archive: the small test model predicts a compressed spread (about 5 cm).
 CONFIG = parse_config("", ["model.hidden_units=64", "model.max_epochs=20", "archive.l_m=0.01"])
@@ -25,13 +25,13 @@ def real_archive(n: int = 12, seed: int = 0):
     rng = np.random.default_rng(seed)
     a = make_archive(CONFIG)
     while len(a) < n:
-        a.add(rng.random(24), -rng.random() * 3, rng.uniform(-0.3, 0.3, 2))
+        a.add(rng.random(24), -rng.random() * 3, rng.uniform(-0.3, 0.3, 2), [rng.uniform(-1, 1)])
     return a
 
 
 def imagination(model, batch_size: int = 8) -> ImaginedQD:
     return ImaginedQD(
-        archive=make_archive(CONFIG),
+        archive=make_archive(CONFIG, IMAGINED_EXTRAS),
         model=model,
         rng=np.random.default_rng(1),
         batch_size=batch_size,
@@ -59,6 +59,8 @@ def test_resync_predicts_the_real_elites_first_in_bounded_slices(model, robot_tr
     # What it holds is the model's prediction for those genotypes, not the real measurement.
     rollout = model.rollout(robot_transitions.states[0], imagined.archive.genotypes)
     np.testing.assert_allclose(imagined.archive.descriptors, rollout.descriptors, atol=1e-6)
+    np.testing.assert_allclose(imagined.archive.extras[:, 0], rollout.heading_change, atol=1e-6)
+    np.testing.assert_allclose(imagined.archive.extras[:, 1], rollout.disagreement, atol=1e-6)
 
 
 def test_offspring_grow_the_imagined_archive(model, robot_transitions) -> None:

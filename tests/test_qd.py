@@ -20,7 +20,7 @@ def run(loop: MapElites, n: int) -> list[np.ndarray]:
     for _ in range(n):
         g = loop.ask()
         asked.append(g)
-        loop.tell(g, *fake_outcome(g))
+        loop.tell(g, *fake_outcome(g), extra=[0.0])
     return asked
 
 
@@ -40,8 +40,9 @@ def test_initial_controllers_are_random_then_offspring_of_elites() -> None:
 def test_tell_reports_the_archive_verdict() -> None:
     loop = MapElites.from_config(ExperimentConfig(), np.random.default_rng(1))
     g = loop.ask()
-    assert loop.tell(g, -0.5, np.array([0.1, 0.1])).status is AddStatus.ADDED
-    assert loop.tell(g, -2.0, np.array([0.1, 0.1])).status is AddStatus.REJECTED
+    assert loop.tell(g, -0.5, np.array([0.1, 0.1]), [0.2]).status is AddStatus.ADDED
+    assert loop.tell(g, -2.0, np.array([0.1, 0.1]), [0.2]).status is AddStatus.REJECTED
+    assert loop.archive.extras[0, 0] == 0.2  # the heading change travels with the elite
     assert loop.metrics().size == 1
 
 
@@ -84,7 +85,7 @@ def test_random_controllers_never_use_variation() -> None:
 def test_bad_genotype_is_refused_by_tell() -> None:
     loop = MapElites.from_config(ExperimentConfig(), np.random.default_rng())
     with pytest.raises(ValueError, match="outside"):
-        loop.tell(np.full(24, 2.0), -1.0, np.zeros(2))
+        loop.tell(np.full(24, 2.0), -1.0, np.zeros(2), [0.0])
     assert loop.evaluations == 0
 
 

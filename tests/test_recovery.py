@@ -17,11 +17,14 @@ def policy() -> RecoveryPolicy:
 
 
 def archive_of(
-    displacements: list[tuple[float, float]], fitness: float = -1.0
+    displacements: list[tuple[float, float]],
+    fitness: float = -1.0,
+    turns: list[float] | None = None,
 ) -> UnstructuredArchive:
-    a = UnstructuredArchive(l=0.01, k=3, eps=0.1, descriptor_dim=2, genotype_dim=24)
+    """Elites with these displacements (m) and heading changes (rad, default 0)."""
+    a = UnstructuredArchive(l=0.01, k=3, eps=0.1, descriptor_dim=2, genotype_dim=24, extra_dim=1)
     for i, d in enumerate(displacements):
-        a.add(np.full(24, i / 10), fitness, d)
+        a.add(np.full(24, i / 10), fitness, d, [0.0 if turns is None else turns[i]])
     return a
 
 
@@ -47,10 +50,41 @@ def test_outside_the_recovery_ring_is_stop() -> None:
 def test_chooses_the_controller_that_homes() -> None:
     # The robot at (0.6, 0) facing +x: walking *back* 0.5 m brings it nearest the centre.
     archive = archive_of([(0.2, 0.0), (-0.5, 0.0), (0.0, 0.3), (-0.2, 0.1)])
-    assert policy().choose(Pose2D(0.6, 0.0, 0.0), archive) == 1
+    assert policy().choose(Pose2D(0.6, 0.0, 0.0), archive).index == 1
     # Facing the centre (-x): walking forward is what homes now.
     archive = archive_of([(0.55, 0.0), (-0.5, 0.0), (0.0, 0.3)])
-    assert policy().choose(Pose2D(0.6, 0.0, math.pi), archive) == 0
+    assert policy().choose(Pose2D(0.6, 0.0, math.pi), archive).index == 0
+
+
+def test_looks_two_controllers_ahead_when_none_homes_alone() -> None:
+    # At (0.6, 0) facing away from the centre: walking forward goes outwards, the small
+    # step barely moves; turning on the spot by pi and then walking forward gets back.
+    archive = archive_of([(0.3, 0.0), (0.02, 0.0), (0.0, 0.0)], turns=[0.0, 0.0, np.pi])
+    pose = Pose2D(0.6, 0.0, 0.0)
+    greedy = int(np.argmin([np.hypot(0.6 + 0.3, 0), np.hypot(0.62, 0), 0.6]))
+    assert greedy == 2  # greedy would also "stand still"...
+    choice = policy().choose(pose, archive)
+    assert choice.index == 2  # ...here the turn is the right first step
+    assert choice.makes_progress
+    # With a controller that walks back on its own, it is chosen directly.
+    archive = archive_of([(0.3, 0.0), (-0.5, 0.0), (0.0, 0.0)], turns=[0.0, 0.0, np.pi])
+    assert policy().choose(pose, archive).index == 1
+
+
+def test_prefers_a_turn_over_a_barely_better_step() -> None:
+    # Facing away at (0.55, 0): a 3 cm step back is the best single step (0.52 m), but a
+    # quarter turn right (now facing -y) then a 0.45 m walk to the robot's right (-x)
+    # ends 0.10 m from the centre.
+    archive = archive_of([(-0.03, 0.0), (0.0, 0.0), (0.0, -0.45)], turns=[0.0, -np.pi / 2, 0.0])
+    assert policy().choose(Pose2D(0.55, 0.0, 0.0), archive).index == 1
+
+
+def test_says_when_nothing_in_the_archive_makes_progress() -> None:
+    # Facing away at (0.6, 0) with controllers that only walk forward: nothing homes.
+    archive = archive_of([(0.1, 0.0), (0.3, 0.05)])
+    choice = policy().choose(Pose2D(0.6, 0.0, 0.0), archive)
+    assert not choice.makes_progress
+    assert choice.best_distance_m > choice.current_distance_m == pytest.approx(0.6)
 
 
 def test_recovery_needs_an_archive() -> None:
@@ -64,20 +98,25 @@ def test_zone_geometry_is_validated() -> None:
 
 
 def test_update_blends_and_re_judges() -> None:
-    archive = archive_of([(0.2, 0.0), (-0.3, 0.3)], fitness=-1.0)
+    archive = archive_of([(0.2, 0.0), (-0.3, 0.3)], fitness=-1.0, turns=[3.0, 0.0])
     entry = int(archive.ids[0])
-    result = update_controller(archive, 0, -0.5, np.array([0.1, 0.1]), alpha=0.8)
+    result = update_controller(archive, 0, -0.5, np.array([0.1, 0.1]), -3.0, alpha=0.8)
     assert result.status is AddStatus.ADDED  # moved to where it now walks
     assert result.id == entry
     i = archive.index_of(entry)
     assert archive.fitnesses[i] == pytest.approx(0.2 * -1.0 + 0.8 * -0.5)
     np.testing.assert_allclose(archive.descriptors[i], [0.2 * 0.2 + 0.8 * 0.1, 0.8 * 0.1])
+    # The heading blends the short way round: from 3.0 towards -3.0 through pi.
+    step = (2 * np.pi - 6.0) * 0.8
+    assert archive.extras[i, 0] == pytest.approx(
+        float(np.remainder(3.0 + step + np.pi, 2 * np.pi) - np.pi)
+    )
 
 
 def test_update_can_drop_a_controller_that_now_walks_into_a_better_ones_niche() -> None:
     archive = UnstructuredArchive(l=0.05, k=3, eps=0.1, descriptor_dim=2, genotype_dim=24)
     archive.add(np.zeros(24), -0.1, [0.0, 0.0])  # a good elite at the origin
-    moving = archive.add(np.ones(24), -2.0, [0.4, 0.0])
+    moving = archive.add(np.ones(24), -2.0, [0.4, 0.0])  # an archive without extras works too
     result = update_controller(archive, moving.index, -2.0, np.array([0.0, 0.0]), alpha=1.0)
     assert result.status is AddStatus.REJECTED
     assert len(archive) == 1
