@@ -5,9 +5,14 @@ Runs ``rfqd``, ``no-da``, ``no-recovery`` and ``map-elites`` for ``--seeds`` see
 the variants without recovery), at full speed, on the sequential schedule. Runs go to
 worker processes (spawned, one torch thread each), two at a time by default.
 
-Prints one row per run and a table of medians over seeds: real evaluations done, the
-evaluation at which the robot left the recovery zone ("-" if it never did), archive size,
-coverage, max fitness, QD score, and QD score per real evaluation.
+Prints one row per run (with why it stopped) and two tables of medians over seeds:
+
+1. real evaluations done, the evaluation at which the robot left the recovery zone ("-" if
+   it never did), archive size, coverage, max fitness, QD score and QD score per evaluation;
+2. QD score after 10, 20, 50, 100 and 200 real evaluations, over the runs that got that
+   far: the paper's comparison of sample efficiency (same number of real evaluations);
+3. paired by seed, each variant's QD score at the evaluation where that seed's MAP-Elites
+   run ended (the fair "per real evaluation" comparison: same seed, same count).
 
     .venv/bin/python bench/variants.py --evaluations 200 [--seeds 3] [--workers 2]
 """
@@ -21,6 +26,7 @@ import statistics
 import time
 
 VARIANTS = ("rfqd", "no-da", "no-recovery", "map-elites")
+CHECKPOINTS = (10, 20, 50, 100, 200)
 
 
 def run_one(variant: str, seed: int, evaluations: int, overrides: tuple[str, ...]) -> dict:
@@ -36,7 +42,8 @@ def run_one(variant: str, seed: int, evaluations: int, overrides: tuple[str, ...
              "run.speed=inf", *overrides],
     )  # fmt: skip
     wall = time.perf_counter()
-    summary = run_simulated_session(config)
+    history: list[float] = []
+    summary = run_simulated_session(config, on_episode=lambda r: history.append(r.metrics.qd_score))
     m = summary.metrics
     return {
         "variant": variant,
@@ -51,6 +58,8 @@ def run_one(variant: str, seed: int, evaluations: int, overrides: tuple[str, ...
         "qd_score": m.qd_score,
         "qd_per_eval": m.qd_score / max(1, summary.evaluations),
         "recoveries": sum(v for k, v in summary.mode_counts.items() if k.value == "recover"),
+        "stop": summary.stop_reason,
+        "qd_history": history,
         "wall_s": time.perf_counter() - wall,
     }
 
@@ -83,7 +92,7 @@ def main() -> None:
                 f"  {r['variant']:12s} seed {r['seed']}: {r['evaluations']:4d} evaluations "
                 f"(left at {left}), archive {r['size']:3d}, coverage {100 * r['coverage']:4.1f}%, "
                 f"max fitness {r['max_fitness']:+.3f}, QD score {r['qd_score']:6.1f}, "
-                f"recoveries {r['recoveries']}, {r['wall_s']:.0f} s",
+                f"recoveries {r['recoveries']}, {r['wall_s']:.0f} s ({r['stop']})",
                 flush=True,
             )
     print()
@@ -106,6 +115,34 @@ def main() -> None:
             f"| {100 * _median(mine, 'coverage'):.1f}% | {_median(mine, 'max_fitness'):+.3f} "
             f"| {_median(mine, 'qd_score'):.1f} | {_median(mine, 'qd_per_eval'):.3f} |"
         )
+    marks = [k for k in CHECKPOINTS if k <= args.evaluations]
+    print()
+    print("QD score after k real evaluations (median over the runs that got that far):")
+    print("| variant | " + " | ".join(f"k = {k}" for k in marks) + " |")
+    print("|" + "---|" * (len(marks) + 1))
+    for variant in args.variants:
+        mine = [r for r in rows if r["variant"] == variant]
+        cells = []
+        for k in marks:
+            reached = [r["qd_history"][k - 1] for r in mine if len(r["qd_history"]) >= k]
+            cells.append(f"{statistics.median(reached):.1f} ({len(reached)})" if reached else "-")
+        print(f"| {variant} | " + " | ".join(cells) + " |")
+    baseline = {r["seed"]: r for r in rows if r["variant"] == "map-elites"}
+    if baseline:
+        print()
+        print("QD score at the evaluation where the same seed's map-elites run ended:")
+        seeds = sorted(baseline)
+        print("| variant | " + " | ".join(
+            f"seed {s} (n = {baseline[s]['evaluations']})" for s in seeds) + " |")  # fmt: skip
+        print("|" + "---|" * (len(seeds) + 1))
+        for variant in args.variants:
+            cells = []
+            for seed in seeds:
+                run = next((r for r in rows if r["variant"] == variant and r["seed"] == seed), None)
+                n = baseline[seed]["evaluations"]
+                ok = run is not None and len(run["qd_history"]) >= n > 0
+                cells.append(f"{run['qd_history'][n - 1]:.1f}" if ok else "-")
+            print(f"| {variant} | " + " | ".join(cells) + " |")
 
 
 if __name__ == "__main__":

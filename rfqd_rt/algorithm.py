@@ -36,13 +36,13 @@ import numpy as np
 from rfqd_rt.archive import AddResult, ArchiveMetrics, UnstructuredArchive
 from rfqd_rt.config import ExperimentConfig
 from rfqd_rt.controller import GENOTYPE_DIM, validate_genotypes
-from rfqd_rt.imagination import ImaginedQD
+from rfqd_rt.imagination import Candidates, ImaginedQD
 from rfqd_rt.model import ProbabilisticEnsemble, TrainReport, Transitions
 from rfqd_rt.pose import Pose2D
 from rfqd_rt.qd import IMAGINED_EXTRAS, MapElites, RandomControllers, make_archive
 from rfqd_rt.recovery import Mode, RecoveryPolicy, update_controller
 from rfqd_rt.seeding import rng_for
-from rfqd_rt.selection import select_behaviour
+from rfqd_rt.selection import SelectionResult, select_behaviour
 
 __all__ = ["RFQD", "VARIANTS", "Context", "Outcome", "Plan", "TellReport", "VariantSpec"]
 
@@ -247,13 +247,7 @@ class RFQD:
             if self.spec.uses_recovery and len(self.archive) > 0:
                 return self._recovery_plan(context, "no candidate")
             return self._explore_without_model("no candidate: variation")
-        novelty = self.archive.novelty(candidates.descriptors)
-        z = self.config.zones
-        choice = select_behaviour(
-            context.pose, candidates.descriptors, radius_m=z.exploration_radius_m, beta_m=z.beta_m,
-            priority=self.config.imagination.priority, novelty=novelty,
-            disagreement=candidates.disagreement,
-        )  # fmt: skip
+        candidates, choice = self._select(context, candidates)
         index = choice.index
         reason = "bsp"
         if index is None:
@@ -269,6 +263,48 @@ class RFQD:
             disagreement=float(candidates.disagreement[index]),
             exploration=float(choice.exploration[index]), safe_candidates=int(choice.safe.sum()),
         )  # fmt: skip
+
+    def _select(
+        self, context: Context, candidates: Candidates
+    ) -> tuple[Candidates, SelectionResult]:
+        """The BSP over ``candidates``, with the shortlist re-predicted from the current state.
+
+        The imagined predictions start from the reference state of the last re-sync, and
+        the most novel of them are the most extreme predictions, where the model errs most.
+        So the best ``imagination.shortlist`` safe candidates are rolled out again from the
+        robot's actual state, and novelty is discounted by ``disagreement_penalty`` times
+        the model's disagreement (both in metres) before the final choice.
+        """
+        cfg = self.config.imagination
+        z = self.config.zones
+
+        def discounted_novelty(c: Candidates) -> np.ndarray:
+            return self.archive.novelty(c.descriptors) - cfg.disagreement_penalty * c.disagreement
+
+        def choose(c: Candidates) -> SelectionResult:
+            return select_behaviour(
+                context.pose, c.descriptors, radius_m=z.exploration_radius_m, beta_m=z.beta_m,
+                priority=cfg.priority, novelty=discounted_novelty(c), disagreement=c.disagreement,
+            )  # fmt: skip
+
+        first = choose(candidates)
+        if first.index is None or cfg.shortlist == 0 or self.model is None:
+            return candidates, first
+        scores = {
+            "novelty": discounted_novelty,
+            "safety": lambda c: first.exploration,
+            "disagreement": lambda c: c.disagreement,
+        }
+        score = scores[cfg.priority](candidates)
+        ranked = np.argsort(-np.where(first.safe, score, -np.inf), kind="stable")
+        short = ranked[: min(cfg.shortlist, int(first.safe.sum()))]
+        rollout = self.model.rollout(context.state, candidates.genotypes[short])
+        fresh = Candidates(
+            ids=candidates.ids[short], genotypes=candidates.genotypes[short],
+            descriptors=rollout.descriptors, fitness=rollout.fitness,
+            heading_change=rollout.heading_change, disagreement=rollout.disagreement,
+        )  # fmt: skip
+        return fresh, choose(fresh)
 
     # -- tell ----------------------------------------------------------------------------------
 

@@ -235,6 +235,12 @@ class ImaginationConfig:
     priority: Literal["novelty", "safety", "disagreement"] = key(
         "novelty", "how the BSP ranks safe candidates: novelty, safety or disagreement"
     )
+    shortlist: int = key(
+        64, "best candidates re-predicted from the robot's current state (0: none)", ge=0
+    )
+    disagreement_penalty: float = key(
+        1.0, "novelty is discounted by this times the model disagreement (m per m)", ge=0
+    )
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

@@ -79,6 +79,19 @@ def test_rfqd_trains_imagines_and_selects_safely(robot_transitions) -> None:
     assert plan.candidate_id not in alg.imagination.candidates().ids.tolist()
 
 
+def test_the_bsp_re_predicts_its_shortlist_from_the_current_state(robot_transitions) -> None:
+    alg = algorithm("rfqd")
+    run_random_start(alg, robot_transitions)
+    alg.train(robot_transitions, robot_transitions.states[0])
+    alg.imagine(2)
+    now = robot_transitions.states[123]  # not the reference state of the imagination
+    plan = alg.ask(context(CENTRE, now))
+    assert plan.reason == "bsp"
+    fresh = alg.model.rollout(now, plan.genotype[None])
+    np.testing.assert_allclose(plan.predicted_descriptor, fresh.descriptors[0], atol=1e-6)
+    assert plan.disagreement == pytest.approx(float(fresh.disagreement[0]), abs=1e-6)
+
+
 def test_retraining_comes_every_ten_evaluations(robot_transitions) -> None:
     alg = algorithm("rfqd")
     run_random_start(alg, robot_transitions)
