@@ -36,6 +36,7 @@ __all__ = [
     "RunConfig",
     "SimConfig",
     "VariationConfig",
+    "WatchdogConfig",
     "ZonesConfig",
     "apply_overrides",
     "config_from_mapping",
@@ -323,9 +324,29 @@ class BusConfig:
     """zenoh session."""
 
     mode: Literal["peer", "client"] = key("peer", "zenoh mode: peer or client (of a router)")
-    listen: tuple[str, ...] = key(("tcp/127.0.0.1:0",), "zenoh endpoints to listen on")
+    listen: tuple[str, ...] = key(
+        ("tcp/127.0.0.1:7447",), "zenoh endpoints to listen on (loopback only by default)"
+    )
     connect: tuple[str, ...] = key((), "zenoh endpoints to connect to (a router or a peer)")
     multicast_scouting: bool = key(False, "discover peers by UDP multicast (off: no network)")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class WatchdogConfig:
+    """Safety: preemption on leaving the exploration zone, stops on danger."""
+
+    preempt_on_exploration_exit: bool = key(
+        True, "abort an exploring controller when the robot leaves the exploration zone"
+    )
+    mocap_stale_s: float = key(
+        0.5, "stop when no usable mocap frame arrived for this long (s)", gt=0
+    )
+    on_safety_stop: Literal["auto", "halt", "end"] = key(
+        "auto",
+        "after a stop: halt until an operator resumes, end the run, or auto "
+        "(end in simulation, halt on hardware)",
+    )
+    status_period_s: float = key(1.0, "period of the /status heartbeat (s)", gt=0)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -355,6 +376,7 @@ class ExperimentConfig:
     mocap: MocapConfig = dataclasses.field(default_factory=MocapConfig)
     estimator: EstimatorConfig = dataclasses.field(default_factory=EstimatorConfig)
     bus: BusConfig = dataclasses.field(default_factory=BusConfig)
+    watchdog: WatchdogConfig = dataclasses.field(default_factory=WatchdogConfig)
     recording: RecordingConfig = dataclasses.field(default_factory=RecordingConfig)
 
     def __post_init__(self) -> None:

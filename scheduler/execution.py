@@ -19,7 +19,14 @@ from rfqd_rt.controller import PeriodicGaitController
 from rfqd_rt.state import STATE_DIM, state_vector
 from scheduler.clock import LoopClock
 
-__all__ = ["BodyObserver", "BodyState", "ExecutionTrace", "execute_controller", "full_state"]
+__all__ = [
+    "BodyObserver",
+    "BodyState",
+    "ExecutionTrace",
+    "TickObserver",
+    "execute_controller",
+    "full_state",
+]
 
 
 class BodyObserver(Protocol):
@@ -44,6 +51,10 @@ def full_state(body: BodyState, joints: JointState) -> np.ndarray:
         angular_velocity_rad_s=np.asarray(body.angular_velocity_rad_s),
         joint_positions_rad=joints.positions_rad, joint_velocities_rad_s=joints.velocities_rad_s,
     )  # fmt: skip
+
+
+class TickObserver(Protocol):
+    def __call__(self, time_s: float, joints: JointState, targets_rad: np.ndarray) -> None: ...
 
 
 @dataclass(frozen=True, slots=True)
@@ -71,10 +82,13 @@ async def execute_controller(
     duration_s: float,
     observe_body: BodyObserver | None = None,
     stop: asyncio.Event | None = None,
+    on_tick: TickObserver | None = None,
 ) -> ExecutionTrace:
-    """Run ``controller`` for ``duration_s`` seconds, or until ``stop`` is set.
+    """Run ``controller`` for ``duration_s`` seconds, or until ``stop`` is set (checked
+    every tick, so a stop takes effect within one control period).
 
     Without ``observe_body`` the trace holds no states (``states`` has no rows).
+    ``on_tick(time_s, joints, targets_rad)`` sees every tick (the bus's /joints, /command).
     """
     period = 1.0 / control_hz
     n_ticks = round(duration_s * control_hz)
@@ -96,6 +110,8 @@ async def execute_controller(
             states.append(full_state(observe_body(), joints))
         target = controller.targets_at(tick.deadline_s - start)
         await robot.send_joint_targets(target)
+        if on_tick is not None:
+            on_tick(tick.deadline_s, joints, target)
         times.append(tick.deadline_s)
         targets.append(target)
         positions.append(joints.positions_rad)

@@ -21,6 +21,7 @@ _CLEAR_LINE = "\r\x1b[K"
 def format_episode(report: EpisodeReport) -> str:
     bd = report.descriptor
     plan = report.plan
+    verdict = report.verdict.status.value if report.verdict is not None else "preempted"
     predicted = ""
     if plan.predicted_descriptor is not None:
         p = plan.predicted_descriptor
@@ -28,7 +29,7 @@ def format_episode(report: EpisodeReport) -> str:
     return (
         f"eval {report.index + 1:4d}  {plan.mode.value:7s} {plan.reason:18s} "
         f"descriptor ({bd[0]:+.3f}, {bd[1]:+.3f}) m{predicted}  "
-        f"fitness {report.fitness:+.3f}  {report.verdict.status.value:8s}  "
+        f"fitness {report.fitness:+.3f}  {verdict:8s}  "
         f"at ({report.end.x_m:+.3f}, {report.end.y_m:+.3f}) m, yaw {report.end.yaw_rad:+.2f} rad"
     )
 

@@ -1,15 +1,29 @@
-"""A learning session: stand, then execute controllers back to back, reset-free.
+"""A learning session: concurrent tasks on one event loop, meeting on the bus.
 
-:func:`run_session` owns two tasks in one task group: the pose tracker (mocap frames into
-the Kalman estimator) and the episode loop. The loop follows the paper's *sequential*
-schedule: before each evaluation it retrains the model when due and runs a few slices of
-QD in imagination, then asks the algorithm for a plan, executes it, measures the outcome
-and tells the algorithm. (The runtime issue moves training and imagination off the control
-path.) Every execution's transitions go to the replay buffer.
+:class:`Session` owns, in one task group:
 
-It stops on the first of: the evaluation budget, the time budget, a fall, or the robot
-leaving the recovery zone. Poses are in the *run frame*: the robot's pose when the session
-started is the origin, heading along +x.
+- the **estimator** task: mocap frames into the Kalman estimator; publishes ``/mocap`` and,
+  once the run frame is set, ``/state``;
+- the **watchdog**: subscribed to ``/state`` (in-process, so it acts on the very state the
+  estimator produced) and checking mocap freshness at the control rate; it preempts an
+  exploring controller that leaves the exploration zone and stops the robot on a fall, on
+  leaving the recovery zone or on stale mocap (:mod:`scheduler.watchdog`), publishing
+  ``/safety``;
+- the **heartbeat**: ``/status`` every ``watchdog.status_period_s``;
+- the **operator**: ``/control`` commands from other processes (pause, resume, stop);
+- the **executor** (the session's body): asks the algorithm for a plan, streams it
+  (``/joints``, ``/command``), measures the outcome and publishes ``/episode``,
+  ``/transitions`` and ``/archive``. Training and imagination run between executions, as
+  in the paper (the sequential schedule).
+
+A preempted execution is not judged by the archive (its displacement is not a 5 s
+behaviour) but its transitions still go to the replay buffer. After a stop the robot stands
+and learning halts: until an operator ``resume`` (``watchdog.on_safety_stop = "halt"``), or
+for good (``"end"``, the default in simulation, where nobody carries the robot back).
+
+The session ends on the evaluation or time budget, an operator ``stop``, :meth:`request_stop`
+(the daemon's signal handler), or a stop that ends the run. Poses are in the *run frame*: the
+robot's pose when the session started is the origin, heading along +x.
 """
 
 from __future__ import annotations
@@ -21,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.interface import MocapSource, RobotDriver
+from drivers.interface import JointState, MocapSource, RobotDriver
 from replay.buffer import TransitionBuffer
 from rfqd_rt.algorithm import RFQD, Context, Outcome, Plan, TellReport
 from rfqd_rt.archive import AddResult, ArchiveMetrics
@@ -31,15 +45,19 @@ from rfqd_rt.model import TrainReport, execution_transitions
 from rfqd_rt.pose import Pose2D, wrap_angle
 from rfqd_rt.recovery import Mode
 from rfqd_rt.task import arc_fitness, descriptor
+from scheduler import messages as msg
+from scheduler.bus import Bus
 from scheduler.clock import LoopClock
 from scheduler.estimator import KalmanPoseEstimator, PoseEstimate
 from scheduler.execution import ExecutionTrace, execute_controller, full_state
 from scheduler.taskgroup import owned_tasks
+from scheduler.watchdog import SafetyAction, SafetyVerdict, Watchdog
 
 __all__ = [
     "EpisodeReport",
     "NoMocapError",
     "RunFrame",
+    "Session",
     "SessionSummary",
     "StopReason",
     "run_session",
@@ -55,11 +73,22 @@ class StopReason:
     DURATION = "time budget reached"
     FALL = "the robot fell"
     LEFT_RECOVERY_ZONE = "the robot left the recovery zone"
+    MOCAP_STALE = "motion capture went stale"
+    OPERATOR = "stopped by the operator"
+    REQUESTED = "stop requested"
+
+
+_STOP_REASON_OF_CAUSE = {
+    "fall": StopReason.FALL,
+    "left the recovery zone": StopReason.LEFT_RECOVERY_ZONE,
+    "mocap stale": StopReason.MOCAP_STALE,
+}
 
 
 @dataclass(frozen=True, slots=True)
 class EpisodeReport:
-    """One execution: plan, poses in the run frame, measurements and the archive's verdict."""
+    """One execution: plan, poses in the run frame, measurements and the archive's verdict
+    (``told`` is None for a preempted execution, which the archive does not judge)."""
 
     index: int
     plan: Plan
@@ -68,17 +97,22 @@ class EpisodeReport:
     descriptor: np.ndarray
     fitness: float
     trace: ExecutionTrace
-    told: TellReport
+    told: TellReport | None
     metrics: ArchiveMetrics
     model_version: int
+    preempt_latency_s: float | None = None  # first outside state -> controller stopped
 
     @property
     def genotype(self) -> np.ndarray:
         return self.plan.genotype
 
     @property
-    def verdict(self) -> AddResult:
-        return self.told.verdict
+    def completed(self) -> bool:
+        return self.trace.completed
+
+    @property
+    def verdict(self) -> AddResult | None:
+        return self.told.verdict if self.told is not None else None
 
     @property
     def mode(self) -> Mode:
@@ -91,7 +125,8 @@ class EpisodeReport:
 
 @dataclass(frozen=True, slots=True)
 class SessionSummary:
-    evaluations: int
+    evaluations: int  # executions judged by the archive
+    preempted: int  # executions cut short (not judged)
     stop_reason: str
     simulated_s: float
     final_pose: Pose2D
@@ -99,6 +134,8 @@ class SessionSummary:
     mode_counts: dict[Mode, int]
     imagined_evaluations: int
     model_version: int
+    safety_events: int
+    dropped_messages: int
 
 
 @dataclass(frozen=True, slots=True)
@@ -138,23 +175,439 @@ class RunFrame:
 
 # How long to wait for the first mocap frame before declaring the stream dead (s).
 _FIRST_FRAME_TIMEOUT_S = 2.0
+# Candidates shown on /candidates (the best few by predicted novelty is all a monitor needs).
+_CANDIDATES_SHOWN = 16
 
 
-async def _track_pose(mocap: MocapSource, estimator: KalmanPoseEstimator) -> None:
-    async for frame in mocap.frames():
-        estimator.update(frame)
+def _pose_message(pose: Pose2D) -> msg.PoseMessage:
+    return msg.PoseMessage(x_m=pose.x_m, y_m=pose.y_m, yaw_rad=pose.yaw_rad)
 
 
-async def _first_estimate(estimator: KalmanPoseEstimator, clock: LoopClock, rate_hz: float) -> None:
-    try:
-        async with asyncio.timeout(_FIRST_FRAME_TIMEOUT_S):
-            while not estimator.initialised:
-                await clock.sleep_until(clock.now_s() + 1.0 / rate_hz)
-    except TimeoutError:
-        raise NoMocapError(
-            f"no motion-capture frame within {_FIRST_FRAME_TIMEOUT_S} s of standing: "
-            "is the mocap stream running and tracking the robot?"
-        ) from None
+def _halts_on_stop(config: ExperimentConfig) -> bool:
+    choice = config.watchdog.on_safety_stop
+    if choice == "auto":
+        return config.run.robot != "sim"
+    return choice == "halt"
+
+
+class Session:
+    """One run of ``algorithm`` on a robot (module docstring); :meth:`run` once."""
+
+    def __init__(
+        self,
+        *,
+        config: ExperimentConfig,
+        robot: RobotDriver,
+        mocap: MocapSource,
+        algorithm: RFQD,
+        bus: Bus | None = None,
+        buffer: TransitionBuffer | None = None,
+        on_episode: Callable[[EpisodeReport], None] = lambda report: None,
+        on_train: Callable[[TrainReport], None] = lambda report: None,
+    ) -> None:
+        self.config = config
+        self.robot = robot
+        self.mocap = mocap
+        self.algorithm = algorithm
+        self.bus = bus if bus is not None else Bus(config.run.name)
+        self.buffer = (
+            buffer if buffer is not None else TransitionBuffer(config.model.buffer_capacity)
+        )
+        self.on_episode = on_episode
+        self.on_train = on_train
+        self.clock = LoopClock()
+        self.estimator = KalmanPoseEstimator(config.estimator, config.mocap)
+        z = config.zones
+        self.watchdog = Watchdog(
+            exploration_radius_m=z.exploration_radius_m,
+            recovery_radius_m=z.recovery_radius_m,
+            fall_tilt_rad=config.robot.fall_tilt_rad,
+            mocap_stale_s=config.watchdog.mocap_stale_s,
+            preempt_on_exploration_exit=(
+                config.watchdog.preempt_on_exploration_exit and algorithm.spec.uses_recovery
+            ),
+        )
+        self.frame: RunFrame | None = None
+        self._frame_ready = asyncio.Event()
+        self._preempt = asyncio.Event()  # abort the running controller
+        self._wake = asyncio.Event()  # resume, stop: wake a paused or halted executor
+        self._executing: Plan | None = None
+        # Only *leaving* the zone preempts: an exploring controller that starts outside it
+        # (no archive yet to recover with) would otherwise be cut at its first tick, forever.
+        self._started_inside = False
+        self._preempted_at_s: float | None = None
+        self._paused = False
+        self._halted: SafetyVerdict | None = None
+        self._stop: str | None = None
+        self._started_s = 0.0
+        self.episodes = 0
+        self.preempted = 0
+        self.safety_events = 0
+        self.status_mode: str = "starting"
+
+    # -- operator and signals ------------------------------------------------------------------
+
+    def request_stop(self, reason: str = StopReason.REQUESTED) -> None:
+        """Abort the current controller, stand the robot and end the session."""
+        if self._stop is None:
+            self._stop = reason
+        self._preempt.set()
+        self._wake.set()
+
+    def _on_control(self, message: msg.ControlMessage) -> None:
+        if message.command == "stop":
+            self.request_stop(StopReason.OPERATOR)
+        elif message.command == "pause":
+            self._paused = True
+            self._preempt.set()
+        elif message.command == "resume":
+            was_halted = self._halted is not None
+            self._paused = False
+            self._halted = None
+            self._wake.set()
+            if was_halted:
+                self._publish_safety("resume", f"operator resume ({message.sender or 'anonymous'})")
+
+    # -- watchdog ------------------------------------------------------------------------------
+
+    def _publish_safety(self, event: str, cause: str, pose: Pose2D | None = None) -> None:
+        self.safety_events += 1
+        self.bus.publish(
+            msg.SafetyMessage(
+                time_s=self.clock.now_s(), event=event, cause=cause,  # type: ignore[arg-type]
+                pose=_pose_message(pose) if pose is not None else None,
+                distance_from_centre_m=pose.distance_from_origin_m() if pose else None,
+            )
+        )  # fmt: skip
+
+    def _act(self, verdict: SafetyVerdict, pose: Pose2D | None) -> None:
+        if verdict.action is SafetyAction.STOP and self._halted is None and self._stop is None:
+            self._halted = verdict
+            self._preempt.set()
+            self._publish_safety("stop", verdict.cause, pose)
+        elif (
+            verdict.action is SafetyAction.PREEMPT
+            and self._executing is not None
+            and self._started_inside
+            and not self._preempt.is_set()
+        ):
+            self._preempted_at_s = self.clock.now_s()
+            self._preempt.set()
+            self._publish_safety("preemption", verdict.cause, pose)
+
+    def _on_state(self, state: msg.StateMessage) -> None:
+        exploring = self._executing is not None and self._executing.mode is Mode.EXPLORE
+        verdict = self.watchdog.judge_state(
+            distance_from_centre_m=state.distance_from_centre_m, tilt_rad=state.tilt_rad,
+            exploring=exploring,
+        )  # fmt: skip
+        pose = Pose2D(state.pose.x_m, state.pose.y_m, state.pose.yaw_rad)
+        self._act(verdict, pose)
+
+    async def _watch_freshness(self) -> None:
+        await self._frame_ready.wait()
+        async for tick in self.clock.ticks(1.0 / self.config.robot.control_hz):
+            last = self.estimator.estimate().last_frame_s
+            self._act(self.watchdog.judge_freshness(now_s=tick.deadline_s, last_frame_s=last), None)
+
+    # -- estimator and heartbeat ---------------------------------------------------------------
+
+    async def _track_pose(self) -> None:
+        async for frame in self.mocap.frames():
+            self.bus.publish(
+                msg.MocapMessage(
+                    capture_time_s=frame.capture_time_s, receive_time_s=frame.receive_time_s,
+                    position_m=frame.position_m, quaternion_xyzw=frame.quaternion_xyzw,
+                    valid=frame.valid,
+                )
+            )  # fmt: skip
+            verdict = self.estimator.update(frame)
+            if not self.estimator.initialised:
+                continue
+            estimate = self.estimator.estimate()
+            if self.frame is None:
+                self.frame = RunFrame(estimate)
+                self._frame_ready.set()
+            body = self.frame.body(estimate)
+            pose = self.frame.pose(estimate)
+            self.bus.publish(
+                msg.StateMessage(
+                    time_s=estimate.time_s, published_s=self.clock.now_s(),
+                    pose=_pose_message(pose), height_m=body.position_m[2],
+                    linear_velocity_m_s=body.linear_velocity_m_s,
+                    yaw_rate_rad_s=estimate.angular_velocity_rad_s[2], tilt_rad=estimate.tilt_rad,
+                    distance_from_centre_m=pose.distance_from_origin_m(),
+                    position_std_m=estimate.position_std_m, frame=verdict.reason,  # type: ignore[arg-type]
+                )
+            )  # fmt: skip
+
+    def _mode_now(self) -> str:
+        if self._stop is not None:
+            return "stopping"
+        if self._halted is not None:
+            return "halted"
+        if self._paused:
+            return "paused"
+        if self._executing is not None:
+            return self._executing.mode.value
+        return self.status_mode
+
+    async def _heartbeat(self) -> None:
+        async for tick in self.clock.ticks(self.config.watchdog.status_period_s):
+            self.publish_status(tick.index)
+
+    def publish_status(self, heartbeat: int = 0) -> None:
+        model = self.algorithm.model
+        self.bus.publish(
+            msg.StatusMessage(
+                time_s=self.clock.now_s(), heartbeat=heartbeat, mode=self._mode_now(),  # type: ignore[arg-type]
+                evaluations=self.algorithm.evaluations, preempted=self.preempted,
+                uptime_s=self.clock.now_s() - self._started_s,
+                model_version=model.version if model else 0, dropped_messages=self.bus.dropped,
+            )
+        )  # fmt: skip
+
+    # -- executor ------------------------------------------------------------------------------
+
+    async def _first_estimate(self) -> None:
+        try:
+            async with asyncio.timeout(_FIRST_FRAME_TIMEOUT_S):
+                await self._frame_ready.wait()
+        except TimeoutError:
+            raise NoMocapError(
+                f"no motion-capture frame within {_FIRST_FRAME_TIMEOUT_S} s of standing: "
+                "is the mocap stream running and tracking the robot?"
+            ) from None
+
+    def _body_now(self) -> _RunFrameBody:
+        assert self.frame is not None
+        return self.frame.body(self.estimator.estimate(self.clock.now_s()))
+
+    def _pose_now(self) -> Pose2D:
+        assert self.frame is not None
+        return self.frame.pose(self.estimator.estimate(self.clock.now_s()))
+
+    async def _context(self) -> Context:
+        joints = await self.robot.read_joint_state()
+        return Context(pose=self._pose_now(), state=full_state(self._body_now(), joints))
+
+    def _on_tick(self, time_s: float, joints: JointState, targets_rad: np.ndarray) -> None:
+        self.bus.publish(
+            msg.JointsMessage(
+                time_s=time_s, positions_rad=joints.positions_rad.tolist(),
+                velocities_rad_s=joints.velocities_rad_s.tolist(),
+            )
+        )  # fmt: skip
+        targets = targets_rad.tolist()
+        self.bus.publish(
+            msg.CommandMessage(time_s=time_s, episode=self.episodes, targets_rad=targets)
+        )
+
+    async def _wait_for_operator(self) -> None:
+        """Stand still until resume or stop."""
+        await self.robot.stand()
+        self._wake.clear()
+        while (self._paused or self._halted is not None) and self._stop is None:
+            await self._wake.wait()
+            self._wake.clear()
+
+    def _train_and_imagine(self, context: Context) -> None:
+        """The sequential schedule: retrain when due, then a few slices of imagination."""
+        algorithm = self.algorithm
+        if algorithm.training_due() and len(self.buffer) >= 2:
+            report = algorithm.train(self.buffer.transitions(), context.state)
+            self.on_train(report)
+            self._publish_model(report)
+        if algorithm.imagine(self.config.imagination.batches_per_evaluation):
+            self._publish_candidates()
+
+    def _publish_model(self, report: TrainReport) -> None:
+        model = self.algorithm.model
+        assert model is not None
+        weights = model.to_bytes()
+        self.bus.publish(
+            msg.ModelMessage(
+                version=model.version, transitions=report.transitions, epochs=report.epochs,
+                train_nll=report.train_nll, holdout_nll=report.holdout_nll,
+                holdout_nll_before=msg.finite_or_none(report.holdout_nll_before),
+                holdout_mse=report.holdout_mse, duration_s=report.duration_s,
+                weights_bytes=len(weights),
+            )
+        )  # fmt: skip
+        self.bus.publish_bytes(msg.WEIGHTS_TOPIC, weights)
+
+    def _publish_candidates(self) -> None:
+        imagination, model = self.algorithm.imagination, self.algorithm.model
+        assert imagination is not None
+        assert model is not None
+        candidates = imagination.candidates()
+        best = np.argsort(candidates.disagreement, kind="stable")[:_CANDIDATES_SHOWN]
+        self.bus.publish(
+            msg.CandidatesMessage(
+                model_version=model.version, count=len(candidates),
+                imagined_evaluations=imagination.imagined_evaluations,
+                descriptors_m=[tuple(d) for d in candidates.descriptors[best].tolist()],
+                disagreement_m=candidates.disagreement[best].tolist(),
+            )
+        )  # fmt: skip
+
+    async def _execute(self, plan: Plan, start: Pose2D) -> EpisodeReport:
+        config = self.config
+        self._preempt.clear()
+        self._preempted_at_s = None
+        self._started_inside = start.distance_from_origin_m() <= self.watchdog.exploration_radius_m
+        self._executing = plan
+        try:
+            trace = await execute_controller(
+                self.robot, PeriodicGaitController(plan.genotype, config.controller), self.clock,
+                control_hz=config.robot.control_hz, duration_s=config.controller.execution_s,
+                observe_body=self._body_now, stop=self._preempt, on_tick=self._on_tick,
+            )  # fmt: skip
+        finally:
+            self._executing = None
+        end = self._pose_now()
+        bd = descriptor(start, end)
+        turn = end.relative_to(start).yaw_rad
+        fitness = arc_fitness(float(bd[0]), float(bd[1]), turn)
+        transitions = execution_transitions(
+            trace.states, plan.genotype, config.controller,
+            control_hz=config.robot.control_hz, step_hz=config.model.step_hz,
+        )  # fmt: skip
+        self.buffer.add(transitions, execution=self.episodes)
+        self.bus.publish(
+            msg.TransitionsMessage(
+                episode=self.episodes, states=transitions.states.tolist(),
+                actions=transitions.actions.tolist(), next_states=transitions.next_states.tolist(),
+            )
+        )  # fmt: skip
+        told = None
+        if trace.completed:
+            told = self.algorithm.tell(
+                plan, Outcome(fitness=fitness, descriptor=bd, heading_change_rad=turn)
+            )
+        else:
+            self.preempted += 1
+        latency = None
+        if self._preempted_at_s is not None and not trace.completed:
+            latency = trace.end_s - self._preempted_at_s
+        model = self.algorithm.model
+        return EpisodeReport(
+            index=self.episodes, plan=plan, start=start, end=end, descriptor=bd, fitness=fitness,
+            trace=trace, told=told, metrics=self.algorithm.metrics(),
+            model_version=model.version if model else 0, preempt_latency_s=latency,
+        )  # fmt: skip
+
+    def _publish_episode(self, report: EpisodeReport) -> None:
+        plan, trace, m = report.plan, report.trace, report.metrics
+        verdict = report.verdict
+        self.bus.publish(
+            msg.EpisodeMessage(
+                index=report.index, mode=plan.mode.value, reason=plan.reason,  # type: ignore[arg-type]
+                outcome="completed" if trace.completed else "preempted",
+                genotype=plan.genotype.tolist(), start=_pose_message(report.start),
+                end=_pose_message(report.end), descriptor_m=tuple(report.descriptor.tolist()),
+                fitness=report.fitness,
+                verdict=verdict.status.value if verdict is not None else "not judged",  # type: ignore[arg-type]
+                predicted_descriptor_m=(
+                    tuple(plan.predicted_descriptor.tolist())
+                    if plan.predicted_descriptor is not None else None
+                ),
+                disagreement_m=plan.disagreement, start_s=trace.start_s, end_s=trace.end_s,
+                missed_ticks=trace.missed_ticks, max_lateness_s=trace.max_lateness_s,
+                model_version=report.model_version,
+            )
+        )  # fmt: skip
+        self.bus.publish(
+            msg.ArchiveMessage(
+                evaluations=self.algorithm.evaluations, size=m.size, coverage=m.coverage,
+                qd_score=m.qd_score, max_fitness=msg.finite_or_none(m.max_fitness),
+                mean_fitness=msg.finite_or_none(m.mean_fitness),
+            )
+        )  # fmt: skip
+
+    async def _episodes(self) -> str:
+        """The executor: episodes until a reason to stop, which it returns."""
+        config = self.config
+        budget = config.run.evaluations or math.inf
+        deadline = (
+            self._started_s + config.run.duration_s if config.run.duration_s > 0 else math.inf
+        )
+        halts = _halts_on_stop(config)
+        while True:
+            if self._stop is not None:
+                return self._stop
+            if self.algorithm.evaluations >= budget:
+                return StopReason.EVALUATIONS
+            if self.clock.now_s() >= deadline:
+                return StopReason.DURATION
+            if self._halted is not None:
+                if not halts:
+                    return _STOP_REASON_OF_CAUSE.get(
+                        self._halted.cause.split(":")[0], self._halted.cause
+                    )
+                await self._wait_for_operator()
+                continue
+            if self._paused:
+                await self._wait_for_operator()
+                continue
+            context = await self._context()
+            self._train_and_imagine(context)
+            plan = self.algorithm.ask(context)
+            if plan.mode is Mode.STOP:
+                self._act(
+                    SafetyVerdict(SafetyAction.STOP, "left the recovery zone: " + plan.reason),
+                    context.pose,
+                )
+                continue
+            self.status_mode = plan.mode.value
+            report = await self._execute(plan, context.pose)
+            self.episodes += 1
+            self._publish_episode(report)
+            self.on_episode(report)
+
+    async def run(self) -> SessionSummary:
+        """Stand, then run episodes until a stop reason; stand again and summarise."""
+        self._started_s = self.clock.now_s()
+        control = self.bus.subscribe(msg.ControlMessage, self._on_control)
+        states = self.bus.subscribe(msg.StateMessage, self._on_state, remote=False)
+        try:
+            async with owned_tasks() as tasks:
+                helpers = [
+                    tasks.create_task(self._track_pose(), name="estimator"),
+                    tasks.create_task(self._watch_freshness(), name="watchdog"),
+                    tasks.create_task(self._heartbeat(), name="heartbeat"),
+                ]
+                try:
+                    await self.robot.set_torque(True)
+                    await self.robot.stand()
+                    await self._first_estimate()
+                    reason = await self._episodes()
+                    self.status_mode = "stopping"
+                    await self.robot.stand()
+                    final = self._pose_now()
+                finally:
+                    for helper in helpers:
+                        helper.cancel()
+            self.publish_status()
+        finally:
+            control.close()
+            states.close()
+        algorithm = self.algorithm
+        return SessionSummary(
+            evaluations=algorithm.evaluations,
+            preempted=self.preempted,
+            stop_reason=reason,
+            simulated_s=self.clock.now_s() - self._started_s,
+            final_pose=final,
+            metrics=algorithm.metrics(),
+            mode_counts=dict(algorithm.mode_counts),
+            imagined_evaluations=(
+                algorithm.imagination.imagined_evaluations if algorithm.imagination else 0
+            ),
+            model_version=algorithm.model.version if algorithm.model else 0,
+            safety_events=self.safety_events,
+            dropped_messages=self.bus.dropped,
+        )
 
 
 async def run_session(
@@ -163,103 +616,14 @@ async def run_session(
     robot: RobotDriver,
     mocap: MocapSource,
     algorithm: RFQD,
+    bus: Bus | None = None,
     buffer: TransitionBuffer | None = None,
     on_episode: Callable[[EpisodeReport], None] = lambda report: None,
     on_train: Callable[[TrainReport], None] = lambda report: None,
 ) -> SessionSummary:
-    """Run ``algorithm`` on the robot until a stop condition (module docstring)."""
-    clock = LoopClock()
-    estimator = KalmanPoseEstimator(config.estimator, config.mocap)
-    buffer = buffer if buffer is not None else TransitionBuffer(config.model.buffer_capacity)
-    budget = config.run.evaluations or math.inf
-    t_begin = clock.now_s()
-    deadline = t_begin + config.run.duration_s if config.run.duration_s > 0 else math.inf
-    imagination_batches = config.imagination.batches_per_evaluation
-    async with owned_tasks() as tasks:
-        tracker = tasks.create_task(_track_pose(mocap, estimator), name="pose-tracker")
-        try:
-            await robot.set_torque(True)
-            await robot.stand()
-            await _first_estimate(estimator, clock, config.mocap.rate_hz)
-            frame = RunFrame(estimator.estimate(clock.now_s()))
-
-            def observe_body() -> _RunFrameBody:
-                return frame.body(estimator.estimate(clock.now_s()))
-
-            async def current_context() -> Context:
-                joints = await robot.read_joint_state()
-                return Context(
-                    pose=frame.pose(estimator.estimate(clock.now_s())),
-                    state=full_state(observe_body(), joints),
-                )
-
-            index = 0
-            reason = StopReason.EVALUATIONS
-            while True:
-                if index >= budget:
-                    reason = StopReason.EVALUATIONS
-                    break
-                if clock.now_s() >= deadline:
-                    reason = StopReason.DURATION
-                    break
-                context = await current_context()
-                if algorithm.training_due() and len(buffer) >= 2:
-                    on_train(algorithm.train(buffer.transitions(), context.state))
-                algorithm.imagine(imagination_batches)
-                plan = algorithm.ask(context)
-                if plan.mode is Mode.STOP:
-                    reason = StopReason.LEFT_RECOVERY_ZONE
-                    break
-                start = context.pose
-                trace = await execute_controller(
-                    robot,
-                    PeriodicGaitController(plan.genotype, config.controller),
-                    clock,
-                    control_hz=config.robot.control_hz,
-                    duration_s=config.controller.execution_s,
-                    observe_body=observe_body,
-                )
-                state = estimator.estimate(clock.now_s())
-                end = frame.pose(state)
-                bd = descriptor(start, end)
-                turn = end.relative_to(start).yaw_rad
-                fitness = arc_fitness(float(bd[0]), float(bd[1]), turn)
-                buffer.add(
-                    execution_transitions(
-                        trace.states, plan.genotype, config.controller,
-                        control_hz=config.robot.control_hz, step_hz=config.model.step_hz,
-                    ),
-                    execution=index,
-                )  # fmt: skip
-                outcome = Outcome(fitness=fitness, descriptor=bd, heading_change_rad=turn)
-                told = algorithm.tell(plan, outcome)
-                on_episode(
-                    EpisodeReport(
-                        index=index, plan=plan, start=start, end=end, descriptor=bd,
-                        fitness=fitness, trace=trace, told=told, metrics=algorithm.metrics(),
-                        model_version=algorithm.model.version if algorithm.model else 0,
-                    )
-                )  # fmt: skip
-                index += 1
-                if state.tilt_rad > config.robot.fall_tilt_rad:
-                    reason = StopReason.FALL
-                    break
-                if end.distance_from_origin_m() > config.zones.recovery_radius_m:
-                    reason = StopReason.LEFT_RECOVERY_ZONE
-                    break
-            await robot.stand()
-            final = frame.pose(estimator.estimate(clock.now_s()))
-        finally:
-            tracker.cancel()
-    return SessionSummary(
-        evaluations=index,
-        stop_reason=reason,
-        simulated_s=clock.now_s() - t_begin,
-        final_pose=final,
-        metrics=algorithm.metrics(),
-        mode_counts=dict(algorithm.mode_counts),
-        imagined_evaluations=(
-            algorithm.imagination.imagined_evaluations if algorithm.imagination else 0
-        ),
-        model_version=algorithm.model.version if algorithm.model else 0,
-    )
+    """Run one :class:`Session` (see there) to its end."""
+    session = Session(
+        config=config, robot=robot, mocap=mocap, algorithm=algorithm, bus=bus, buffer=buffer,
+        on_episode=on_episode, on_train=on_train,
+    )  # fmt: skip
+    return await session.run()

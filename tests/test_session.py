@@ -105,16 +105,22 @@ def test_leaving_the_recovery_zone_ends_the_session() -> None:
     )
     summary, reports, _ = session(config)
     assert summary.stop_reason == StopReason.LEFT_RECOVERY_ZONE
-    assert reports[-1].distance_from_centre_m > 0.01
-    assert summary.evaluations == len(reports)
+    # The watchdog stopped the robot mid-execution, just past the ring: not judged.
+    assert 0.01 < reports[-1].distance_from_centre_m < 0.05
+    assert not reports[-1].completed
+    assert reports[-1].verdict is None
+    assert summary.evaluations + summary.preempted == len(reports)
+    assert summary.safety_events == 1
 
 
 def test_a_fall_ends_the_session() -> None:
     summary, reports, _ = session(
         parse_config("", [*RANDOM, "robot.fall_tilt_rad=0.0001", "run.evaluations=5"])
     )
+    # Even standing tilts the body by more than that: stopped before the first controller.
     assert summary.stop_reason == StopReason.FALL
-    assert len(reports) == 1
+    assert reports == []
+    assert summary.safety_events == 1
 
 
 def test_time_budget() -> None:
@@ -144,7 +150,8 @@ def test_map_elites_grows_its_archive_until_the_robot_leaves_the_recovery_zone()
     lines = out.getvalue().splitlines()
     assert summary.stop_reason == StopReason.LEFT_RECOVERY_ZONE
     assert config.qd.initial_random < summary.evaluations < 60  # past the random phase
-    assert len(lines) == summary.evaluations
+    assert len(lines) == summary.evaluations + summary.preempted
+    assert summary.preempted == 1  # the last controller, stopped at the ring
     sizes = [int(line.split("archive ")[1].split()[0]) for line in lines]
     assert sizes == sorted(sizes)
     assert sizes[-1] >= 8

@@ -1,0 +1,248 @@
+"""The typed bus: messages of :mod:`scheduler.messages` over eclipse-zenoh.
+
+Two kinds of subscriber, one publish call:
+
+- *in-process* subscribers (the daemon's own tasks) are called directly, on the event loop,
+  in publish order. That keeps a simulated run deterministic and lets the watchdog see a
+  state the moment the estimator publishes it, rather than after a round trip through
+  zenoh's threads;
+- *remote* subscribers (the daemon's ``/control``, a monitor, a recorder in another process)
+  receive what other zenoh sessions publish. zenoh calls back on its own threads; the
+  callback only copies the payload and hands it to the loop with ``call_soon_threadsafe``,
+  where it is decoded. A payload that fails to decode or validate is dropped and counted
+  in :attr:`Bus.dropped` (reported on ``/status``), never raised into a task.
+
+A :class:`Bus` without a zenoh session is in-process only (tests, benches). Sessions are
+opened by :func:`open_zenoh`, a context manager that always closes them: an unclosed
+session keeps the process alive at exit. zenoh cannot be used in a forked child; any
+worker process that opens a session must be started with the ``spawn`` method.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+import pydantic
+import zenoh
+
+from rfqd_rt.config import BusConfig
+from scheduler.messages import TOPICS, Message
+
+__all__ = ["Bus", "BusError", "Subscription", "open_zenoh", "robot_key"]
+
+M = TypeVar("M", bound=Message)
+
+_JSON = zenoh.Encoding.APPLICATION_JSON
+_BINARY = zenoh.Encoding.APPLICATION_OCTET_STREAM
+
+
+class BusError(RuntimeError):
+    """The bus could not be opened as configured (one line, naming the setting)."""
+
+
+def robot_key(robot: str, topic: str = "**") -> str:
+    """The zenoh key expression of ``topic`` for ``robot``: ``rfqd/<robot>/<topic>``."""
+    return f"rfqd/{robot}/{topic}"
+
+
+def zenoh_config(config: BusConfig) -> zenoh.Config:
+    """The zenoh session configuration of ``[bus]``: no scouting beyond what is asked."""
+    z = zenoh.Config()
+    z.insert_json5("mode", json.dumps(config.mode))
+    z.insert_json5("listen/endpoints", json.dumps(list(config.listen)))
+    z.insert_json5("connect/endpoints", json.dumps(list(config.connect)))
+    z.insert_json5("scouting/multicast/enabled", json.dumps(config.multicast_scouting))
+    # Gossip would tell peers about each other's (possibly non-loopback) locators.
+    z.insert_json5("scouting/gossip/enabled", "false")
+    return z
+
+
+@contextlib.contextmanager
+def open_zenoh(config: BusConfig) -> Iterator[zenoh.Session]:
+    """A zenoh session for ``[bus]``, closed on exit whatever happens."""
+    try:
+        session = zenoh.open(zenoh_config(config))
+    except zenoh.ZError as error:
+        first = str(error).split(" at /", 1)[0]
+        raise BusError(
+            f"bus: cannot open zenoh with listen={list(config.listen)} "
+            f"connect={list(config.connect)}: {first} (is another daemon on that port? "
+            "set bus.listen / bus.connect)"
+        ) from None
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+@dataclass(eq=False)
+class Subscription:
+    """One subscription; :meth:`close` stops it (idempotent)."""
+
+    _closers: list[Callable[[], None]] = field(default_factory=list)
+
+    def close(self) -> None:
+        while self._closers:
+            self._closers.pop()()
+
+
+class Bus:
+    """Typed publish/subscribe for one robot's topics (module docstring)."""
+
+    def __init__(
+        self,
+        robot: str,
+        *,
+        session: zenoh.Session | None = None,
+        loop: asyncio.AbstractEventLoop | None = None,
+    ) -> None:
+        self.robot = robot
+        self._session = session
+        self._loop = loop
+        self._local: dict[str, list[Callable[[Any], None]]] = {}
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._remote_subscribers: list[zenoh.Subscriber] = []
+        self.dropped = 0  # remote payloads that did not decode or validate
+        self.published = 0
+
+    @property
+    def remote(self) -> bool:
+        """True when messages also travel over zenoh."""
+        return self._session is not None
+
+    def key(self, topic: str) -> str:
+        return robot_key(self.robot, topic)
+
+    # -- publishing ----------------------------------------------------------------------------
+
+    def publish(self, message: Message) -> None:
+        """Deliver ``message`` to in-process subscribers now and to zenoh peers."""
+        self.published += 1
+        for callback in tuple(self._local.get(message.topic, ())):
+            callback(message)
+        if self._session is not None:
+            self._publisher(message.topic).put(message.model_dump_json(), encoding=_JSON)
+
+    def publish_bytes(self, topic: str, payload: bytes) -> None:
+        """A binary payload (model weights as safetensors) on ``topic``."""
+        self.published += 1
+        for callback in tuple(self._local.get(topic, ())):
+            callback(payload)
+        if self._session is not None:
+            self._publisher(topic).put(payload, encoding=_BINARY)
+
+    def _publisher(self, topic: str) -> zenoh.Publisher:
+        publisher = self._publishers.get(topic)
+        if publisher is None:
+            assert self._session is not None
+            # DROP: a slow peer must never block the control loop.
+            publisher = self._session.declare_publisher(
+                self.key(topic), congestion_control=zenoh.CongestionControl.DROP
+            )
+            self._publishers[topic] = publisher
+        return publisher
+
+    def wait_for_subscriber(self, topic: str) -> bool:
+        """True when some zenoh session subscribes to ``topic`` (for one-shot senders)."""
+        return self._session is not None and self._publisher(topic).matching_status.matching
+
+    # -- subscribing ---------------------------------------------------------------------------
+
+    def subscribe(
+        self,
+        message_type: type[M],
+        callback: Callable[[M], None],
+        *,
+        local: bool = True,
+        remote: bool = True,
+    ) -> Subscription:
+        """Call ``callback`` on the loop for every ``message_type`` published here (``local``)
+        and by other zenoh sessions (``remote``)."""
+        subscription = Subscription()
+        topic = message_type.topic
+        if local:
+            callbacks = self._local.setdefault(topic, [])
+            callbacks.append(callback)
+            subscription._closers.append(lambda: callbacks.remove(callback))
+        if remote and self._session is not None:
+
+            def on_loop(payload: bytes) -> None:
+                try:
+                    message = message_type.model_validate_json(payload)
+                except pydantic.ValidationError:
+                    self.dropped += 1
+                    return
+                callback(message)
+
+            subscription._closers.append(
+                self._declare_remote(self.key(topic), lambda key, payload: on_loop(payload))
+            )
+        return subscription
+
+    def subscribe_everything(
+        self, callback: Callable[[str, Message | bytes], None]
+    ) -> Subscription:
+        """Every message other sessions publish under ``rfqd/<robot>/``, decoded by topic:
+        ``callback(topic, message)``; binary topics arrive as bytes. Unknown topics and bad
+        payloads are counted in :attr:`dropped`."""
+        if self._session is None:
+            raise RuntimeError("subscribe_everything needs a zenoh session")
+        prefix = self.key("")
+
+        def on_loop(key: str, payload: bytes) -> None:
+            topic = key.removeprefix(prefix)
+            message_type = TOPICS.get(topic)
+            if message_type is None:
+                if topic.endswith("weights"):
+                    callback(topic, payload)
+                else:
+                    self.dropped += 1
+                return
+            try:
+                message = message_type.model_validate_json(payload)
+            except pydantic.ValidationError:
+                self.dropped += 1
+                return
+            callback(topic, message)
+
+        return Subscription([self._declare_remote(self.key("**"), on_loop)])
+
+    def _declare_remote(
+        self, key: str, on_loop: Callable[[str, bytes], None]
+    ) -> Callable[[], None]:
+        """Subscribe to ``key`` from other sessions; returns what undeclares it."""
+        assert self._session is not None
+        loop = self._loop or asyncio.get_running_loop()
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            # zenoh's thread: copy and hand over, nothing else (never block zenoh).
+            # RuntimeError: the loop has closed, the process is shutting down.
+            with contextlib.suppress(RuntimeError):
+                loop.call_soon_threadsafe(on_loop, str(sample.key_expr), sample.payload.to_bytes())
+
+        subscriber = self._session.declare_subscriber(
+            key, on_sample, allowed_origin=zenoh.Locality.REMOTE
+        )
+        self._remote_subscribers.append(subscriber)
+
+        def undeclare() -> None:
+            if subscriber in self._remote_subscribers:
+                self._remote_subscribers.remove(subscriber)
+                subscriber.undeclare()
+
+        return undeclare
+
+    def close(self) -> None:
+        """Undeclare every subscriber and publisher (the session is closed by its owner)."""
+        for subscriber in self._remote_subscribers:
+            subscriber.undeclare()
+        self._remote_subscribers.clear()
+        for publisher in self._publishers.values():
+            publisher.undeclare()
+        self._publishers.clear()
+        self._local.clear()

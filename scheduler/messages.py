@@ -1,0 +1,227 @@
+"""One message type per bus topic: what travels under ``rfqd/<robot>/<topic>``.
+
+Messages are frozen pydantic models: JSON on the wire, validated on the way in (a hostile
+or malformed payload raises :class:`pydantic.ValidationError`, which the bus counts and
+drops), and each has a JSON Schema (:func:`json_schema`) that the MCAP recorder stores so
+Foxglove shows the fields. Times are the daemon's loop clock in seconds (``*_s``), poses
+are in the run frame (the robot's pose at the start of the run is the origin, heading +x).
+
+Model weights are the one binary payload: raw safetensors bytes on ``model/weights``
+(:data:`WEIGHTS_TOPIC`), never pickle.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Annotated, ClassVar, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+__all__ = [
+    "TOPICS",
+    "WEIGHTS_TOPIC",
+    "ArchiveMessage",
+    "CandidatesMessage",
+    "CommandMessage",
+    "ControlMessage",
+    "EpisodeMessage",
+    "JointsMessage",
+    "Message",
+    "MocapMessage",
+    "ModelMessage",
+    "PoseMessage",
+    "SafetyMessage",
+    "StateMessage",
+    "StatusMessage",
+    "TransitionsMessage",
+    "finite_or_none",
+    "json_schema",
+]
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class Message(BaseModel):
+    """Base of every bus message: immutable, unknown fields rejected, no NaN smuggled in."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", ser_json_inf_nan="null")
+    topic: ClassVar[str] = ""  # the key below rfqd/<robot>/, set per class
+
+
+class PoseMessage(BaseModel):
+    """A floor pose in the run frame."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    x_m: Finite
+    y_m: Finite
+    yaw_rad: Finite
+
+
+class MocapMessage(Message):
+    """One raw motion-capture frame, as received."""
+
+    topic: ClassVar[str] = "mocap"
+    capture_time_s: Finite
+    receive_time_s: Finite
+    position_m: tuple[Finite, Finite, Finite]
+    quaternion_xyzw: tuple[Finite, Finite, Finite, Finite]
+    valid: bool
+
+
+class StateMessage(Message):
+    """The estimator's filtered body state after a frame (the watchdog acts on these)."""
+
+    topic: ClassVar[str] = "state"
+    time_s: Finite  # the estimate's time: the capture time of the last frame
+    published_s: Finite  # when the estimator published it (the watchdog acts then)
+    pose: PoseMessage
+    height_m: Finite
+    linear_velocity_m_s: tuple[Finite, Finite, Finite]  # run frame
+    yaw_rate_rad_s: Finite
+    tilt_rad: Finite
+    distance_from_centre_m: Finite
+    position_std_m: Finite
+    frame: Literal["init", "update", "outlier", "invalid", "stale", "reinit"]
+
+
+class JointsMessage(Message):
+    """Measured joints at one control tick."""
+
+    topic: ClassVar[str] = "joints"
+    time_s: Finite
+    positions_rad: list[Finite] = Field(min_length=12, max_length=12)
+    velocities_rad_s: list[Finite] = Field(min_length=12, max_length=12)
+
+
+class CommandMessage(Message):
+    """Joint targets sent at one control tick."""
+
+    topic: ClassVar[str] = "command"
+    time_s: Finite
+    episode: int = Field(ge=0)
+    targets_rad: list[Finite] = Field(min_length=12, max_length=12)
+
+
+class EpisodeMessage(Message):
+    """One execution of one controller, completed or preempted."""
+
+    topic: ClassVar[str] = "episode"
+    index: int = Field(ge=0)
+    mode: Literal["explore", "recover"]
+    reason: str
+    outcome: Literal["completed", "preempted"]
+    genotype: list[Finite]
+    start: PoseMessage
+    end: PoseMessage
+    descriptor_m: tuple[Finite, Finite]
+    fitness: Finite
+    verdict: Literal["added", "replaced", "rejected", "not judged"]
+    predicted_descriptor_m: tuple[Finite, Finite] | None = None
+    disagreement_m: Finite | None = None
+    start_s: Finite
+    end_s: Finite
+    missed_ticks: int = Field(ge=0)
+    max_lateness_s: Finite
+    model_version: int = Field(ge=0)
+
+
+class TransitionsMessage(Message):
+    """The model-rate transitions of one execution (the trainer's data)."""
+
+    topic: ClassVar[str] = "transitions"
+    episode: int = Field(ge=0)
+    states: list[list[Finite]]  # (n, 37) at the model rate
+    actions: list[list[Finite]]  # (n, action dim)
+    next_states: list[list[Finite]]  # (n, 37)
+
+
+class ModelMessage(Message):
+    """A new model version; its weights follow as safetensors bytes on ``model/weights``."""
+
+    topic: ClassVar[str] = "model"
+    version: int = Field(ge=0)
+    transitions: int = Field(ge=0)
+    epochs: int = Field(ge=0)
+    train_nll: Finite
+    holdout_nll: Finite
+    holdout_nll_before: Finite | None = None
+    holdout_mse: Finite
+    duration_s: Finite
+    weights_bytes: int = Field(ge=0)
+
+
+class CandidatesMessage(Message):
+    """What imagination currently offers the BSP (the best few, predicted from the
+    reference state of the last re-sync)."""
+
+    topic: ClassVar[str] = "candidates"
+    model_version: int = Field(ge=0)
+    count: int = Field(ge=0)
+    imagined_evaluations: int = Field(ge=0)
+    descriptors_m: list[tuple[Finite, Finite]]
+    disagreement_m: list[Finite]
+
+
+class ArchiveMessage(Message):
+    """The real archive's metrics after an execution."""
+
+    topic: ClassVar[str] = "archive"
+    evaluations: int = Field(ge=0)
+    size: int = Field(ge=0)
+    coverage: Finite
+    qd_score: Finite
+    max_fitness: Finite | None
+    mean_fitness: Finite | None
+
+
+class SafetyMessage(Message):
+    """A safety event: what happened, where, and what the daemon did about it."""
+
+    topic: ClassVar[str] = "safety"
+    time_s: Finite
+    event: Literal["zone_exit", "preemption", "stop", "fault", "resume"]
+    cause: str
+    pose: PoseMessage | None = None
+    distance_from_centre_m: Finite | None = None
+
+
+class StatusMessage(Message):
+    """The daemon's heartbeat."""
+
+    topic: ClassVar[str] = "status"
+    time_s: Finite
+    heartbeat: int = Field(ge=0)
+    mode: Literal["starting", "explore", "recover", "paused", "halted", "stopping"]
+    evaluations: int = Field(ge=0)
+    preempted: int = Field(ge=0)
+    uptime_s: Finite
+    model_version: int = Field(ge=0)
+    dropped_messages: int = Field(ge=0)
+
+
+class ControlMessage(Message):
+    """An operator command."""
+
+    topic: ClassVar[str] = "control"
+    command: Literal["pause", "resume", "stop"]
+    sender: str = ""
+
+
+_ALL: tuple[type[Message], ...] = (
+    MocapMessage, StateMessage, JointsMessage, CommandMessage, EpisodeMessage,
+    TransitionsMessage, ModelMessage, CandidatesMessage, ArchiveMessage, SafetyMessage,
+    StatusMessage, ControlMessage,
+)  # fmt: skip
+TOPICS: dict[str, type[Message]] = {cls.topic: cls for cls in _ALL}
+WEIGHTS_TOPIC = "model/weights"
+
+
+def json_schema(message_type: type[Message]) -> str:
+    """The message's JSON Schema (draft 2020-12) as a string, for MCAP channels."""
+    return json.dumps(message_type.model_json_schema(mode="serialization"), sort_keys=True)
+
+
+def finite_or_none(value: float | None) -> float | None:
+    """``value`` unless it is None, NaN or infinite (an empty archive has no max)."""
+    return None if value is None or not math.isfinite(value) else float(value)

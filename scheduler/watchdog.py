@@ -1,0 +1,98 @@
+"""The safety watchdog's judgement: what a filtered state (or its absence) calls for.
+
+:class:`Watchdog` is pure: the session feeds it every ``/state`` message and, at the
+control rate, the time of the last usable mocap frame; it answers with a
+:class:`SafetyVerdict`. The session acts on it: a *preemption* aborts the running
+controller and lets the algorithm choose recovery; a *stop* aborts it, stands the robot and
+halts learning (until an operator resumes, or for good in simulation).
+
+The rules, in order:
+
+1. a fall (tilt past ``robot.fall_tilt_rad``) stops;
+2. leaving the recovery zone stops;
+3. leaving the exploration zone while exploring preempts (once per controller), when the
+   variant has a recovery policy and ``watchdog.preempt_on_exploration_exit`` is on;
+4. no usable mocap frame for ``watchdog.mocap_stale_s`` stops: the pose is unknown.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+__all__ = ["SafetyAction", "SafetyVerdict", "Watchdog"]
+
+
+class SafetyAction(enum.Enum):
+    NONE = "none"
+    PREEMPT = "preempt"
+    STOP = "stop"
+
+
+@dataclass(frozen=True, slots=True)
+class SafetyVerdict:
+    action: SafetyAction
+    cause: str = ""
+
+
+_FINE = SafetyVerdict(SafetyAction.NONE)
+
+
+class Watchdog:
+    """Judges states against the zones, the fall limit and mocap freshness."""
+
+    def __init__(
+        self,
+        *,
+        exploration_radius_m: float,
+        recovery_radius_m: float,
+        fall_tilt_rad: float,
+        mocap_stale_s: float,
+        preempt_on_exploration_exit: bool,
+    ) -> None:
+        if not 0.0 < exploration_radius_m < recovery_radius_m:
+            raise ValueError(
+                f"radii {exploration_radius_m!r}, {recovery_radius_m!r}: need "
+                "0 < exploration_radius_m < recovery_radius_m"
+            )
+        self.exploration_radius_m = exploration_radius_m
+        self.recovery_radius_m = recovery_radius_m
+        self.fall_tilt_rad = fall_tilt_rad
+        self.mocap_stale_s = mocap_stale_s
+        self.preempt_on_exploration_exit = preempt_on_exploration_exit
+
+    def judge_state(
+        self, *, distance_from_centre_m: float, tilt_rad: float, exploring: bool
+    ) -> SafetyVerdict:
+        """The verdict on one filtered state (rules 1-3)."""
+        if tilt_rad > self.fall_tilt_rad:
+            return SafetyVerdict(
+                SafetyAction.STOP, f"fall: tilt {tilt_rad:.2f} rad > {self.fall_tilt_rad} rad"
+            )
+        if distance_from_centre_m > self.recovery_radius_m:
+            return SafetyVerdict(
+                SafetyAction.STOP,
+                f"left the recovery zone: {distance_from_centre_m:.2f} m > "
+                f"{self.recovery_radius_m} m",
+            )
+        if (
+            exploring
+            and self.preempt_on_exploration_exit
+            and distance_from_centre_m > self.exploration_radius_m
+        ):
+            return SafetyVerdict(
+                SafetyAction.PREEMPT,
+                f"left the exploration zone: {distance_from_centre_m:.2f} m > "
+                f"{self.exploration_radius_m} m",
+            )
+        return _FINE
+
+    def judge_freshness(self, *, now_s: float, last_frame_s: float) -> SafetyVerdict:
+        """The verdict on mocap freshness (rule 4)."""
+        age = now_s - last_frame_s
+        if age > self.mocap_stale_s:
+            return SafetyVerdict(
+                SafetyAction.STOP,
+                f"mocap stale: no usable frame for {age:.2f} s > {self.mocap_stale_s} s",
+            )
+        return _FINE

@@ -1,0 +1,196 @@
+"""The session's concurrent tasks on the simulated clock: watchdog, operator, heartbeat."""
+
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+import pytest
+
+from drivers.sim_mocap import SimulatedMocap
+from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
+from rfqd_rt.algorithm import RFQD
+from rfqd_rt.config import ExperimentConfig, parse_config
+from rfqd_rt.recovery import Mode
+from scheduler import messages as msg
+from scheduler.bus import Bus
+from scheduler.clock import LoopClock, run_simulated
+from scheduler.session import EpisodeReport, Session, StopReason
+
+CONTROL_PERIOD_S = 1.0 / 50.0
+
+
+class Run:
+    """One simulated session with every bus message logged, and an optional operator."""
+
+    def __init__(self, config: ExperimentConfig, *, operator=None, mocap_factory=None) -> None:
+        self.messages: list[msg.Message] = []
+        self.reports: list[EpisodeReport] = []
+        bus = Bus(config.run.name)
+        for message_type in msg.TOPICS.values():
+            bus.subscribe(message_type, self.messages.append, remote=False)
+        with QuteeSimulation(config.sim) as world:
+            robot = SimulatedQutee(world, config.robot)
+            if mocap_factory is None:
+                mocap = SimulatedMocap(world, config.mocap, np.random.default_rng(0))
+            else:
+                mocap = mocap_factory(world)
+            session = Session(
+                config=config, robot=robot, mocap=mocap, algorithm=RFQD(config), bus=bus,
+                on_episode=self.reports.append,
+            )  # fmt: skip
+
+            async def main():
+                task = asyncio.create_task(operator(bus)) if operator else None
+                try:
+                    return await session.run()
+                finally:
+                    if task:
+                        task.cancel()
+
+            self.summary = run_simulated(main, world)
+
+    def of(self, message_type: type[msg.Message]) -> list:
+        return [m for m in self.messages if isinstance(m, message_type)]
+
+
+def test_leaving_the_exploration_zone_preempts_within_one_control_period() -> None:
+    config = parse_config(
+        "",
+        [
+            "run.variant=no-da", "run.seed=3", "run.evaluations=8",
+            "zones.exploration_radius_m=0.06", "zones.recovery_radius_m=5.0", "zones.beta_m=0.0",
+        ],
+    )  # fmt: skip
+    run = Run(config)
+    preemptions = [m for m in run.of(msg.SafetyMessage) if m.event == "preemption"]
+    preempted = [r for r in run.reports if not r.completed]
+    assert preemptions
+    assert len(preempted) == len(preemptions)
+    states = run.of(msg.StateMessage)
+    for report, event in zip(preempted, preemptions, strict=True):
+        assert report.mode is Mode.EXPLORE
+        assert report.start.distance_from_origin_m() <= 0.06
+        # The first state outside the zone during this execution raised it...
+        first_out = next(
+            s for s in states
+            if report.trace.start_s <= s.published_s and s.distance_from_centre_m > 0.06
+        )  # fmt: skip
+        assert event.time_s == pytest.approx(first_out.published_s, abs=1e-9)
+        # ... and the controller stopped within one control period.
+        assert 0.0 <= report.preempt_latency_s <= CONTROL_PERIOD_S + 1e-9
+        assert report.trace.end_s - first_out.published_s <= CONTROL_PERIOD_S + 1e-9
+        assert report.verdict is None  # not judged
+    # After a preemption the robot recovers rather than explores on (given an archive to
+    # recover with: with none, it explores from where it is, unpreempted).
+    after = [
+        run.reports[r.index + 1]
+        for r in preempted
+        if r.index + 1 < len(run.reports)
+        and r.metrics.size > 0
+        and r.end.distance_from_origin_m() > 0.06
+    ]
+    assert after
+    assert all(r.mode is Mode.RECOVER for r in after)
+    episodes = run.of(msg.EpisodeMessage)
+    assert [e.outcome for e in episodes] == [
+        "completed" if r.completed else "preempted" for r in run.reports
+    ]
+
+
+class MocapThatDies:
+    """Simulated mocap that stops sending at ``cutoff_s`` (a camera unplugged)."""
+
+    def __init__(self, inner: SimulatedMocap, cutoff_s: float) -> None:
+        self.inner = inner
+        self.cutoff_s = cutoff_s
+
+    async def frames(self):
+        async for frame in self.inner.frames():
+            if frame.receive_time_s >= self.cutoff_s:
+                await asyncio.Event().wait()
+            yield frame
+
+
+def test_stale_mocap_stops_the_robot() -> None:
+    config = parse_config("", ["run.variant=random", "run.evaluations=5"])
+    run = Run(
+        config,
+        mocap_factory=lambda w: MocapThatDies(
+            SimulatedMocap(w, config.mocap, np.random.default_rng(0)), cutoff_s=4.0
+        ),
+    )
+    assert run.summary.stop_reason == StopReason.MOCAP_STALE
+    (stop,) = [m for m in run.of(msg.SafetyMessage) if m.event == "stop"]
+    # Freshness counts from the capture time of the last usable frame.
+    last_frame = max(f.capture_time_s for f in run.of(msg.MocapMessage) if f.valid)
+    stale = config.watchdog.mocap_stale_s
+    assert last_frame + stale < stop.time_s <= last_frame + stale + CONTROL_PERIOD_S + 1e-9
+    assert stop.cause.startswith("mocap stale")
+    assert not run.reports[-1].completed
+    # Nothing was commanded after the stop but the stand.
+    assert max(c.time_s for c in run.of(msg.CommandMessage)) <= stop.time_s + CONTROL_PERIOD_S
+
+
+def operator_script(*commands: tuple[float, str]):
+    """An operator that sends ``(simulated time, command)`` pairs on the bus."""
+
+    async def operator(bus: Bus) -> None:
+        clock = LoopClock()
+        for at_s, command in commands:
+            await clock.sleep_until(at_s)
+            bus.publish(msg.ControlMessage(command=command, sender="test"))
+
+    return operator
+
+
+def test_operator_pause_resume_stop() -> None:
+    config = parse_config("", ["run.variant=random", "run.evaluations=50"])
+    run = Run(config, operator=operator_script((3.0, "pause"), (9.0, "resume"), (20.0, "stop")))
+    assert run.summary.stop_reason == StopReason.OPERATOR
+    first = run.reports[0]
+    assert not first.completed  # paused mid-controller (started at 1 s, after standing)
+    assert first.trace.end_s == pytest.approx(3.0, abs=CONTROL_PERIOD_S)
+    commanded = [c.time_s for c in run.of(msg.CommandMessage)]
+    assert not [t for t in commanded if 3.0 + CONTROL_PERIOD_S < t < 9.0]  # still while paused
+    assert [t for t in commanded if t > 9.0]  # went on after resume
+    assert max(commanded) <= 20.0 + CONTROL_PERIOD_S  # stopped at once
+    modes = {round(s.time_s): s.mode for s in run.of(msg.StatusMessage)}
+    assert modes[5] == "paused"
+    assert modes[12] == "explore"
+    assert run.summary.simulated_s == pytest.approx(20.0 + config.robot.stand_s, abs=0.1)
+
+
+def test_halt_waits_for_an_operator_resume() -> None:
+    config = parse_config(
+        "",
+        [
+            "run.variant=random", "run.evaluations=50", "watchdog.on_safety_stop=halt",
+            "zones.exploration_radius_m=0.005", "zones.recovery_radius_m=0.01", "zones.beta_m=0",
+        ],
+    )  # fmt: skip
+    run = Run(config, operator=operator_script((30.0, "resume"), (40.0, "stop")))
+    safety = [(m.event, round(m.time_s)) for m in run.of(msg.SafetyMessage)]
+    assert safety[0][0] == "stop"
+    assert ("resume", 30) in safety
+    # Resumed outside the ring: the watchdog stops it again at once.
+    assert [e for e, t in safety if t >= 30 and e == "stop"]
+    assert run.summary.stop_reason == StopReason.OPERATOR
+    statuses = {round(s.time_s): s.mode for s in run.of(msg.StatusMessage)}
+    assert statuses[20] == "halted"
+    commanded = [c.time_s for c in run.of(msg.CommandMessage)]
+    assert not [t for t in commanded if safety[0][1] + 1 < t < 30.0]
+
+
+def test_heartbeat_every_status_period() -> None:
+    config = parse_config("", ["run.variant=random", "run.evaluations=2"])
+    run = Run(config)
+    statuses = run.of(msg.StatusMessage)
+    beats = [s for s in statuses if s.heartbeat > 0]
+    times = np.diff([s.time_s for s in beats])
+    np.testing.assert_allclose(times, config.watchdog.status_period_s, atol=1e-9)
+    assert [s.heartbeat for s in beats] == list(range(1, len(beats) + 1))
+    assert statuses[-1].evaluations == 2
+    assert [a.evaluations for a in run.of(msg.ArchiveMessage)] == [1, 2]
+    assert len(run.of(msg.TransitionsMessage)) == 2
+    assert len(run.of(msg.JointsMessage)) == 2 * 250
