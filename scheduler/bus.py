@@ -31,7 +31,7 @@ import pydantic
 import zenoh
 
 from rfqd_rt.config import BusConfig
-from scheduler.messages import TOPICS, Message
+from scheduler.messages import STREAM_TOPICS, TOPICS, Message
 
 __all__ = ["Bus", "BusError", "Subscription", "open_zenoh", "robot_key"]
 
@@ -59,6 +59,10 @@ def zenoh_config(config: BusConfig) -> zenoh.Config:
     z.insert_json5("scouting/multicast/enabled", json.dumps(config.multicast_scouting))
     # Gossip would tell peers about each other's (possibly non-loopback) locators.
     z.insert_json5("scouting/gossip/enabled", "false")
+    # A monitor started before its daemon finds it within a quarter of a second.
+    z.insert_json5(
+        "connect/retry", "{period_init_ms: 100, period_max_ms: 250, period_increase_factor: 1.5}"
+    )
     return z
 
 
@@ -140,14 +144,19 @@ class Bus:
         publisher = self._publishers.get(topic)
         if publisher is None:
             assert self._session is not None
-            # DROP: a slow peer must never block the control loop.
+            # Streams may drop under congestion (a slow peer must not hold the control loop
+            # back at 50 Hz); events block briefly rather than vanish, and go first.
+            if topic in STREAM_TOPICS:
+                congestion, priority = zenoh.CongestionControl.DROP, zenoh.Priority.DATA_LOW
+            else:
+                congestion, priority = zenoh.CongestionControl.BLOCK, zenoh.Priority.DATA_HIGH
             publisher = self._session.declare_publisher(
-                self.key(topic), congestion_control=zenoh.CongestionControl.DROP
+                self.key(topic), congestion_control=congestion, priority=priority
             )
             self._publishers[topic] = publisher
         return publisher
 
-    def wait_for_subscriber(self, topic: str) -> bool:
+    def has_subscriber(self, topic: str) -> bool:
         """True when some zenoh session subscribes to ``topic`` (for one-shot senders)."""
         return self._session is not None and self._publisher(topic).matching_status.matching
 

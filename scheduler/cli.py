@@ -1,7 +1,11 @@
 """The ``rfqd-rt`` command line.
 
 Commands:
-    rfqd-rt run      execute controllers on the robot (simulated by default)
+    rfqd-rt run      the daemon: learn on the robot (simulated by default), on the bus
+    rfqd-rt monitor  live view of a running daemon (or --json lines of its messages)
+    rfqd-rt pause    pause a running daemon after standing the robot
+    rfqd-rt resume   resume a paused or halted daemon
+    rfqd-rt stop     stop a running daemon (as SIGINT does)
     rfqd-rt config   print the resolved configuration as TOML
 
 Every command takes ``--config PATH`` (default ``./config.toml``) and ``--set section.key=value``
@@ -21,6 +25,7 @@ from pathlib import Path
 import tomli_w
 
 from rfqd_rt.config import ConfigError, ExperimentConfig, config_to_mapping, parse_config
+from scheduler.bus import BusError
 
 __all__ = ["main"]
 
@@ -77,6 +82,18 @@ def _add_config_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_client_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--robot", help="robot name (run.name) whose rfqd/<name>/ keys to use")
+    parser.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="zenoh endpoint of the daemon (repeatable; default: its bus.listen in the config), "
+        "e.g. tcp/127.0.0.1:7447",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="rfqd-rt",
@@ -87,9 +104,12 @@ def build_parser() -> argparse.ArgumentParser:
     run = commands.add_parser(
         "run",
         help="execute controllers on the robot, reset-free",
-        description="Execute controllers back to back on the robot, reset-free, printing one "
-        "line per execution (descriptor, fitness, position). Stops at the evaluation or time "
-        "budget, on a fall, or when the robot leaves the recovery zone.",
+        description="The daemon: execute controllers back to back on the robot, reset-free, "
+        "printing one line per execution (descriptor, fitness, position) and publishing "
+        "everything on the zenoh bus (rfqd-rt monitor shows it). Stops at the evaluation or "
+        "time budget, on an operator stop or SIGINT/SIGTERM (a second signal exits at once), "
+        "and after a safety stop (fall, leaving the recovery zone, stale mocap) in "
+        "simulation; on hardware a safety stop halts until rfqd-rt resume.",
     )
     _add_config_arguments(run)
     run.add_argument(
@@ -112,6 +132,26 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="X",
         help="simulation pace: 1 as on hardware, N times faster, or max (run.speed)",
     )
+
+    watch = commands.add_parser(
+        "monitor",
+        help="live view of a running daemon",
+        description="Subscribe to rfqd/<robot>/** and show the daemon's mode, evaluations per "
+        "hour, archive, model, pose and safety events, redrawn every second; --json prints "
+        "every message as one JSON line instead. Runs until Ctrl-C.",
+    )
+    _add_config_arguments(watch)
+    _add_client_arguments(watch)
+    watch.add_argument("--json", action="store_true", help="print messages as JSON lines")
+
+    for command, text in (
+        ("pause", "abort the current controller, stand the robot and wait"),
+        ("resume", "go on after a pause or a safety halt"),
+        ("stop", "abort the current controller, stand the robot and end the run"),
+    ):
+        sender = commands.add_parser(command, help=text, description=f"Operator command: {text}.")
+        _add_config_arguments(sender)
+        _add_client_arguments(sender)
 
     show = commands.add_parser(
         "config",
@@ -150,17 +190,47 @@ def _run_overrides(args: argparse.Namespace) -> list[tuple[str, object]]:
 
 
 def _command_run(args: argparse.Namespace) -> int:
-    from scheduler.simulated_run import run_simulated_session
+    from scheduler.daemon import run_daemon
 
     config = load_config(args.config, [*args.overrides, *_run_overrides(args)])
     wall_start = time.perf_counter()
-    summary = run_simulated_session(config, out=sys.stdout)
+    summary = run_daemon(config, out=sys.stdout)
     wall = time.perf_counter() - wall_start
     ratio = summary.simulated_s / wall if wall > 0 else math.inf
+    preempted = f" (+{summary.preempted} preempted)" if summary.preempted else ""
     print(
-        f"stopped after {summary.evaluations} evaluations: {summary.stop_reason} "
+        f"stopped after {summary.evaluations} evaluations{preempted}: {summary.stop_reason} "
         f"({summary.simulated_s:.1f} s simulated in {wall:.1f} s, {ratio:.0f}x real time)"
     )
+    return 0
+
+
+def _client(args: argparse.Namespace):  # type: ignore[no-untyped-def]
+    from scheduler.monitor import client_bus_config
+
+    config = load_config(args.config, args.overrides)
+    robot = args.robot or config.run.name
+    return client_bus_config(config.bus, args.connect), robot
+
+
+def _command_monitor(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from scheduler.monitor import monitor
+
+    bus, robot = _client(args)
+    return asyncio.run(monitor(bus, robot, json_lines=args.json, out=sys.stdout))
+
+
+def _command_send(args: argparse.Namespace) -> int:
+    from scheduler.monitor import send_command
+
+    bus, robot = _client(args)
+    try:
+        send_command(bus, robot, args.command)
+    except LookupError as err:
+        raise CommandError(str(err)) from None
+    print(f"sent {args.command} to robot {robot}")
     return 0
 
 
@@ -173,11 +243,17 @@ def _command_config(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    commands = {
+        "run": _command_run,
+        "monitor": _command_monitor,
+        "pause": _command_send,
+        "resume": _command_send,
+        "stop": _command_send,
+        "config": _command_config,
+    }
     try:
-        if args.command == "run":
-            return _command_run(args)
-        return _command_config(args)
-    except (ConfigError, CommandError) as err:
+        return commands[args.command](args)
+    except (ConfigError, CommandError, BusError) as err:
         print(f"rfqd-rt: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -19,6 +19,7 @@ from typing import Annotated, ClassVar, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 __all__ = [
+    "STREAM_TOPICS",
     "TOPICS",
     "WEIGHTS_TOPIC",
     "ArchiveMessage",
@@ -215,6 +216,9 @@ _ALL: tuple[type[Message], ...] = (
 )  # fmt: skip
 TOPICS: dict[str, type[Message]] = {cls.topic: cls for cls in _ALL}
 WEIGHTS_TOPIC = "model/weights"
+# High-rate streams: a newer sample supersedes a lost one, so under congestion they may be
+# dropped. Everything else (episodes, archive, safety, control...) must arrive.
+STREAM_TOPICS = frozenset({"mocap", "state", "joints", "command"})
 
 
 def json_schema(message_type: type[Message]) -> str:

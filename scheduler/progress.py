@@ -11,6 +11,7 @@ from __future__ import annotations
 from typing import TextIO
 
 from rfqd_rt.model import TrainReport
+from scheduler.messages import SafetyMessage
 from scheduler.session import EpisodeReport
 
 __all__ = ["ProgressPrinter", "format_episode", "format_status", "format_training"]
@@ -68,10 +69,19 @@ class ProgressPrinter:
             self._out.write(f"{format_episode(report)}  |  {format_status(report)}\n")
         self._out.flush()
 
-    def trained(self, report: TrainReport) -> None:
-        self._out.write(f"{_CLEAR_LINE if self._live else ''}{format_training(report)}\n")
+    def safety(self, message: SafetyMessage) -> None:
+        where = ""
+        if message.pose is not None:
+            where = f" at ({message.pose.x_m:+.3f}, {message.pose.y_m:+.3f}) m"
+        self._line(f"safety {message.event} t={message.time_s:.2f} s: {message.cause}{where}")
+
+    def _line(self, text: str) -> None:
+        self._out.write(f"{_CLEAR_LINE if self._live else ''}{text}\n")
         self._out.flush()
         self._status_shown = False
+
+    def trained(self, report: TrainReport) -> None:
+        self._line(format_training(report))
 
     def close(self) -> None:
         """End the live line so what follows starts on a fresh line."""

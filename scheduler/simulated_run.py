@@ -1,18 +1,23 @@
-"""Wiring of a session on the simulated Qutee: world, driver, mocap, algorithm, printing."""
+"""Wiring of a session on the simulated Qutee: world, driver, mocap, bus, algorithm, printing."""
 
 from __future__ import annotations
 
+import asyncio
 from collections.abc import Callable
 from typing import TextIO
+
+import zenoh
 
 from drivers.sim_mocap import SimulatedMocap
 from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
 from rfqd_rt.algorithm import RFQD
 from rfqd_rt.config import ExperimentConfig
 from rfqd_rt.seeding import rng_for
+from scheduler import messages as msg
+from scheduler.bus import Bus
 from scheduler.clock import run_simulated
 from scheduler.progress import ProgressPrinter
-from scheduler.session import EpisodeReport, SessionSummary, run_session
+from scheduler.session import EpisodeReport, Session, SessionSummary
 
 __all__ = ["make_algorithm", "run_simulated_session"]
 
@@ -28,8 +33,16 @@ def run_simulated_session(
     out: TextIO | None = None,
     live: bool | None = None,
     on_episode: Callable[[EpisodeReport], None] | None = None,
+    zenoh_session: zenoh.Session | None = None,
+    on_start: Callable[[Session], None] = lambda session: None,
+    on_end: Callable[[], None] = lambda: None,
 ) -> SessionSummary:
-    """Run one session of ``config`` on a fresh simulated world, printing to ``out``."""
+    """Run one session of ``config`` on a fresh simulated world, printing to ``out``.
+
+    With ``zenoh_session`` the bus reaches other processes (monitor, operator commands);
+    without, it is in-process only. ``on_start(session)`` and ``on_end()`` run on the loop
+    around the session (the daemon installs its signal handlers there).
+    """
     printer = ProgressPrinter(out, live=live) if out is not None else None
 
     def episode(report: EpisodeReport) -> None:
@@ -41,19 +54,25 @@ def run_simulated_session(
     with QuteeSimulation(config.sim) as world:
         robot = SimulatedQutee(world, config.robot)
         mocap = SimulatedMocap(world, config.mocap, rng_for(config.run.seed, "mocap"))
+
+        async def main() -> SessionSummary:
+            bus = Bus(config.run.name, session=zenoh_session, loop=asyncio.get_running_loop())
+            if printer:
+                bus.subscribe(msg.SafetyMessage, printer.safety, remote=False)
+            session = Session(
+                config=config, robot=robot, mocap=mocap, algorithm=make_algorithm(config),
+                bus=bus, on_episode=episode,
+                on_train=printer.trained if printer else lambda report: None,
+            )  # fmt: skip
+            on_start(session)
+            try:
+                return await session.run()
+            finally:
+                on_end()
+                bus.close()
+
         try:
-            return run_simulated(
-                lambda: run_session(
-                    config=config,
-                    robot=robot,
-                    mocap=mocap,
-                    algorithm=make_algorithm(config),
-                    on_episode=episode,
-                    on_train=printer.trained if printer else lambda report: None,
-                ),
-                world,
-                speed=config.run.speed,
-            )
+            return run_simulated(main, world, speed=config.run.speed)
         finally:
             if printer:
                 printer.close()

@@ -43,3 +43,17 @@ def collect_transitions(evaluations: int, seed: int) -> Transitions:
 def robot_transitions() -> Transitions:
     """600 model transitions (12 executions of 5 s) of the simulated Qutee."""
     return collect_transitions(12, seed=11)
+
+
+def free_tcp_endpoint() -> str:
+    """A zenoh endpoint on a loopback port that is free right now."""
+    import socket
+
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{probe.getsockname()[1]}"
+
+
+# CLI runs in tests listen on a port of their own, never the default 7447 a user's daemon
+# (or a parallel test run) may hold.
+ANY_PORT = ["--set", 'bus.listen=["tcp/127.0.0.1:0"]']

@@ -6,13 +6,14 @@ import math
 import tomllib
 
 import pytest
+from conftest import ANY_PORT
 
 from rfqd_rt.config import ExperimentConfig, config_from_mapping
 from scheduler.cli import build_parser, main, parse_duration_s, parse_speed
 
 
 def test_run_prints_each_execution_and_a_summary(capsys) -> None:
-    assert main(["run", "--speed", "max", "--evaluations", "2", "--seed", "1"]) == 0
+    assert main(["run", "--speed", "max", "--evaluations", "2", "--seed", "1", *ANY_PORT]) == 0
     out = capsys.readouterr().out.splitlines()
     assert out[0].startswith("eval    1  explore random start")
     assert out[1].startswith("eval    2  explore random start")
@@ -20,9 +21,9 @@ def test_run_prints_each_execution_and_a_summary(capsys) -> None:
 
 
 def test_run_is_reproducible_with_a_seed(capsys) -> None:
-    main(["run", "--speed", "max", "--evaluations", "1", "--seed", "3"])
+    main(["run", "--speed", "max", "--evaluations", "1", "--seed", "3", *ANY_PORT])
     first = capsys.readouterr().out.splitlines()[0]
-    main(["run", "--speed", "max", "--evaluations", "1", "--seed", "3"])
+    main(["run", "--speed", "max", "--evaluations", "1", "--seed", "3", *ANY_PORT])
     assert capsys.readouterr().out.splitlines()[0] == first
 
 

@@ -147,7 +147,11 @@ def test_map_elites_grows_its_archive_until_the_robot_leaves_the_recovery_zone()
         "", ["run.variant=map-elites", "run.seed=4", "run.evaluations=60", "run.speed=inf"]
     )
     summary = run_simulated_session(config, out=out, live=False)
-    lines = out.getvalue().splitlines()
+    printed = out.getvalue().splitlines()
+    lines = [line for line in printed if line.startswith("eval ")]
+    (safety,) = [line for line in printed if line.startswith("safety ")]
+    assert "stop" in safety
+    assert "left the recovery zone" in safety
     assert summary.stop_reason == StopReason.LEFT_RECOVERY_ZONE
     assert config.qd.initial_random < summary.evaluations < 60  # past the random phase
     assert len(lines) == summary.evaluations + summary.preempted

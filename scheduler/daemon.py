@@ -1,0 +1,62 @@
+"""``rfqd-rt run`` as a long-running process: the bus, the session and the signals.
+
+The first SIGINT or SIGTERM aborts the current controller, stands the robot, flushes and
+closes the bus, and the process exits 0 after its summary; a second signal exits at once
+(status 130) without any of that, for when the first is not enough.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import signal
+import sys
+from typing import TextIO
+
+from rfqd_rt.config import ExperimentConfig
+from scheduler.bus import open_zenoh
+from scheduler.session import Session, SessionSummary
+from scheduler.simulated_run import run_simulated_session
+
+__all__ = ["SignalStop", "run_daemon"]
+
+_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class SignalStop:
+    """Turns the first stop signal into a clean session stop, the second into an exit."""
+
+    def __init__(self, out: TextIO) -> None:
+        self._out = out
+        self.received: list[str] = []
+
+    def install(self, session: Session) -> None:
+        loop = asyncio.get_running_loop()
+        for signum in _SIGNALS:
+            loop.add_signal_handler(signum, self._on_signal, session, signum)
+
+    def uninstall(self) -> None:
+        loop = asyncio.get_running_loop()
+        for signum in _SIGNALS:
+            loop.remove_signal_handler(signum)
+
+    def _on_signal(self, session: Session, signum: int) -> None:
+        name = signal.Signals(signum).name
+        self.received.append(name)
+        if len(self.received) == 1:
+            print(f"\n{name}: stopping after standing the robot (again to exit at once)",
+                  file=self._out, flush=True)  # fmt: skip
+            session.request_stop(f"{name} received")
+            return
+        print(f"{name} again: exiting now", file=self._out, flush=True)
+        os._exit(130)
+
+
+def run_daemon(config: ExperimentConfig, *, out: TextIO = sys.stdout) -> SessionSummary:
+    """Run one session of ``config`` with its bus on zenoh, stopping cleanly on signals."""
+    signals = SignalStop(out)
+    with open_zenoh(config.bus) as zenoh_session:
+        return run_simulated_session(
+            config, out=out, zenoh_session=zenoh_session, on_start=signals.install,
+            on_end=signals.uninstall,
+        )  # fmt: skip

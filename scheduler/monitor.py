@@ -1,0 +1,187 @@
+"""``rfqd-rt monitor`` and the operator commands: other processes on the daemon's bus.
+
+The monitor subscribes to ``rfqd/<robot>/**`` and either keeps a live view
+(:class:`MonitorView`, redrawn once a second) or prints every message as a JSON line
+(``--json``: ``{"key": ..., "topic": ..., "message": {...}}``; binary payloads as their size).
+``pause``, ``resume`` and ``stop`` publish one :class:`~scheduler.messages.ControlMessage`
+once a daemon is seen subscribing to ``/control``, and fail with a clear line if none is.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import contextlib
+import dataclasses
+import json
+import math
+import signal
+import socket
+import time
+from collections.abc import Sequence
+from typing import TextIO
+
+from rfqd_rt.config import BusConfig
+from scheduler import messages as msg
+from scheduler.bus import Bus, open_zenoh, robot_key
+
+__all__ = ["MonitorView", "client_bus_config", "monitor", "send_command"]
+
+# How long a one-shot command waits for a daemon to be seen on /control (s, wall clock).
+_COMMAND_WAIT_S = 3.0
+
+
+def client_bus_config(bus: BusConfig, connect: Sequence[str]) -> BusConfig:
+    """The bus settings of a client process: listen nowhere, connect to ``connect``
+    (default: where the daemon listens, per the same config)."""
+    endpoints = tuple(connect) or bus.connect or bus.listen
+    return dataclasses.replace(bus, listen=(), connect=endpoints)
+
+
+class MonitorView:
+    """The latest of everything a daemon publishes, rendered as a few lines of text."""
+
+    def __init__(self, robot: str, endpoints: Sequence[str]) -> None:
+        self.robot = robot
+        self.endpoints = tuple(endpoints)
+        self.status: msg.StatusMessage | None = None
+        self.archive: msg.ArchiveMessage | None = None
+        self.model: msg.ModelMessage | None = None
+        self.state: msg.StateMessage | None = None
+        self.episode: msg.EpisodeMessage | None = None
+        self.safety: collections.deque[msg.SafetyMessage] = collections.deque(maxlen=5)
+        self.received = 0
+        self.last_received_wall_s: float | None = None
+
+    def update(self, topic: str, message: msg.Message | bytes) -> None:
+        self.received += 1
+        self.last_received_wall_s = time.monotonic()
+        if isinstance(message, msg.StatusMessage):
+            self.status = message
+        elif isinstance(message, msg.ArchiveMessage):
+            self.archive = message
+        elif isinstance(message, msg.ModelMessage):
+            self.model = message
+        elif isinstance(message, msg.StateMessage):
+            self.state = message
+        elif isinstance(message, msg.EpisodeMessage):
+            self.episode = message
+        elif isinstance(message, msg.SafetyMessage):
+            self.safety.append(message)
+
+    def render(self, *, dropped: int = 0) -> str:
+        """The view as text (no terminal control codes)."""
+        lines = [f"rfqd-rt monitor: robot {self.robot} at {', '.join(self.endpoints)}"]
+        if self.received == 0:
+            lines.append("waiting for the daemon (nothing received yet)")
+            return "\n".join(lines)
+        s = self.status
+        if s is not None:
+            per_hour = 3600.0 * s.evaluations / s.uptime_s if s.uptime_s > 0 else math.nan
+            lines.append(
+                f"mode {s.mode:8s} evaluations {s.evaluations} ({s.preempted} preempted)  "
+                f"{per_hour:.0f} per hour  uptime {_hms(s.uptime_s)}  heartbeat {s.heartbeat}"
+            )
+        a = self.archive
+        if a is not None:
+            best = f"{a.max_fitness:+.3f}" if a.max_fitness is not None else "-"
+            lines.append(
+                f"archive {a.size} elites  coverage {100 * a.coverage:.1f}%  "
+                f"QD score {a.qd_score:.1f}  max fitness {best}"
+            )
+        m = self.model
+        if m is not None:
+            lines.append(
+                f"model v{m.version}  holdout NLL {m.holdout_nll:+.3f}  MSE {m.holdout_mse:.3f}  "
+                f"({m.transitions} transitions, {m.duration_s:.1f} s)"
+            )
+        else:
+            lines.append("model: none yet")
+        st = self.state
+        if st is not None:
+            lines.append(
+                f"pose ({st.pose.x_m:+.3f}, {st.pose.y_m:+.3f}) m  yaw {st.pose.yaw_rad:+.2f} rad  "
+                f"{st.distance_from_centre_m:.3f} m from centre  tilt {st.tilt_rad:.2f} rad"
+            )
+        e = self.episode
+        if e is not None:
+            lines.append(
+                f"last execution #{e.index + 1}: {e.mode} ({e.reason}) {e.outcome}, "
+                f"descriptor ({e.descriptor_m[0]:+.3f}, {e.descriptor_m[1]:+.3f}) m, "
+                f"fitness {e.fitness:+.3f}, {e.verdict}"
+            )
+        for event in self.safety:
+            lines.append(f"safety t={event.time_s:.1f} s {event.event}: {event.cause}")
+        daemon_dropped = s.dropped_messages if s is not None else 0
+        lines.append(f"dropped messages: daemon {daemon_dropped}, monitor {dropped}")
+        return "\n".join(lines)
+
+
+def _hms(seconds: float) -> str:
+    seconds = int(seconds)
+    return f"{seconds // 3600}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
+
+
+def _json_line(key: str, topic: str, message: msg.Message | bytes) -> str:
+    if isinstance(message, bytes):
+        return json.dumps({"key": key, "topic": topic, "bytes": len(message)})
+    body = message.model_dump(mode="json")
+    return json.dumps({"key": key, "topic": topic, "message": body}, allow_nan=False)
+
+
+async def monitor(
+    bus_config: BusConfig, robot: str, *, json_lines: bool, out: TextIO, refresh_s: float = 1.0
+) -> int:
+    """Show (or print) what ``robot``'s daemon publishes until SIGINT or SIGTERM."""
+    loop = asyncio.get_running_loop()
+    done = asyncio.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(signum, done.set)
+    view = MonitorView(robot, bus_config.connect)
+    live = out.isatty() and not json_lines
+    try:
+        with open_zenoh(bus_config) as session:
+            bus = Bus(robot, session=session, loop=loop)
+
+            def on_message(topic: str, message: msg.Message | bytes) -> None:
+                if json_lines:
+                    out.write(_json_line(robot_key(robot, topic), topic, message) + "\n")
+                    out.flush()
+                view.update(topic, message)
+
+            subscription = bus.subscribe_everything(on_message)
+            try:
+                while not done.is_set():
+                    if not json_lines:
+                        text = view.render(dropped=bus.dropped)
+                        out.write(("\x1b[H\x1b[J" + text + "\n") if live else text + "\n\n")
+                        out.flush()
+                    with contextlib.suppress(TimeoutError):
+                        await asyncio.wait_for(done.wait(), refresh_s)
+            finally:
+                subscription.close()
+                bus.close()
+    finally:
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(signum)
+    return 0
+
+
+def send_command(bus_config: BusConfig, robot: str, command: str) -> None:
+    """Publish one operator command to ``robot``'s daemon; raises ``LookupError`` naming
+    the endpoints when no daemon subscribes to its ``/control`` within a few seconds."""
+    with open_zenoh(bus_config) as session:
+        bus = Bus(robot, session=session)
+        try:
+            deadline = time.monotonic() + _COMMAND_WAIT_S
+            while not bus.has_subscriber(msg.ControlMessage.topic):
+                if time.monotonic() > deadline:
+                    raise LookupError(
+                        f"no rfqd-rt daemon for robot {robot!r} at "
+                        f"{', '.join(bus_config.connect) or '(no endpoint)'}: is it running? "
+                        "(--connect ENDPOINT, --robot NAME)"
+                    )
+                time.sleep(0.02)
+            bus.publish(msg.ControlMessage(command=command, sender=socket.gethostname()))
+        finally:
+            bus.close()

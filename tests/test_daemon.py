@@ -1,0 +1,139 @@
+"""The daemon as a user runs it: separate processes on the bus, signals, operator commands.
+
+These start real processes (``python -m scheduler.cli``) and wait for them with generous
+bounds; none of them waits on the wall clock for a timing under test.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from conftest import free_tcp_endpoint
+
+ROOT = Path(__file__).resolve().parents[1]
+PROCESS_TIMEOUT_S = 300.0
+SHORT_RFQD = [
+    "--set", "model.hidden_units=128", "--set", "model.max_epochs=30",
+    "--set", "imagination.batch_size=128", "--set", "imagination.batches_per_evaluation=2",
+]  # fmt: skip
+
+
+def rfqd_rt(*args: str, stdout=subprocess.PIPE) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "scheduler.cli", *args],
+        cwd=ROOT,
+        stdout=stdout,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+
+
+def listen(endpoint: str) -> list[str]:
+    return ["--set", f'bus.listen=["{endpoint}"]']
+
+
+def wait_until_daemon_listens(endpoint: str, daemon: subprocess.Popen) -> None:
+    """Until ``rfqd-rt resume`` (harmless on a running daemon) finds it."""
+    deadline = time.monotonic() + PROCESS_TIMEOUT_S
+    while time.monotonic() < deadline:
+        assert daemon.poll() is None, daemon.communicate()
+        probe = subprocess.run(
+            [sys.executable, "-m", "scheduler.cli", "resume", "--connect", endpoint],
+            cwd=ROOT, capture_output=True, text=True, timeout=PROCESS_TIMEOUT_S,
+        )  # fmt: skip
+        if probe.returncode == 0:
+            return
+    pytest.fail("the daemon never listened")
+
+
+@pytest.mark.slow
+def test_a_monitor_process_sees_a_run_of_40_evaluations(tmp_path: Path) -> None:
+    endpoint = free_tcp_endpoint()
+    # A file, not a pipe: nobody reads a pipe while the run goes on, and a full one would
+    # block the monitor.
+    monitor_out = (tmp_path / "monitor.jsonl").open("w")
+    monitor = rfqd_rt("monitor", "--json", "--connect", endpoint, stdout=monitor_out)
+    try:
+        daemon = rfqd_rt(
+            "run", "--speed", "max", "--evaluations", "40", "--seed", "1", *listen(endpoint),
+            *SHORT_RFQD,
+        )  # fmt: skip
+        out, err = daemon.communicate(timeout=PROCESS_TIMEOUT_S)
+        assert daemon.returncode == 0, err
+        assert "stopped after 40 evaluations" in out
+    finally:
+        monitor.send_signal(signal.SIGTERM)
+        _, monitor_err = monitor.communicate(timeout=60)
+        monitor_out.close()
+    assert monitor.returncode == 0, monitor_err
+    lines = (tmp_path / "monitor.jsonl").read_text().splitlines()
+    received = [json.loads(line) for line in lines]
+    topics = {r["topic"] for r in received}
+    assert {"episode", "archive", "state", "status", "model", "mocap", "joints"} <= topics
+    assert all(r["key"] == f"rfqd/qutee/{r['topic']}" for r in received)
+    episodes = [r["message"] for r in received if r["topic"] == "episode"]
+    # Episodes are never dropped: from the first one the monitor saw (it may connect a
+    # moment after the daemon starts) to the last, none is missing.
+    indices = [e["index"] for e in episodes]
+    assert indices == list(range(indices[0], indices[-1] + 1))
+    assert indices[0] <= 2
+    completed = [e for e in episodes if e["outcome"] == "completed"]
+    assert len(completed) >= 40 - indices[0]
+    archive = [r["message"] for r in received if r["topic"] == "archive"]
+    assert archive[-1]["evaluations"] == 40
+    assert archive[-1]["size"] > 10
+    assert max(s["message"]["model_version"] for s in received if s["topic"] == "status") >= 3
+
+
+def test_sigterm_stands_the_robot_and_exits_cleanly() -> None:
+    endpoint = free_tcp_endpoint()
+    daemon = rfqd_rt("run", "--speed", "1", "--variant", "random", *listen(endpoint))
+    try:
+        wait_until_daemon_listens(endpoint, daemon)
+        daemon.send_signal(signal.SIGTERM)
+        out, err = daemon.communicate(timeout=60)
+    finally:
+        daemon.kill()
+    assert daemon.returncode == 0, err
+    assert "SIGTERM: stopping after standing the robot" in out
+    assert "SIGTERM received" in out.splitlines()[-1]
+
+
+def test_operator_commands_reach_the_daemon() -> None:
+    endpoint = free_tcp_endpoint()
+    daemon = rfqd_rt("run", "--speed", "1", "--variant", "random", *listen(endpoint))
+    try:
+        wait_until_daemon_listens(endpoint, daemon)
+        for command in ("pause", "stop"):
+            sent = subprocess.run(
+                [sys.executable, "-m", "scheduler.cli", command, "--connect", endpoint],
+                cwd=ROOT, capture_output=True, text=True, timeout=PROCESS_TIMEOUT_S,
+            )  # fmt: skip
+            assert sent.returncode == 0, sent.stderr
+            assert sent.stdout.strip() == f"sent {command} to robot qutee"
+        out, err = daemon.communicate(timeout=60)
+    finally:
+        daemon.kill()
+    assert daemon.returncode == 0, err
+    assert "stopped by the operator" in out.splitlines()[-1]
+
+
+def test_a_command_without_a_daemon_is_a_clear_error() -> None:
+    endpoint = free_tcp_endpoint()
+    sent = subprocess.run(
+        [sys.executable, "-m", "scheduler.cli", "pause", "--connect", endpoint],
+        cwd=ROOT, capture_output=True, text=True, timeout=PROCESS_TIMEOUT_S,
+    )  # fmt: skip
+    assert sent.returncode == 2
+    assert sent.stderr.strip() == (
+        f"rfqd-rt: error: no rfqd-rt daemon for robot 'qutee' at {endpoint}: is it running? "
+        "(--connect ENDPOINT, --robot NAME)"
+    )
