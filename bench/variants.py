@@ -39,7 +39,7 @@ def run_one(variant: str, seed: int, evaluations: int, overrides: tuple[str, ...
 
     config = parse_config(
         "", [f"run.variant={variant}", f"run.seed={seed}", f"run.evaluations={evaluations}",
-             "run.speed=inf", *overrides],
+             "run.speed=inf", "run.schedule=sequential", *overrides],
     )  # fmt: skip
     wall = time.perf_counter()
     history: list[float] = []

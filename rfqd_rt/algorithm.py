@@ -44,7 +44,18 @@ from rfqd_rt.recovery import Mode, RecoveryPolicy, update_controller
 from rfqd_rt.seeding import rng_for
 from rfqd_rt.selection import SelectionResult, select_behaviour
 
-__all__ = ["RFQD", "VARIANTS", "Context", "Outcome", "Plan", "TellReport", "VariantSpec"]
+__all__ = [
+    "RFQD",
+    "VARIANTS",
+    "Context",
+    "Outcome",
+    "Plan",
+    "TellReport",
+    "TrainingJob",
+    "TrainingResult",
+    "VariantSpec",
+    "run_training_job",
+]
 
 
 @dataclass(frozen=True, slots=True)
@@ -94,6 +105,33 @@ class Outcome:
     fitness: float
     descriptor: np.ndarray  # (2,) final (x, y) in the start frame (m)
     heading_change_rad: float  # final heading relative to the start heading
+
+
+@dataclass(frozen=True, slots=True)
+class TrainingJob:
+    """A retraining to run elsewhere: the current weights, the data and a seed."""
+
+    weights: bytes  # safetensors, with the optimiser state (warm start)
+    transitions: Transitions
+    seed: int
+    trained_at: int  # evaluations done when the data was taken
+
+
+@dataclass(frozen=True, slots=True)
+class TrainingResult:
+    weights: bytes
+    report: TrainReport
+    trained_at: int
+
+
+def run_training_job(config: ExperimentConfig, job: TrainingJob) -> TrainingResult:
+    """Train a model restored from ``job`` (pure: any thread or process may run it)."""
+    model = ProbabilisticEnsemble(
+        config.model, config.controller, control_hz=config.robot.control_hz, seed=job.seed
+    )
+    model.load_bytes(job.weights)
+    report = model.train(job.transitions, np.random.default_rng(job.seed))
+    return TrainingResult(weights=model.to_bytes(), report=report, trained_at=job.trained_at)
 
 
 @dataclass(frozen=True, slots=True)
@@ -167,6 +205,27 @@ class RFQD:
         self.trained_at = self.evaluations
         self.imagination.resync(self.archive, reference_state)
         return report
+
+    # The concurrent schedule trains off the control path, in another process: the job
+    # carries everything training needs (bytes and arrays only), and ask() keeps using the
+    # current model until the result is adopted.
+
+    def training_job(self, transitions: Transitions) -> TrainingJob:
+        """What :func:`run_training_job` needs to retrain the model on ``transitions``."""
+        if self.model is None:
+            raise RuntimeError(f"variant {self.name!r} has no model")
+        return TrainingJob(
+            weights=self.model.to_bytes(), transitions=transitions,
+            seed=int(self._train_rng.integers(2**63)), trained_at=self.evaluations,
+        )  # fmt: skip
+
+    def adopt(self, result: TrainingResult, reference_state: np.ndarray) -> None:
+        """Make the trained weights the live model and re-sync imagination on them."""
+        if self.model is None or self.imagination is None:
+            raise RuntimeError(f"variant {self.name!r} has no model")
+        self.model.load_bytes(result.weights)
+        self.trained_at = result.trained_at
+        self.imagination.resync(self.archive, reference_state)
 
     def imagine(self, batches: int = 1) -> int:
         """Up to ``batches`` slices of QD in imagination; returns imagined evaluations done."""

@@ -104,6 +104,11 @@ class RunConfig:
     evaluations: int = key(0, "stop after this many real evaluations (0: no limit)", ge=0)
     duration_s: float = key(0.0, "stop after this much run time in seconds (0: no limit)", ge=0)
     speed: float = key(1.0, "simulated seconds per wall second (inf: as fast as possible)", gt=0)
+    schedule: Literal["concurrent", "sequential"] = key(
+        "concurrent",
+        "concurrent: train and imagine while the robot walks; sequential: the paper's "
+        "timing, the robot stands while the model trains",
+    )
 
     def __post_init__(self) -> None:
         if not self.name or not all(c.isalnum() or c in "-_" for c in self.name):

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rfqd_rt.archive import AddStatus, UnstructuredArchive
-from rfqd_rt.model import ProbabilisticEnsemble
+from rfqd_rt.model import ProbabilisticEnsemble, Rollout
 from rfqd_rt.variation import iso_line_dd
 
 __all__ = ["Candidates", "ImaginedQD"]
@@ -103,21 +103,33 @@ class ImaginedQD:
 
     def step(self) -> int:
         """One batched rollout (bounded work); returns how many entries it kept."""
+        genotypes = self.propose()
+        if genotypes is None:
+            return 0
+        return self.insert(genotypes, self.model.rollout(self.reference_state, genotypes))
+
+    # step() in two halves, so a concurrent caller can roll out without holding a lock:
+    # propose (cheap, reads the archive), rollout (the work, reads only the model), insert
+    # (cheap, writes the archive).
+
+    def propose(self) -> np.ndarray | None:
+        """The next batch to imagine: queued genotypes, else offspring; None if neither."""
         if self.reference_state is None or not self.model.trained:
             raise RuntimeError("imagination needs a trained model and a resync() first")
         if self._pending:
             count = min(self.batch_size, len(self._pending))
-            genotypes = np.stack([self._pending.popleft() for _ in range(count)])
-        elif len(self.archive) > 0:
+            return np.stack([self._pending.popleft() for _ in range(count)])
+        if len(self.archive) > 0:
             parents = self.archive.sample(2 * self.batch_size, self._rng).reshape(2, -1)
             g = self.archive.genotypes
-            genotypes = iso_line_dd(
+            return iso_line_dd(
                 g[parents[0]], g[parents[1]], self._rng,
                 sigma_iso=self.sigma_iso, sigma_line=self.sigma_line,
             )  # fmt: skip
-        else:
-            return 0
-        rollout = self.model.rollout(self.reference_state, genotypes)
+        return None
+
+    def insert(self, genotypes: np.ndarray, rollout: Rollout) -> int:
+        """Judge a rolled-out batch into the imagined archive; returns how many it kept."""
         self.imagined_evaluations += len(genotypes)
         kept = 0
         executed = self._executed_lookup()

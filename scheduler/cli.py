@@ -127,6 +127,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="stop after this much run time, e.g. 600, 10m, 2h (run.duration_s)",
     )
     run.add_argument(
+        "--schedule",
+        choices=("concurrent", "sequential"),
+        help="train while walking, or stand while training as in the paper (run.schedule)",
+    )
+    run.add_argument(
         "--speed",
         type=parse_speed,
         metavar="X",
@@ -185,6 +190,7 @@ def _run_overrides(args: argparse.Namespace) -> list[tuple[str, object]]:
         "evaluations": "run.evaluations",
         "duration": "run.duration_s",
         "speed": "run.speed",
+        "schedule": "run.schedule",
     }
     return [(key, getattr(args, a)) for a, key in flags.items() if getattr(args, a) is not None]
 

@@ -118,6 +118,13 @@ class _WorldAdvancingSelector(selectors.BaseSelector):
             return events
         return self._paced_select(target_s)
 
+    def pacing_lag_s(self) -> float:
+        """Wall seconds by which the world is behind its paced schedule now (0 unpaced)."""
+        if math.isinf(self._speed) or self._anchor is None:
+            return 0.0
+        anchor_wall, anchor_sim = self._anchor
+        return (self._wall() - anchor_wall) - (self._world.time_s - anchor_sim) / self._speed
+
     def _paced_select(self, target_s: float):  # type: ignore[no-untyped-def]
         wall_now = self._wall()
         sim_now = self._world.time_s
@@ -149,6 +156,14 @@ class SimulatedTimeEventLoop(asyncio.SelectorEventLoop):
 
     def time(self) -> float:
         return self.world.time_s
+
+    def pacing_lag_s(self) -> float:
+        """How late, in wall seconds, the loop runs behind ``speed`` x the wall clock now:
+        at a timer's callback, that timer's wall-clock lateness (what ``--speed 1`` users
+        feel as control-tick lateness)."""
+        selector = self._selector
+        assert isinstance(selector, _WorldAdvancingSelector)
+        return selector.pacing_lag_s()
 
 
 def run_simulated(

@@ -13,8 +13,11 @@
 - the **operator**: ``/control`` commands from other processes (pause, resume, stop);
 - the **executor** (the session's body): asks the algorithm for a plan, streams it
   (``/joints``, ``/command``), measures the outcome and publishes ``/episode``,
-  ``/transitions`` and ``/archive``. Training and imagination run between executions, as
-  in the paper (the sequential schedule).
+  ``/transitions`` and ``/archive``;
+- the **learner** (``run.schedule = "concurrent"``, model variants): retrains and imagines
+  on a worker thread while the robot walks (:mod:`scheduler.learner`), publishing
+  ``/model`` and ``/candidates``. With ``"sequential"`` the executor retrains and imagines
+  between executions instead, as in the paper (the robot stands meanwhile).
 
 A preempted execution is not judged by the archive (its displacement is not a 5 s
 behaviour) but its transitions still go to the replay buffer. After a stop the robot stands
@@ -50,6 +53,7 @@ from scheduler.bus import Bus
 from scheduler.clock import LoopClock
 from scheduler.estimator import KalmanPoseEstimator, PoseEstimate
 from scheduler.execution import ExecutionTrace, execute_controller, full_state
+from scheduler.learner import ConcurrentLearner
 from scheduler.taskgroup import owned_tasks
 from scheduler.watchdog import SafetyAction, SafetyVerdict, Watchdog
 
@@ -244,6 +248,14 @@ class Session:
         self.preempted = 0
         self.safety_events = 0
         self.status_mode: str = "starting"
+        self._last_state: np.ndarray | None = None  # at the start of the latest plan
+        self._candidates_published_at = -1
+        self.learner: ConcurrentLearner | None = None
+        if config.run.schedule == "concurrent" and algorithm.spec.uses_model:
+            self.learner = ConcurrentLearner(
+                algorithm=algorithm, buffer=self.buffer, reference_state=self._reference_state,
+                on_trained=self._trained, on_imagined=self._imagined,
+            )  # fmt: skip
 
     # -- operator and signals ------------------------------------------------------------------
 
@@ -415,11 +427,35 @@ class Session:
         """The sequential schedule: retrain when due, then a few slices of imagination."""
         algorithm = self.algorithm
         if algorithm.training_due() and len(self.buffer) >= 2:
-            report = algorithm.train(self.buffer.transitions(), context.state)
-            self.on_train(report)
-            self._publish_model(report)
+            self._trained(algorithm.train(self.buffer.transitions(), context.state))
         if algorithm.imagine(self.config.imagination.batches_per_evaluation):
             self._publish_candidates()
+
+    def _reference_state(self) -> np.ndarray:
+        assert self._last_state is not None
+        return self._last_state
+
+    def _trained(self, report: TrainReport) -> None:
+        self.on_train(report)
+        self._publish_model(report)
+
+    def _imagined(self, kept: int) -> None:
+        # At most once per evaluation: a monitor needs no more, and the loop has better to do.
+        if self._candidates_published_at != self.algorithm.evaluations:
+            self._candidates_published_at = self.algorithm.evaluations
+            self._publish_candidates()
+
+    async def _plan(self, context: Context) -> Plan:
+        self._last_state = context.state
+        if self.learner is not None:
+            return await self.learner.ask(context)
+        self._train_and_imagine(context)
+        return self.algorithm.ask(context)
+
+    async def _tell(self, plan: Plan, outcome: Outcome) -> TellReport:
+        if self.learner is not None:
+            return await self.learner.tell(plan, outcome)
+        return self.algorithm.tell(plan, outcome)
 
     def _publish_model(self, report: TrainReport) -> None:
         model = self.algorithm.model
@@ -482,11 +518,13 @@ class Session:
         )  # fmt: skip
         told = None
         if trace.completed:
-            told = self.algorithm.tell(
+            told = await self._tell(
                 plan, Outcome(fitness=fitness, descriptor=bd, heading_change_rad=turn)
             )
         else:
             self.preempted += 1
+            if self.learner is not None:
+                self.learner.notify()
         latency = None
         if self._preempted_at_s is not None and not trace.completed:
             latency = trace.end_s - self._preempted_at_s
@@ -551,8 +589,7 @@ class Session:
                 await self._wait_for_operator()
                 continue
             context = await self._context()
-            self._train_and_imagine(context)
-            plan = self.algorithm.ask(context)
+            plan = await self._plan(context)
             if plan.mode is Mode.STOP:
                 self._act(
                     SafetyVerdict(SafetyAction.STOP, "left the recovery zone: " + plan.reason),
@@ -577,6 +614,8 @@ class Session:
                     tasks.create_task(self._watch_freshness(), name="watchdog"),
                     tasks.create_task(self._heartbeat(), name="heartbeat"),
                 ]
+                if self.learner is not None:
+                    helpers.append(tasks.create_task(self.learner.run(), name="learner"))
                 try:
                     await self.robot.set_torque(True)
                     await self.robot.stand()
@@ -590,6 +629,8 @@ class Session:
                         helper.cancel()
             self.publish_status()
         finally:
+            if self.learner is not None:
+                await self.learner.close()
             control.close()
             states.close()
         algorithm = self.algorithm

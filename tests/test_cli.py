@@ -21,9 +21,11 @@ def test_run_prints_each_execution_and_a_summary(capsys) -> None:
 
 
 def test_run_is_reproducible_with_a_seed(capsys) -> None:
-    main(["run", "--speed", "max", "--evaluations", "1", "--seed", "3", *ANY_PORT])
+    # Sequential: the concurrent schedule's timing depends on how fast the machine trains.
+    args = ["run", "--speed", "max", "--evaluations", "1", "--seed", "3", "--schedule", "sequential"]
+    main([*args, *ANY_PORT])
     first = capsys.readouterr().out.splitlines()[0]
-    main(["run", "--speed", "max", "--evaluations", "1", "--seed", "3", *ANY_PORT])
+    main([*args, *ANY_PORT])
     assert capsys.readouterr().out.splitlines()[0] == first
 
 

@@ -166,6 +166,7 @@ def test_map_elites_grows_its_archive_until_the_robot_leaves_the_recovery_zone()
 # algorithm is the full RF-QD (model, imagination, BSP, recovery, controller update).
 SHORT_RFQD = [
     "run.variant=rfqd", "run.seed=1", "run.evaluations=40", "model.hidden_units=128",
+    "run.schedule=sequential",
     "model.max_epochs=30", "imagination.batch_size=128", "imagination.batches_per_evaluation=2",
 ]  # fmt: skip
 

@@ -1,0 +1,161 @@
+"""Does the runtime keep real time while it learns? The simulated robot, paced at --speed 1.
+
+Runs RF-QD on the simulated Qutee at 1x real time for ``--seconds`` (default 150) of wall
+time per schedule, first ``concurrent`` then ``sequential``, and prints:
+
+(a) control-tick lateness (wall clock: how late each 50 Hz tick ran behind its paced
+    deadline), p50 / p99 / max, split by whether the learner (trainer process or imaginer
+    thread) was busy at that tick, from the same concurrent run; target: p99 busy at most
+    1 ms above p99 idle;
+(b) the robot's duty cycle: wall time executing controllers over wall time since the
+    first execution started, concurrent vs sequential; target at least 0.97 concurrent;
+Also the lateness of a bare 50 Hz sleep loop on this machine, the floor under (a): a shared
+machine's scheduler alone can be tens of ms late.
+
+(c) watchdog reaction: first state outside the exploration zone -> controller stopped,
+    p50 / p99 / max over the preemptions of both runs (the exploration zone is shrunk to
+    ``--exploration-radius``, beta to a third of it, so that there are some).
+
+    .venv/bin/python bench/realtime.py [--seconds 150] [--seed 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import selectors
+import sys
+import time
+
+import numpy as np
+
+from drivers.sim_mocap import SimulatedMocap
+from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
+from rfqd_rt.algorithm import RFQD
+from rfqd_rt.config import parse_config
+from rfqd_rt.seeding import rng_for
+from scheduler import messages as msg
+from scheduler.bus import Bus
+from scheduler.clock import SimulatedTimeEventLoop, run_simulated
+from scheduler.session import EpisodeReport, Session
+
+
+def run_schedule(schedule: str, seconds: float, seed: int, radius_m: float) -> dict:
+    config = parse_config(
+        "",
+        [
+            "run.speed=1", f"run.seed={seed}", f"run.schedule={schedule}",
+            f"run.duration_s={seconds}", f"zones.exploration_radius_m={radius_m}",
+            f"zones.beta_m={min(0.3, radius_m / 3):.3f}",
+        ],
+    )  # fmt: skip
+    lateness: list[tuple[float, bool]] = []
+    executions_wall: list[tuple[float, float]] = []
+    reports: list[EpisodeReport] = []
+    with QuteeSimulation(config.sim) as world:
+        robot = SimulatedQutee(world, config.robot)
+        mocap = SimulatedMocap(world, config.mocap, rng_for(seed, "mocap"))
+
+        async def main():
+            loop = asyncio.get_running_loop()
+            assert isinstance(loop, SimulatedTimeEventLoop)
+            bus = Bus(config.run.name)
+            session = Session(
+                config=config, robot=robot, mocap=mocap, algorithm=RFQD(config), bus=bus,
+                on_episode=reports.append,
+            )  # fmt: skip
+
+            def on_command(message: msg.CommandMessage) -> None:
+                busy = session.learner is not None and session.learner.busy
+                lateness.append((loop.pacing_lag_s(), busy))
+
+            def on_episode(message: msg.EpisodeMessage) -> None:
+                end_wall = time.monotonic()
+                executions_wall.append((end_wall - (message.end_s - message.start_s), end_wall))
+
+            bus.subscribe(msg.CommandMessage, on_command)
+            bus.subscribe(msg.EpisodeMessage, on_episode)
+            return await session.run()
+
+        summary = run_simulated(main, world, speed=1.0)
+    busy_time = sum(end - start for start, end in executions_wall)
+    span = executions_wall[-1][1] - executions_wall[0][0]
+    return {
+        "schedule": schedule,
+        "summary": summary,
+        "lateness": lateness,
+        "duty": busy_time / span,
+        "reactions": [r.preempt_latency_s for r in reports if r.preempt_latency_s is not None],
+        "trainings": summary.model_version,
+    }
+
+
+def bare_timer_lateness(seconds: float) -> list[float]:
+    """Lateness of a bare 50 Hz selector sleep on this machine: the floor under (a)."""
+    selector = selectors.DefaultSelector()
+    start = time.monotonic()
+    late = []
+    for k in range(1, int(seconds * 50) + 1):
+        deadline = start + k / 50.0
+        wait = deadline - time.monotonic()
+        if wait > 0:
+            selector.select(wait)
+        late.append(time.monotonic() - deadline)
+    return late
+
+
+def percentiles_ms(values: list[float]) -> str:
+    if not values:
+        return "no samples"
+    a = 1000.0 * np.asarray(values)
+    return (
+        f"p50 {np.percentile(a, 50):6.2f} ms  p99 {np.percentile(a, 99):6.2f} ms  "
+        f"max {a.max():6.2f} ms  ({len(a)} samples)"
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=150.0, help="wall time per schedule")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--exploration-radius", type=float, default=0.3)
+    args = parser.parse_args()
+    if args.seconds < 120:
+        print("note: the issue asks for at least 2 minutes per schedule", file=sys.stderr)
+    runs = {}
+    for schedule in ("concurrent", "sequential"):
+        print(f"running {schedule} for {args.seconds:.0f} s at 1x ...", flush=True)
+        runs[schedule] = run_schedule(schedule, args.seconds, args.seed, args.exploration_radius)
+        s = runs[schedule]["summary"]
+        print(
+            f"  {s.evaluations} evaluations (+{s.preempted} preempted), model v{s.model_version}",
+            flush=True,
+        )
+
+    concurrent = runs["concurrent"]
+    busy = [late for late, b in concurrent["lateness"] if b]
+    idle = [late for late, b in concurrent["lateness"] if not b]
+    print("\n(a) control-tick lateness, concurrent run:")
+    print(f"  learner busy: {percentiles_ms(busy)}")
+    print(f"  learner idle: {percentiles_ms(idle)}")
+    if busy and idle:
+        excess = 1000.0 * (np.percentile(busy, 99) - np.percentile(idle, 99))
+        print(f"  p99 busy - p99 idle = {excess:+.2f} ms (target <= +1 ms)")
+    sequential_late = [late for late, _ in runs["sequential"]["lateness"]]
+    print(f"  sequential run, all ticks: {percentiles_ms(sequential_late)}")
+    floor = percentiles_ms(bare_timer_lateness(20))
+    print(f"  bare 50 Hz sleep, no robot (this machine's floor): {floor}")
+    print("\n(b) duty cycle (time executing controllers / wall time):")
+    for schedule, run in runs.items():
+        print(f"  {schedule:10s} {run['duty']:.3f}")
+    print(
+        f"  ratio concurrent / sequential = {concurrent['duty'] / runs['sequential']['duty']:.3f}"
+        " (target: concurrent >= 0.97)"
+    )
+    reactions = concurrent["reactions"] + runs["sequential"]["reactions"]
+    print("\n(c) watchdog reaction (first outside state -> controller stopped):")
+    print(f"  {percentiles_ms(reactions)} (control period 20 ms)")
+
+
+if __name__ == "__main__":
+    main()
