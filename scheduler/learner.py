@@ -32,11 +32,13 @@ import concurrent.futures
 import functools
 import multiprocessing
 import signal
+import sys
 import threading
 from collections.abc import Callable
 from typing import TypeVar
 
 import numpy as np
+import torch
 
 from replay.buffer import TransitionBuffer
 from rfqd_rt.algorithm import RFQD, Context, Outcome, Plan, TellReport, run_training_job
@@ -45,6 +47,11 @@ from rfqd_rt.model import TrainReport
 __all__ = ["ConcurrentLearner"]
 
 T = TypeVar("T")
+
+# While the imaginer thread runs Python (archive insertions), the loop thread waits for the
+# GIL up to the interpreter's switch interval (5 ms by default) before each control tick;
+# 0.5 ms bounds that wait well under a control period. Set for the learner's lifetime only.
+_SWITCH_INTERVAL_S = 0.0005
 
 
 def _trainer_process_init() -> None:
@@ -86,6 +93,7 @@ class ConcurrentLearner:
         self._caller = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="ask-tell")
         self._new_data = asyncio.Event()
         self._current: asyncio.Future | None = None
+        self._saved_runtime: tuple[float, int] | None = None  # switch interval, torch threads
         self.busy = False  # True while the worker is training or imagining
         self.trainings = 0
         self.slices = 0
@@ -161,6 +169,11 @@ class ConcurrentLearner:
         """
         algorithm = self.algorithm
         self._trainer.submit(_warm_up)  # spawn and import now, not at the first training
+        self._saved_runtime = (sys.getswitchinterval(), torch.get_num_threads())
+        sys.setswitchinterval(_SWITCH_INTERVAL_S)
+        # The trainer process has one core; the imaginer's rollouts get this process's one
+        # torch thread, so that the loop thread is never short of a core.
+        torch.set_num_threads(algorithm.config.model.threads or 1)
         while True:
             if algorithm.training_due() and len(self.buffer) >= 2:
                 job = algorithm.training_job(self.buffer.transitions())
@@ -190,3 +203,8 @@ class ConcurrentLearner:
         loop = asyncio.get_running_loop()
         for pool in (self._worker, self._caller, self._trainer):
             await loop.run_in_executor(None, functools.partial(pool.shutdown, cancel_futures=True))
+        if self._saved_runtime is not None:
+            interval, threads = self._saved_runtime
+            sys.setswitchinterval(interval)
+            torch.set_num_threads(threads)
+            self._saved_runtime = None

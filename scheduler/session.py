@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.interface import JointState, MocapSource, RobotDriver
+from drivers.interface import DriverError, JointState, MocapSource, RobotDriver
 from replay.buffer import TransitionBuffer
 from rfqd_rt.algorithm import RFQD, Context, Outcome, Plan, TellReport
 from rfqd_rt.archive import AddResult, ArchiveMetrics
@@ -78,6 +78,7 @@ class StopReason:
     FALL = "the robot fell"
     LEFT_RECOVERY_ZONE = "the robot left the recovery zone"
     MOCAP_STALE = "motion capture went stale"
+    DRIVER_FAULT = "the robot's driver failed"
     OPERATOR = "stopped by the operator"
     REQUESTED = "stop requested"
 
@@ -86,6 +87,7 @@ _STOP_REASON_OF_CAUSE = {
     "fall": StopReason.FALL,
     "left the recovery zone": StopReason.LEFT_RECOVERY_ZONE,
     "mocap stale": StopReason.MOCAP_STALE,
+    "driver fault": StopReason.DRIVER_FAULT,
 }
 
 
@@ -292,11 +294,11 @@ class Session:
             )
         )  # fmt: skip
 
-    def _act(self, verdict: SafetyVerdict, pose: Pose2D | None) -> None:
+    def _act(self, verdict: SafetyVerdict, pose: Pose2D | None, *, event: str = "stop") -> None:
         if verdict.action is SafetyAction.STOP and self._halted is None and self._stop is None:
             self._halted = verdict
             self._preempt.set()
-            self._publish_safety("stop", verdict.cause, pose)
+            self._publish_safety(event, verdict.cause, pose)
         elif (
             verdict.action is SafetyAction.PREEMPT
             and self._executing is not None
@@ -415,9 +417,16 @@ class Session:
             msg.CommandMessage(time_s=time_s, episode=self.episodes, targets_rad=targets)
         )
 
+    async def _safe_pose(self) -> None:
+        """Stand; if the driver cannot even do that, go limp (the robot sinks to the floor)."""
+        try:
+            await self.robot.stand()
+        except DriverError:
+            await self.robot.set_torque(False)
+
     async def _wait_for_operator(self) -> None:
         """Stand still until resume or stop."""
-        await self.robot.stand()
+        await self._safe_pose()
         self._wake.clear()
         while (self._paused or self._halted is not None) and self._stop is None:
             await self._wake.wait()
@@ -486,6 +495,17 @@ class Session:
                 disagreement_m=candidates.disagreement[best].tolist(),
             )
         )  # fmt: skip
+
+    async def _execute_guarded(self, plan: Plan, start: Pose2D) -> EpisodeReport | None:
+        """:meth:`_execute`, turning a driver fault into a safety stop (and no episode)."""
+        try:
+            return await self._execute(plan, start)
+        except DriverError as fault:
+            self._act(
+                SafetyVerdict(SafetyAction.STOP, f"driver fault: {fault}"), self._pose_now(),
+                event="fault",
+            )  # fmt: skip
+            return None
 
     async def _execute(self, plan: Plan, start: Pose2D) -> EpisodeReport:
         config = self.config
@@ -597,7 +617,9 @@ class Session:
                 )
                 continue
             self.status_mode = plan.mode.value
-            report = await self._execute(plan, context.pose)
+            report = await self._execute_guarded(plan, context.pose)
+            if report is None:
+                continue
             self.episodes += 1
             self._publish_episode(report)
             self.on_episode(report)
@@ -622,7 +644,7 @@ class Session:
                     await self._first_estimate()
                     reason = await self._episodes()
                     self.status_mode = "stopping"
-                    await self.robot.stand()
+                    await self._safe_pose()
                     final = self._pose_now()
                 finally:
                     for helper in helpers:

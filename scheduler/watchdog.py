@@ -13,6 +13,9 @@ The rules, in order:
 3. leaving the exploration zone while exploring preempts (once per controller), when the
    variant has a recovery policy and ``watchdog.preempt_on_exploration_exit`` is on;
 4. no usable mocap frame for ``watchdog.mocap_stale_s`` stops: the pose is unknown.
+
+A driver fault (:class:`drivers.interface.DriverError`, raised by the driver itself) stops
+the robot too; the session handles it where the driver is called.
 """
 
 from __future__ import annotations

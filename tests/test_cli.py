@@ -22,7 +22,17 @@ def test_run_prints_each_execution_and_a_summary(capsys) -> None:
 
 def test_run_is_reproducible_with_a_seed(capsys) -> None:
     # Sequential: the concurrent schedule's timing depends on how fast the machine trains.
-    args = ["run", "--speed", "max", "--evaluations", "1", "--seed", "3", "--schedule", "sequential"]
+    args = [
+        "run",
+        "--speed",
+        "max",
+        "--evaluations",
+        "1",
+        "--seed",
+        "3",
+        "--schedule",
+        "sequential",
+    ]
     main([*args, *ANY_PORT])
     first = capsys.readouterr().out.splitlines()[0]
     main([*args, *ANY_PORT])

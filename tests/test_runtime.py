@@ -7,6 +7,7 @@ import asyncio
 import numpy as np
 import pytest
 
+from drivers.interface import DriverError
 from drivers.sim_mocap import SimulatedMocap
 from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
 from rfqd_rt.algorithm import RFQD
@@ -194,3 +195,51 @@ def test_heartbeat_every_status_period() -> None:
     assert [a.evaluations for a in run.of(msg.ArchiveMessage)] == [1, 2]
     assert len(run.of(msg.TransitionsMessage)) == 2
     assert len(run.of(msg.JointsMessage)) == 2 * 250
+
+
+class RobotThatFaults:
+    """A simulated Qutee whose servo bus fails on the ``fail_at``-th command."""
+
+    def __init__(self, inner: SimulatedQutee, fail_at: int) -> None:
+        self.inner = inner
+        self.fail_at = fail_at
+        self.commands = 0
+        self.stands = 0
+        self.joint_limits_rad = inner.joint_limits_rad
+
+    async def set_torque(self, enabled: bool) -> None:
+        await self.inner.set_torque(enabled)
+
+    async def send_joint_targets(self, targets_rad) -> None:
+        self.commands += 1
+        if self.commands == self.fail_at:
+            raise DriverError("servo 23 did not answer 3 times")
+        await self.inner.send_joint_targets(targets_rad)
+
+    async def read_joint_state(self):
+        return await self.inner.read_joint_state()
+
+    async def stand(self) -> None:
+        self.stands += 1
+        await self.inner.stand()
+
+
+def test_a_driver_fault_stops_the_robot_in_a_safe_pose() -> None:
+    config = parse_config("", ["run.variant=random", "run.evaluations=5"])
+    messages: list[msg.Message] = []
+    bus = Bus(config.run.name)
+    bus.subscribe(msg.SafetyMessage, messages.append)
+    with QuteeSimulation(config.sim) as world:
+        robot = RobotThatFaults(SimulatedQutee(world, config.robot), fail_at=300)
+        session = Session(
+            config=config, robot=robot, algorithm=RFQD(config), bus=bus,
+            mocap=SimulatedMocap(world, config.mocap, np.random.default_rng(0)),
+        )  # fmt: skip
+        summary = run_simulated(session.run, world)
+    assert summary.stop_reason == StopReason.DRIVER_FAULT
+    assert summary.evaluations == 1  # the second execution died at its 50th tick
+    (fault,) = messages
+    assert fault.event == "fault"
+    assert fault.cause == "driver fault: servo 23 did not answer 3 times"
+    assert robot.stands == 2  # at the start, and after the fault
+    assert robot.commands == 300  # nothing was sent after the failure
