@@ -127,6 +127,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="stop after this much run time, e.g. 600, 10m, 2h (run.duration_s)",
     )
     run.add_argument(
+        "--log",
+        choices=("text", "json"),
+        default="text",
+        help="text: one readable line per execution (default); json: the daemon's events "
+        "(episode, archive, model, safety) as JSON lines, for log collectors",
+    )
+    run.add_argument(
         "--schedule",
         choices=("concurrent", "sequential"),
         help="train while walking, or stand while training as in the paper (run.schedule)",
@@ -200,7 +207,7 @@ def _command_run(args: argparse.Namespace) -> int:
 
     config = load_config(args.config, [*args.overrides, *_run_overrides(args)])
     wall_start = time.perf_counter()
-    summary = run_daemon(config, out=sys.stdout)
+    summary = run_daemon(config, out=sys.stdout, log_json=args.log == "json")
     wall = time.perf_counter() - wall_start
     ratio = summary.simulated_s / wall if wall > 0 else math.inf
     preempted = f" (+{summary.preempted} preempted)" if summary.preempted else ""

@@ -52,11 +52,13 @@ class SignalStop:
         os._exit(130)
 
 
-def run_daemon(config: ExperimentConfig, *, out: TextIO = sys.stdout) -> SessionSummary:
+def run_daemon(
+    config: ExperimentConfig, *, out: TextIO = sys.stdout, log_json: bool = False
+) -> SessionSummary:
     """Run one session of ``config`` with its bus on zenoh, stopping cleanly on signals."""
     signals = SignalStop(out)
     with open_zenoh(config.bus) as zenoh_session:
         return run_simulated_session(
             config, out=out, zenoh_session=zenoh_session, on_start=signals.install,
-            on_end=signals.uninstall,
+            on_end=signals.uninstall, log_json=log_json,
         )  # fmt: skip

@@ -37,6 +37,7 @@ __all__ = [
     "StatusMessage",
     "TransitionsMessage",
     "finite_or_none",
+    "json_line",
     "json_schema",
 ]
 
@@ -224,6 +225,15 @@ STREAM_TOPICS = frozenset({"mocap", "state", "joints", "command"})
 def json_schema(message_type: type[Message]) -> str:
     """The message's JSON Schema (draft 2020-12) as a string, for MCAP channels."""
     return json.dumps(message_type.model_json_schema(mode="serialization"), sort_keys=True)
+
+
+def json_line(key: str, topic: str, message: Message | bytes) -> str:
+    """One message as a JSON line: ``{"key", "topic", "message"}``, or ``"bytes": n`` for a
+    binary payload (what ``monitor --json`` and ``run --log json`` print)."""
+    if isinstance(message, bytes):
+        return json.dumps({"key": key, "topic": topic, "bytes": len(message)})
+    body = message.model_dump(mode="json")
+    return json.dumps({"key": key, "topic": topic, "message": body}, allow_nan=False)
 
 
 def finite_or_none(value: float | None) -> float | None:

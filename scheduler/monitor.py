@@ -13,7 +13,6 @@ import asyncio
 import collections
 import contextlib
 import dataclasses
-import json
 import math
 import signal
 import socket
@@ -122,13 +121,6 @@ def _hms(seconds: float) -> str:
     return f"{seconds // 3600}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
 
 
-def _json_line(key: str, topic: str, message: msg.Message | bytes) -> str:
-    if isinstance(message, bytes):
-        return json.dumps({"key": key, "topic": topic, "bytes": len(message)})
-    body = message.model_dump(mode="json")
-    return json.dumps({"key": key, "topic": topic, "message": body}, allow_nan=False)
-
-
 async def monitor(
     bus_config: BusConfig, robot: str, *, json_lines: bool, out: TextIO, refresh_s: float = 1.0
 ) -> int:
@@ -145,7 +137,7 @@ async def monitor(
 
             def on_message(topic: str, message: msg.Message | bytes) -> None:
                 if json_lines:
-                    out.write(_json_line(robot_key(robot, topic), topic, message) + "\n")
+                    out.write(msg.json_line(robot_key(robot, topic), topic, message) + "\n")
                     out.flush()
                 view.update(topic, message)
 

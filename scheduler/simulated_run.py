@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import functools
 from collections.abc import Callable
 from typing import TextIO
 
@@ -22,6 +23,15 @@ from scheduler.session import EpisodeReport, Session, SessionSummary
 __all__ = ["make_algorithm", "run_simulated_session"]
 
 
+# What ``--log json`` prints: the events, not the 50-100 Hz streams.
+_LOGGED = (msg.EpisodeMessage, msg.ArchiveMessage, msg.ModelMessage, msg.SafetyMessage)
+
+
+def _log_line(out: TextIO, bus: Bus, message: msg.Message) -> None:
+    out.write(msg.json_line(bus.key(message.topic), message.topic, message) + "\n")
+    out.flush()
+
+
 def make_algorithm(config: ExperimentConfig) -> RFQD:
     """The ask/tell object of ``run.variant``."""
     return RFQD(config)
@@ -36,14 +46,17 @@ def run_simulated_session(
     zenoh_session: zenoh.Session | None = None,
     on_start: Callable[[Session], None] = lambda session: None,
     on_end: Callable[[], None] = lambda: None,
+    log_json: bool = False,
 ) -> SessionSummary:
     """Run one session of ``config`` on a fresh simulated world, printing to ``out``.
 
     With ``zenoh_session`` the bus reaches other processes (monitor, operator commands);
     without, it is in-process only. ``on_start(session)`` and ``on_end()`` run on the loop
-    around the session (the daemon installs its signal handlers there).
+    around the session (the daemon installs its signal handlers there). ``log_json`` prints
+    the daemon's events (episode, archive, model, safety) to ``out`` as JSON lines instead
+    of the human-readable progress.
     """
-    printer = ProgressPrinter(out, live=live) if out is not None else None
+    printer = ProgressPrinter(out, live=live) if out is not None and not log_json else None
 
     def episode(report: EpisodeReport) -> None:
         if printer:
@@ -59,6 +72,11 @@ def run_simulated_session(
             bus = Bus(config.run.name, session=zenoh_session, loop=asyncio.get_running_loop())
             if printer:
                 bus.subscribe(msg.SafetyMessage, printer.safety, remote=False)
+            if log_json and out is not None:
+                for message_type in _LOGGED:
+                    bus.subscribe(
+                        message_type, functools.partial(_log_line, out, bus), remote=False
+                    )
             session = Session(
                 config=config, robot=robot, mocap=mocap, algorithm=make_algorithm(config),
                 bus=bus, on_episode=episode,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import tomllib
 
@@ -116,3 +117,14 @@ def test_bad_flag_value_is_reported_by_argparse(capsys) -> None:
         build_parser().parse_args(["run", "--speed", "fast"])
     assert info.value.code == 2
     assert "invalid speed 'fast'" in capsys.readouterr().err
+
+
+def test_run_can_log_json_lines(capsys) -> None:
+    assert main(["run", "--speed", "max", "--evaluations", "2", "--log", "json", *ANY_PORT]) == 0
+    *events, summary = capsys.readouterr().out.splitlines()
+    records = [json.loads(line) for line in events]
+    assert [r["topic"] for r in records] == ["episode", "archive", "episode", "archive"]
+    assert records[0]["key"] == "rfqd/qutee/episode"
+    assert records[0]["message"]["outcome"] == "completed"
+    assert records[-1]["message"]["evaluations"] == 2
+    assert summary.startswith("stopped after 2 evaluations")
