@@ -66,8 +66,8 @@ def run_schedule(schedule: str, seconds: float, seed: int, radius_m: float) -> d
             )  # fmt: skip
 
             def on_command(message: msg.CommandMessage) -> None:
-                busy = session.learner is not None and session.learner.busy
-                lateness.append((loop.pacing_lag_s(), busy))
+                activity = session.learner.activity if session.learner is not None else None
+                lateness.append((loop.pacing_lag_s(), activity))
 
             def on_episode(message: msg.EpisodeMessage) -> None:
                 end_wall = time.monotonic()
@@ -133,10 +133,13 @@ def main() -> None:
         )
 
     concurrent = runs["concurrent"]
-    busy = [late for late, b in concurrent["lateness"] if b]
-    idle = [late for late, b in concurrent["lateness"] if not b]
+    busy = [late for late, activity in concurrent["lateness"] if activity]
+    idle = [late for late, activity in concurrent["lateness"] if not activity]
     print("\n(a) control-tick lateness, concurrent run:")
     print(f"  learner busy: {percentiles_ms(busy)}")
+    for activity in ("training", "adopting", "imagining"):
+        during = [late for late, a in concurrent["lateness"] if a == activity]
+        print(f"    of which {activity:9s} {percentiles_ms(during)}")
     print(f"  learner idle: {percentiles_ms(idle)}")
     if busy and idle:
         excess = 1000.0 * (np.percentile(busy, 99) - np.percentile(idle, 99))

@@ -94,7 +94,7 @@ class ConcurrentLearner:
         self._new_data = asyncio.Event()
         self._current: asyncio.Future | None = None
         self._saved_runtime: tuple[float, int] | None = None  # switch interval, torch threads
-        self.busy = False  # True while the worker is training or imagining
+        self.activity: str | None = None  # "training", "adopting", "imagining" or None
         self.trainings = 0
         self.slices = 0
 
@@ -128,19 +128,28 @@ class ConcurrentLearner:
         loop = asyncio.get_running_loop()
         return await loop.run_in_executor(pool, functools.partial(function, *args, **kwargs))
 
+    @property
+    def busy(self) -> bool:
+        """True while the trainer or the imaginer is working."""
+        return self.activity is not None
+
     async def _on_worker(
-        self, function: Callable[..., T], *args, pool: concurrent.futures.Executor | None = None
+        self,
+        activity: str,
+        function: Callable[..., T],
+        *args,
+        pool: concurrent.futures.Executor | None = None,
     ) -> T:  # type: ignore[no-untyped-def]
         loop = asyncio.get_running_loop()
         self._current = loop.run_in_executor(
             pool or self._worker, functools.partial(function, *args)
         )
-        self.busy = True
+        self.activity = activity
         try:
             # Shielded: a cancelled session still lets the unit finish (see close()).
             return await asyncio.shield(self._current)
         finally:
-            self.busy = False
+            self.activity = None
 
     def _imagine_slice(self) -> int | None:
         imagination = self.algorithm.imagination
@@ -179,14 +188,14 @@ class ConcurrentLearner:
                 job = algorithm.training_job(self.buffer.transitions())
                 reference = self._reference_state()
                 result = await self._on_worker(
-                    run_training_job, algorithm.config, job, pool=self._trainer
+                    "training", run_training_job, algorithm.config, job, pool=self._trainer
                 )
-                await self._on_worker(self._locked(algorithm.adopt), result, reference)
+                await self._on_worker("adopting", self._locked(algorithm.adopt), result, reference)
                 self.trainings += 1
                 self._on_trained(result.report)
                 continue
             if self._can_imagine():
-                kept = await self._on_worker(self._imagine_slice)
+                kept = await self._on_worker("imagining", self._imagine_slice)
                 if kept is not None:
                     self.slices += 1
                     self._on_imagined(kept)

@@ -241,6 +241,7 @@ class Session:
         # Only *leaving* the zone preempts: an exploring controller that starts outside it
         # (no archive yet to recover with) would otherwise be cut at its first tick, forever.
         self._started_inside = False
+        self._outside_exploration_zone = False
         self._preempted_at_s: float | None = None
         self._paused = False
         self._halted: SafetyVerdict | None = None
@@ -310,6 +311,12 @@ class Session:
             self._publish_safety("preemption", verdict.cause, pose)
 
     def _on_state(self, state: msg.StateMessage) -> None:
+        outside = state.distance_from_centre_m > self.watchdog.exploration_radius_m
+        if outside and not self._outside_exploration_zone:
+            # Informational, in any mode: the robot crossed the exploration ring outwards.
+            pose = Pose2D(state.pose.x_m, state.pose.y_m, state.pose.yaw_rad)
+            self._publish_safety("zone_exit", "left the exploration zone", pose)
+        self._outside_exploration_zone = outside
         exploring = self._executing is not None and self._executing.mode is Mode.EXPLORE
         verdict = self.watchdog.judge_state(
             distance_from_centre_m=state.distance_from_centre_m, tilt_rad=state.tilt_rad,

@@ -66,13 +66,19 @@ def test_a_monitor_process_sees_a_run_of_40_evaluations(tmp_path: Path) -> None:
             "run", "--speed", "max", "--evaluations", "40", "--seed", "1", *listen(endpoint),
             *SHORT_RFQD,
         )  # fmt: skip
-        out, err = daemon.communicate(timeout=PROCESS_TIMEOUT_S)
+        try:
+            out, err = daemon.communicate(timeout=PROCESS_TIMEOUT_S)
+        finally:
+            daemon.kill()
         assert daemon.returncode == 0, err
         assert "stopped after 40 evaluations" in out
     finally:
         monitor.send_signal(signal.SIGTERM)
-        _, monitor_err = monitor.communicate(timeout=60)
-        monitor_out.close()
+        try:
+            _, monitor_err = monitor.communicate(timeout=60)
+        finally:
+            monitor.kill()  # a monitor that ignored SIGTERM fails the test, never outlives it
+            monitor_out.close()
     assert monitor.returncode == 0, monitor_err
     lines = (tmp_path / "monitor.jsonl").read_text().splitlines()
     received = [json.loads(line) for line in lines]

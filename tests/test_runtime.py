@@ -65,6 +65,11 @@ def test_leaving_the_exploration_zone_preempts_within_one_control_period() -> No
     )  # fmt: skip
     run = Run(config)
     preemptions = [m for m in run.of(msg.SafetyMessage) if m.event == "preemption"]
+    exits = [m for m in run.of(msg.SafetyMessage) if m.event == "zone_exit"]
+    # Every preemption comes with or after a zone exit (with, unless the robot started
+    # right on the ring and its last published state was already outside).
+    assert len(exits) >= len(preemptions)
+    assert all(any(e.time_s <= p.time_s for e in exits) for p in preemptions)
     preempted = [r for r in run.reports if not r.completed]
     assert preemptions
     assert len(preempted) == len(preemptions)
@@ -171,7 +176,9 @@ def test_halt_waits_for_an_operator_resume() -> None:
         ],
     )  # fmt: skip
     run = Run(config, operator=operator_script((30.0, "resume"), (40.0, "stop")))
-    safety = [(m.event, round(m.time_s)) for m in run.of(msg.SafetyMessage)]
+    safety = [
+        (m.event, round(m.time_s)) for m in run.of(msg.SafetyMessage) if m.event != "zone_exit"
+    ]
     assert safety[0][0] == "stop"
     assert ("resume", 30) in safety
     # Resumed outside the ring: the watchdog stops it again at once.
@@ -238,7 +245,7 @@ def test_a_driver_fault_stops_the_robot_in_a_safe_pose() -> None:
         summary = run_simulated(session.run, world)
     assert summary.stop_reason == StopReason.DRIVER_FAULT
     assert summary.evaluations == 1  # the second execution died at its 50th tick
-    (fault,) = messages
+    (fault,) = [m for m in messages if m.event != "zone_exit"]
     assert fault.event == "fault"
     assert fault.cause == "driver fault: servo 23 did not answer 3 times"
     assert robot.stands == 2  # at the start, and after the fault

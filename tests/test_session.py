@@ -110,7 +110,7 @@ def test_leaving_the_recovery_zone_ends_the_session() -> None:
     assert not reports[-1].completed
     assert reports[-1].verdict is None
     assert summary.evaluations + summary.preempted == len(reports)
-    assert summary.safety_events == 1
+    assert summary.safety_events == 2  # crossed the exploration ring, then the recovery ring
 
 
 def test_a_fall_ends_the_session() -> None:
@@ -149,9 +149,8 @@ def test_map_elites_grows_its_archive_until_the_robot_leaves_the_recovery_zone()
     summary = run_simulated_session(config, out=out, live=False)
     printed = out.getvalue().splitlines()
     lines = [line for line in printed if line.startswith("eval ")]
-    (safety,) = [line for line in printed if line.startswith("safety ")]
-    assert "stop" in safety
-    assert "left the recovery zone" in safety
+    (stop,) = [line for line in printed if line.startswith("safety stop")]
+    assert "left the recovery zone" in stop
     assert summary.stop_reason == StopReason.LEFT_RECOVERY_ZONE
     assert config.qd.initial_random < summary.evaluations < 60  # past the random phase
     assert len(lines) == summary.evaluations + summary.preempted
