@@ -5,8 +5,9 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-# Arguments of the short demo session of `make run`.
-RUN_ARGS ?= --speed max --evaluations 20
+# Arguments of the short demo session of `make run`. Sequential: at full speed the world
+# would outrun a concurrent trainer, and the demo should show the model at work.
+RUN_ARGS ?= --speed max --evaluations 30 --schedule sequential
 
 .PHONY: run test lint format bench clean
 
