@@ -193,6 +193,12 @@ class Bus:
             )
         return subscription
 
+    def subscribe_local_bytes(self, topic: str, callback: Callable[[bytes], None]) -> Subscription:
+        """In-process subscriber to a binary topic (``model/weights``)."""
+        callbacks = self._local.setdefault(topic, [])
+        callbacks.append(callback)
+        return Subscription([lambda: callbacks.remove(callback)])
+
     def subscribe_everything(
         self, callback: Callable[[str, Message | bytes], None]
     ) -> Subscription:

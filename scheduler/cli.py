@@ -127,6 +127,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="stop after this much run time, e.g. 600, 10m, 2h (run.duration_s)",
     )
     run.add_argument(
+        "--run-dir",
+        type=Path,
+        metavar="PATH",
+        help="record the run here (config.toml, run.mcap, metrics.csv); default: a new "
+        "folder <recording.root>/<utc time>-<variant>-s<seed>",
+    )
+    run.add_argument(
         "--log",
         choices=("text", "json"),
         default="text",
@@ -207,7 +214,12 @@ def _command_run(args: argparse.Namespace) -> int:
 
     config = load_config(args.config, [*args.overrides, *_run_overrides(args)])
     wall_start = time.perf_counter()
-    summary = run_daemon(config, out=sys.stdout, log_json=args.log == "json")
+    try:
+        summary = run_daemon(
+            config, out=sys.stdout, log_json=args.log == "json", run_dir=args.run_dir
+        )
+    except FileExistsError as err:
+        raise CommandError(str(err)) from None
     wall = time.perf_counter() - wall_start
     ratio = summary.simulated_s / wall if wall > 0 else math.inf
     preempted = f" (+{summary.preempted} preempted)" if summary.preempted else ""

@@ -11,8 +11,10 @@ import asyncio
 import os
 import signal
 import sys
+from pathlib import Path
 from typing import TextIO
 
+from replay.run_directory import RunDirectory
 from rfqd_rt.config import ExperimentConfig
 from scheduler.bus import open_zenoh
 from scheduler.session import Session, SessionSummary
@@ -53,12 +55,26 @@ class SignalStop:
 
 
 def run_daemon(
-    config: ExperimentConfig, *, out: TextIO = sys.stdout, log_json: bool = False
+    config: ExperimentConfig,
+    *,
+    out: TextIO = sys.stdout,
+    log_json: bool = False,
+    run_dir: Path | None = None,
 ) -> SessionSummary:
-    """Run one session of ``config`` with its bus on zenoh, stopping cleanly on signals."""
+    """Run one session of ``config`` with its bus on zenoh, stopping cleanly on signals,
+    recorded in ``run_dir`` (default: a new folder under ``recording.root``)."""
     signals = SignalStop(out)
     with open_zenoh(config.bus) as zenoh_session:
+        directory = (
+            RunDirectory.at(run_dir)
+            if run_dir is not None
+            else RunDirectory.create(
+                Path(config.recording.root), variant=config.run.variant, seed=config.run.seed
+            )
+        )
+        if not log_json:
+            print(f"run directory: {directory.path}", file=out, flush=True)
         return run_simulated_session(
             config, out=out, zenoh_session=zenoh_session, on_start=signals.install,
-            on_end=signals.uninstall, log_json=log_json,
+            on_end=signals.uninstall, log_json=log_json, run_dir=directory,
         )  # fmt: skip

@@ -39,6 +39,7 @@ __all__ = [
     "finite_or_none",
     "json_line",
     "json_schema",
+    "message_time_s",
 ]
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -234,6 +235,15 @@ def json_line(key: str, topic: str, message: Message | bytes) -> str:
         return json.dumps({"key": key, "topic": topic, "bytes": len(message)})
     body = message.model_dump(mode="json")
     return json.dumps({"key": key, "topic": topic, "message": body}, allow_nan=False)
+
+
+def message_time_s(message: Message) -> float | None:
+    """The time a message carries about itself (what MCAP calls publish time), if any."""
+    for name in ("published_s", "time_s", "capture_time_s", "end_s"):
+        value = getattr(message, name, None)
+        if isinstance(value, float):
+            return value
+    return None
 
 
 def finite_or_none(value: float | None) -> float | None:

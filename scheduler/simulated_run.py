@@ -11,6 +11,7 @@ import zenoh
 
 from drivers.sim_mocap import SimulatedMocap
 from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
+from replay.run_directory import RunDirectory
 from rfqd_rt.algorithm import RFQD
 from rfqd_rt.config import ExperimentConfig
 from rfqd_rt.seeding import rng_for
@@ -18,6 +19,7 @@ from scheduler import messages as msg
 from scheduler.bus import Bus
 from scheduler.clock import run_simulated
 from scheduler.progress import ProgressPrinter
+from scheduler.recording import RunRecorder
 from scheduler.session import EpisodeReport, Session, SessionSummary
 
 __all__ = ["make_algorithm", "run_simulated_session"]
@@ -47,6 +49,7 @@ def run_simulated_session(
     on_start: Callable[[Session], None] = lambda session: None,
     on_end: Callable[[], None] = lambda: None,
     log_json: bool = False,
+    run_dir: RunDirectory | None = None,
 ) -> SessionSummary:
     """Run one session of ``config`` on a fresh simulated world, printing to ``out``.
 
@@ -54,7 +57,8 @@ def run_simulated_session(
     without, it is in-process only. ``on_start(session)`` and ``on_end()`` run on the loop
     around the session (the daemon installs its signal handlers there). ``log_json`` prints
     the daemon's events (episode, archive, model, safety) to ``out`` as JSON lines instead
-    of the human-readable progress.
+    of the human-readable progress. With ``run_dir`` the run is recorded there
+    (:class:`scheduler.recording.RunRecorder`).
     """
     printer = ProgressPrinter(out, live=live) if out is not None and not log_json else None
 
@@ -69,7 +73,9 @@ def run_simulated_session(
         mocap = SimulatedMocap(world, config.mocap, rng_for(config.run.seed, "mocap"))
 
         async def main() -> SessionSummary:
-            bus = Bus(config.run.name, session=zenoh_session, loop=asyncio.get_running_loop())
+            loop = asyncio.get_running_loop()
+            bus = Bus(config.run.name, session=zenoh_session, loop=loop)
+            recorder = RunRecorder(run_dir, config, bus, clock=loop.time) if run_dir else None
             if printer:
                 bus.subscribe(msg.SafetyMessage, printer.safety, remote=False)
             if log_json and out is not None:
@@ -87,6 +93,8 @@ def run_simulated_session(
                 return await session.run()
             finally:
                 on_end()
+                if recorder is not None:
+                    recorder.close()
                 bus.close()
 
         try:

@@ -57,3 +57,9 @@ def free_tcp_endpoint() -> str:
 # CLI runs in tests listen on a port of their own, never the default 7447 a user's daemon
 # (or a parallel test run) may hold.
 ANY_PORT = ["--set", 'bus.listen=["tcp/127.0.0.1:0"]']
+
+
+@pytest.fixture
+def run_flags(tmp_path) -> list[str]:
+    """Flags that keep a CLI run to itself: its own port, its run folders under tmp_path."""
+    return [*ANY_PORT, "--set", f"recording.root='{tmp_path / 'runs'}'"]

@@ -2,26 +2,51 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 import tomllib
 
 import pytest
-from conftest import ANY_PORT
 
+from replay.recorder import read_recording
 from rfqd_rt.config import ExperimentConfig, config_from_mapping
 from scheduler.cli import build_parser, main, parse_duration_s, parse_speed
 
 
-def test_run_prints_each_execution_and_a_summary(capsys) -> None:
-    assert main(["run", "--speed", "max", "--evaluations", "2", "--seed", "1", *ANY_PORT]) == 0
+def test_run_prints_each_execution_and_a_summary(capsys, run_flags, tmp_path) -> None:
+    assert main(["run", "--speed", "max", "--evaluations", "2", "--seed", "1", *run_flags]) == 0
     out = capsys.readouterr().out.splitlines()
-    assert out[0].startswith("eval    1  explore random start")
-    assert out[1].startswith("eval    2  explore random start")
+    (run_dir,) = (tmp_path / "runs").iterdir()
+    assert out[0] == f"run directory: {run_dir}"
+    assert run_dir.name.endswith("-rfqd-s1")
+    assert out[1].startswith("eval    1  explore random start")
+    assert out[2].startswith("eval    2  explore random start")
     assert out[-1].startswith("stopped after 2 evaluations: evaluation budget reached")
+    # The run is recorded: its config, every message, one metrics row per execution.
+    config = tomllib.loads((run_dir / "config.toml").read_text())
+    assert config["run"]["seed"] == 1
+    recording = read_recording(run_dir / "run.mcap")
+    assert recording.complete
+    keys = {m.key for m in recording.messages}
+    assert {"rfqd/qutee/episode", "rfqd/qutee/state", "rfqd/qutee/status"} <= keys
+    rows = list(csv.DictReader((run_dir / "metrics.csv").open()))
+    assert [r["evaluations"] for r in rows] == ["1", "2"]
+    assert rows[-1]["archive_size"] == "2"
 
 
-def test_run_is_reproducible_with_a_seed(capsys) -> None:
+def test_a_used_run_dir_is_refused(capsys, run_flags, tmp_path) -> None:
+    taken = tmp_path / "taken"
+    taken.mkdir()
+    (taken / "run.mcap").write_bytes(b"")
+    assert main(["run", "--evaluations", "1", "--run-dir", str(taken), *run_flags]) == 2
+    assert capsys.readouterr().err.strip() == (
+        f"rfqd-rt: error: run directory {taken} is not empty: choose a new one "
+        "(resuming comes later)"
+    )
+
+
+def test_run_is_reproducible_with_a_seed(capsys, run_flags) -> None:
     # Sequential: the concurrent schedule's timing depends on how fast the machine trains.
     args = [
         "run",
@@ -34,10 +59,10 @@ def test_run_is_reproducible_with_a_seed(capsys) -> None:
         "--schedule",
         "sequential",
     ]
-    main([*args, *ANY_PORT])
-    first = capsys.readouterr().out.splitlines()[0]
-    main([*args, *ANY_PORT])
-    assert capsys.readouterr().out.splitlines()[0] == first
+    main([*args, *run_flags])
+    first = capsys.readouterr().out.splitlines()[1]
+    main([*args, *run_flags])
+    assert capsys.readouterr().out.splitlines()[1] == first
 
 
 def test_run_help_documents_every_flag(capsys) -> None:
@@ -119,8 +144,8 @@ def test_bad_flag_value_is_reported_by_argparse(capsys) -> None:
     assert "invalid speed 'fast'" in capsys.readouterr().err
 
 
-def test_run_can_log_json_lines(capsys) -> None:
-    assert main(["run", "--speed", "max", "--evaluations", "2", "--log", "json", *ANY_PORT]) == 0
+def test_run_can_log_json_lines(capsys, run_flags) -> None:
+    assert main(["run", "--speed", "max", "--evaluations", "2", "--log", "json", *run_flags]) == 0
     *events, summary = capsys.readouterr().out.splitlines()
     records = [json.loads(line) for line in events]
     assert [r["topic"] for r in records] == ["episode", "archive", "episode", "archive"]

@@ -17,6 +17,8 @@ from pathlib import Path
 import pytest
 from conftest import free_tcp_endpoint
 
+from replay.recorder import read_recording
+
 ROOT = Path(__file__).resolve().parents[1]
 PROCESS_TIMEOUT_S = 300.0
 SHORT_RFQD = [
@@ -36,8 +38,9 @@ def rfqd_rt(*args: str, stdout=subprocess.PIPE) -> subprocess.Popen:
     )
 
 
-def listen(endpoint: str) -> list[str]:
-    return ["--set", f'bus.listen=["{endpoint}"]']
+def isolated(endpoint: str, tmp_path: Path) -> list[str]:
+    """The daemon listens on ``endpoint`` and records under ``tmp_path``."""
+    return ["--set", f'bus.listen=["{endpoint}"]', "--set", f"recording.root='{tmp_path}'"]
 
 
 def wait_until_daemon_listens(endpoint: str, daemon: subprocess.Popen) -> None:
@@ -63,8 +66,8 @@ def test_a_monitor_process_sees_a_run_of_40_evaluations(tmp_path: Path) -> None:
     monitor = rfqd_rt("monitor", "--json", "--connect", endpoint, stdout=monitor_out)
     try:
         daemon = rfqd_rt(
-            "run", "--speed", "max", "--evaluations", "40", "--seed", "1", *listen(endpoint),
-            *SHORT_RFQD,
+            "run", "--speed", "max", "--evaluations", "40", "--seed", "1",
+            *isolated(endpoint, tmp_path), *SHORT_RFQD,
         )  # fmt: skip
         try:
             out, err = daemon.communicate(timeout=PROCESS_TIMEOUT_S)
@@ -105,9 +108,9 @@ def test_a_monitor_process_sees_a_run_of_40_evaluations(tmp_path: Path) -> None:
         assert max(s["model_version"] for s in statuses) == max(m["version"] for m in models)
 
 
-def test_sigterm_stands_the_robot_and_exits_cleanly() -> None:
+def test_sigterm_stands_the_robot_and_exits_cleanly(tmp_path: Path) -> None:
     endpoint = free_tcp_endpoint()
-    daemon = rfqd_rt("run", "--speed", "1", "--variant", "random", *listen(endpoint))
+    daemon = rfqd_rt("run", "--speed", "1", "--variant", "random", *isolated(endpoint, tmp_path))
     try:
         wait_until_daemon_listens(endpoint, daemon)
         daemon.send_signal(signal.SIGTERM)
@@ -117,11 +120,14 @@ def test_sigterm_stands_the_robot_and_exits_cleanly() -> None:
     assert daemon.returncode == 0, err
     assert "SIGTERM: stopping after standing the robot" in out
     assert "SIGTERM received" in out.splitlines()[-1]
+    # The recording was finished properly, not left torn.
+    (run_dir,) = tmp_path.iterdir()
+    assert read_recording(run_dir / "run.mcap").complete
 
 
-def test_operator_commands_reach_the_daemon() -> None:
+def test_operator_commands_reach_the_daemon(tmp_path: Path) -> None:
     endpoint = free_tcp_endpoint()
-    daemon = rfqd_rt("run", "--speed", "1", "--variant", "random", *listen(endpoint))
+    daemon = rfqd_rt("run", "--speed", "1", "--variant", "random", *isolated(endpoint, tmp_path))
     try:
         wait_until_daemon_listens(endpoint, daemon)
         for command in ("pause", "stop"):

@@ -1,0 +1,114 @@
+"""The folder of one run, ``<recording.root>/<run-id>/``, and the per-execution metrics CSV.
+
+Layout (what exists today; checkpoints and reports are coming):
+
+- ``config.toml``: the resolved configuration the run started with;
+- ``run.mcap``: every bus message (``replay.recorder``);
+- ``metrics.csv``: one row per execution with the archive's metrics after it
+  (:class:`MetricsCsv`).
+
+Run ids are ``<UTC yyyymmdd-hhmmss>-<variant>-s<seed>``, with ``-2``, ``-3``... when that
+folder exists: a run never writes into another run's folder.
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+
+__all__ = ["METRICS_COLUMNS", "MetricsCsv", "RunDirectory"]
+
+
+@dataclass(frozen=True, slots=True)
+class RunDirectory:
+    """Paths of one run's files."""
+
+    path: Path
+
+    @property
+    def run_id(self) -> str:
+        return self.path.name
+
+    @property
+    def config_path(self) -> Path:
+        return self.path / "config.toml"
+
+    @property
+    def mcap_path(self) -> Path:
+        return self.path / "run.mcap"
+
+    @property
+    def metrics_path(self) -> Path:
+        return self.path / "metrics.csv"
+
+    @classmethod
+    def create(
+        cls,
+        root: Path,
+        *,
+        variant: str,
+        seed: int,
+        now: datetime.datetime | None = None,
+    ) -> RunDirectory:
+        """A new, empty run folder under ``root`` (created with its parents)."""
+        stamp = (now or datetime.datetime.now(datetime.UTC)).strftime("%Y%m%d-%H%M%S")
+        base = f"{stamp}-{variant}-s{seed}"
+        root.mkdir(parents=True, exist_ok=True)
+        for attempt in range(1, 1000):
+            path = root / (base if attempt == 1 else f"{base}-{attempt}")
+            try:
+                path.mkdir()
+            except FileExistsError:
+                continue
+            return cls(path)
+        raise FileExistsError(f"{root}: 999 runs named {base}* already exist")
+
+    @classmethod
+    def at(cls, path: Path) -> RunDirectory:
+        """A run folder chosen by the user (``--run-dir``): must not hold a run already."""
+        if path.exists() and any(path.iterdir()):
+            raise FileExistsError(
+                f"run directory {path} is not empty: choose a new one (resuming comes later)"
+            )
+        path.mkdir(parents=True, exist_ok=True)
+        return cls(path)
+
+    def write_config(self, mapping: Mapping[str, Any]) -> None:
+        """Save the resolved configuration as TOML."""
+        self.config_path.write_text(tomli_w.dumps(dict(mapping)), encoding="utf-8")
+
+
+METRICS_COLUMNS = (
+    "episode", "evaluations", "outcome", "mode", "reason", "verdict", "fitness",
+    "descriptor_x_m", "descriptor_y_m", "end_x_m", "end_y_m", "start_s", "end_s",
+    "archive_size", "coverage", "qd_score", "max_fitness", "mean_fitness", "model_version",
+)  # fmt: skip
+
+
+class MetricsCsv:
+    """Appends one row per execution to ``metrics.csv`` and flushes it at once."""
+
+    def __init__(self, path: Path) -> None:
+        new = not path.exists()
+        self._file = path.open("a", newline="", encoding="utf-8")
+        self._writer = csv.DictWriter(self._file, fieldnames=METRICS_COLUMNS)
+        if new:
+            self._writer.writeheader()
+        self.rows = 0
+
+    def append(self, row: Mapping[str, Any]) -> None:
+        unknown = set(row) - set(METRICS_COLUMNS)
+        if unknown:
+            raise ValueError(f"metrics row: unknown columns {sorted(unknown)}")
+        self._writer.writerow({k: ("" if v is None else v) for k, v in row.items()})
+        self._file.flush()
+        self.rows += 1
+
+    def close(self) -> None:
+        self._file.close()

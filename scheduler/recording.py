@@ -1,0 +1,101 @@
+"""A run's recording: every in-process bus message into ``run.mcap``, one metrics row per
+execution into ``metrics.csv``, the resolved config into ``config.toml``.
+
+:class:`RunRecorder` subscribes to the daemon's own bus (so it sees exactly what the tasks
+publish, in order) and writes with the loop's clock as MCAP log time and the message's
+own time (:func:`scheduler.messages.message_time_s`) as publish time. Model weights go in
+as attachments ``model/weights/v<version>.safetensors``. ``run.mcap`` is flushed at least
+every ``recording.flush_interval_s`` while messages arrive, and the heartbeat guarantees
+one a second, so a crash loses about a second; :meth:`RunRecorder.close` finishes it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from replay.recorder import McapRecorder
+from replay.run_directory import MetricsCsv, RunDirectory
+from rfqd_rt.config import ExperimentConfig, config_to_mapping
+from scheduler import messages as msg
+from scheduler.bus import Bus, Subscription
+
+__all__ = ["RunRecorder"]
+
+
+class RunRecorder:
+    """Records one run into its :class:`~replay.run_directory.RunDirectory`."""
+
+    def __init__(
+        self,
+        run_dir: RunDirectory,
+        config: ExperimentConfig,
+        bus: Bus,
+        *,
+        clock: Callable[[], float],
+    ) -> None:
+        self.run_dir = run_dir
+        run_dir.write_config(config_to_mapping(config))
+        self._bus = bus
+        self._clock = clock
+        self._mcap = (
+            McapRecorder(run_dir.mcap_path, flush_interval_s=config.recording.flush_interval_s)
+            if config.recording.mcap
+            else None
+        )
+        self._metrics = MetricsCsv(run_dir.metrics_path)
+        self._schemas = {topic: msg.json_schema(cls) for topic, cls in msg.TOPICS.items()}
+        self._episode: msg.EpisodeMessage | None = None
+        self._model_version = 0
+        # In-process: what the daemon publishes. Remote: only what others send it (/control).
+        self._subscriptions: list[Subscription] = [
+            bus.subscribe(cls, self._on_message, remote=cls is msg.ControlMessage)
+            for cls in msg.TOPICS.values()
+        ]
+        self._subscriptions.append(bus.subscribe_local_bytes(msg.WEIGHTS_TOPIC, self._on_weights))
+
+    def _on_message(self, message: msg.Message) -> None:
+        now = self._clock()
+        if self._mcap is not None:
+            published = msg.message_time_s(message)
+            self._mcap.record(
+                self._bus.key(message.topic), message.model_dump_json().encode(),
+                schema_name=f"rfqd_rt.{type(message).__name__}",
+                schema=self._schemas[message.topic], log_time_s=now,
+                publish_time_s=now if published is None else published,
+            )  # fmt: skip
+        if isinstance(message, msg.ModelMessage):
+            self._model_version = message.version
+        elif isinstance(message, msg.EpisodeMessage):
+            self._episode = message
+        elif isinstance(message, msg.ArchiveMessage) and self._episode is not None:
+            self._metrics.append(_metrics_row(self._episode, message))
+            self._episode = None
+
+    def _on_weights(self, data: bytes) -> None:
+        if self._mcap is not None:
+            self._mcap.attach(
+                f"model/weights/v{self._model_version}.safetensors", data,
+                log_time_s=self._clock(), media_type="application/vnd.safetensors",
+            )  # fmt: skip
+
+    def close(self) -> None:
+        """Finish ``run.mcap`` and ``metrics.csv`` (idempotent)."""
+        for subscription in self._subscriptions:
+            subscription.close()
+        self._subscriptions.clear()
+        if self._mcap is not None:
+            self._mcap.close()
+        self._metrics.close()
+
+
+def _metrics_row(episode: msg.EpisodeMessage, archive: msg.ArchiveMessage) -> dict:
+    return {
+        "episode": episode.index, "evaluations": archive.evaluations, "outcome": episode.outcome,
+        "mode": episode.mode, "reason": episode.reason, "verdict": episode.verdict,
+        "fitness": episode.fitness, "descriptor_x_m": episode.descriptor_m[0],
+        "descriptor_y_m": episode.descriptor_m[1], "end_x_m": episode.end.x_m,
+        "end_y_m": episode.end.y_m, "start_s": episode.start_s, "end_s": episode.end_s,
+        "archive_size": archive.size, "coverage": archive.coverage, "qd_score": archive.qd_score,
+        "max_fitness": archive.max_fitness, "mean_fitness": archive.mean_fitness,
+        "model_version": episode.model_version,
+    }  # fmt: skip
