@@ -68,7 +68,7 @@ def _warm_up() -> None:
 
 
 class ConcurrentLearner:
-    """Retrains and imagines on a worker thread while the loop drives the robot."""
+    """Retrains (in a worker process) and imagines (on a thread) while the loop drives the robot."""
 
     def __init__(
         self,
