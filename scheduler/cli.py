@@ -6,6 +6,7 @@ Commands:
     rfqd-rt pause    pause a running daemon after standing the robot
     rfqd-rt resume   resume a paused or halted daemon
     rfqd-rt stop     stop a running daemon (as SIGINT does)
+    rfqd-rt replay   republish a recorded run onto the bus, or print it as JSON lines
     rfqd-rt config   print the resolved configuration as TOML
 
 Every command takes ``--config PATH`` (default ``./config.toml``) and ``--set section.key=value``
@@ -172,6 +173,26 @@ def build_parser() -> argparse.ArgumentParser:
         _add_config_arguments(sender)
         _add_client_arguments(sender)
 
+    replay = commands.add_parser(
+        "replay",
+        help="republish a recorded run onto the bus (or print it)",
+        description="Republish runs/<id>/run.mcap onto zenoh with its original timing "
+        "(divided by --speed), so rfqd-rt monitor or any subscriber sees the run again; "
+        "--print dumps the messages as JSON lines instead. A recording whose writer was "
+        "killed replays up to its last complete chunk.",
+    )
+    _add_config_arguments(replay)
+    replay.add_argument("recording", type=Path, help="a run.mcap, or the run folder holding it")
+    replay.add_argument(
+        "--speed", type=parse_speed, default=1.0, metavar="X",
+        help="1 as recorded (default), N times faster, or max",
+    )  # fmt: skip
+    replay.add_argument(
+        "--topics", nargs="+", default=[], metavar="TOPIC",
+        help="only these topics (names below rfqd/<robot>/, e.g. episode state)",
+    )  # fmt: skip
+    replay.add_argument("--print", action="store_true", help="print JSON lines, do not publish")
+
     show = commands.add_parser(
         "config",
         help="print the resolved configuration",
@@ -259,6 +280,28 @@ def _command_send(args: argparse.Namespace) -> int:
     return 0
 
 
+def _command_replay(args: argparse.Namespace) -> int:
+    from scheduler.bus import open_zenoh
+    from scheduler.replayer import load_for_replay, print_recording, republish
+
+    path = args.recording / "run.mcap" if args.recording.is_dir() else args.recording
+    try:
+        recording, messages = load_for_replay(path, args.topics)
+    except FileNotFoundError as err:
+        raise CommandError(str(err)) from None
+    if not recording.complete:
+        print(f"rfqd-rt: {path} was not finished ({recording.problem or 'no footer'}): "
+              "replaying its complete chunks", file=sys.stderr)  # fmt: skip
+    if args.print:
+        print_recording(messages, sys.stdout)
+        return 0
+    config = load_config(args.config, args.overrides)
+    with open_zenoh(config.bus) as session:
+        sent = republish(session, messages, speed=args.speed)
+    print(f"replayed {sent} messages from {path}")
+    return 0
+
+
 def _command_config(args: argparse.Namespace) -> int:
     config = load_config(args.config, args.overrides)
     sys.stdout.write(tomli_w.dumps(config_to_mapping(config)))
@@ -274,6 +317,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "pause": _command_send,
         "resume": _command_send,
         "stop": _command_send,
+        "replay": _command_replay,
         "config": _command_config,
     }
     try:
