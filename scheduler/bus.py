@@ -175,9 +175,7 @@ class Bus:
         subscription = Subscription()
         topic = message_type.topic
         if local:
-            callbacks = self._local.setdefault(topic, [])
-            callbacks.append(callback)
-            subscription._closers.append(lambda: callbacks.remove(callback))
+            subscription._closers.append(self._add_local(topic, callback))
         if remote and self._session is not None:
 
             def on_loop(payload: bytes) -> None:
@@ -195,9 +193,13 @@ class Bus:
 
     def subscribe_local_bytes(self, topic: str, callback: Callable[[bytes], None]) -> Subscription:
         """In-process subscriber to a binary topic (``model/weights``)."""
+        return Subscription([self._add_local(topic, callback)])
+
+    def _add_local(self, topic: str, callback: Callable[[Any], None]) -> Callable[[], None]:
+        """Register an in-process callback; returns what removes it."""
         callbacks = self._local.setdefault(topic, [])
         callbacks.append(callback)
-        return Subscription([lambda: callbacks.remove(callback)])
+        return lambda: callbacks.remove(callback)
 
     def subscribe_everything(
         self, callback: Callable[[str, Message | bytes], None]

@@ -102,11 +102,11 @@ class ConcurrentLearner:
 
     async def ask(self, context: Context) -> Plan:
         """``algorithm.ask`` under the lock, without blocking the loop."""
-        return await self._call(self._caller, self._locked(self.algorithm.ask), context)
+        return await self._on_caller(self._locked(self.algorithm.ask), context)
 
     async def tell(self, plan: Plan, outcome: Outcome) -> TellReport:
         """``algorithm.tell`` under the lock; wakes the worker (there is new data)."""
-        report = await self._call(self._caller, self._locked(self.algorithm.tell), plan, outcome)
+        report = await self._on_caller(self._locked(self.algorithm.tell), plan, outcome)
         self._new_data.set()
         return report
 
@@ -124,9 +124,9 @@ class ConcurrentLearner:
 
         return call
 
-    async def _call(self, pool: concurrent.futures.Executor, function, *args, **kwargs):  # type: ignore[no-untyped-def]
-        loop = asyncio.get_running_loop()
-        return await loop.run_in_executor(pool, functools.partial(function, *args, **kwargs))
+    async def _on_caller(self, function: Callable[..., T], *args) -> T:  # type: ignore[no-untyped-def]
+        """``function(*args)`` on the ask/tell thread, awaited without blocking the loop."""
+        return await asyncio.get_running_loop().run_in_executor(self._caller, function, *args)
 
     @property
     def busy(self) -> bool:

@@ -55,7 +55,7 @@ from scheduler.estimator import KalmanPoseEstimator, PoseEstimate
 from scheduler.execution import ExecutionTrace, execute_controller, full_state
 from scheduler.learner import ConcurrentLearner
 from scheduler.taskgroup import owned_tasks
-from scheduler.watchdog import SafetyAction, SafetyVerdict, Watchdog
+from scheduler.watchdog import SafetyAction, SafetyCause, SafetyVerdict, Watchdog
 
 __all__ = [
     "EpisodeReport",
@@ -64,7 +64,6 @@ __all__ = [
     "Session",
     "SessionSummary",
     "StopReason",
-    "run_session",
 ]
 
 
@@ -84,10 +83,10 @@ class StopReason:
 
 
 _STOP_REASON_OF_CAUSE = {
-    "fall": StopReason.FALL,
-    "left the recovery zone": StopReason.LEFT_RECOVERY_ZONE,
-    "mocap stale": StopReason.MOCAP_STALE,
-    "driver fault": StopReason.DRIVER_FAULT,
+    SafetyCause.FALL: StopReason.FALL,
+    SafetyCause.LEFT_RECOVERY_ZONE: StopReason.LEFT_RECOVERY_ZONE,
+    SafetyCause.MOCAP_STALE: StopReason.MOCAP_STALE,
+    SafetyCause.DRIVER_FAULT: StopReason.DRIVER_FAULT,
 }
 
 
@@ -509,7 +508,10 @@ class Session:
             return await self._execute(plan, start)
         except DriverError as fault:
             self._act(
-                SafetyVerdict(SafetyAction.STOP, f"driver fault: {fault}"), self._pose_now(),
+                SafetyVerdict(
+                    SafetyAction.STOP, SafetyCause.DRIVER_FAULT, f"driver fault: {fault}"
+                ),
+                self._pose_now(),
                 event="fault",
             )  # fmt: skip
             return None
@@ -607,9 +609,7 @@ class Session:
                 return StopReason.DURATION
             if self._halted is not None:
                 if not halts:
-                    return _STOP_REASON_OF_CAUSE.get(
-                        self._halted.cause.split(":")[0], self._halted.cause
-                    )
+                    return _STOP_REASON_OF_CAUSE.get(self._halted.kind, self._halted.cause)
                 await self._wait_for_operator()
                 continue
             if self._paused:
@@ -619,7 +619,11 @@ class Session:
             plan = await self._plan(context)
             if plan.mode is Mode.STOP:
                 self._act(
-                    SafetyVerdict(SafetyAction.STOP, "left the recovery zone: " + plan.reason),
+                    SafetyVerdict(
+                        SafetyAction.STOP,
+                        SafetyCause.LEFT_RECOVERY_ZONE,
+                        "left the recovery zone: " + plan.reason,
+                    ),
                     context.pose,
                 )
                 continue
@@ -678,22 +682,3 @@ class Session:
             safety_events=self.safety_events,
             dropped_messages=self.bus.dropped,
         )
-
-
-async def run_session(
-    *,
-    config: ExperimentConfig,
-    robot: RobotDriver,
-    mocap: MocapSource,
-    algorithm: RFQD,
-    bus: Bus | None = None,
-    buffer: TransitionBuffer | None = None,
-    on_episode: Callable[[EpisodeReport], None] = lambda report: None,
-    on_train: Callable[[TrainReport], None] = lambda report: None,
-) -> SessionSummary:
-    """Run one :class:`Session` (see there) to its end."""
-    session = Session(
-        config=config, robot=robot, mocap=mocap, algorithm=algorithm, bus=bus, buffer=buffer,
-        on_episode=on_episode, on_train=on_train,
-    )  # fmt: skip
-    return await session.run()

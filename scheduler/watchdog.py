@@ -23,7 +23,7 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass
 
-__all__ = ["SafetyAction", "SafetyVerdict", "Watchdog"]
+__all__ = ["SafetyAction", "SafetyCause", "SafetyVerdict", "Watchdog"]
 
 
 class SafetyAction(enum.Enum):
@@ -32,9 +32,21 @@ class SafetyAction(enum.Enum):
     STOP = "stop"
 
 
+class SafetyCause(enum.Enum):
+    """Why the watchdog (or the driver) acted; ``cause`` text says it for people."""
+
+    NONE = "none"
+    FALL = "fall"
+    LEFT_RECOVERY_ZONE = "left the recovery zone"
+    LEFT_EXPLORATION_ZONE = "left the exploration zone"
+    MOCAP_STALE = "mocap stale"
+    DRIVER_FAULT = "driver fault"
+
+
 @dataclass(frozen=True, slots=True)
 class SafetyVerdict:
     action: SafetyAction
+    kind: SafetyCause = SafetyCause.NONE
     cause: str = ""
 
 
@@ -70,11 +82,14 @@ class Watchdog:
         """The verdict on one filtered state (rules 1-3)."""
         if tilt_rad > self.fall_tilt_rad:
             return SafetyVerdict(
-                SafetyAction.STOP, f"fall: tilt {tilt_rad:.2f} rad > {self.fall_tilt_rad} rad"
+                SafetyAction.STOP,
+                SafetyCause.FALL,
+                f"fall: tilt {tilt_rad:.2f} rad > {self.fall_tilt_rad} rad",
             )
         if distance_from_centre_m > self.recovery_radius_m:
             return SafetyVerdict(
                 SafetyAction.STOP,
+                SafetyCause.LEFT_RECOVERY_ZONE,
                 f"left the recovery zone: {distance_from_centre_m:.2f} m > "
                 f"{self.recovery_radius_m} m",
             )
@@ -85,6 +100,7 @@ class Watchdog:
         ):
             return SafetyVerdict(
                 SafetyAction.PREEMPT,
+                SafetyCause.LEFT_EXPLORATION_ZONE,
                 f"left the exploration zone: {distance_from_centre_m:.2f} m > "
                 f"{self.exploration_radius_m} m",
             )
@@ -96,6 +112,7 @@ class Watchdog:
         if age > self.mocap_stale_s:
             return SafetyVerdict(
                 SafetyAction.STOP,
+                SafetyCause.MOCAP_STALE,
                 f"mocap stale: no usable frame for {age:.2f} s > {self.mocap_stale_s} s",
             )
         return _FINE

@@ -12,7 +12,7 @@ from rfqd_rt.algorithm import RFQD
 from rfqd_rt.config import parse_config
 from rfqd_rt.model import Transitions
 from scheduler.clock import run_simulated
-from scheduler.session import run_session
+from scheduler.session import Session
 
 
 def collect_transitions(evaluations: int, seed: int) -> Transitions:
@@ -27,13 +27,13 @@ def collect_transitions(evaluations: int, seed: int) -> Transitions:
     buffer = TransitionBuffer(10**6)
     with QuteeSimulation(config.sim) as world:
         run_simulated(
-            lambda: run_session(
+            Session(
                 config=config,
                 robot=SimulatedQutee(world, config.robot),
                 mocap=SimulatedMocap(world, config.mocap, np.random.default_rng(seed)),
                 algorithm=RFQD(config),
                 buffer=buffer,
-            ),
+            ).run,
             world,
         )
     return buffer.transitions()

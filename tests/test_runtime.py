@@ -24,7 +24,9 @@ CONTROL_PERIOD_S = 1.0 / 50.0
 class Run:
     """One simulated session with every bus message logged, and an optional operator."""
 
-    def __init__(self, config: ExperimentConfig, *, operator=None, mocap_factory=None) -> None:
+    def __init__(
+        self, config: ExperimentConfig, *, operator=None, mocap_factory=None, robot_factory=None
+    ) -> None:
         self.messages: list[msg.Message] = []
         self.reports: list[EpisodeReport] = []
         bus = Bus(config.run.name)
@@ -32,6 +34,9 @@ class Run:
             bus.subscribe(message_type, self.messages.append, remote=False)
         with QuteeSimulation(config.sim) as world:
             robot = SimulatedQutee(world, config.robot)
+            if robot_factory is not None:
+                robot = robot_factory(robot)
+            self.robot = robot
             if mocap_factory is None:
                 mocap = SimulatedMocap(world, config.mocap, np.random.default_rng(0))
             else:
@@ -233,16 +238,8 @@ class RobotThatFaults:
 
 def test_a_driver_fault_stops_the_robot_in_a_safe_pose() -> None:
     config = parse_config("", ["run.variant=random", "run.evaluations=5"])
-    messages: list[msg.Message] = []
-    bus = Bus(config.run.name)
-    bus.subscribe(msg.SafetyMessage, messages.append)
-    with QuteeSimulation(config.sim) as world:
-        robot = RobotThatFaults(SimulatedQutee(world, config.robot), fail_at=300)
-        session = Session(
-            config=config, robot=robot, algorithm=RFQD(config), bus=bus,
-            mocap=SimulatedMocap(world, config.mocap, np.random.default_rng(0)),
-        )  # fmt: skip
-        summary = run_simulated(session.run, world)
+    run = Run(config, robot_factory=lambda inner: RobotThatFaults(inner, fail_at=300))
+    summary, robot, messages = run.summary, run.robot, run.of(msg.SafetyMessage)
     assert summary.stop_reason == StopReason.DRIVER_FAULT
     assert summary.evaluations == 1  # the second execution died at its 50th tick
     (fault,) = [m for m in messages if m.event != "zone_exit"]

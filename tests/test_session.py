@@ -17,7 +17,7 @@ from rfqd_rt.config import ExperimentConfig, parse_config
 from rfqd_rt.recovery import Mode
 from rfqd_rt.task import descriptor
 from scheduler.clock import run_simulated
-from scheduler.session import EpisodeReport, NoMocapError, StopReason, run_session
+from scheduler.session import EpisodeReport, NoMocapError, Session, StopReason
 from scheduler.simulated_run import run_simulated_session
 
 
@@ -35,10 +35,10 @@ def session(config: ExperimentConfig, *, mocap_factory=None, buffer=None):
             truths.append(world.base_pose().to_pose2d())
 
         summary = run_simulated(
-            lambda: run_session(
+            Session(
                 config=config, robot=robot, mocap=make_mocap(world), algorithm=RFQD(config),
                 buffer=buffer, on_episode=on_episode,
-            ),
+            ).run,
             world,
         )  # fmt: skip
     return summary, reports, truths
