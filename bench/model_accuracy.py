@@ -61,7 +61,7 @@ def collect(config: ExperimentConfig, evaluations: int, seed: int, source: str) 
             async with owned_tasks() as tasks:
                 tracker = tasks.create_task(track())
                 await robot.stand()
-                frame = RunFrame(estimator.estimate(clock.now_s()))
+                frame = RunFrame(estimator.estimate(clock.now_s()).pose2d())
 
                 def body():
                     return frame.body(estimator.estimate(clock.now_s()))

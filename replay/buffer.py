@@ -72,6 +72,15 @@ class TransitionBuffer:
         """The execution each held transition came from, oldest first."""
         return self._execution[self._order()]
 
+    def newest(self, n: int) -> tuple[Transitions, np.ndarray]:
+        """The newest ``n`` held transitions (oldest of them first) and their executions."""
+        n = min(max(n, 0), self._size)
+        rows = (self._head - n + np.arange(n)) % self.capacity
+        return (
+            Transitions(self._states[rows], self._actions[rows], self._next[rows]),
+            self._execution[rows],
+        )
+
     def state(self) -> dict[str, np.ndarray | int]:
         t = self.transitions()
         return {

@@ -162,12 +162,19 @@ class Recording:
     problem: str = ""  # why reading stopped early, when it did
 
 
-def read_recording(path: Path) -> Recording:
-    """Every message and attachment of ``path``, finished or torn (module docstring)."""
+def read_recording(
+    path: Path, *, keep: Callable[[str], bool] | None = None, attachments: bool = True
+) -> Recording:
+    """Every message and attachment of ``path``, finished or torn (module docstring).
+
+    ``keep(key)`` chooses the channels whose messages are kept (all by default), and
+    ``attachments=False`` skips the attachments: a report of an hour-long run needs a few
+    topics, not the half-million mocap frames.
+    """
     channels: dict[int, Channel] = {}
     schemas: dict[int, Schema] = {}
     messages: list[RecordedMessage] = []
-    attachments: list[RecordedAttachment] = []
+    found: list[RecordedAttachment] = []
     complete = False
     problem = ""
     with Path(path).open("rb") as stream:
@@ -180,6 +187,8 @@ def read_recording(path: Path) -> Recording:
                     channels[record.id] = record
                 elif isinstance(record, Message):
                     channel = channels[record.channel_id]
+                    if keep is not None and not keep(channel.topic):
+                        continue
                     schema = schemas.get(channel.schema_id)
                     messages.append(
                         RecordedMessage(
@@ -188,8 +197,8 @@ def read_recording(path: Path) -> Recording:
                             publish_time_s=record.publish_time / 1e9, data=bytes(record.data),
                         )
                     )  # fmt: skip
-                elif isinstance(record, Attachment):
-                    attachments.append(
+                elif isinstance(record, Attachment) and attachments:
+                    found.append(
                         RecordedAttachment(
                             name=record.name, log_time_s=record.log_time / 1e9,
                             media_type=record.media_type, data=bytes(record.data),
@@ -200,4 +209,4 @@ def read_recording(path: Path) -> Recording:
         except (McapError, EOFError, ValueError, KeyError) as error:
             # A torn record at the end of a killed recording; what came before is intact.
             problem = f"{type(error).__name__}: {error}".strip()
-    return Recording(messages=messages, attachments=attachments, complete=complete, problem=problem)
+    return Recording(messages=messages, attachments=found, complete=complete, problem=problem)

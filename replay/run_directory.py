@@ -1,11 +1,15 @@
 """The folder of one run, ``<recording.root>/<run-id>/``, and the per-execution metrics CSV.
 
-Layout (what exists today; checkpoints and reports are coming):
+Layout:
 
-- ``config.toml``: the resolved configuration the run started with;
-- ``run.mcap``: every bus message (``replay.recorder``);
+- ``config.toml``: the resolved configuration the run started with (``config-<k>.toml``:
+  the one segment ``k`` of a resumed run ran under);
+- ``run.mcap``: every bus message (``replay.recorder``); a resumed run records its
+  ``k``-th segment into ``run-<k>.mcap``;
+- ``checkpoint/``: the state after the latest execution (``replay.checkpoint``);
 - ``metrics.csv``: one row per execution with the archive's metrics after it
-  (:class:`MetricsCsv`).
+  (:class:`MetricsCsv`);
+- ``report/``: what ``rfqd-rt report`` draws (``replay.report``).
 
 Run ids are ``<UTC yyyymmdd-hhmmss>-<variant>-s<seed>``, with ``-2``, ``-3``... when that
 folder exists: a run never writes into another run's folder.
@@ -22,7 +26,7 @@ from typing import Any
 
 import tomli_w
 
-__all__ = ["METRICS_COLUMNS", "MetricsCsv", "RunDirectory"]
+__all__ = ["METRICS_COLUMNS", "MetricsCsv", "RunDirectory", "read_metrics"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -41,7 +45,41 @@ class RunDirectory:
 
     @property
     def mcap_path(self) -> Path:
-        return self.path / "run.mcap"
+        """The first segment's recording."""
+        return self.segment_path(1)
+
+    def segment_path(self, segment: int) -> Path:
+        """The recording of segment ``segment`` (1: the run as started, 2...: resumes)."""
+        if segment < 1:
+            raise ValueError(f"segment = {segment}: must be >= 1")
+        return self.path / ("run.mcap" if segment == 1 else f"run-{segment}.mcap")
+
+    def segment_config_path(self, segment: int) -> Path:
+        return self.config_path if segment == 1 else self.path / f"config-{segment}.toml"
+
+    def latest_config_path(self) -> Path:
+        """The config of the run's latest segment (what a resume starts from)."""
+        segment = 1
+        while self.segment_config_path(segment + 1).exists():
+            segment += 1
+        return self.segment_config_path(segment)
+
+    def segments(self) -> list[Path]:
+        """The recordings present, in segment order."""
+        found = []
+        segment = 1
+        while self.segment_path(segment).exists():
+            found.append(self.segment_path(segment))
+            segment += 1
+        return found
+
+    @property
+    def checkpoint_path(self) -> Path:
+        return self.path / "checkpoint"
+
+    @property
+    def report_path(self) -> Path:
+        return self.path / "report"
 
     @property
     def metrics_path(self) -> Path:
@@ -74,19 +112,30 @@ class RunDirectory:
         """A run folder chosen by the user (``--run-dir``): must not hold a run already."""
         if path.exists() and any(path.iterdir()):
             raise FileExistsError(
-                f"run directory {path} is not empty: choose a new one (resuming comes later)"
+                f"run directory {path} is not empty: choose a new one, or continue that run "
+                "with --resume"
             )
         path.mkdir(parents=True, exist_ok=True)
         return cls(path)
 
-    def write_config(self, mapping: Mapping[str, Any]) -> None:
-        """Save the resolved configuration as TOML."""
-        self.config_path.write_text(tomli_w.dumps(dict(mapping)), encoding="utf-8")
+    @classmethod
+    def existing(cls, path: Path) -> RunDirectory:
+        """The folder of a recorded run (``--resume``, ``report``); it must hold config.toml."""
+        directory = cls(Path(path))
+        if not directory.path.is_dir():
+            raise FileNotFoundError(f"no run directory at {path}")
+        if not directory.config_path.is_file():
+            raise FileNotFoundError(f"{path} is not a run directory (no config.toml in it)")
+        return directory
+
+    def write_config(self, mapping: Mapping[str, Any], segment: int = 1) -> None:
+        """Save the resolved configuration (of ``segment``) as TOML."""
+        self.segment_config_path(segment).write_text(tomli_w.dumps(dict(mapping)), encoding="utf-8")
 
 
 METRICS_COLUMNS = (
     "episode", "evaluations", "outcome", "mode", "reason", "verdict", "fitness",
-    "descriptor_x_m", "descriptor_y_m", "end_x_m", "end_y_m", "start_s", "end_s",
+    "descriptor_x_m", "descriptor_y_m", "end_x_m", "end_y_m", "start_s", "end_s", "run_time_s",
     "archive_size", "coverage", "qd_score", "max_fitness", "mean_fitness", "model_version",
 )  # fmt: skip
 
@@ -112,3 +161,11 @@ class MetricsCsv:
 
     def close(self) -> None:
         self._file.close()
+
+
+def read_metrics(path: Path) -> list[dict[str, str]]:
+    """The rows of a ``metrics.csv`` (values as text; empty for absent)."""
+    if not path.exists():
+        return []
+    with path.open(newline="", encoding="utf-8") as f:
+        return list(csv.DictReader(f))

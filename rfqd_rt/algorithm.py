@@ -29,7 +29,10 @@ When no archive controller brings the robot nearer the centre, recovery tries a 
 
 from __future__ import annotations
 
+import copy
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -394,3 +397,54 @@ class RFQD:
 
     def metrics(self) -> ArchiveMetrics:
         return self.archive.metrics()
+
+    # -- state ---------------------------------------------------------------------------------
+
+    # The state is numpy arrays and plain values (the checkpoint stores them without
+    # pickling); the model's weights travel separately, as safetensors bytes
+    # (:meth:`ProbabilisticEnsemble.to_bytes`), since they change only when retrained.
+
+    def state(self) -> dict[str, Any]:
+        """Everything needed to continue exactly, except the model's weights."""
+        return {
+            "variant": self.name,
+            "qd": self.qd.state(),
+            "train_rng": copy.deepcopy(self._train_rng.bit_generator.state),
+            "recovery_mode": self.recovery.mode.value,
+            "evaluations": self.evaluations,
+            "trained_at": self.trained_at,
+            "mode_counts": {mode.value: count for mode, count in self.mode_counts.items()},
+            "imagination": self.imagination.state() if self.imagination is not None else None,
+        }
+
+    @classmethod
+    def from_state(
+        cls, config: ExperimentConfig, state: Mapping[str, Any], model_weights: bytes | None
+    ) -> RFQD:
+        """The algorithm of ``config`` continued from :meth:`state` and the model's bytes;
+        raises ValueError naming what does not fit ``config``."""
+        algorithm = cls(config, variant=str(state["variant"]))
+        loop = type(algorithm.qd).from_state(state["qd"])
+        expected = make_archive(config).state()["params"]
+        if loop.archive.state()["params"] != expected:
+            raise ValueError(
+                f"archive: saved parameters {loop.archive.state()['params']} differ from this "
+                f"configuration's {expected}"
+            )
+        algorithm.qd = loop
+        algorithm._train_rng.bit_generator.state = copy.deepcopy(state["train_rng"])
+        algorithm.recovery.mode = Mode(state["recovery_mode"])
+        algorithm.evaluations = int(state["evaluations"])
+        algorithm.trained_at = int(state["trained_at"])
+        algorithm.mode_counts = {
+            mode: int(state["mode_counts"].get(mode.value, 0)) for mode in Mode
+        }
+        if algorithm.model is not None:
+            if model_weights is None:
+                raise ValueError(f"variant {algorithm.name!r} needs the model's weights")
+            algorithm.model.load_bytes(model_weights)
+        if algorithm.imagination is not None:
+            if state.get("imagination") is None:
+                raise ValueError(f"variant {algorithm.name!r} needs the imagination's state")
+            algorithm.imagination.load_state(state["imagination"])
+        return algorithm

@@ -20,6 +20,8 @@ from collections.abc import Mapping, Sequence
 from typing import Any, Literal
 
 __all__ = [
+    "RESUME_OVERRIDABLE_KEYS",
+    "RESUME_OVERRIDABLE_SECTIONS",
     "ArchiveConfig",
     "BusConfig",
     "ConfigError",
@@ -43,6 +45,7 @@ __all__ = [
     "config_to_mapping",
     "key",
     "parse_config",
+    "resume_frozen_keys",
 ]
 
 
@@ -361,6 +364,10 @@ class RecordingConfig:
     root: str = key("runs", "folder that holds one sub-folder per run")
     mcap: bool = key(True, "record every bus message to run.mcap")
     flush_interval_s: float = key(1.0, "longest time between two flushes of run.mcap (s)", gt=0)
+    checkpoints: bool = key(True, "checkpoint after every execution (needed by run --resume)")
+    checkpoint_fsync: bool = key(
+        True, "force each checkpoint to disk (survives a host power loss, not only a crash)"
+    )
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -545,3 +552,22 @@ def field_docs(cls: type = ExperimentConfig) -> dict[str, str]:
         else:
             docs[field.name] = field.metadata.get("doc", "")
     return docs
+
+
+# What ``rfqd-rt run --resume`` may change: budgets, pacing and the runtime around the
+# algorithm. Every other key shapes the saved state (archive rules, model, controller,
+# zones...), so a checkpoint taken under another value of it is refused.
+RESUME_OVERRIDABLE_KEYS = (
+    "run.evaluations", "run.duration_s", "run.speed", "run.schedule", "run.name",
+)  # fmt: skip
+RESUME_OVERRIDABLE_SECTIONS = ("bus", "watchdog", "recording")
+
+
+def resume_frozen_keys() -> frozenset[str]:
+    """``section.key`` names a resumed run must keep as its checkpoint recorded them."""
+    return frozenset(
+        name
+        for name in field_docs()
+        if name not in RESUME_OVERRIDABLE_KEYS
+        and name.split(".", 1)[0] not in RESUME_OVERRIDABLE_SECTIONS
+    )

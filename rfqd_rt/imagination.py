@@ -20,8 +20,11 @@ no longer offered as candidates: the BSP picks among what the robot has not trie
 
 from __future__ import annotations
 
+import copy
 from collections import deque
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -151,6 +154,42 @@ class ImaginedQD:
         if not self._executed_genotypes:
             return None
         return np.stack(self._executed_genotypes)
+
+    # -- state ---------------------------------------------------------------------------------
+
+    def state(self) -> dict[str, Any]:
+        """Everything but the model (saved by the caller): arrays and plain values."""
+        dim = self.archive.genotype_dim
+        return {
+            "archive": self.archive.state(),
+            "rng": copy.deepcopy(self._rng.bit_generator.state),
+            "pending": np.array(list(self._pending)).reshape(-1, dim),
+            "executed_ids": np.array(sorted(self._executed), dtype=np.int64),
+            "executed_genotypes": np.array(self._executed_genotypes).reshape(-1, dim),
+            "reference_state": (
+                np.empty(0) if self.reference_state is None else self.reference_state.copy()
+            ),
+            "model_version": self.model_version,
+            "imagined_evaluations": self.imagined_evaluations,
+        }
+
+    def load_state(self, state: Mapping[str, Any]) -> None:
+        """Continue from :meth:`state` (the model is restored separately, by the caller)."""
+        archive = UnstructuredArchive.from_state(state["archive"])
+        if archive.state()["params"] != self._empty_params:
+            raise ValueError(
+                "imagined archive: its parameters differ from this configuration's "
+                f"({archive.state()['params']} vs {self._empty_params})"
+            )
+        self.archive = archive
+        self._rng.bit_generator.state = copy.deepcopy(state["rng"])
+        self._pending = deque(np.array(g) for g in np.asarray(state["pending"]))
+        self._executed = {int(i) for i in np.asarray(state["executed_ids"])}
+        self._executed_genotypes = [np.array(g) for g in np.asarray(state["executed_genotypes"])]
+        reference = np.asarray(state["reference_state"], dtype=np.float64)
+        self.reference_state = reference.copy() if reference.size else None
+        self.model_version = int(state["model_version"])
+        self.imagined_evaluations = int(state["imagined_evaluations"])
 
     # -- candidates ----------------------------------------------------------------------------
 

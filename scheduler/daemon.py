@@ -17,6 +17,7 @@ from typing import TextIO
 from replay.run_directory import RunDirectory
 from rfqd_rt.config import ExperimentConfig
 from scheduler.bus import open_zenoh
+from scheduler.resume import ResumePlan
 from scheduler.session import Session, SessionSummary
 from scheduler.simulated_run import run_simulated_session
 
@@ -60,21 +61,34 @@ def run_daemon(
     out: TextIO = sys.stdout,
     log_json: bool = False,
     run_dir: Path | None = None,
+    resume: ResumePlan | None = None,
 ) -> SessionSummary:
     """Run one session of ``config`` with its bus on zenoh, stopping cleanly on signals,
-    recorded in ``run_dir`` (default: a new folder under ``recording.root``)."""
+    recorded in ``run_dir`` (default: a new folder under ``recording.root``), or, with
+    ``resume``, as the next segment of that plan's run."""
     signals = SignalStop(out)
     with open_zenoh(config.bus) as zenoh_session:
-        directory = (
-            RunDirectory.at(run_dir)
-            if run_dir is not None
-            else RunDirectory.create(
+        if resume is not None:
+            directory = resume.directory
+        elif run_dir is not None:
+            directory = RunDirectory.at(run_dir)
+        else:
+            directory = RunDirectory.create(
                 Path(config.recording.root), variant=config.run.variant, seed=config.run.seed
             )
-        )
         if not log_json:
-            print(f"run directory: {directory.path}", file=out, flush=True)
+            if resume is not None:
+                p = resume.checkpoint.progress
+                print(f"resuming {directory.path} at episode {p.episodes} "
+                      f"({resume.checkpoint.algorithm.evaluations} evaluations, "
+                      f"{p.run_time_s:.0f} s of run time), segment {p.segment + 1}",
+                      file=out, flush=True)  # fmt: skip
+                for change in resume.changes:
+                    print(f"resume: {change}", file=out, flush=True)
+            else:
+                print(f"run directory: {directory.path}", file=out, flush=True)
         return run_simulated_session(
             config, out=out, zenoh_session=zenoh_session, on_start=signals.install,
             on_end=signals.uninstall, log_json=log_json, run_dir=directory,
+            resume=resume.checkpoint if resume is not None else None,
         )  # fmt: skip

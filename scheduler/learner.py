@@ -110,6 +110,10 @@ class ConcurrentLearner:
         self._new_data.set()
         return report
 
+    async def locked(self, function: Callable[..., T], *args) -> T:  # type: ignore[no-untyped-def]
+        """``function(*args)`` under the lock (e.g. a checkpoint), without blocking the loop."""
+        return await self._on_caller(self._locked(function), *args)
+
     def notify(self) -> None:
         """New transitions (a preempted execution): maybe time to train."""
         self._new_data.set()

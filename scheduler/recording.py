@@ -1,5 +1,6 @@
 """A run's recording: every in-process bus message into ``run.mcap``, one metrics row per
-execution into ``metrics.csv``, the resolved config into ``config.toml``.
+execution into ``metrics.csv``, the resolved config into ``config.toml`` (segment ``k`` of
+a resumed run: ``run-<k>.mcap`` and ``config-<k>.toml``, the same ``metrics.csv``).
 
 :class:`RunRecorder` subscribes to the daemon's own bus (so it sees exactly what the tasks
 publish, in order) and writes with the loop's clock as MCAP log time and the message's
@@ -11,10 +12,11 @@ one a second, so a crash loses about a second; :meth:`RunRecorder.close` finishe
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 
 from replay.recorder import McapRecorder
-from replay.run_directory import MetricsCsv, RunDirectory
+from replay.run_directory import MetricsCsv, RunDirectory, read_metrics
 from rfqd_rt.config import ExperimentConfig, config_to_mapping
 from scheduler import messages as msg
 from scheduler.bus import Bus, Subscription
@@ -32,13 +34,16 @@ class RunRecorder:
         bus: Bus,
         *,
         clock: Callable[[], float],
+        segment: int = 1,
     ) -> None:
         self.run_dir = run_dir
-        run_dir.write_config(config_to_mapping(config))
+        run_dir.write_config(config_to_mapping(config), segment)
         self._bus = bus
-        self._clock = clock
+        self._clock = clock  # the run's clock: run time over all segments (s)
         self._mcap = (
-            McapRecorder(run_dir.mcap_path, flush_interval_s=config.recording.flush_interval_s)
+            McapRecorder(
+                run_dir.segment_path(segment), flush_interval_s=config.recording.flush_interval_s
+            )
             if config.recording.mcap
             else None
         )
@@ -46,6 +51,8 @@ class RunRecorder:
         self._schemas = {topic: msg.json_schema(cls) for topic, cls in msg.TOPICS.items()}
         self._episode: msg.EpisodeMessage | None = None
         self._model_version = 0
+        self.recorded = 0  # messages written
+        self.busy_s = 0.0  # CPU time spent recording on the loop (bench/recorder.py)
         # In-process: what the daemon publishes. Remote: only what others send it (/control).
         self._subscriptions: list[Subscription] = [
             bus.subscribe(cls, self._on_message, remote=cls is msg.ControlMessage)
@@ -53,7 +60,7 @@ class RunRecorder:
         ]
         self._subscriptions.append(bus.subscribe_local_bytes(msg.WEIGHTS_TOPIC, self._on_weights))
 
-    def _on_message(self, message: msg.Message) -> None:
+    def _record(self, message: msg.Message) -> float:
         now = self._clock()
         if self._mcap is not None:
             published = msg.message_time_s(message)
@@ -63,13 +70,40 @@ class RunRecorder:
                 schema=self._schemas[message.topic], log_time_s=now,
                 publish_time_s=now if published is None else published,
             )  # fmt: skip
+        return now
+
+    def _on_message(self, message: msg.Message) -> None:
+        started = time.thread_time()
+        try:
+            self._on_bus_message(message)
+        finally:
+            self.busy_s += time.thread_time() - started
+            self.recorded += 1
+
+    def _on_bus_message(self, message: msg.Message) -> None:
+        now = self._record(message)
         if isinstance(message, msg.ModelMessage):
             self._model_version = message.version
         elif isinstance(message, msg.EpisodeMessage):
             self._episode = message
         elif isinstance(message, msg.ArchiveMessage) and self._episode is not None:
-            self._metrics.append(_metrics_row(self._episode, message))
+            self._metrics.append(_metrics_row(self._episode, message, run_time_s=now))
             self._episode = None
+
+    def restore_episode(self, episode_json: str, archive_json: str, *, run_time_s: float) -> bool:
+        """Record the checkpoint's last episode (which ended at ``run_time_s``) if the
+        crashed segment did not get to it: it is published after the checkpoint commits.
+        Returns True if it was missing."""
+        episode = msg.EpisodeMessage.model_validate_json(episode_json)
+        rows = read_metrics(self.run_dir.metrics_path)
+        if rows and int(rows[-1]["episode"]) >= episode.index:
+            return False
+        archive = msg.ArchiveMessage.model_validate_json(archive_json)
+        self._episode = None
+        self._record(episode)
+        self._record(archive)
+        self._metrics.append(_metrics_row(episode, archive, run_time_s=run_time_s))
+        return True
 
     def _on_weights(self, data: bytes) -> None:
         if self._mcap is not None:
@@ -88,13 +122,16 @@ class RunRecorder:
         self._metrics.close()
 
 
-def _metrics_row(episode: msg.EpisodeMessage, archive: msg.ArchiveMessage) -> dict:
+def _metrics_row(
+    episode: msg.EpisodeMessage, archive: msg.ArchiveMessage, *, run_time_s: float
+) -> dict:
     return {
         "episode": episode.index, "evaluations": archive.evaluations, "outcome": episode.outcome,
         "mode": episode.mode, "reason": episode.reason, "verdict": episode.verdict,
         "fitness": episode.fitness, "descriptor_x_m": episode.descriptor_m[0],
         "descriptor_y_m": episode.descriptor_m[1], "end_x_m": episode.end.x_m,
         "end_y_m": episode.end.y_m, "start_s": episode.start_s, "end_s": episode.end_s,
+        "run_time_s": run_time_s,
         "archive_size": archive.size, "coverage": archive.coverage, "qd_score": archive.qd_score,
         "max_fitness": archive.max_fitness, "mean_fitness": archive.mean_fitness,
         "model_version": episode.model_version,

@@ -26,7 +26,13 @@ for good (``"end"``, the default in simulation, where nobody carries the robot b
 
 The session ends on the evaluation or time budget, an operator ``stop``, :meth:`request_stop`
 (the daemon's signal handler), or a stop that ends the run. Poses are in the *run frame*: the
-robot's pose when the session started is the origin, heading along +x.
+robot's pose when the run started is the origin, heading along +x.
+
+After every execution, before its ``/episode`` is published, ``checkpoint`` (if given) is
+called with the algorithm, the buffer and the run's :class:`~replay.checkpoint.RunProgress`
+(under the learner's lock in the concurrent schedule, so the state is consistent). A
+session resumed from a checkpoint (``resume``) continues its episode numbering, run time
+and run frame.
 """
 
 from __future__ import annotations
@@ -40,6 +46,7 @@ import numpy as np
 
 from drivers.interface import DriverError, JointState, MocapSource, RobotDriver
 from replay.buffer import TransitionBuffer
+from replay.checkpoint import RunProgress
 from rfqd_rt.algorithm import RFQD, Context, Outcome, Plan, TellReport
 from rfqd_rt.archive import AddResult, ArchiveMetrics
 from rfqd_rt.config import ExperimentConfig
@@ -154,8 +161,8 @@ class _RunFrameBody:
 class RunFrame:
     """The frame of the robot's pose at the start of the run (origin, heading +x)."""
 
-    def __init__(self, centre: PoseEstimate) -> None:
-        self.origin = centre.pose2d()
+    def __init__(self, origin: Pose2D) -> None:
+        self.origin = origin
         self._c, self._s = math.cos(self.origin.yaw_rad), math.sin(self.origin.yaw_rad)
 
     def _rotate(self, x: float, y: float) -> tuple[float, float]:
@@ -209,6 +216,9 @@ class Session:
         buffer: TransitionBuffer | None = None,
         on_episode: Callable[[EpisodeReport], None] = lambda report: None,
         on_train: Callable[[TrainReport], None] = lambda report: None,
+        checkpoint: Callable[[RFQD, TransitionBuffer, RunProgress], object] | None = None,
+        resume: RunProgress | None = None,
+        segment: int = 1,
     ) -> None:
         self.config = config
         self.robot = robot
@@ -220,6 +230,8 @@ class Session:
         )
         self.on_episode = on_episode
         self.on_train = on_train
+        self.checkpoint = checkpoint
+        self.segment = segment
         self.clock = LoopClock()
         self.estimator = KalmanPoseEstimator(config.estimator, config.mocap)
         z = config.zones
@@ -233,6 +245,9 @@ class Session:
             ),
         )
         self.frame: RunFrame | None = None
+        self._frame_origin = resume.frame_origin if resume is not None else None
+        # Run time carried over from earlier segments of the run (resume).
+        self._run_time_offset_s = resume.run_time_s if resume is not None else 0.0
         self._frame_ready = asyncio.Event()
         self._preempt = asyncio.Event()  # abort the running controller
         self._wake = asyncio.Event()  # resume, stop: wake a paused or halted executor
@@ -245,19 +260,24 @@ class Session:
         self._paused = False
         self._halted: SafetyVerdict | None = None
         self._stop: str | None = None
-        self._started_s = 0.0
-        self.episodes = 0
-        self.preempted = 0
+        self._started_s = 0.0  # set by run()
+        self.episodes = resume.episodes if resume is not None else 0
+        self.preempted = resume.preempted if resume is not None else 0
         self.safety_events = 0
         self.status_mode: str = "starting"
         self._last_state: np.ndarray | None = None  # at the start of the latest plan
         self._candidates_published_at = -1
+        self._last_messages: tuple[msg.EpisodeMessage, msg.ArchiveMessage] | None = None
         self.learner: ConcurrentLearner | None = None
         if config.run.schedule == "concurrent" and algorithm.spec.uses_model:
             self.learner = ConcurrentLearner(
                 algorithm=algorithm, buffer=self.buffer, reference_state=self._reference_state,
                 on_trained=self._trained, on_imagined=self._imagined,
             )  # fmt: skip
+
+    def run_time_s(self) -> float:
+        """Time since the run started, over all its segments (s)."""
+        return self.clock.now_s() - self._started_s + self._run_time_offset_s
 
     # -- operator and signals ------------------------------------------------------------------
 
@@ -346,7 +366,7 @@ class Session:
                 continue
             estimate = self.estimator.estimate()
             if self.frame is None:
-                self.frame = RunFrame(estimate)
+                self.frame = RunFrame(self._frame_origin or estimate.pose2d())
                 self._frame_ready.set()
             body = self.frame.body(estimate)
             pose = self.frame.pose(estimate)
@@ -564,10 +584,12 @@ class Session:
             model_version=model.version if model else 0, preempt_latency_s=latency,
         )  # fmt: skip
 
-    def _publish_episode(self, report: EpisodeReport) -> None:
+    def _episode_messages(
+        self, report: EpisodeReport
+    ) -> tuple[msg.EpisodeMessage, msg.ArchiveMessage]:
         plan, trace, m = report.plan, report.trace, report.metrics
         verdict = report.verdict
-        self.bus.publish(
+        return (
             msg.EpisodeMessage(
                 index=report.index, mode=plan.mode.value, reason=plan.reason,  # type: ignore[arg-type]
                 outcome="completed" if trace.completed else "preempted",
@@ -582,22 +604,39 @@ class Session:
                 disagreement_m=plan.disagreement, start_s=trace.start_s, end_s=trace.end_s,
                 missed_ticks=trace.missed_ticks, max_lateness_s=trace.max_lateness_s,
                 model_version=report.model_version,
-            )
-        )  # fmt: skip
-        self.bus.publish(
+            ),
             msg.ArchiveMessage(
                 evaluations=self.algorithm.evaluations, size=m.size, coverage=m.coverage,
                 qd_score=m.qd_score, max_fitness=msg.finite_or_none(m.max_fitness),
                 mean_fitness=msg.finite_or_none(m.mean_fitness),
-            )
+            ),
         )  # fmt: skip
+
+    async def _checkpoint(self, pose: Pose2D) -> None:
+        """Checkpoint now, the robot at ``pose`` (after an execution, and at a clean end so
+        that a resume's run time starts where this segment's ended)."""
+        if self.checkpoint is None or self.frame is None:
+            return
+        last = self._last_messages
+        progress = RunProgress(
+            episodes=self.episodes, preempted=self.preempted, run_time_s=self.run_time_s(),
+            frame_origin=self.frame.origin, last_pose=pose, segment=self.segment,
+            last_episode_json=last[0].model_dump_json() if last else None,
+            last_archive_json=last[1].model_dump_json() if last else None,
+        )  # fmt: skip
+        if self.learner is not None:
+            await self.learner.locked(self.checkpoint, self.algorithm, self.buffer, progress)
+        else:
+            self.checkpoint(self.algorithm, self.buffer, progress)
 
     async def _episodes(self) -> str:
         """The executor: episodes until a reason to stop, which it returns."""
         config = self.config
         budget = config.run.evaluations or math.inf
-        deadline = (
-            self._started_s + config.run.duration_s if config.run.duration_s > 0 else math.inf
+        deadline = (  # the time budget is the whole run's, over its segments
+            self._started_s - self._run_time_offset_s + config.run.duration_s
+            if config.run.duration_s > 0
+            else math.inf
         )
         halts = _halts_on_stop(config)
         while True:
@@ -632,7 +671,11 @@ class Session:
             if report is None:
                 continue
             self.episodes += 1
-            self._publish_episode(report)
+            messages = self._episode_messages(report)
+            self._last_messages = messages
+            await self._checkpoint(report.end)
+            for message in messages:
+                self.bus.publish(message)
             self.on_episode(report)
 
     async def run(self) -> SessionSummary:
@@ -657,6 +700,7 @@ class Session:
                     self.status_mode = "stopping"
                     await self._safe_pose()
                     final = self._pose_now()
+                    await self._checkpoint(final)
                 finally:
                     for helper in helpers:
                         helper.cancel()
@@ -671,7 +715,7 @@ class Session:
             evaluations=algorithm.evaluations,
             preempted=self.preempted,
             stop_reason=reason,
-            simulated_s=self.clock.now_s() - self._started_s,
+            simulated_s=self.clock.now_s() - self._started_s,  # this segment's
             final_pose=final,
             metrics=algorithm.metrics(),
             mode_counts=dict(algorithm.mode_counts),

@@ -11,9 +11,11 @@ import zenoh
 
 from drivers.sim_mocap import SimulatedMocap
 from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
+from replay.checkpoint import Checkpoint, CheckpointWriter
 from replay.run_directory import RunDirectory
 from rfqd_rt.algorithm import RFQD
 from rfqd_rt.config import ExperimentConfig
+from rfqd_rt.pose import Pose2D
 from rfqd_rt.seeding import rng_for
 from scheduler import messages as msg
 from scheduler.bus import Bus
@@ -50,6 +52,7 @@ def run_simulated_session(
     on_end: Callable[[], None] = lambda: None,
     log_json: bool = False,
     run_dir: RunDirectory | None = None,
+    resume: Checkpoint | None = None,
 ) -> SessionSummary:
     """Run one session of ``config`` on a fresh simulated world, printing to ``out``.
 
@@ -58,7 +61,10 @@ def run_simulated_session(
     around the session (the daemon installs its signal handlers there). ``log_json`` prints
     the daemon's events (episode, archive, model, safety) to ``out`` as JSON lines instead
     of the human-readable progress. With ``run_dir`` the run is recorded there
-    (:class:`scheduler.recording.RunRecorder`).
+    (:class:`scheduler.recording.RunRecorder`) and checkpointed after every execution
+    (``recording.checkpoints``). With ``resume`` (read from ``run_dir``'s checkpoint) the
+    run goes on as its next segment: the robot is placed where the checkpoint left it, the
+    algorithm, buffer, numbering and run frame continue.
     """
     printer = ProgressPrinter(out, live=live) if out is not None and not log_json else None
 
@@ -68,14 +74,44 @@ def run_simulated_session(
         if on_episode:
             on_episode(report)
 
-    with QuteeSimulation(config.sim) as world:
+    segment = resume.progress.segment + 1 if resume is not None else 1
+    start = resume.progress.last_world_pose if resume is not None else Pose2D(0.0, 0.0, 0.0)
+    # A new segment is a new stretch of world: fresh mocap noise, not the first segment's again.
+    mocap_stream = "mocap" if segment == 1 else f"mocap/segment-{segment}"
+    writer = None
+    if run_dir is not None and config.recording.checkpoints:
+        writer = CheckpointWriter(
+            run_dir.checkpoint_path, config, fsync=config.recording.checkpoint_fsync,
+            resume_from=resume,
+        )  # fmt: skip
+    with QuteeSimulation(config.sim, start=start) as world:
         robot = SimulatedQutee(world, config.robot)
-        mocap = SimulatedMocap(world, config.mocap, rng_for(config.run.seed, "mocap"))
+        mocap = SimulatedMocap(world, config.mocap, rng_for(config.run.seed, mocap_stream))
 
         async def main() -> SessionSummary:
             loop = asyncio.get_running_loop()
             bus = Bus(config.run.name, session=zenoh_session, loop=loop)
-            recorder = RunRecorder(run_dir, config, bus, clock=loop.time) if run_dir else None
+            session = Session(
+                config=config, robot=robot, mocap=mocap,
+                algorithm=resume.algorithm if resume is not None else make_algorithm(config),
+                buffer=resume.buffer if resume is not None else None,
+                bus=bus, on_episode=episode,
+                on_train=printer.trained if printer else lambda report: None,
+                checkpoint=writer.write if writer is not None else None,
+                resume=resume.progress if resume is not None else None, segment=segment,
+            )  # fmt: skip
+            recorder = None
+            if run_dir is not None:
+                recorder = RunRecorder(
+                    run_dir, config, bus, clock=session.run_time_s, segment=segment
+                )
+                progress = resume.progress if resume is not None else None
+                if progress is not None and progress.last_episode_json is not None:
+                    assert progress.last_archive_json is not None
+                    recorder.restore_episode(
+                        progress.last_episode_json, progress.last_archive_json,
+                        run_time_s=progress.run_time_s,
+                    )  # fmt: skip
             if printer:
                 bus.subscribe(msg.SafetyMessage, printer.safety, remote=False)
             if log_json and out is not None:
@@ -83,11 +119,6 @@ def run_simulated_session(
                     bus.subscribe(
                         message_type, functools.partial(_log_line, out, bus), remote=False
                     )
-            session = Session(
-                config=config, robot=robot, mocap=mocap, algorithm=make_algorithm(config),
-                bus=bus, on_episode=episode,
-                on_train=printer.trained if printer else lambda report: None,
-            )  # fmt: skip
             on_start(session)
             try:
                 return await session.run()

@@ -63,3 +63,17 @@ ANY_PORT = ["--set", 'bus.listen=["tcp/127.0.0.1:0"]']
 def run_flags(tmp_path) -> list[str]:
     """Flags that keep a CLI run to itself: its own port, its run folders under tmp_path."""
     return [*ANY_PORT, "--set", f"recording.root='{tmp_path / 'runs'}'"]
+
+
+# RF-QD small enough to train and imagine within a few executions, zones too wide to leave.
+SMALL_RFQD = [
+    "run.variant=rfqd", "run.schedule=sequential", "run.speed=inf", "run.evaluations=6",
+    "qd.initial_random=3", "model.retrain_every=2", "model.hidden_units=32",
+    "model.max_epochs=3", "imagination.batch_size=32", "zones.exploration_radius_m=50",
+    "zones.recovery_radius_m=100",
+]  # fmt: skip
+
+
+def small_rfqd_config(*extra: str):  # type: ignore[no-untyped-def]
+    """:data:`SMALL_RFQD` with ``extra`` overrides."""
+    return parse_config("", [*SMALL_RFQD, *extra])

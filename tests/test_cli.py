@@ -41,8 +41,8 @@ def test_a_used_run_dir_is_refused(capsys, run_flags, tmp_path) -> None:
     (taken / "run.mcap").write_bytes(b"")
     assert main(["run", "--evaluations", "1", "--run-dir", str(taken), *run_flags]) == 2
     assert capsys.readouterr().err.strip() == (
-        f"rfqd-rt: error: run directory {taken} is not empty: choose a new one "
-        "(resuming comes later)"
+        f"rfqd-rt: error: run directory {taken} is not empty: choose a new one, "
+        "or continue that run with --resume"
     )
 
 

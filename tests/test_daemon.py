@@ -155,3 +155,76 @@ def test_a_command_without_a_daemon_is_a_clear_error() -> None:
         f"rfqd-rt: error: no rfqd-rt daemon for robot 'qutee' at {endpoint}: is it running? "
         "(--connect ENDPOINT, --robot NAME)"
     )
+
+
+def _episodes_in(run_dir: Path) -> list[int]:
+    from replay.run_directory import RunDirectory
+
+    indices = []
+    for segment in RunDirectory(run_dir).segments():
+        for m in read_recording(segment).messages:
+            if m.key.endswith("/episode"):
+                indices.append(json.loads(m.data)["index"])
+    return indices
+
+
+@pytest.mark.slow
+def test_resume_after_sigkill_mid_execution_loses_only_the_execution_in_flight(
+    tmp_path: Path,
+) -> None:
+    import threading
+
+    import zenoh
+
+    from replay.run_directory import read_metrics
+    from rfqd_rt.config import BusConfig
+    from scheduler.bus import open_zenoh
+    from scheduler.monitor import client_bus_config
+
+    endpoint = free_tcp_endpoint()
+    run_dir = tmp_path / "run"
+    small = [*SHORT_RFQD, "--set", "qd.initial_random=3", "--set", "model.retrain_every=2",
+             "--set", "model.max_epochs=5"]  # fmt: skip
+    daemon = rfqd_rt(
+        "run", "--speed", "max", "--schedule", "sequential", "--evaluations", "40",
+        "--run-dir", str(run_dir), *small, *isolated(endpoint, tmp_path), stdout=subprocess.DEVNULL,
+    )  # fmt: skip
+    kill_at = 5  # SIGKILL at the first command of episode 5: that execution is in flight
+    killed = threading.Event()
+
+    def on_command(sample: zenoh.Sample) -> None:
+        if json.loads(sample.payload.to_bytes())["episode"] >= kill_at and not killed.is_set():
+            daemon.send_signal(signal.SIGKILL)
+            killed.set()
+
+    try:
+        with open_zenoh(client_bus_config(BusConfig(), [endpoint])) as session:
+            subscriber = session.declare_subscriber("rfqd/qutee/command", on_command)
+            assert killed.wait(PROCESS_TIMEOUT_S), daemon.communicate()
+            subscriber.undeclare()
+        daemon.wait(timeout=60)
+    finally:
+        daemon.kill()
+    assert daemon.returncode == -signal.SIGKILL
+    rows = read_metrics(run_dir / "metrics.csv")
+    assert [int(r["episode"]) for r in rows] == list(range(kill_at))  # none of episode 5
+
+    resumed = rfqd_rt(
+        "run", "--resume", str(run_dir), "--evaluations", str(kill_at + 3),
+        "--set", f'bus.listen=["{free_tcp_endpoint()}"]',
+    )  # fmt: skip
+    out, err = resumed.communicate(timeout=PROCESS_TIMEOUT_S)
+    assert resumed.returncode == 0, err
+    assert f"resuming {run_dir} at episode {kill_at}" in out
+    assert "resume: run.evaluations = 8 (recorded: 40)" in out
+    rows = read_metrics(run_dir / "metrics.csv")
+    episodes = [int(r["episode"]) for r in rows]
+    assert episodes == list(range(len(episodes)))
+    assert len(episodes) >= kill_at + 3
+    evaluations = [int(r["evaluations"]) for r in rows]
+    assert evaluations == sorted(evaluations)
+    assert evaluations[-1] == kill_at + 3
+    recorded = _episodes_in(run_dir)  # both segments: every episode once at most
+    assert len(recorded) == len(set(recorded))
+    assert set(recorded) <= set(episodes)
+    assert max(recorded) == episodes[-1]
