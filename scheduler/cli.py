@@ -7,6 +7,7 @@ Commands:
     rfqd-rt resume   resume a paused or halted daemon
     rfqd-rt stop     stop a running daemon (as SIGINT does)
     rfqd-rt replay   republish a recorded run onto the bus, or print it as JSON lines
+    rfqd-rt report   PNG figures and a summary of a run (--compare: several runs overlaid)
     rfqd-rt config   print the resolved configuration as TOML
 
 Every command takes ``--config PATH`` (default ``./config.toml``) and ``--set section.key=value``
@@ -131,8 +132,16 @@ def build_parser() -> argparse.ArgumentParser:
         "--run-dir",
         type=Path,
         metavar="PATH",
-        help="record the run here (config.toml, run.mcap, metrics.csv); default: a new "
-        "folder <recording.root>/<utc time>-<variant>-s<seed>",
+        help="record the run here (config.toml, run.mcap, checkpoint/, metrics.csv); default: "
+        "a new folder <recording.root>/<utc time>-<variant>-s<seed>",
+    )
+    run.add_argument(
+        "--resume",
+        type=Path,
+        metavar="RUN_DIR",
+        help="continue that run from its last checkpoint, under its recorded config; flags "
+        "and --set may change budgets, pacing, bus, watchdog and recording keys (each change "
+        "is printed)",
     )
     run.add_argument(
         "--log",
@@ -193,6 +202,22 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     replay.add_argument("--print", action="store_true", help="print JSON lines, do not publish")
 
+    report = commands.add_parser(
+        "report",
+        help="figures and a summary of recorded runs",
+        description="Draw a run's archive, trace, progress, model, evaluation rate and safety "
+        "timeline as PNGs into <run>/report/ with summary.txt (printed too); with --compare, "
+        "overlay the runs' coverage, QD score and max fitness into one compare.png.",
+    )
+    report.add_argument("runs", type=Path, nargs="+", metavar="RUN_DIR", help="run folders")
+    report.add_argument(
+        "--compare", action="store_true", help="overlay the runs into one compare.png"
+    )
+    report.add_argument(
+        "--out", type=Path, metavar="DIR",
+        help="where to write (default: each run's report/; with --compare, the first run's)",
+    )  # fmt: skip
+
     show = commands.add_parser(
         "config",
         help="print the resolved configuration",
@@ -233,12 +258,30 @@ def _run_overrides(args: argparse.Namespace) -> list[tuple[str, object]]:
 def _command_run(args: argparse.Namespace) -> int:
     from scheduler.daemon import run_daemon
 
-    config = load_config(args.config, [*args.overrides, *_run_overrides(args)])
+    overrides = [*args.overrides, *_run_overrides(args)]
+    resume = None
+    if args.resume is not None:
+        from replay.checkpoint import CheckpointError
+        from scheduler.resume import plan_resume
+
+        if args.config is not None or args.run_dir is not None:
+            raise CommandError(
+                "--resume continues a run under its recorded config in its own folder: "
+                "drop --config/--run-dir (change keys with flags or --set)"
+            )
+        try:
+            resume = plan_resume(args.resume, overrides)
+        except (FileNotFoundError, CheckpointError) as err:
+            raise CommandError(f"--resume: {err}") from None
+        config = resume.config
+    else:
+        config = load_config(args.config, overrides)
     wall_start = time.perf_counter()
     try:
         summary = run_daemon(
-            config, out=sys.stdout, log_json=args.log == "json", run_dir=args.run_dir
-        )
+            config, out=sys.stdout, log_json=args.log == "json", run_dir=args.run_dir,
+            resume=resume,
+        )  # fmt: skip
     except FileExistsError as err:
         raise CommandError(str(err)) from None
     wall = time.perf_counter() - wall_start
@@ -302,6 +345,30 @@ def _command_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _command_report(args: argparse.Namespace) -> int:
+    from replay.report import write_comparison, write_report
+    from replay.run_data import load_run
+
+    try:
+        runs = [load_run(path) for path in args.runs]
+    except FileNotFoundError as err:
+        raise CommandError(str(err)) from None
+    if args.compare:
+        if len(runs) < 2:
+            raise CommandError("--compare needs at least two run folders")
+        out = args.out if args.out is not None else runs[0].directory.report_path
+        path = write_comparison(runs, out / "compare.png")
+        print(f"wrote {path}")
+        return 0
+    if args.out is not None and len(runs) > 1:
+        raise CommandError("--out takes one run (each run's report goes to its own folder)")
+    for run in runs:
+        written = write_report(run, args.out)
+        print((written[-1]).read_text(encoding="utf-8"), end="")
+        print(f"wrote {len(written)} files to {written[0].parent}")
+    return 0
+
+
 def _command_config(args: argparse.Namespace) -> int:
     config = load_config(args.config, args.overrides)
     sys.stdout.write(tomli_w.dumps(config_to_mapping(config)))
@@ -318,6 +385,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "resume": _command_send,
         "stop": _command_send,
         "replay": _command_replay,
+        "report": _command_report,
         "config": _command_config,
     }
     try:

@@ -1,0 +1,95 @@
+"""replay.run_data, replay.report and ``rfqd-rt report``: every figure from a short run."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import small_rfqd_config
+from matplotlib.image import imread
+
+from replay.report import REPORT_FILES, summary_text, write_comparison, write_report
+from replay.run_data import load_run
+from replay.run_directory import RunDirectory
+from scheduler.cli import main
+from scheduler.resume import plan_resume
+from scheduler.simulated_run import run_simulated_session
+
+# Zones of the default size, so that the short run explores, recovers and gets preempted.
+ZONED = (
+    "zones.exploration_radius_m=0.25", "zones.beta_m=0.1", "zones.recovery_radius_m=1.0",
+    "run.evaluations=8",
+)  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def two_runs(tmp_path_factory) -> tuple[Path, Path]:
+    """A run of two segments (resumed once) and a plain MAP-Elites run."""
+    root = tmp_path_factory.mktemp("runs")
+    first = RunDirectory.at(root / "rfqd")
+    run_simulated_session(small_rfqd_config(*ZONED, "run.evaluations=5"), run_dir=first)
+    plan = plan_resume(first.path, ["run.evaluations=8"])
+    run_simulated_session(plan.config, run_dir=plan.directory, resume=plan.checkpoint)
+    second = RunDirectory.at(root / "map-elites")
+    run_simulated_session(small_rfqd_config(*ZONED, "run.variant=map-elites"), run_dir=second)
+    return first.path, second.path
+
+
+def test_a_run_loads_with_its_archive_trace_and_events(two_runs) -> None:
+    run = load_run(two_runs[0])
+    assert run.segments == 2
+    assert run.archive is not None
+    assert len(run.archive) == int(run.metrics["archive_size"][-1])
+    assert [e.index for e in run.episodes] == list(range(len(run.episodes)))
+    assert len(run.trace.run_time_s) > 100
+    assert np.all(np.diff(run.trace.run_time_s) >= 0)  # one clock over both segments
+    explore, recover = (run.trace.mode == i for i in (1, 2))
+    assert explore.any()
+    assert recover.any()
+    assert run.model
+    assert run.safety
+
+
+def test_report_writes_every_figure_readably(two_runs, tmp_path: Path) -> None:
+    run = load_run(two_runs[0])
+    written = write_report(run, tmp_path)
+    assert sorted(p.name for p in written) == sorted(REPORT_FILES)
+    for path in written:
+        if path.suffix == ".png":
+            image = imread(path)
+            assert image.shape[0] >= 400, path.name
+            assert image.shape[1] >= 600, path.name
+            assert image[..., :3].std() > 0.05, f"{path.name} is blank"
+    summary = (tmp_path / "summary.txt").read_text()
+    assert "2 segment(s)" in summary
+    assert "final archive" in summary
+
+
+def test_without_a_checkpoint_the_report_says_why(two_runs, tmp_path: Path) -> None:
+    import shutil
+
+    copy = shutil.copytree(two_runs[1], tmp_path / "copy")
+    shutil.rmtree(copy / "checkpoint")
+    run = load_run(copy)
+    assert run.archive is None
+    assert "no checkpoint" in summary_text(run)
+    assert len(write_report(run, tmp_path / "out")) == len(REPORT_FILES)
+
+
+def test_compare_overlays_runs(two_runs, tmp_path: Path) -> None:
+    runs = [load_run(path) for path in two_runs]
+    path = write_comparison(runs, tmp_path / "compare.png")
+    assert imread(path).shape[1] >= 1000
+    with pytest.raises(ValueError, match="at least 2 runs"):
+        write_comparison(runs[:1], tmp_path / "one.png")
+
+
+def test_the_report_command(two_runs, tmp_path: Path, capsys) -> None:
+    assert main(["report", str(two_runs[1])]) == 0
+    assert (two_runs[1] / "report" / "archive.png").is_file()
+    assert "variant map-elites" in capsys.readouterr().out
+    assert main(["report", "--compare", *map(str, two_runs), "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "compare.png").is_file()
+    assert main(["report", str(tmp_path / "nothing")]) == 2
+    assert "no run directory" in capsys.readouterr().err
