@@ -185,7 +185,8 @@ def build_parser() -> argparse.ArgumentParser:
     replay = commands.add_parser(
         "replay",
         help="republish a recorded run onto the bus (or print it)",
-        description="Republish runs/<id>/run.mcap onto zenoh with its original timing "
+        description="Republish runs/<id>/run.mcap (and the run-<k>.mcap segments of a resumed "
+        "run) onto zenoh with its original timing "
         "(divided by --speed), so rfqd-rt monitor or any subscriber sees the run again; "
         "--print dumps the messages as JSON lines instead. A recording whose writer was "
         "killed replays up to its last complete chunk.",
@@ -327,14 +328,23 @@ def _command_replay(args: argparse.Namespace) -> int:
     from scheduler.bus import open_zenoh
     from scheduler.replayer import load_for_replay, print_recording, republish
 
-    path = args.recording / "run.mcap" if args.recording.is_dir() else args.recording
-    try:
-        recording, messages = load_for_replay(path, args.topics)
-    except FileNotFoundError as err:
-        raise CommandError(str(err)) from None
-    if not recording.complete:
-        print(f"rfqd-rt: {path} was not finished ({recording.problem or 'no footer'}): "
-              "replaying its complete chunks", file=sys.stderr)  # fmt: skip
+    if args.recording.is_dir():  # a run folder: every segment, in order
+        from replay.run_directory import RunDirectory
+
+        paths = RunDirectory(args.recording).segments() or [args.recording / "run.mcap"]
+    else:
+        paths = [args.recording]
+    messages = []
+    for path in paths:
+        try:
+            recording, chosen = load_for_replay(path, args.topics)
+        except FileNotFoundError as err:
+            raise CommandError(str(err)) from None
+        if not recording.complete:
+            print(f"rfqd-rt: {path} was not finished ({recording.problem or 'no footer'}): "
+                  "replaying its complete chunks", file=sys.stderr)  # fmt: skip
+        messages.extend(chosen)
+    path = args.recording
     if args.print:
         print_recording(messages, sys.stdout)
         return 0

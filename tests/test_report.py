@@ -93,3 +93,13 @@ def test_the_report_command(two_runs, tmp_path: Path, capsys) -> None:
     assert (tmp_path / "compare.png").is_file()
     assert main(["report", str(tmp_path / "nothing")]) == 2
     assert "no run directory" in capsys.readouterr().err
+
+
+def test_replay_of_a_resumed_run_plays_every_segment_in_order(two_runs, capsys) -> None:
+    import json
+
+    assert main(["replay", str(two_runs[0]), "--print", "--topics", "episode"]) == 0
+    lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [line["message"]["index"] for line in lines] == list(range(8))
+    times = [line["log_time_s"] for line in lines]
+    assert times == sorted(times)
