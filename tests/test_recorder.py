@@ -133,3 +133,42 @@ def test_a_closed_recorder_refuses_messages(tmp_path: Path) -> None:
     recorder.close()
     with pytest.raises(RuntimeError, match="is closed"):
         record(recorder, "rfqd/q/control", control("pause"), 1.0)
+
+
+_KILLED_WRITER = """
+import sys, time
+from pathlib import Path
+from replay.recorder import McapRecorder
+wall = [0.0]
+recorder = McapRecorder(Path(sys.argv[1]), flush_interval_s=1.0, wall=lambda: wall[0])
+for i in range(20):
+    wall[0] = 0.25 * i  # four messages a second of (simulated) wall time
+    recorder.record("rfqd/q/control", b'{"command": "pause", "sender": "test"}',
+                    schema_name="ControlMessage", schema="{}", log_time_s=float(i),
+                    publish_time_s=float(i))
+print("written", flush=True)
+time.sleep(600)
+"""
+
+
+def test_a_writer_killed_with_sigkill_loses_at_most_the_last_second(tmp_path: Path) -> None:
+    import signal
+    import subprocess
+    import sys
+
+    path = tmp_path / "run.mcap"
+    root = Path(__file__).resolve().parents[1]
+    writer = subprocess.Popen([sys.executable, "-c", _KILLED_WRITER, str(path)], cwd=root,
+                              stdout=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        assert writer.stdout is not None
+        assert writer.stdout.readline().strip() == "written"
+        writer.send_signal(signal.SIGKILL)
+        writer.wait(timeout=60)
+    finally:
+        writer.kill()
+    assert writer.returncode == -signal.SIGKILL
+    found = read_recording(path)
+    assert not found.complete
+    # The last flush was at 4.0 s of wall time (message 16): 17-19, the last 0.75 s, are lost.
+    assert [m.log_time_s for m in found.messages] == [float(i) for i in range(17)]
