@@ -232,3 +232,13 @@ def test_the_last_episode_is_restored_when_the_crash_beat_its_row(
     plan = plan_resume(run, ["run.evaluations=7"])
     run_simulated_session(plan.config, run_dir=plan.directory, resume=plan.checkpoint)
     assert [int(r["episode"]) for r in read_metrics(metrics)] == list(range(7))
+
+
+def test_the_concurrent_schedule_checkpoints_under_the_learners_lock(tmp_path: Path) -> None:
+    config = small_config("run.schedule=concurrent")
+    run = run_into(tmp_path / "r", config)
+    assert run.session.learner is not None
+    restored = read_checkpoint(run.directory.checkpoint_path, config)
+    assert restored.algorithm.evaluations == run.algorithm.evaluations == 6
+    assert restored.progress.episodes == 6
+    assert restored.buffer.total_added == run.session.buffer.total_added
