@@ -36,7 +36,9 @@ __all__ = [
     "RecoveryConfig",
     "RobotConfig",
     "RunConfig",
+    "ServosConfig",
     "SimConfig",
+    "TrackerConfig",
     "VariationConfig",
     "WatchdogConfig",
     "ZonesConfig",
@@ -91,14 +93,17 @@ def _check_bounds(name: str, value: float, bounds: Mapping[str, float]) -> None:
 
 # Later issues add the learning variants and the hardware robot to these.
 Variant = Literal["rfqd", "no-da", "no-recovery", "map-elites", "random"]
-RobotKind = Literal["sim"]
+RobotKind = Literal["sim", "qutee"]
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class RunConfig:
     """What to run and for how long."""
 
-    robot: RobotKind = key("sim", "which robot: 'sim' (the pybullet Qutee)")
+    robot: RobotKind = key(
+        "sim",
+        "which robot: 'sim' (the pybullet Qutee) or 'qutee' (the real one: [servos], [tracker])",
+    )
     name: str = key("qutee", "robot name: the bus keys live under rfqd/<name>/")
     variant: Variant = key(
         "rfqd", "algorithm: rfqd, no-da, no-recovery, map-elites, or random (no learning)"
@@ -357,6 +362,95 @@ class WatchdogConfig:
     status_period_s: float = key(1.0, "period of the /status heartbeat (s)", gt=0)
 
 
+# The Qutee's servo ids in rfqd_rt.controller.JOINT_NAMES order: leg L's shoulder, elbow and
+# wrist are L1, L2, L3.
+QUTEE_SERVO_IDS = (11, 12, 13, 21, 22, 23, 31, 32, 33, 41, 42, 43)
+_QUTEE_LIMITS_RAD = (1.5708, 0.7854, 0.7854) * 4
+XL330_BAUDRATES = (9600, 57600, 115200, 1_000_000, 2_000_000, 3_000_000, 4_000_000, 4_500_000)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class ServosConfig:
+    """The real Qutee's Dynamixel bus (run.robot = "qutee"): 12 XL330-M288-T, Protocol 2.0."""
+
+    port: str = key("/dev/ttyUSB0", "serial port of the U2D2")
+    baudrate: int = key(3_000_000, "bus rate (bit/s): one the XL330 supports", gt=0)
+    ids: tuple[int, ...] = key(
+        QUTEE_SERVO_IDS, "servo ids in joint order (leg1 shoulder, elbow, wrist, leg2 ...)"
+    )
+    signs: tuple[int, ...] = key((1,) * 12, "+1 or -1 per joint: servo direction vs joint angle")
+    offsets_rad: tuple[float, ...] = key(
+        (0.0,) * 12, "joint angle at the servo's centre tick 2048, per joint (rad)"
+    )
+    lower_limits_rad: tuple[float, ...] = key(
+        tuple(-x for x in _QUTEE_LIMITS_RAD), "lowest joint angle ever sent, per joint (rad)"
+    )
+    upper_limits_rad: tuple[float, ...] = key(
+        _QUTEE_LIMITS_RAD, "highest joint angle ever sent, per joint (rad)"
+    )
+    model_number: int = key(1200, "model number every servo must report (1200: XL330-M288-T)", ge=0)
+    return_delay_us: int = key(
+        0, "servo reply delay written at start (us, even, 0-508)", ge=0, le=508
+    )
+    timeout_ms: float = key(10.0, "wait for a reply this long before retrying (ms)", gt=0)
+    retries: int = key(2, "retries of a timed-out or corrupted transaction before a fault", ge=0)
+    fast_sync_read: bool = key(True, "read all servos in one reply packet (fast sync read)")
+    stand_tolerance_rad: float = key(
+        0.05, "standing is done when every joint is this close (rad)", gt=0
+    )
+
+    def __post_init__(self) -> None:
+        for name in ("ids", "signs", "offsets_rad", "lower_limits_rad", "upper_limits_rad"):
+            if len(getattr(self, name)) != 12:
+                raise ConfigError(
+                    f"config: servos.{name}: must list 12 values (one per joint), "
+                    f"got {len(getattr(self, name))}"
+                )
+        if len(set(self.ids)) != 12 or not all(0 <= i <= 252 for i in self.ids):
+            raise ConfigError(
+                f"config: servos.ids = {list(self.ids)}: must be 12 distinct ids in 0-252"
+            )
+        if any(sign not in (-1, 1) for sign in self.signs):
+            raise ConfigError(f"config: servos.signs = {list(self.signs)}: each must be 1 or -1")
+        for i, (low, high) in enumerate(
+            zip(self.lower_limits_rad, self.upper_limits_rad, strict=True)
+        ):
+            if not low < high:
+                raise ConfigError(
+                    f"config: servos limits of joint {i}: lower {low} must be < upper {high}"
+                )
+        if self.baudrate not in XL330_BAUDRATES:
+            raise ConfigError(
+                f"config: servos.baudrate = {self.baudrate}: the XL330 supports "
+                + ", ".join(map(str, XL330_BAUDRATES))
+            )
+        if self.return_delay_us % 2:
+            raise ConfigError(
+                f"config: servos.return_delay_us = {self.return_delay_us}: must be even "
+                "(2 us steps)"
+            )
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class TrackerConfig:
+    """The real robot's motion capture (run.robot = "qutee")."""
+
+    source: Literal["natnet", "zenoh"] = key(
+        "natnet", "natnet: OptiTrack Motive's NatNet stream; zenoh: pose messages on a key"
+    )
+    rigid_body_id: int = key(1, "NatNet id of the robot's rigid body", ge=0)
+    server_address: str = key("127.0.0.1", "NatNet server (Motive) address")
+    local_address: str = key("127.0.0.1", "this host's address on the mocap network")
+    multicast: bool = key(False, "receive NatNet by multicast (else unicast)")
+    multicast_address: str = key("239.255.42.99", "NatNet multicast group")
+    command_port: int = key(1510, "NatNet command port", ge=1, le=65535)
+    data_port: int = key(1511, "NatNet data port", ge=1, le=65535)
+    connect_timeout_s: float = key(3.0, "wait this long for the NatNet server's answer (s)", gt=0)
+    zenoh_key: str = key(
+        "mocap/pose", "source zenoh: the key (below rfqd/<robot>/) of pose messages"
+    )
+
+
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class RecordingConfig:
     """Run directories and MCAP recording."""
@@ -390,6 +484,8 @@ class ExperimentConfig:
     bus: BusConfig = dataclasses.field(default_factory=BusConfig)
     watchdog: WatchdogConfig = dataclasses.field(default_factory=WatchdogConfig)
     recording: RecordingConfig = dataclasses.field(default_factory=RecordingConfig)
+    servos: ServosConfig = dataclasses.field(default_factory=ServosConfig)
+    tracker: TrackerConfig = dataclasses.field(default_factory=TrackerConfig)
 
     def __post_init__(self) -> None:
         ratio = self.robot.control_hz / self.model.step_hz
@@ -414,7 +510,8 @@ def _type_name(tp: Any) -> str:
     if typing.get_origin(tp) is Literal:
         return "one of " + ", ".join(repr(a) for a in typing.get_args(tp))
     if typing.get_origin(tp) is tuple:
-        return "a list of strings"
+        element = typing.get_args(tp)[0]
+        return f"a list of {({str: 'strings', int: 'integers', float: 'numbers'})[element]}"
     return {float: "a number", int: "an integer", bool: "true or false", str: "a string"}.get(
         tp, str(tp)
     )
@@ -429,9 +526,13 @@ def _coerce(name: str, value: Any, tp: Any) -> Any:
             raise wrong
         return value
     if origin is tuple:
-        if not isinstance(value, list | tuple) or not all(isinstance(v, str) for v in value):
+        element = typing.get_args(tp)[0]
+        if not isinstance(value, list | tuple):
             raise wrong
-        return tuple(value)
+        try:
+            return tuple(_coerce(name, v, element) for v in value)
+        except ConfigError:
+            raise wrong from None
     if tp is bool:
         if not isinstance(value, bool):
             raise wrong
@@ -560,7 +661,7 @@ def field_docs(cls: type = ExperimentConfig) -> dict[str, str]:
 RESUME_OVERRIDABLE_KEYS = (
     "run.evaluations", "run.duration_s", "run.speed", "run.schedule", "run.name",
 )  # fmt: skip
-RESUME_OVERRIDABLE_SECTIONS = ("bus", "watchdog", "recording")
+RESUME_OVERRIDABLE_SECTIONS = ("bus", "watchdog", "recording", "servos", "tracker")
 
 
 def resume_frozen_keys() -> frozenset[str]:

@@ -38,6 +38,7 @@ and run frame.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -444,11 +445,14 @@ class Session:
         )
 
     async def _safe_pose(self) -> None:
-        """Stand; if the driver cannot even do that, go limp (the robot sinks to the floor)."""
+        """Stand; if the driver cannot even do that, go limp (the robot sinks to the floor);
+        if it cannot do that either, the fault is already reported and nothing more can be
+        done from here."""
         try:
             await self.robot.stand()
         except DriverError:
-            await self.robot.set_torque(False)
+            with contextlib.suppress(DriverError):
+                await self.robot.set_torque(False)
 
     async def _wait_for_operator(self) -> None:
         """Stand still until resume or stop."""
@@ -522,18 +526,20 @@ class Session:
             )
         )  # fmt: skip
 
+    def _driver_fault(self, fault: DriverError) -> None:
+        """A driver that failed after its own retries: a safety stop (``fault`` event)."""
+        self._act(
+            SafetyVerdict(SafetyAction.STOP, SafetyCause.DRIVER_FAULT, f"driver fault: {fault}"),
+            self._pose_now(),
+            event="fault",
+        )
+
     async def _execute_guarded(self, plan: Plan, start: Pose2D) -> EpisodeReport | None:
         """:meth:`_execute`, turning a driver fault into a safety stop (and no episode)."""
         try:
             return await self._execute(plan, start)
         except DriverError as fault:
-            self._act(
-                SafetyVerdict(
-                    SafetyAction.STOP, SafetyCause.DRIVER_FAULT, f"driver fault: {fault}"
-                ),
-                self._pose_now(),
-                event="fault",
-            )  # fmt: skip
+            self._driver_fault(fault)
             return None
 
     async def _execute(self, plan: Plan, start: Pose2D) -> EpisodeReport:
@@ -654,7 +660,11 @@ class Session:
             if self._paused:
                 await self._wait_for_operator()
                 continue
-            context = await self._context()
+            try:
+                context = await self._context()
+            except DriverError as fault:
+                self._driver_fault(fault)
+                continue
             plan = await self._plan(context)
             if plan.mode is Mode.STOP:
                 self._act(
