@@ -179,21 +179,22 @@ class DynamixelBus:
         self.port.flush()
 
     def sync_read(
-        self, address: int, length: int, ids: Sequence[int], *, fast: bool = True
-    ) -> dict[int, bytes]:
+        self, address: int, length: int, ids: Sequence[int], *, fast: bool = True,
+        allow_alert: bool = False,
+    ) -> dict[int, bytes]:  # fmt: skip
         """``{id: data}`` of every servo in ``ids`` (one fast reply, or one reply each)."""
         ids = list(ids)
         if fast:
             return self._transact(
                 dxl.fast_sync_read_packet(address, length, ids),
-                lambda read: dxl.parse_fast_sync_read(read(), ids, length),
+                lambda read: dxl.parse_fast_sync_read(read(), ids, length, allow_alert=allow_alert),
                 f"fast sync read of {len(ids)} servos",
             )
 
         def replies(read):  # type: ignore[no-untyped-def]
             out = {}
             for servo_id in ids:
-                status = dxl.parse_status(read(), expected_id=servo_id)
+                status = dxl.parse_status(read(), expected_id=servo_id, allow_alert=allow_alert)
                 if len(status.params) != length:
                     raise dxl.BadLengthError(
                         f"servo {servo_id}: {len(status.params)} bytes, {length} expected"

@@ -302,8 +302,11 @@ def fast_sync_read_status(answers: Sequence[tuple[int, int, bytes]]) -> bytes:
     return bytes(packet)
 
 
-def parse_fast_sync_read(packet: bytes, ids: Sequence[int], length: int) -> dict[int, bytes]:
-    """``{id: data}`` from a fast sync read reply for ``ids`` reading ``length`` bytes."""
+def parse_fast_sync_read(
+    packet: bytes, ids: Sequence[int], length: int, *, allow_alert: bool = False
+) -> dict[int, bytes]:
+    """``{id: data}`` from a fast sync read reply for ``ids`` reading ``length`` bytes
+    (``allow_alert`` as in :func:`parse_status`)."""
     servo_id, body = _split(bytes(packet))
     if servo_id != BROADCAST_ID:
         raise BadHeaderError(f"fast sync read reply from id {servo_id}, expected fe")
@@ -322,7 +325,7 @@ def parse_fast_sync_read(packet: bytes, ids: Sequence[int], length: int) -> dict
         error, got = body[start], body[start + 1]
         if got != wanted:
             raise BadHeaderError(f"fast sync read reply: servo {got} where {wanted} was expected")
-        if error:
+        if error & ~(HARDWARE_ALERT if allow_alert else 0):
             raise StatusError(got, error)
         out[got] = bytes(body[start + 2 : start + 2 + length])
     return out

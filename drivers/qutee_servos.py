@@ -35,6 +35,7 @@ __all__ = [
     "QuteeServos",
     "ServoStartupError",
     "angles_to_ticks",
+    "hardware_error_text",
     "ticks_to_angles",
 ]
 
@@ -67,7 +68,8 @@ class HardwareReport:
     models: dict[int, int]  # id -> model number
     firmware: dict[int, int]
     hardware_errors: dict[int, int]  # id -> Hardware Error Status bits (0: none)
-    positions_rad: np.ndarray
+    missing: list[int]  # ids that did not answer
+    positions_rad: np.ndarray | None  # joint order; None when a servo is missing
 
 
 class QuteeServos:
@@ -90,6 +92,7 @@ class QuteeServos:
         self._clock = clock
         self.clamped_targets = 0
         self.torque_on = False
+        self._closed = False
 
     async def _on_io(self, function: Callable[..., T], *args) -> T:  # type: ignore[no-untyped-def]
         return await asyncio.get_running_loop().run_in_executor(self._io, function, *args)
@@ -99,7 +102,7 @@ class QuteeServos:
 
     # -- startup -------------------------------------------------------------------------------
 
-    def _probe(self) -> HardwareReport:
+    def _survey(self) -> HardwareReport:
         models, firmware, errors, missing = {}, {}, {}, []
         for servo_id in self.ids:
             try:
@@ -111,31 +114,49 @@ class QuteeServos:
                 continue
             status = self.bus.read(servo_id, XL330.HARDWARE_ERROR_STATUS, 1, allow_alert=True)
             errors[servo_id] = status[0] or (0x80 if alert else 0)
-        if missing:
-            raise ServoStartupError(
-                f"servos {missing} did not answer a ping on {self.config.port} "
-                f"({len(self.ids) - len(missing)} of {len(self.ids)} did): check power, "
-                "wiring, ids and servos.baudrate"
+        positions = None if missing else self._read_state(allow_alert=True)[0]
+        return HardwareReport(models, firmware, errors, missing, positions)
+
+    def problems(self, report: HardwareReport) -> list[str]:
+        """What makes ``report`` not the configured Qutee, one line each (empty: all good)."""
+        found = []
+        if report.missing:
+            found.append(
+                f"servos {report.missing} did not answer a ping on {self.config.port} "
+                f"({len(self.ids) - len(report.missing)} of {len(self.ids)} did): check "
+                "power, wiring, ids and servos.baudrate"
             )
-        wrong = {i: m for i, m in models.items() if m != self.config.model_number}
+        wrong = {i: m for i, m in report.models.items() if m != self.config.model_number}
         if wrong:
-            raise ServoStartupError(
-                "wrong servo models "
-                + ", ".join(f"id {i}: {m}" for i, m in wrong.items())
-                + f": servos.model_number is {self.config.model_number} (XL330-M288-T: 1200)"
+            models = set(wrong.values())
+            which = (
+                f"all {len(wrong)} servos report model {models.pop()}"
+                if len(wrong) == len(self.ids) and len(models) == 1
+                else ", ".join(f"id {i}: {m}" for i, m in wrong.items())
             )
-        alerts = {i: e for i, e in errors.items() if e}
+            found.append(
+                f"wrong servo models ({which}): servos.model_number is "
+                f"{self.config.model_number} (XL330-M288-T: 1200)"
+            )
+        alerts = {i: e for i, e in report.hardware_errors.items() if e}
         if alerts:
-            raise ServoStartupError(
+            found.append(
                 "hardware errors on "
-                + ", ".join(f"id {i}: {_hardware_bits(e)}" for i, e in alerts.items())
+                + ", ".join(f"id {i}: {hardware_error_text(e)}" for i, e in alerts.items())
                 + ": fix the cause, then reboot those servos (or power-cycle the robot)"
             )
-        return HardwareReport(models, firmware, errors, self._read_state()[0])
+        return found
+
+    async def survey(self) -> HardwareReport:
+        """Ping every servo, read its model, firmware, hardware errors and position."""
+        return await self._on_io(self._survey)
 
     async def start(self) -> HardwareReport:
         """Check the bus is this Qutee (module docstring) and write the return delay."""
-        report = await self._on_io(self._probe)
+        report = await self.survey()
+        problems = self.problems(report)
+        if problems:
+            raise ServoStartupError("; ".join(problems))
         delay = bytes([self.config.return_delay_us // 2])
         for servo_id in self.ids:
             await self._on_io(self.bus.write, servo_id, XL330.RETURN_DELAY_TIME, delay)
@@ -166,10 +187,12 @@ class QuteeServos:
         }
         await self._on_io(self.bus.sync_write, XL330.GOAL_POSITION, 4, data)
 
-    def _read_state(self) -> tuple[np.ndarray, np.ndarray]:
+    def _read_state(self, *, allow_alert: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        # While running, a hardware alert is a fault (the runtime stops the robot).
         raw = self.bus.sync_read(
-            XL330.PRESENT_VELOCITY, 8, self.ids, fast=self.config.fast_sync_read
-        )
+            XL330.PRESENT_VELOCITY, 8, self.ids, fast=self.config.fast_sync_read,
+            allow_alert=allow_alert,
+        )  # fmt: skip
         velocity = np.array([int.from_bytes(raw[i][:4], "little", signed=True) for i in self.ids])
         position = np.array([int.from_bytes(raw[i][4:], "little", signed=True) for i in self.ids])
         signs = np.array(self.config.signs)
@@ -196,14 +219,23 @@ class QuteeServos:
 
     async def close(self) -> None:
         """Torque off (the robot goes limp) and release the port; idempotent."""
+        if self._closed:
+            return
         try:
             await self._on_io(
                 self.bus.sync_write, XL330.TORQUE_ENABLE, 1, dict.fromkeys(self.ids, b"\x00")
             )
-        finally:
-            self._io.shutdown(wait=True)
-            self.bus.close()
             self.torque_on = False
+        finally:
+            await self.release()
+
+    async def release(self) -> None:
+        """Release the port and the I/O thread, leaving the torque as it is; idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        self._io.shutdown(wait=True)
+        self.bus.close()
 
 
 _HARDWARE_BITS = {
@@ -212,6 +244,7 @@ _HARDWARE_BITS = {
 }  # fmt: skip
 
 
-def _hardware_bits(bits: int) -> str:
+def hardware_error_text(bits: int) -> str:
+    """Hardware Error Status bits in words (0x80: an alert without readable bits)."""
     names = [name for bit, name in _HARDWARE_BITS.items() if bits & bit]
     return "+".join(names) or f"0x{bits:02x}"

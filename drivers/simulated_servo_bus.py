@@ -23,7 +23,7 @@ import select
 import threading
 import time
 import tty
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
 from drivers import dynamixel_protocol as dxl
@@ -105,8 +105,13 @@ class _Servo:
 class SimulatedServoBus:
     """Simulated servos behind a pty (module docstring); a context manager."""
 
-    def __init__(self, ids: Iterable[int], *, model_number: int = XL330.MODEL) -> None:
-        self.servos = {i: _Servo(i, model_number) for i in ids}
+    def __init__(
+        self, ids: Iterable[int], *, model_number: int = XL330.MODEL,
+        models: Mapping[int, int] | None = None,
+    ) -> None:  # fmt: skip
+        """Servos ``ids``, all of ``model_number`` except those ``models`` names."""
+        models = models or {}
+        self.servos = {i: _Servo(i, models.get(i, model_number)) for i in ids}
         self._faults: dict[int, _Injected] = {}
         self._lock = threading.Lock()
         self._master, self._slave = os.openpty()
@@ -115,6 +120,7 @@ class SimulatedServoBus:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._serve, name="servo-bus", daemon=True)
         self.instructions = 0  # instruction packets received
+        self.writes = 0  # write and sync write instructions (anything that may move a servo)
         self.ignored = 0  # bad packets ignored
         self._thread.start()
 
@@ -225,6 +231,7 @@ class SimulatedServoBus:
                 data = bytes(self.servos[target].table[address : address + length])
             self._answer(target, data)
         elif instruction == dxl.Instruction.WRITE and target in self.servos:
+            self.writes += 1
             with self._lock:
                 self.servos[target].write(_u16(params, 0), bytes(params[2:]))
             self._answer(target)
@@ -235,6 +242,7 @@ class SimulatedServoBus:
                 t[XL330.TORQUE_ENABLE] = 0
             self._answer(target)
         elif instruction == dxl.Instruction.SYNC_WRITE:
+            self.writes += 1
             address, length = _u16(params, 0), _u16(params, 2)
             data = params[4:]
             with self._lock:

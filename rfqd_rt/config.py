@@ -439,6 +439,7 @@ class TrackerConfig:
         "natnet", "natnet: OptiTrack Motive's NatNet stream; zenoh: pose messages on a key"
     )
     rigid_body_id: int = key(1, "NatNet id of the robot's rigid body", ge=0)
+    up_axis: Literal["z", "y"] = key("z", "the up axis Motive streams (Streaming settings)")
     server_address: str = key("127.0.0.1", "NatNet server (Motive) address")
     local_address: str = key("127.0.0.1", "this host's address on the mocap network")
     multicast: bool = key(False, "receive NatNet by multicast (else unicast)")

@@ -9,6 +9,7 @@ Commands:
     rfqd-rt replay   republish a recorded run onto the bus, or print it as JSON lines
     rfqd-rt report   PNG figures and a summary of a run (--compare: several runs overlaid)
     rfqd-rt config   print the resolved configuration as TOML
+    rfqd-rt check-hardware  what is on the servo bus and the mocap stream ([servos], [tracker])
 
 Every command takes ``--config PATH`` (default ``./config.toml``) and ``--set section.key=value``
 (repeatable) to override single keys; ``run`` also has shortcuts for the keys changed most.
@@ -26,6 +27,7 @@ from pathlib import Path
 
 import tomli_w
 
+from drivers.interface import DriverError
 from rfqd_rt.config import ConfigError, ExperimentConfig, config_to_mapping, parse_config
 from scheduler.bus import BusError
 
@@ -117,7 +119,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--variant", help="algorithm (run.variant): rfqd, no-da, no-recovery, map-elites, random"
     )
-    run.add_argument("--robot", help="robot (run.robot): sim")
+    run.add_argument(
+        "--robot", help="robot (run.robot): sim, or qutee (the real one: [servos], [tracker])"
+    )
     run.add_argument("--seed", type=int, help="seed of every random generator (run.seed)")
     run.add_argument(
         "--evaluations", type=int, metavar="N", help="stop after N executions (run.evaluations)"
@@ -218,6 +222,21 @@ def build_parser() -> argparse.ArgumentParser:
         "--out", type=Path, metavar="DIR",
         help="where to write (default: each run's report/; with --compare, the first run's)",
     )  # fmt: skip
+
+    check = commands.add_parser(
+        "check-hardware",
+        help="ping the servos, read positions, stream a few mocap frames",
+        description="Ping every servo of [servos] and print its model, firmware, hardware "
+        "errors and joint angle; unless --dry-run, turn the torque on, stand the robot and "
+        "turn the torque off again; then stream mocap frames from [tracker] and print their "
+        "rate, tracked share, latency and the last pose. Exit status 0 when ready to run, "
+        "2 with the problems listed otherwise.",
+    )
+    _add_config_arguments(check)
+    check.add_argument("--dry-run", action="store_true", help="move nothing (torque untouched)")
+    check.add_argument(
+        "--frames", type=int, default=100, metavar="N", help="mocap frames to take (default 100)"
+    )
 
     show = commands.add_parser(
         "config",
@@ -379,6 +398,32 @@ def _command_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _command_check_hardware(args: argparse.Namespace) -> int:
+    import asyncio
+    import contextlib
+
+    from scheduler.bus import open_zenoh
+    from scheduler.hardware_check import check_hardware
+
+    config = load_config(args.config, args.overrides)
+    if args.frames < 1:
+        raise CommandError(f"--frames {args.frames}: must be at least 1")
+    with contextlib.ExitStack() as stack:
+        session = None
+        if config.tracker.source == "zenoh":
+            session = stack.enter_context(open_zenoh(config.bus))
+        problems = asyncio.run(
+            check_hardware(config, dry_run=args.dry_run, frames=args.frames, out=sys.stdout,
+                           zenoh_session=session)
+        )  # fmt: skip
+    if problems:
+        for problem in problems:
+            print(f"rfqd-rt: problem: {problem}", file=sys.stderr)
+        return 2
+    print("hardware ready")
+    return 0
+
+
 def _command_config(args: argparse.Namespace) -> int:
     config = load_config(args.config, args.overrides)
     sys.stdout.write(tomli_w.dumps(config_to_mapping(config)))
@@ -396,11 +441,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         "stop": _command_send,
         "replay": _command_replay,
         "report": _command_report,
+        "check-hardware": _command_check_hardware,
         "config": _command_config,
     }
     try:
         return commands[args.command](args)
-    except (ConfigError, CommandError, BusError) as err:
+    except (ConfigError, CommandError, BusError, DriverError) as err:
         print(f"rfqd-rt: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -17,6 +17,7 @@ from typing import TextIO
 from replay.run_directory import RunDirectory
 from rfqd_rt.config import ExperimentConfig
 from scheduler.bus import open_zenoh
+from scheduler.hardware_run import run_hardware_session
 from scheduler.resume import ResumePlan
 from scheduler.session import Session, SessionSummary
 from scheduler.simulated_run import run_simulated_session
@@ -87,7 +88,8 @@ def run_daemon(
                     print(f"resume: {change}", file=out, flush=True)
             else:
                 print(f"run directory: {directory.path}", file=out, flush=True)
-        return run_simulated_session(
+        run = run_hardware_session if config.run.robot == "qutee" else run_simulated_session
+        return run(
             config, out=out, zenoh_session=zenoh_session, on_start=signals.install,
             on_end=signals.uninstall, log_json=log_json, run_dir=directory,
             resume=resume.checkpoint if resume is not None else None,

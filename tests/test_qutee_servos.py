@@ -157,7 +157,18 @@ def test_startup_refuses_missing_ids() -> None:
 def test_startup_refuses_wrong_models() -> None:
     with SimulatedServoBus(IDS, model_number=1060) as sim:
         servos = open_servos(sim)
-        with pytest.raises(ServoStartupError, match="wrong servo models id 11: 1060, id 12: 1060"):
+        with pytest.raises(
+            ServoStartupError, match=r"wrong servo models \(all 12 servos report model 1060\)"
+        ):
+            asyncio.run(servos.start())
+
+
+def test_startup_names_each_wrong_model_when_they_differ() -> None:
+    with SimulatedServoBus(IDS, models={22: 1060, 41: 1190}) as sim:
+        servos = open_servos(sim)
+        with pytest.raises(
+            ServoStartupError, match=r"wrong servo models \(id 22: 1060, id 41: 1190\)"
+        ):
             asyncio.run(servos.start())
 
 
