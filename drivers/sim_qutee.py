@@ -15,6 +15,7 @@ import asyncio
 import math
 import os
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,6 +30,7 @@ from drivers.interface import JointState
 from drivers.qutee_urdf import FOOT_LINK_NAMES, QuteeGeometry, qutee_urdf
 from rfqd_rt.config import RobotConfig, SimConfig
 from rfqd_rt.controller import JOINT_NAMES, N_JOINTS
+from rfqd_rt.maze import Box
 from rfqd_rt.pose import Pose2D, tilt_from_quaternion, yaw_from_quaternion
 
 __all__ = ["BasePose", "QuteeSimulation", "SimulatedQutee"]
@@ -60,6 +62,8 @@ class QuteeSimulation:
         *,
         geometry: QuteeGeometry | None = None,
         start: Pose2D = Pose2D(0.0, 0.0, 0.0),
+        walls: Sequence[Box] = (),
+        wall_height_m: float = 0.1,
     ) -> None:
         self.config = sim
         self.geometry = geometry or QuteeGeometry(
@@ -69,8 +73,10 @@ class QuteeSimulation:
         self._steps = 0
         with c_output_silenced():  # and "argv[0]=" on connecting
             self._client = BulletClient(connection_mode=pybullet.DIRECT)
+        self._disabled: set[int] = set()  # joints without motor force (a damaged leg)
         try:
             self._build(start)
+            self.wall_ids = [self._add_wall(w, wall_height_m) for w in walls]
         except BaseException:
             self._client.disconnect()
             raise
@@ -118,6 +124,31 @@ class QuteeSimulation:
         # The servo speed limit is the motor's (setJointMotorControl2's maxVelocity), never
         # changeDynamics(maxJointVelocity): that clamps the joint state and injects energy
         # (the robot was seen jumping metres high).
+
+    def _add_wall(self, box: Box, height_m: float) -> int:
+        """A static box on the floor (a maze wall)."""
+        c = self._client
+        half = ((box.x_max - box.x_min) / 2, (box.y_max - box.y_min) / 2, height_m / 2)
+        shape = c.createCollisionShape(pybullet.GEOM_BOX, halfExtents=half)
+        centre = ((box.x_min + box.x_max) / 2, (box.y_min + box.y_max) / 2, height_m / 2)
+        return c.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=shape, basePosition=centre)
+
+    def touching_walls(self) -> bool:
+        """True if any part of the robot is in contact with a wall now."""
+        return any(
+            self._client.getContactPoints(bodyA=self.robot_id, bodyB=wall) for wall in self.wall_ids
+        )
+
+    def disable_joints(self, joints: Sequence[int]) -> None:
+        """Take the motor force off ``joints`` (indices in JOINT_NAMES order) for good."""
+        for j in joints:
+            if not 0 <= j < N_JOINTS:
+                raise ValueError(f"joint {j}: must be 0-{N_JOINTS - 1}")
+        self._disabled |= set(joints)
+        self._client.setJointMotorControlArray(
+            self.robot_id, [self.joint_indices[j] for j in joints], pybullet.VELOCITY_CONTROL,
+            targetVelocities=[0.0] * len(joints), forces=[0.0] * len(joints),
+        )  # fmt: skip
 
     # -- time ---------------------------------------------------------------------------------
 
@@ -168,7 +199,11 @@ class QuteeSimulation:
         clamped = np.clip(targets, -self._limits, self._limits)
         if self._torque_on:
             # setJointMotorControlArray has no maxVelocity, hence one call per joint.
-            for joint, target in zip(self.joint_indices, clamped.tolist(), strict=True):
+            for k, (joint, target) in enumerate(
+                zip(self.joint_indices, clamped.tolist(), strict=True)
+            ):
+                if k in self._disabled:
+                    continue
                 self._client.setJointMotorControl2(
                     self.robot_id,
                     joint,

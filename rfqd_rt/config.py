@@ -31,6 +31,7 @@ __all__ = [
     "ImaginationConfig",
     "MocapConfig",
     "ModelConfig",
+    "NavigationConfig",
     "QDConfig",
     "RecordingConfig",
     "RecoveryConfig",
@@ -453,6 +454,25 @@ class TrackerConfig:
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
+class NavigationConfig:
+    """rfqd-rt navigate: A* through a maze and Reset-free Trial-and-Error with a repertoire."""
+
+    robot_radius_m: float = key(0.18, "walls are grown by this much for planning (m)", ge=0)
+    collision_radius_m: float = key(
+        0.12, "a move may not bring the robot's centre this close to a wall (m)", ge=0
+    )
+    grid_resolution_m: float = key(0.02, "occupancy grid cell size (m)", gt=0)
+    waypoint_distance_m: float = key(0.3, "aim this far along the A* path (m)", gt=0)
+    goal_tolerance_m: float = key(0.05, "the goal is reached within this distance (m)", gt=0)
+    max_actions: int = key(100, "a trial fails after this many actions", ge=1)
+    learning: bool = key(True, "update the repertoire's GP with each action's outcome (RTE)")
+    gp_length_scale_m: float = key(0.1, "GP kernel length scale in descriptor space (m)", gt=0)
+    gp_signal_var_m2: float = key(0.01, "GP prior variance of the displacement outputs (m^2)", gt=0)
+    gp_heading_signal_var: float = key(0.1, "GP prior variance of the heading outputs", gt=0)
+    gp_noise_var: float = key(0.001, "GP observation noise variance", gt=0)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class RecordingConfig:
     """Run directories and MCAP recording."""
 
@@ -487,6 +507,7 @@ class ExperimentConfig:
     recording: RecordingConfig = dataclasses.field(default_factory=RecordingConfig)
     servos: ServosConfig = dataclasses.field(default_factory=ServosConfig)
     tracker: TrackerConfig = dataclasses.field(default_factory=TrackerConfig)
+    navigation: NavigationConfig = dataclasses.field(default_factory=NavigationConfig)
 
     def __post_init__(self) -> None:
         ratio = self.robot.control_hz / self.model.step_hz
@@ -662,7 +683,7 @@ def field_docs(cls: type = ExperimentConfig) -> dict[str, str]:
 RESUME_OVERRIDABLE_KEYS = (
     "run.evaluations", "run.duration_s", "run.speed", "run.schedule", "run.name",
 )  # fmt: skip
-RESUME_OVERRIDABLE_SECTIONS = ("bus", "watchdog", "recording", "servos", "tracker")
+RESUME_OVERRIDABLE_SECTIONS = ("bus", "watchdog", "recording", "servos", "tracker", "navigation")
 
 
 def resume_frozen_keys() -> frozenset[str]:

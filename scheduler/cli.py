@@ -10,6 +10,7 @@ Commands:
     rfqd-rt report   PNG figures and a summary of a run (--compare: several runs overlaid)
     rfqd-rt config   print the resolved configuration as TOML
     rfqd-rt check-hardware  what is on the servo bus and the mocap stream ([servos], [tracker])
+    rfqd-rt navigate a run's repertoire through a maze (A* + Reset-free Trial-and-Error)
 
 Every command takes ``--config PATH`` (default ``./config.toml``) and ``--set section.key=value``
 (repeatable) to override single keys; ``run`` also has shortcuts for the keys changed most.
@@ -223,6 +224,42 @@ def build_parser() -> argparse.ArgumentParser:
         help="where to write (default: each run's report/; with --compare, the first run's)",
     )  # fmt: skip
 
+    nav = commands.add_parser(
+        "navigate",
+        help="walk a run's repertoire through a maze (A* and RTE), simulated",
+        description="Load the archive of RUN_DIR's checkpoint and walk the simulated Qutee "
+        "through a maze: A* on the grid inflated by navigation.robot_radius_m gives the next "
+        "waypoint, the controller predicted (by a GP over the archive, corrected by each "
+        "action: Reset-free Trial-and-Error) to land nearest it without crossing a wall is "
+        "executed. A trial ends at the goal (navigation.goal_tolerance_m), after "
+        "navigation.max_actions actions, or when no controller can move. Prints each trial; "
+        "writes RUN_DIR/navigation/<id>/ with results.csv, paths.png and each trial's "
+        "recording.",
+    )
+    nav.add_argument("run", type=Path, metavar="RUN_DIR", help="a run folder with a checkpoint")
+    nav.add_argument(
+        "--maze", type=Path, metavar="FILE", help="maze TOML (default: the shipped one)"
+    )
+    nav.add_argument("--trials", type=int, default=5, metavar="N", help="trials (default 5)")
+    nav.add_argument(
+        "--damage", type=int, metavar="LEG", help="take the force off leg LEG's servos (1-4)"
+    )
+    nav.add_argument(
+        "--no-learning", action="store_true",
+        help="use the archive as recorded (navigation.learning = false): no RTE updates",
+    )  # fmt: skip
+    nav.add_argument(
+        "--controllers", type=int, metavar="N",
+        help="use N controllers drawn from the archive (compare repertoires of equal size)",
+    )  # fmt: skip
+    nav.add_argument(
+        "--speed", type=parse_speed, metavar="X", help="simulation pace (default: max)"
+    )
+    nav.add_argument(
+        "--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
+        help="override a key of the run's config, e.g. --set navigation.waypoint_distance_m=0.2",
+    )  # fmt: skip
+
     check = commands.add_parser(
         "check-hardware",
         help="ping the servos, read positions, stream a few mocap frames",
@@ -424,6 +461,30 @@ def _command_check_hardware(args: argparse.Namespace) -> int:
     return 0
 
 
+def _command_navigate(args: argparse.Namespace) -> int:
+    from replay.checkpoint import CheckpointError
+    from rfqd_rt.maze import MazeError, load_maze
+    from rfqd_rt.planning import NoPathError
+    from scheduler.navigation import navigate
+
+    if args.trials < 1:
+        raise CommandError(f"--trials {args.trials}: must be at least 1")
+    overrides = [*args.overrides, ("run.speed", args.speed if args.speed else math.inf)]
+    try:
+        maze = load_maze(args.maze)
+        results, folder = navigate(
+            args.run, maze, trials=args.trials, damage_leg=args.damage,
+            learning=False if args.no_learning else None, overrides=overrides,
+            controllers=args.controllers, out=sys.stdout,
+        )  # fmt: skip
+    except (FileNotFoundError, CheckpointError, MazeError, NoPathError, ValueError) as err:
+        raise CommandError(str(err)) from None
+    reached = sum(r.success for r in results)
+    print(f"{reached} of {len(results)} trials reached the goal; results, paths.png and "
+          f"recordings in {folder}")  # fmt: skip
+    return 0
+
+
 def _command_config(args: argparse.Namespace) -> int:
     config = load_config(args.config, args.overrides)
     sys.stdout.write(tomli_w.dumps(config_to_mapping(config)))
@@ -442,6 +503,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "replay": _command_replay,
         "report": _command_report,
         "check-hardware": _command_check_hardware,
+        "navigate": _command_navigate,
         "config": _command_config,
     }
     try:

@@ -1,0 +1,133 @@
+"""Reset-free Trial-and-Error: the repertoire corrected by what the robot does (pure).
+
+Each archive entry is a controller with a recorded outcome: the displacement ``(dx, dy)``
+in the frame of its start pose (its descriptor) and its heading change, kept as
+``(cos, sin)`` so that angles average correctly. :class:`RepertoireGP` holds one Gaussian
+process per output over the archive's descriptors whose prior mean is each controller's
+recorded outcome: with nothing observed, the prediction *is* the archive. Each executed
+action adds its observed outcome at that controller's descriptor, and the posterior mean
+moves every controller nearby towards what was seen (a damaged leg, another floor).
+
+An exact GP in numpy (Cholesky, squared-exponential kernel), not scikit-learn: at most a
+few hundred observations (one per action) over a few hundred descriptors, where the exact
+solve takes well under a millisecond, the prior mean is per-point (the archive), and the
+kernel stays fixed (``[navigation]`` gives length scale, signal and noise variances) rather
+than refitted, as in the RTE paper. scikit-learn would be a new dependency for a 3-line solve.
+
+:func:`choose_action` picks the controller whose predicted end point, applied from the
+robot's pose, lands nearest the next waypoint without its straight move crossing a wall.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import cho_factor, cho_solve
+
+from rfqd_rt.planning import OccupancyGrid
+from rfqd_rt.pose import Pose2D, wrap_angle
+
+__all__ = ["ActionChoice", "RepertoireGP", "choose_action", "outcome_vector"]
+
+OUTPUTS = ("dx_m", "dy_m", "cos_turn", "sin_turn")
+
+
+def outcome_vector(dx_m: float, dy_m: float, turn_rad: float) -> np.ndarray:
+    return np.array([dx_m, dy_m, math.cos(turn_rad), math.sin(turn_rad)])
+
+
+class RepertoireGP:
+    """One GP per output over the repertoire's descriptors (module docstring)."""
+
+    def __init__(
+        self, descriptors: np.ndarray, outcomes: np.ndarray, *, length_scale_m: float,
+        signal_var_m2: float, heading_signal_var: float, noise_var: float,
+    ) -> None:  # fmt: skip
+        d, o = np.asarray(descriptors, dtype=float), np.asarray(outcomes, dtype=float)
+        if d.ndim != 2 or d.shape[1] != 2 or len(d) == 0:
+            raise ValueError(f"descriptors: shape {d.shape}, need (n >= 1, 2)")
+        if o.shape != (len(d), len(OUTPUTS)):
+            raise ValueError(f"outcomes: shape {o.shape}, need ({len(d)}, 4): dx, dy, cos, sin")
+        if not (
+            length_scale_m > 0 and signal_var_m2 > 0 and heading_signal_var > 0 and noise_var > 0
+        ):
+            raise ValueError("GP: length scale and variances must be > 0")
+        self.descriptors, self.prior = d, o
+        self.length_scale_m = length_scale_m
+        self.signal_var = np.array(
+            [signal_var_m2, signal_var_m2, heading_signal_var, heading_signal_var]
+        )
+        self.noise_var = noise_var
+        self._observed: list[int] = []
+        self._values: list[np.ndarray] = []
+        self._mean = o.copy()
+
+    def _kernel(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Unit-variance squared-exponential kernel between descriptor sets."""
+        d2 = ((a[:, None, :] - b[None, :, :]) ** 2).sum(axis=-1)
+        return np.exp(-0.5 * d2 / self.length_scale_m**2)
+
+    @property
+    def observations(self) -> int:
+        return len(self._observed)
+
+    def observe(self, index: int, outcome: np.ndarray) -> None:
+        """Controller ``index`` was executed and did ``outcome`` (dx, dy, cos, sin)."""
+        if not 0 <= index < len(self.descriptors):
+            raise IndexError(f"controller {index}: the repertoire has {len(self.descriptors)}")
+        self._observed.append(int(index))
+        self._values.append(np.asarray(outcome, dtype=float))
+        self._update()
+
+    def _update(self) -> None:
+        x = self.descriptors[self._observed]
+        residual = np.stack(self._values) - self.prior[self._observed]  # (m, 4)
+        k = self._kernel(x, x)
+        k_star = self._kernel(self.descriptors, x)  # (n, m)
+        mean = self.prior.copy()
+        for out in range(len(OUTPUTS)):
+            # Per output: K_s (s K + noise I)^-1 r, with the signal variance s of that output.
+            s = self.signal_var[out]
+            factor = cho_factor(s * k + self.noise_var * np.eye(len(x)))
+            mean[:, out] += s * k_star @ cho_solve(factor, residual[:, out])
+        self._mean = mean
+
+    def mean(self) -> np.ndarray:
+        """Posterior mean outcome of every controller, (n, 4)."""
+        return self._mean.copy()
+
+
+@dataclass(frozen=True, slots=True)
+class ActionChoice:
+    index: int  # the controller
+    predicted_end: Pose2D  # world frame
+    distance_to_waypoint_m: float
+    free_candidates: int  # controllers whose straight move stays clear of the walls
+
+
+def choose_action(
+    pose: Pose2D, predicted: np.ndarray, waypoint: tuple[float, float], grid: OccupancyGrid
+) -> ActionChoice | None:
+    """The controller whose predicted end point (``predicted``: (n, 4) outcomes in the
+    robot's frame) lands nearest ``waypoint`` from ``pose`` without the straight move
+    crossing a blocked cell; None if every move would."""
+    c, s = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
+    dx, dy = predicted[:, 0], predicted[:, 1]
+    ex, ey = pose.x_m + c * dx - s * dy, pose.y_m + s * dx + c * dy
+    distance = np.hypot(ex - waypoint[0], ey - waypoint[1])
+    here = (pose.x_m, pose.y_m)
+    free = 0
+    best = None
+    for i in np.argsort(distance, kind="stable"):
+        if not grid.segment_free(here, (float(ex[i]), float(ey[i]))):
+            continue
+        free += 1
+        if best is None:
+            best = int(i)
+    if best is None:
+        return None
+    turn = math.atan2(predicted[best, 3], predicted[best, 2])
+    end = Pose2D(float(ex[best]), float(ey[best]), float(wrap_angle(pose.yaw_rad + turn)))
+    return ActionChoice(best, end, float(distance[best]), free)

@@ -1,0 +1,373 @@
+"""``rfqd-rt navigate``: a learned repertoire walking the simulated Qutee through a maze.
+
+Per trial, a fresh simulated world with the maze's walls as static bodies (and, with
+``damage_leg``, one leg's three servos without force), the robot at the maze's start. Then,
+until the goal is within ``navigation.goal_tolerance_m``, ``navigation.max_actions``
+actions have been taken, or no controller can move without crossing a wall:
+
+1. A* on the occupancy grid inflated by ``navigation.robot_radius_m``, from the estimated
+   pose to the goal; the waypoint ``navigation.waypoint_distance_m`` along the path;
+2. the controller whose GP-predicted end point lands nearest the waypoint without crossing
+   a wall (:func:`rfqd_rt.rte.choose_action`);
+3. that controller executed for one execution (``controller.execution_s``); its observed
+   displacement and turn, in the frame of its start pose, go into the GP (RTE; unless
+   ``navigation.learning`` is off), so the repertoire corrects itself for a damaged leg or
+   another floor. A touch of a wall during the action counts as a collision (the trial goes
+   on: the walls are solid in the simulation).
+
+Each trial is recorded as a run of its own under ``<run>/navigation/<id>/trial-<k>/``
+(``run.mcap`` with ``/mocap``, ``/state``, ``/joints``, ``/command`` and one ``/episode``
+per action; replayable with ``rfqd-rt replay``), next to ``results.csv`` and a PNG of the
+maze with every trial's path.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import csv
+import dataclasses
+import datetime
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TextIO
+
+import numpy as np
+
+from drivers.sim_mocap import SimulatedMocap
+from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
+from replay.checkpoint import read_checkpoint
+from replay.run_directory import RunDirectory
+from rfqd_rt.archive import UnstructuredArchive
+from rfqd_rt.config import (
+    ExperimentConfig,
+    apply_overrides,
+    config_from_mapping,
+    config_to_mapping,
+    parse_config,
+)
+from rfqd_rt.controller import JOINTS_PER_LEG, N_LEGS, PeriodicGaitController
+from rfqd_rt.maze import Maze
+from rfqd_rt.planning import NoPathError, OccupancyGrid, astar, waypoint_along
+from rfqd_rt.pose import Pose2D
+from rfqd_rt.rte import RepertoireGP, choose_action, outcome_vector
+from rfqd_rt.seeding import rng_for
+from rfqd_rt.task import arc_fitness
+from scheduler import messages as msg
+from scheduler.bus import Bus
+from scheduler.clock import LoopClock, run_simulated
+from scheduler.estimator import KalmanPoseEstimator
+from scheduler.execution import execute_controller
+from scheduler.recording import RunRecorder
+
+__all__ = ["Repertoire", "TrialResult", "load_repertoire", "navigate", "run_trial"]
+
+
+@dataclass(frozen=True)
+class Repertoire:
+    """A run's final archive as controllers with outcomes (descriptor and turn)."""
+
+    genotypes: np.ndarray  # (n, 24)
+    descriptors: np.ndarray  # (n, 2): displacement in the start frame (m)
+    turns_rad: np.ndarray  # (n,)
+    source: str
+
+    @classmethod
+    def from_archive(cls, archive: UnstructuredArchive, source: str) -> Repertoire:
+        if len(archive) == 0:
+            raise ValueError(f"{source}: the archive is empty: nothing to navigate with")
+        turns = archive.extras[:, 0] if archive.extra_dim else np.zeros(len(archive))
+        return cls(archive.genotypes.copy(), archive.descriptors.copy(), turns.copy(), source)
+
+    def __len__(self) -> int:
+        return len(self.genotypes)
+
+    def subset(self, n: int, rng: np.random.Generator) -> Repertoire:
+        """``n`` controllers drawn uniformly without replacement (to compare repertoires of
+        the same size)."""
+        if not 1 <= n <= len(self):
+            raise ValueError(
+                f"controllers = {n}: the repertoire has {len(self)} (need 1-{len(self)})"
+            )
+        keep = np.sort(rng.choice(len(self), size=n, replace=False))
+        return Repertoire(self.genotypes[keep], self.descriptors[keep], self.turns_rad[keep],
+                          f"{self.source} ({n} of {len(self)})")  # fmt: skip
+
+    def outcomes(self) -> np.ndarray:
+        pairs = zip(self.descriptors, self.turns_rad, strict=True)
+        return np.stack([outcome_vector(d[0], d[1], t) for d, t in pairs])
+
+
+def load_repertoire(path: Path) -> tuple[Repertoire, ExperimentConfig]:
+    """The archive of the run at ``path`` (from its checkpoint) and the run's config."""
+    directory = RunDirectory.existing(path)
+    config_path = directory.latest_config_path()
+    config = parse_config(config_path.read_text(encoding="utf-8"), source=str(config_path))
+    checkpoint = read_checkpoint(directory.checkpoint_path, config)
+    return Repertoire.from_archive(checkpoint.algorithm.archive, directory.run_id), config
+
+
+@dataclass
+class TrialResult:
+    trial: int
+    success: bool
+    actions: int
+    time_s: float  # simulated time from the first action to the end
+    collisions: int  # actions during which the robot touched a wall
+    distance_to_goal_m: float
+    stop_reason: str
+    path_xy: list[tuple[float, float]] = field(default_factory=list)  # estimated, per frame
+    action_ends_xy: list[tuple[float, float]] = field(default_factory=list)
+
+
+def leg_joints(leg: int) -> list[int]:
+    """Joint indices of leg ``leg`` (1-4)."""
+    if not 1 <= leg <= N_LEGS:
+        raise ValueError(f"leg {leg}: must be 1-{N_LEGS}")
+    return [JOINTS_PER_LEG * (leg - 1) + k for k in range(JOINTS_PER_LEG)]
+
+
+def _nearest_free(grid: OccupancyGrid, x: float, y: float) -> tuple[float, float]:
+    """The free cell nearest ``(x, y)``: where to plan from when the robot stands closer to
+    a wall than its radius."""
+    free = np.argwhere(~grid.blocked)
+    if len(free) == 0:
+        raise NoPathError("the maze has no free cell for the robot")
+    centres = np.column_stack(
+        [
+            grid.x0 + (free[:, 0] + 0.5) * grid.resolution_m,
+            grid.y0 + (free[:, 1] + 0.5) * grid.resolution_m,
+        ]
+    )
+    return tuple(centres[np.argmin(np.hypot(centres[:, 0] - x, centres[:, 1] - y))])  # type: ignore[return-value]
+
+
+def run_trial(
+    config: ExperimentConfig, maze: Maze, repertoire: Repertoire, *, trial: int,
+    damage_leg: int | None = None, record_in: RunDirectory | None = None,
+    out: TextIO | None = None,
+) -> TrialResult:  # fmt: skip
+    """One trial through ``maze`` (module docstring)."""
+    nav = config.navigation
+    grid = OccupancyGrid.from_maze(
+        maze, resolution_m=nav.grid_resolution_m, inflate_m=nav.robot_radius_m
+    )
+    # Planning keeps the whole leg span clear; a move is refused only if it would bring
+    # the robot's centre closer to a wall than collision_radius_m.
+    moves = OccupancyGrid.from_maze(
+        maze, resolution_m=nav.grid_resolution_m, inflate_m=nav.collision_radius_m
+    )
+    astar(grid, (maze.start.x_m, maze.start.y_m), maze.goal)  # an unreachable goal fails now
+    gp = RepertoireGP(
+        repertoire.descriptors, repertoire.outcomes(), length_scale_m=nav.gp_length_scale_m,
+        signal_var_m2=nav.gp_signal_var_m2, heading_signal_var=nav.gp_heading_signal_var,
+        noise_var=nav.gp_noise_var,
+    )  # fmt: skip
+    result = TrialResult(trial, False, 0, 0.0, 0, math.inf, "")
+    with QuteeSimulation(config.sim, start=maze.start, walls=maze.all_walls,
+                         wall_height_m=maze.wall_height_m) as world:  # fmt: skip
+        if damage_leg is not None:
+            world.disable_joints(leg_joints(damage_leg))
+        robot = SimulatedQutee(world, config.robot)
+        mocap = SimulatedMocap(world, config.mocap, rng_for(config.run.seed, f"navigation/{trial}"))
+
+        async def main() -> None:
+            loop = asyncio.get_running_loop()
+            clock = LoopClock()
+            bus = Bus(config.run.name, loop=loop)
+            recorder = RunRecorder(record_in, config, bus, clock=loop.time) if record_in else None
+            estimator = KalmanPoseEstimator(config.estimator, config.mocap)
+            ready = asyncio.Event()
+
+            async def track() -> None:
+                async for frame in mocap.frames():
+                    bus.publish(msg.MocapMessage(
+                        capture_time_s=frame.capture_time_s, receive_time_s=frame.receive_time_s,
+                        position_m=frame.position_m, quaternion_xyzw=frame.quaternion_xyzw,
+                        valid=frame.valid,
+                    ))  # fmt: skip
+                    verdict = estimator.update(frame)
+                    if not estimator.initialised:
+                        continue
+                    ready.set()
+                    e = estimator.estimate()
+                    pose = e.pose2d()
+                    result.path_xy.append((pose.x_m, pose.y_m))
+                    bus.publish(msg.StateMessage(
+                        time_s=e.time_s, published_s=clock.now_s(),
+                        pose=msg.PoseMessage(x_m=pose.x_m, y_m=pose.y_m, yaw_rad=pose.yaw_rad),
+                        height_m=e.position_m[2], linear_velocity_m_s=e.linear_velocity_m_s,
+                        yaw_rate_rad_s=e.angular_velocity_rad_s[2], tilt_rad=e.tilt_rad,
+                        distance_from_centre_m=math.dist((pose.x_m, pose.y_m), maze.goal),
+                        position_std_m=e.position_std_m, frame=verdict.reason,  # type: ignore[arg-type]
+                    ))  # fmt: skip
+
+            tracker = asyncio.create_task(track(), name="estimator")
+            try:
+                await robot.set_torque(True)
+                await robot.stand()
+                await asyncio.wait_for(ready.wait(), timeout=2.0)
+                await _actions(config, maze, repertoire, gp, (grid, moves), robot, world,
+                               estimator, clock, bus, result)  # fmt: skip
+            finally:
+                tracker.cancel()
+                if recorder is not None:
+                    recorder.close()
+                bus.close()
+
+        run_simulated(main, world, speed=config.run.speed)
+    if out is not None:
+        print(f"trial {trial}: {'reached the goal' if result.success else 'failed'} "
+              f"({result.stop_reason}) after {result.actions} actions, {result.time_s:.0f} s, "
+              f"{result.collisions} collisions, {result.distance_to_goal_m:.2f} m from the goal",
+              file=out, flush=True)  # fmt: skip
+    return result
+
+
+async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator, clock, bus,  # type: ignore[no-untyped-def]
+                   result: TrialResult) -> None:  # fmt: skip
+    nav = config.navigation
+    grid, moves = grids
+    started = clock.now_s()
+
+    def pose_now() -> Pose2D:
+        return estimator.estimate(clock.now_s()).pose2d()
+
+    for action in range(nav.max_actions + 1):
+        pose = pose_now()
+        result.distance_to_goal_m = math.dist((pose.x_m, pose.y_m), maze.goal)
+        result.time_s = clock.now_s() - started
+        if result.distance_to_goal_m <= nav.goal_tolerance_m:
+            result.success, result.stop_reason = True, "goal"
+            return
+        if action == nav.max_actions:
+            result.stop_reason = f"{nav.max_actions} actions"
+            return
+        here = (
+            (pose.x_m, pose.y_m)
+            if grid.free(pose.x_m, pose.y_m)
+            else _nearest_free(grid, pose.x_m, pose.y_m)
+        )
+        try:
+            path = astar(grid, here, maze.goal)
+        except NoPathError as err:
+            result.stop_reason = f"no path: {err}"
+            return
+        waypoint = waypoint_along(path, nav.waypoint_distance_m)
+        predicted = gp.mean()
+        choice = choose_action(pose, predicted, waypoint, moves)
+        if choice is None:
+            result.stop_reason = "no controller moves without crossing a wall"
+            return
+        ticks = _ActionTicks(bus, world, action)
+        genotype = repertoire.genotypes[choice.index]
+        trace = await execute_controller(
+            robot, PeriodicGaitController(genotype, config.controller), clock,
+            control_hz=config.robot.control_hz, duration_s=config.controller.execution_s,
+            on_tick=ticks,
+        )  # fmt: skip
+        end = pose_now()
+        moved = end.relative_to(pose)
+        if nav.learning:
+            gp.observe(choice.index, outcome_vector(moved.x_m, moved.y_m, moved.yaw_rad))
+        result.actions += 1
+        result.collisions += int(ticks.touched)
+        result.action_ends_xy.append((end.x_m, end.y_m))
+        guess = predicted[choice.index]
+        bus.publish(msg.EpisodeMessage(
+            index=action, mode="explore", reason=f"rte: waypoint ({waypoint[0]:+.2f}, "
+            f"{waypoint[1]:+.2f})", outcome="completed", genotype=genotype.tolist(),
+            start=msg.PoseMessage(x_m=pose.x_m, y_m=pose.y_m, yaw_rad=pose.yaw_rad),
+            end=msg.PoseMessage(x_m=end.x_m, y_m=end.y_m, yaw_rad=end.yaw_rad),
+            descriptor_m=(moved.x_m, moved.y_m),
+            fitness=arc_fitness(moved.x_m, moved.y_m, moved.yaw_rad), verdict="not judged",
+            predicted_descriptor_m=(float(guess[0]), float(guess[1])), start_s=trace.start_s,
+            end_s=trace.end_s, missed_ticks=trace.missed_ticks,
+            max_lateness_s=trace.max_lateness_s, model_version=0,
+        ))  # fmt: skip
+
+
+class _ActionTicks:
+    """Every control tick of an action: /joints and /command, and whether a wall was hit."""
+
+    def __init__(self, bus: Bus, world: QuteeSimulation, action: int) -> None:
+        self.bus, self.world, self.action = bus, world, action
+        self.touched = False
+
+    def __call__(self, time_s: float, joints, targets: np.ndarray) -> None:  # type: ignore[no-untyped-def]
+        self.bus.publish(msg.JointsMessage(
+            time_s=time_s, positions_rad=joints.positions_rad.tolist(),
+            velocities_rad_s=joints.velocities_rad_s.tolist(),
+        ))  # fmt: skip
+        self.bus.publish(
+            msg.CommandMessage(time_s=time_s, episode=self.action, targets_rad=targets.tolist())
+        )
+        self.touched = self.touched or self.world.touching_walls()
+
+
+def navigate(
+    run_path: Path, maze: Maze, *, trials: int, damage_leg: int | None, learning: bool | None,
+    overrides: Sequence[str | tuple[str, object]] = (), controllers: int | None = None,
+    out: TextIO | None = None,
+) -> tuple[list[TrialResult], Path]:  # fmt: skip
+    """``trials`` trials with the repertoire of the run at ``run_path``; returns the
+    results and the folder they were written to."""
+    from replay.navigation_plot import draw_navigation
+
+    repertoire, run_config = load_repertoire(run_path)
+    learn = [("navigation.learning", learning)] if learning is not None else []
+    config = config_from_mapping(
+        apply_overrides(config_to_mapping(run_config), [*overrides, *learn])
+    )
+    if trials < 1:
+        raise ValueError(f"trials = {trials}: must be >= 1")
+    if damage_leg is not None:
+        leg_joints(damage_leg)  # a wrong leg fails before anything runs
+    if controllers is not None:
+        repertoire = repertoire.subset(controllers, rng_for(config.run.seed, "navigation/subset"))
+    stamp = datetime.datetime.now(datetime.UTC).strftime("%Y%m%d-%H%M%S")
+    label = (
+        f"{stamp}-{maze.name}"
+        + (f"-damage-leg{damage_leg}" if damage_leg else "")
+        + ("" if config.navigation.learning else "-no-learning")
+    )
+    folder = RunDirectory(Path(run_path)).path / "navigation" / label
+    folder.mkdir(parents=True, exist_ok=False)
+    if out is not None:
+        damage = f", leg {damage_leg} damaged" if damage_leg else ""
+        learning_text = "on" if config.navigation.learning else "off"
+        print(f"navigating {maze.name} with {len(repertoire)} controllers of "
+              f"{repertoire.source} (learning {learning_text}{damage}): {folder}",
+              file=out, flush=True)  # fmt: skip
+    results = []
+    for k in range(trials):
+        record = RunDirectory.at(folder / f"trial-{k}")
+        trial_config = dataclasses.replace(
+            config, run=dataclasses.replace(config.run, seed=config.run.seed + k)
+        )
+        results.append(run_trial(trial_config, maze, repertoire, trial=k, damage_leg=damage_leg,
+                                 record_in=record, out=out))  # fmt: skip
+    _write_results(folder / "results.csv", results)
+    draw_navigation(maze, results, folder / "paths.png",
+                    title=f"{repertoire.source}: {label}", config=config)  # fmt: skip
+    return results, folder
+
+
+def _write_results(path: Path, results: Sequence[TrialResult]) -> None:
+    with path.open("w", newline="", encoding="utf-8") as f:
+        writer = csv.writer(f)
+        writer.writerow(
+            [
+                "trial",
+                "success",
+                "actions",
+                "time_s",
+                "collisions",
+                "distance_to_goal_m",
+                "stop_reason",
+            ]
+        )
+        for r in results:
+            writer.writerow([r.trial, int(r.success), r.actions, f"{r.time_s:.1f}", r.collisions,
+                             f"{r.distance_to_goal_m:.3f}", r.stop_reason])  # fmt: skip

@@ -1,0 +1,95 @@
+"""Walls and damage in the simulation, and ``rfqd-rt navigate`` end to end (short)."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import small_rfqd_config
+
+from drivers.sim_qutee import QuteeSimulation
+from replay.recorder import read_recording
+from replay.run_directory import RunDirectory
+from rfqd_rt.config import parse_config
+from rfqd_rt.maze import Box
+from rfqd_rt.pose import Pose2D
+from scheduler.cli import main
+from scheduler.navigation import leg_joints
+from scheduler.simulated_run import run_simulated_session
+
+SIM = parse_config("", []).sim
+
+
+def test_a_wall_is_solid_and_touching_it_is_detected() -> None:
+    wall = Box(0.2, -0.3, 0.24, 0.3)
+    with QuteeSimulation(SIM, walls=[wall]) as world:
+        world.step(100)
+        assert not world.touching_walls()
+        for _ in range(600):  # shove the robot at the wall for 2.4 s
+            world.apply_body_push((3.0, 0.0, 0.0))
+            world.step(1)
+            touched = world.touching_walls()
+            if touched:
+                break
+        assert touched
+        world.step(250)
+        assert world.base_pose().position_m[0] < wall.x_min  # it did not go through
+
+
+def test_a_damaged_leg_has_no_force() -> None:
+    with QuteeSimulation(SIM, start=Pose2D(0.0, 0.0, 0.0)) as world:
+        world.disable_joints(leg_joints(1))
+        targets = np.zeros(12)
+        targets[[0, 3]] = 0.8  # leg 1's shoulder (damaged) and leg 2's (working)
+        world.set_joint_targets(targets)
+        world.step(250)
+        q = world.joint_state().positions_rad
+        assert q[3] == pytest.approx(0.8, abs=0.05)
+        assert abs(q[0] - 0.8) > 0.3  # limp: it goes where the body drags it
+    with pytest.raises(ValueError, match="leg 5: must be 1-4"):
+        leg_joints(5)
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory) -> Path:
+    run = RunDirectory.at(tmp_path_factory.mktemp("nav") / "run")
+    run_simulated_session(
+        small_rfqd_config("run.variant=map-elites", "run.evaluations=8"), run_dir=run
+    )
+    return run.path
+
+
+def test_navigate_runs_trials_and_records_them(small_run: Path, capsys) -> None:
+    code = main(["navigate", str(small_run), "--trials", "2", "--damage", "3",
+                 "--set", "navigation.max_actions=3"])  # fmt: skip
+    out = capsys.readouterr().out
+    assert code == 0, out
+    assert "learning on, leg 3 damaged" in out
+    assert out.count("trial ") >= 2
+    (folder,) = (small_run / "navigation").iterdir()
+    rows = list(csv.DictReader((folder / "results.csv").open()))
+    assert [r["trial"] for r in rows] == ["0", "1"]
+    assert all(int(r["actions"]) <= 3 for r in rows)
+    assert (folder / "paths.png").stat().st_size > 10_000
+    episodes = [m for m in read_recording(folder / "trial-0" / "run.mcap").messages
+                if m.key.endswith("/episode")]  # fmt: skip
+    assert len(episodes) == int(rows[0]["actions"])
+
+
+def test_navigate_refuses_an_unreachable_goal_and_bad_input(
+    small_run: Path, tmp_path: Path, capsys
+) -> None:
+    walled = tmp_path / "walled.toml"
+    walled.write_text(
+        'name = "walled"\n[arena]\nx_min = -0.5\nx_max = 1.5\ny_min = -0.5\ny_max = 0.5\n'
+        "[start]\nx = 0.0\ny = 0.0\n[goal]\nx = 1.0\ny = 0.0\n"
+        "[[walls]]\nbox = [0.45, -0.5, 0.55, 0.5]\n"
+    )
+    assert main(["navigate", str(small_run), "--maze", str(walled), "--trials", "1"]) == 2
+    assert "cannot be reached" in capsys.readouterr().err
+    assert main(["navigate", str(small_run), "--trials", "0"]) == 2
+    assert "--trials 0: must be at least 1" in capsys.readouterr().err
+    assert main(["navigate", str(small_run), "--controllers", "999"]) == 2
+    assert "the repertoire has" in capsys.readouterr().err

@@ -1,0 +1,83 @@
+"""rfqd_rt.rte: the repertoire's GP and the choice of action."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from rfqd_rt.maze import Box, Maze
+from rfqd_rt.planning import OccupancyGrid
+from rfqd_rt.pose import Pose2D
+from rfqd_rt.rte import RepertoireGP, choose_action, outcome_vector
+
+# A hand-made repertoire: forward, backward, left, right 0.2 m, and a short forward step.
+DESCRIPTORS = np.array([[0.2, 0.0], [-0.2, 0.0], [0.0, 0.2], [0.0, -0.2], [0.05, 0.0]])
+TURNS = np.array([0.0, 0.0, 0.5, -0.5, 0.0])
+OUTCOMES = np.stack(
+    [outcome_vector(d[0], d[1], t) for d, t in zip(DESCRIPTORS, TURNS, strict=True)]
+)
+
+
+def gp() -> RepertoireGP:
+    return RepertoireGP(DESCRIPTORS, OUTCOMES, length_scale_m=0.1, signal_var_m2=0.01,
+                        heading_signal_var=0.1, noise_var=1e-4)  # fmt: skip
+
+
+def open_grid() -> OccupancyGrid:
+    m = Maze(name="t", x_min=-1, x_max=1, y_min=-1, y_max=1, start=Pose2D(0, 0, 0),
+             goal=(0.5, 0.0), walls=())  # fmt: skip
+    return OccupancyGrid.from_maze(m, resolution_m=0.02, inflate_m=0.0)
+
+
+def test_with_nothing_observed_the_prediction_is_the_archive() -> None:
+    np.testing.assert_array_equal(gp().mean(), OUTCOMES)
+
+
+def test_an_observation_pulls_that_controller_and_its_neighbours_towards_it() -> None:
+    model = gp()
+    model.observe(0, outcome_vector(0.1, 0.05, 0.0))  # forward went half as far (a bad leg)
+    mean = model.mean()
+    assert mean[0, 0] == pytest.approx(0.1, abs=0.01)
+    assert mean[0, 1] == pytest.approx(0.05, abs=0.01)
+    # The short step, 0.15 m away in descriptor space, moves the same way, less...
+    shift = OUTCOMES[4, 0] - mean[4, 0]
+    assert 0.0 < shift < 0.5 * (OUTCOMES[0, 0] - mean[0, 0])
+    # ...the opposite controller, 0.4 m (4 length scales) away, all but not at all.
+    np.testing.assert_allclose(mean[1], OUTCOMES[1], atol=1e-4)
+    model.observe(0, outcome_vector(0.1, 0.05, 0.0))
+    assert model.observations == 2
+
+
+def test_the_obvious_controller_is_chosen() -> None:
+    choice = choose_action(Pose2D(0.0, 0.0, 0.0), OUTCOMES, (0.2, 0.0), open_grid())
+    assert choice is not None
+    assert choice.index == 0
+    # Facing +y, "left" in the robot's frame is -x in the world.
+    choice = choose_action(Pose2D(0.0, 0.0, math.pi / 2), OUTCOMES, (-0.2, 0.0), open_grid())
+    assert choice is not None
+    assert choice.index == 2
+    assert choice.predicted_end.x_m == pytest.approx(-0.2)
+    assert choice.predicted_end.yaw_rad == pytest.approx(math.pi / 2 + 0.5)
+
+
+def test_a_move_through_a_wall_is_never_chosen() -> None:
+    m = Maze(name="t", x_min=-1, x_max=1, y_min=-1, y_max=1, start=Pose2D(0, 0, 0),
+             goal=(0.5, 0.0), walls=(Box(0.1, -0.5, 0.12, 0.5),))  # fmt: skip
+    grid = OccupancyGrid.from_maze(m, resolution_m=0.02, inflate_m=0.02)
+    choice = choose_action(Pose2D(0.0, 0.0, 0.0), OUTCOMES, (0.3, 0.0), grid)
+    assert choice is not None
+    assert choice.index == 4  # the short step stops before the wall; forward would cross it
+    boxed = Maze(name="t", x_min=-0.04, x_max=0.04, y_min=-0.04, y_max=0.04,
+                 start=Pose2D(0, 0, 0), goal=(0.0, 0.0), walls=())  # fmt: skip
+    tiny = OccupancyGrid.from_maze(boxed, resolution_m=0.01, inflate_m=0.0)
+    assert choose_action(Pose2D(0.0, 0.0, 0.0), OUTCOMES, (0.3, 0.0), tiny) is None
+
+
+def test_bad_inputs_are_refused() -> None:
+    with pytest.raises(ValueError, match="need \\(5, 4\\)"):
+        RepertoireGP(DESCRIPTORS, OUTCOMES[:, :2], length_scale_m=0.1, signal_var_m2=0.01,
+                     heading_signal_var=0.1, noise_var=1e-3)  # fmt: skip
+    with pytest.raises(IndexError, match="the repertoire has 5"):
+        gp().observe(7, OUTCOMES[0])
