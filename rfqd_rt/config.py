@@ -465,6 +465,7 @@ class NavigationConfig:
     waypoint_distance_m: float = key(0.3, "aim this far along the A* path (m)", gt=0)
     goal_tolerance_m: float = key(0.05, "the goal is reached within this distance (m)", gt=0)
     max_actions: int = key(100, "a trial fails after this many actions", ge=1)
+    stop_on_collision: bool = key(False, "end a trial (failed) at its first touch of a wall")
     learning: bool = key(True, "update the repertoire's GP with each action's outcome (RTE)")
     gp_length_scale_m: float = key(0.1, "GP kernel length scale in descriptor space (m)", gt=0)
     gp_signal_var_m2: float = key(0.01, "GP prior variance of the displacement outputs (m^2)", gt=0)

@@ -12,8 +12,8 @@ actions have been taken, or no controller can move without crossing a wall:
 3. that controller executed for one execution (``controller.execution_s``); its observed
    displacement and turn, in the frame of its start pose, go into the GP (RTE; unless
    ``navigation.learning`` is off), so the repertoire corrects itself for a damaged leg or
-   another floor. A touch of a wall during the action counts as a collision (the trial goes
-   on: the walls are solid in the simulation).
+   another floor. A touch of a wall during the action counts as a collision; the trial goes
+   on (the walls are solid in the simulation) unless ``navigation.stop_on_collision``.
 
 Each trial is recorded as a run of its own under ``<run>/navigation/<id>/trial-<k>/``
 (``run.mcap`` with ``/mocap``, ``/state``, ``/joints``, ``/command`` and one ``/episode``
@@ -274,6 +274,10 @@ async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator,
         result.actions += 1
         result.collisions += int(ticks.touched)
         result.action_ends_xy.append((end.x_m, end.y_m))
+        if ticks.touched and nav.stop_on_collision:
+            result.distance_to_goal_m = math.dist((end.x_m, end.y_m), maze.goal)
+            result.time_s = clock.now_s() - started
+            result.stop_reason = "collision"
         guess = predicted[choice.index]
         bus.publish(msg.EpisodeMessage(
             index=action, mode="explore", reason=f"rte: waypoint ({waypoint[0]:+.2f}, "
@@ -286,6 +290,8 @@ async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator,
             end_s=trace.end_s, missed_ticks=trace.missed_ticks,
             max_lateness_s=trace.max_lateness_s, model_version=0,
         ))  # fmt: skip
+        if result.stop_reason == "collision":
+            return
 
 
 class _ActionTicks:

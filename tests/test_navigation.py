@@ -93,3 +93,27 @@ def test_navigate_refuses_an_unreachable_goal_and_bad_input(
     assert "--trials 0: must be at least 1" in capsys.readouterr().err
     assert main(["navigate", str(small_run), "--controllers", "999"]) == 2
     assert "the repertoire has" in capsys.readouterr().err
+
+
+def test_a_trial_can_end_at_its_first_collision(small_run: Path) -> None:
+    from rfqd_rt.maze import parse_maze
+    from scheduler.navigation import load_repertoire, run_trial
+
+    # A box of an arena barely wider than the robot's legs: moving at all touches a wall.
+    box = parse_maze(
+        'name = "box"\n[arena]\nx_min = -0.2\nx_max = 0.2\ny_min = -0.2\ny_max = 0.2\n'
+        "[start]\nx = 0.0\ny = 0.0\n[goal]\nx = 0.1\ny = 0.1\n"
+    )
+    repertoire, _ = load_repertoire(small_run)
+    common = [
+        "navigation.max_actions=10", "navigation.collision_radius_m=0",
+        "navigation.robot_radius_m=0", "navigation.goal_tolerance_m=0.01", "run.speed=inf",
+    ]  # fmt: skip
+    going_on = run_trial(parse_config("", common), box, repertoire, trial=0)
+    assert going_on.collisions > 1
+    assert going_on.stop_reason == "10 actions"
+    stopping = parse_config("", [*common, "navigation.stop_on_collision=true"])
+    result = run_trial(stopping, box, repertoire, trial=0)
+    assert result.stop_reason == "collision"
+    assert result.collisions == 1
+    assert not result.success
