@@ -196,6 +196,13 @@ def _pose_message(pose: Pose2D) -> msg.PoseMessage:
     return msg.PoseMessage(x_m=pose.x_m, y_m=pose.y_m, yaw_rad=pose.yaw_rad)
 
 
+def _loop_time_or_zero() -> float:
+    try:
+        return asyncio.get_running_loop().time()
+    except RuntimeError:  # constructed outside a loop (tests): run() sets the start
+        return 0.0
+
+
 def _halts_on_stop(config: ExperimentConfig) -> bool:
     choice = config.watchdog.on_safety_stop
     if choice == "auto":
@@ -261,7 +268,9 @@ class Session:
         self._paused = False
         self._halted: SafetyVerdict | None = None
         self._stop: str | None = None
-        self._started_s = 0.0  # set by run()
+        # Set again by run(); from here already so that the run clock (run_time_s, the
+        # recorder's log time) is right for anything recorded before the session starts.
+        self._started_s = _loop_time_or_zero()
         self.episodes = resume.episodes if resume is not None else 0
         self.preempted = resume.preempted if resume is not None else 0
         self.safety_events = 0

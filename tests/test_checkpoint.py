@@ -242,3 +242,23 @@ def test_the_concurrent_schedule_checkpoints_under_the_learners_lock(tmp_path: P
     assert restored.algorithm.evaluations == run.algorithm.evaluations == 6
     assert restored.progress.episodes == 6
     assert restored.buffer.total_added == run.session.buffer.total_added
+
+
+def test_the_run_clock_continues_from_the_checkpoint_from_construction_on() -> None:
+    """A resumed session's run time (the recorder's log time) is right even for what is
+    recorded before run() starts: on a wall-clock loop, loop.time() is far from 0."""
+    import asyncio
+
+    from replay.checkpoint import RunProgress
+    from rfqd_rt.pose import Pose2D
+
+    config = small_config()
+    progress = RunProgress(episodes=3, preempted=0, run_time_s=100.0, frame_origin=Pose2D(0, 0, 0),
+                           last_pose=Pose2D(0, 0, 0), segment=1)  # fmt: skip
+
+    async def main() -> float:
+        session = Session(config=config, robot=None, mocap=None, algorithm=RFQD(config),  # type: ignore[arg-type]
+                          resume=progress)  # fmt: skip
+        return session.run_time_s()
+
+    assert asyncio.run(main()) == pytest.approx(100.0, abs=0.5)
