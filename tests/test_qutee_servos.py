@@ -107,8 +107,10 @@ def test_targets_beyond_the_limits_are_clamped_and_counted(sim_bus: SimulatedSer
 
 @pytest.mark.parametrize("fault", [Fault.NO_ANSWER, Fault.BAD_CRC, Fault.SLOW])
 def test_a_transient_fault_is_retried(sim_bus: SimulatedServoBus, fault: Fault) -> None:
-    bus = DynamixelBus.open(sim_bus.port, 3_000_000, timeout_s=0.02, retries=2)
-    sim_bus.inject(22, fault, times=1, delay_s=0.05)
+    # The slow answer lands 100 ms into the 200 ms of the first retry: wide margins both
+    # ways, so that a loaded machine cannot move it out of that window.
+    bus = DynamixelBus.open(sim_bus.port, 3_000_000, timeout_s=0.2, retries=2)
+    sim_bus.inject(22, fault, times=1, delay_s=0.3)
     data = bus.sync_read(XL330.PRESENT_VELOCITY, 8, IDS)
     assert len(data) == 12
     assert bus.stats.retries >= 1
@@ -129,8 +131,9 @@ def test_a_lasting_fault_becomes_a_driver_fault_after_the_retries(
     sim_bus: SimulatedServoBus, fault: Fault, message: str, fast: bool
 ) -> None:
     bus = DynamixelBus.open(sim_bus.port, 3_000_000, timeout_s=0.02, retries=2)
-    # Slower than all three attempts together, else a late answer satisfies a retry.
-    sim_bus.inject(22, fault, delay_s=0.1)
+    # Far slower than all three attempts together (about 66 ms), else a late answer
+    # satisfies a retry.
+    sim_bus.inject(22, fault, delay_s=0.5)
     with pytest.raises(ServoBusError, match=rf"({message}).*after 3 attempts"):
         bus.sync_read(XL330.PRESENT_VELOCITY, 8, IDS, fast=fast)
     assert bus.stats.failures == 1
