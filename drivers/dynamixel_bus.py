@@ -147,14 +147,9 @@ class DynamixelBus:
         return int.from_bytes(status.params[:2], "little"), status.params[2], status.hardware_alert
 
     def read(self, servo_id: int, address: int, length: int, *, allow_alert: bool = False) -> bytes:
-        def replies(read):  # type: ignore[no-untyped-def]
-            status = dxl.parse_status(read(), expected_id=servo_id, allow_alert=allow_alert)
-            if len(status.params) != length:
-                raise dxl.BadLengthError(f"{len(status.params)} bytes read, {length} expected")
-            return status.params
-
         return self._transact(
-            dxl.read_packet(servo_id, address, length), replies,
+            dxl.read_packet(servo_id, address, length),
+            lambda read: _data(read(), servo_id, length, allow_alert),
             f"read {length} bytes at {address} of servo {servo_id}",
         )  # fmt: skip
 
@@ -191,18 +186,18 @@ class DynamixelBus:
                 f"fast sync read of {len(ids)} servos",
             )
 
-        def replies(read):  # type: ignore[no-untyped-def]
-            out = {}
-            for servo_id in ids:
-                status = dxl.parse_status(read(), expected_id=servo_id, allow_alert=allow_alert)
-                if len(status.params) != length:
-                    raise dxl.BadLengthError(
-                        f"servo {servo_id}: {len(status.params)} bytes, {length} expected"
-                    )
-                out[servo_id] = status.params
-            return out
-
         return self._transact(
-            dxl.sync_read_packet(address, length, ids), replies,
+            dxl.sync_read_packet(address, length, ids),
+            lambda read: {i: _data(read(), i, length, allow_alert) for i in ids},
             f"sync read of {len(ids)} servos",
         )  # fmt: skip
+
+
+def _data(packet: bytes, servo_id: int, length: int, allow_alert: bool) -> bytes:
+    """The ``length`` data bytes of ``servo_id``'s status reply ``packet``."""
+    status = dxl.parse_status(packet, expected_id=servo_id, allow_alert=allow_alert)
+    if len(status.params) != length:
+        raise dxl.BadLengthError(
+            f"servo {servo_id}: {len(status.params)} bytes read, {length} expected"
+        )
+    return status.params

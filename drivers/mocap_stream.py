@@ -50,22 +50,25 @@ class ThreadFedMocap:
         self._loop = loop
         self._frames: deque[MocapFrame] = deque(maxlen=capacity)
         self._ready = asyncio.Event()
+        self._clock = SourceClock()
         self.received = 0
         self.dropped = 0
 
-    def push(self, capture_source_s: float | None, position_m, quaternion_xyzw, valid: bool,  # type: ignore[no-untyped-def]
-             clock: SourceClock | None = None) -> None:  # fmt: skip
-        """From any thread: a frame seen at ``capture_source_s`` on the source's clock (None:
+    def push(
+        self, source_s: float | None, position_m: tuple[float, float, float],
+        quaternion_xyzw: tuple[float, float, float, float], valid: bool,
+    ) -> None:  # fmt: skip
+        """From any thread: a frame seen at ``source_s`` on the source's clock (None:
         unknown, use the receive time)."""
         self._loop.call_soon_threadsafe(
-            self._arrive, capture_source_s, tuple(position_m), tuple(quaternion_xyzw), valid, clock
+            self._arrive, source_s, tuple(position_m), tuple(quaternion_xyzw), valid
         )
 
-    def _arrive(self, source_s, position, quaternion, valid, clock) -> None:  # type: ignore[no-untyped-def]
+    def _arrive(self, source_s: float | None, position, quaternion, valid: bool) -> None:  # type: ignore[no-untyped-def]
         receive = self._loop.time()
         capture = receive
-        if source_s is not None and clock is not None:
-            capture = min(receive, clock.capture_time_s(source_s, receive))
+        if source_s is not None:
+            capture = min(receive, self._clock.capture_time_s(source_s, receive))
         if len(self._frames) == self._frames.maxlen:
             self.dropped += 1
         self._frames.append(MocapFrame(capture, receive, position, quaternion, valid))

@@ -19,7 +19,7 @@ import natnet
 import numpy as np
 
 from drivers.interface import DriverError
-from drivers.mocap_stream import SourceClock, ThreadFedMocap
+from drivers.mocap_stream import ThreadFedMocap
 from rfqd_rt.config import TrackerConfig
 from rfqd_rt.pose import quaternion_multiply
 
@@ -47,7 +47,6 @@ class NatNetMocap(ThreadFedMocap):
     def __init__(self, config: TrackerConfig, loop: asyncio.AbstractEventLoop) -> None:
         super().__init__(loop)
         self.config = config
-        self._clock = SourceClock()
         self._client = natnet.NatNetClient(
             server_ip_address=config.server_address, local_ip_address=config.local_address,
             multicast_address=config.multicast_address, command_port=config.command_port,
@@ -87,7 +86,7 @@ class NatNetMocap(ThreadFedMocap):
         )
         source_s = frame.suffix.timestamp if frame.suffix is not None else None
         if body is None:
-            self.push(source_s, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0), False, self._clock)
+            self.push(source_s, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0), False)
             return
         position, quaternion = tuple(body.pos), tuple(body.rot)
         valid = (
@@ -97,7 +96,7 @@ class NatNetMocap(ThreadFedMocap):
         )
         if valid and self.config.up_axis == "y":
             position, quaternion = y_up_to_z_up(position, quaternion)
-        self.push(source_s, position, quaternion, bool(valid), self._clock)
+        self.push(source_s, position, quaternion, bool(valid))
 
     async def close(self) -> None:
         await asyncio.get_running_loop().run_in_executor(None, self._client.shutdown)

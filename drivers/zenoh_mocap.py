@@ -20,7 +20,7 @@ from typing import Annotated
 import zenoh
 from pydantic import AfterValidator, BaseModel, ConfigDict, ValidationError
 
-from drivers.mocap_stream import SourceClock, ThreadFedMocap
+from drivers.mocap_stream import ThreadFedMocap
 
 __all__ = ["TrackedPose", "ZenohMocap"]
 
@@ -51,7 +51,6 @@ class ZenohMocap(ThreadFedMocap):
         super().__init__(loop)
         self.key = key
         self._session = session
-        self._clock = SourceClock()
         self._subscriber: zenoh.Subscriber | None = None
         self.malformed = 0
 
@@ -65,7 +64,7 @@ class ZenohMocap(ThreadFedMocap):
         except ValidationError:
             self.malformed += 1
             return
-        self.push(pose.time_s, pose.position_m, pose.quaternion_xyzw, pose.valid, self._clock)
+        self.push(pose.time_s, pose.position_m, pose.quaternion_xyzw, pose.valid)
 
     async def close(self) -> None:
         if self._subscriber is not None:

@@ -36,7 +36,12 @@ import safetensors.numpy
 
 from replay.buffer import TransitionBuffer
 from rfqd_rt.algorithm import RFQD
-from rfqd_rt.config import ExperimentConfig, config_to_mapping, resume_frozen_keys
+from rfqd_rt.config import (
+    ExperimentConfig,
+    config_to_mapping,
+    dotted_keys,
+    resume_frozen_keys,
+)
 from rfqd_rt.model import ACTION_DIM
 from rfqd_rt.pose import Pose2D
 from rfqd_rt.state import STATE_DIM
@@ -137,16 +142,6 @@ def _digest(tensors: Mapping[str, np.ndarray]) -> str:
         h.update(f"{name}|{array.dtype.str}|{array.shape}|".encode())
         h.update(np.ascontiguousarray(array).tobytes())
     return h.hexdigest()
-
-
-def _dotted(mapping: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for key, value in mapping.items():
-        if isinstance(value, Mapping):
-            out |= _dotted(value, f"{prefix}{key}.")
-        else:
-            out[f"{prefix}{key}"] = value
-    return out
 
 
 def _write_atomically(path: Path, data: bytes, *, fsync: bool) -> None:
@@ -317,8 +312,8 @@ def _load_state_file(path: Path) -> tuple[dict[str, np.ndarray], dict[str, str]]
 
 
 def _check_config(saved_json: str, config: ExperimentConfig, path: Path) -> None:
-    saved = _dotted(json.loads(saved_json))
-    current = _dotted(config_to_mapping(config))
+    saved = dotted_keys(json.loads(saved_json))
+    current = dotted_keys(config_to_mapping(config))
     frozen = resume_frozen_keys()
     differing = [
         f"{k} = {saved.get(k, '<absent>')!r} in the checkpoint, {current.get(k, '<absent>')!r} now"

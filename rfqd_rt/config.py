@@ -46,6 +46,7 @@ __all__ = [
     "apply_overrides",
     "config_from_mapping",
     "config_to_mapping",
+    "dotted_keys",
     "key",
     "parse_config",
     "resume_frozen_keys",
@@ -662,6 +663,16 @@ def config_to_mapping(config: Any) -> dict[str, Any]:
         else:
             out[field.name] = value
     return out
+
+
+def dotted_keys(mapping: Mapping[str, Any]) -> dict[str, Any]:
+    """``{"section.key": value}`` of a config mapping (:func:`config_to_mapping`'s, or the
+    same read back from JSON or TOML)."""
+    return {
+        f"{section}.{key}": value
+        for section, table in mapping.items()
+        for key, value in table.items()
+    }
 
 
 def field_docs(cls: type = ExperimentConfig) -> dict[str, str]:

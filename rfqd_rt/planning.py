@@ -78,6 +78,16 @@ class OccupancyGrid:
         i, j = self.cell(x, y)
         return self.in_grid(i, j) and not bool(self.blocked[i, j])
 
+    def nearest_free(self, x: float, y: float) -> tuple[float, float]:
+        """The centre of the free cell nearest ``(x, y)``: where to plan from when the robot
+        stands closer to a wall than its radius."""
+        free = np.argwhere(~self.blocked)
+        if len(free) == 0:
+            raise NoPathError("the maze has no free cell for the robot")
+        centres = np.array([self.x0, self.y0]) + (free + 0.5) * self.resolution_m
+        i = int(np.argmin(np.hypot(centres[:, 0] - x, centres[:, 1] - y)))
+        return float(centres[i, 0]), float(centres[i, 1])
+
     def segment_free(self, a: tuple[float, float], b: tuple[float, float]) -> bool:
         """True if the straight move from ``a`` to ``b`` never enters a blocked cell (sampled
         at half a cell). A start already in a blocked cell (the robot stands too close to a

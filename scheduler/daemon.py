@@ -20,7 +20,8 @@ from scheduler.bus import open_zenoh
 from scheduler.hardware_run import run_hardware_session
 from scheduler.resume import ResumePlan
 from scheduler.session import Session, SessionSummary
-from scheduler.simulated_run import run_simulated_session
+from scheduler.session_wiring import SessionOptions
+from scheduler.simulated_run import simulate
 
 __all__ = ["SignalStop", "run_daemon"]
 
@@ -88,9 +89,10 @@ def run_daemon(
                     print(f"resume: {change}", file=out, flush=True)
             else:
                 print(f"run directory: {directory.path}", file=out, flush=True)
-        run = run_hardware_session if config.run.robot == "qutee" else run_simulated_session
-        return run(
-            config, out=out, zenoh_session=zenoh_session, on_start=signals.install,
+        options = SessionOptions(
+            out=out, zenoh_session=zenoh_session, on_start=signals.install,
             on_end=signals.uninstall, log_json=log_json, run_dir=directory,
             resume=resume.checkpoint if resume is not None else None,
         )  # fmt: skip
+        run = run_hardware_session if config.run.robot == "qutee" else simulate
+        return run(config, options)

@@ -11,9 +11,7 @@ way out, whatever happened, the mocap is closed and the servos' torque is turned
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Callable
 from contextlib import AsyncExitStack
-from typing import TextIO
 
 import zenoh
 
@@ -23,10 +21,8 @@ from drivers.mocap_stream import ThreadFedMocap
 from drivers.natnet_mocap import NatNetMocap
 from drivers.qutee_servos import QuteeServos
 from drivers.zenoh_mocap import ZenohMocap
-from replay.checkpoint import Checkpoint
-from replay.run_directory import RunDirectory
 from rfqd_rt.config import ExperimentConfig
-from scheduler.session import EpisodeReport, Session, SessionSummary
+from scheduler.session import SessionSummary
 from scheduler.session_wiring import SessionOptions, session_main
 
 __all__ = ["open_mocap", "open_servos", "run_hardware_session"]
@@ -61,23 +57,10 @@ async def open_mocap(
     return mocap, found
 
 
-def run_hardware_session(
-    config: ExperimentConfig,
-    *,
-    out: TextIO | None = None,
-    on_episode: Callable[[EpisodeReport], None] | None = None,
-    zenoh_session: zenoh.Session | None = None,
-    on_start: Callable[[Session], None] = lambda session: None,
-    on_end: Callable[[], None] = lambda: None,
-    log_json: bool = False,
-    run_dir: RunDirectory | None = None,
-    resume: Checkpoint | None = None,
-) -> SessionSummary:
-    """Run one session of ``config`` on the real robot (module docstring)."""
-    options = SessionOptions(
-        out=out, on_episode=on_episode, zenoh_session=zenoh_session, on_start=on_start,
-        on_end=on_end, log_json=log_json, run_dir=run_dir, resume=resume,
-    )  # fmt: skip
+def run_hardware_session(config: ExperimentConfig, options: SessionOptions) -> SessionSummary:
+    """Run one session of ``config`` on the real robot (module docstring); ``options``: how
+    it is watched and recorded."""
+    out, log_json, zenoh_session = options.out, options.log_json, options.zenoh_session
 
     async def run() -> SessionSummary:
         async with AsyncExitStack() as stack:

@@ -128,21 +128,6 @@ def leg_joints(leg: int) -> list[int]:
     return [JOINTS_PER_LEG * (leg - 1) + k for k in range(JOINTS_PER_LEG)]
 
 
-def _nearest_free(grid: OccupancyGrid, x: float, y: float) -> tuple[float, float]:
-    """The free cell nearest ``(x, y)``: where to plan from when the robot stands closer to
-    a wall than its radius."""
-    free = np.argwhere(~grid.blocked)
-    if len(free) == 0:
-        raise NoPathError("the maze has no free cell for the robot")
-    centres = np.column_stack(
-        [
-            grid.x0 + (free[:, 0] + 0.5) * grid.resolution_m,
-            grid.y0 + (free[:, 1] + 0.5) * grid.resolution_m,
-        ]
-    )
-    return tuple(centres[np.argmin(np.hypot(centres[:, 0] - x, centres[:, 1] - y))])  # type: ignore[return-value]
-
-
 def run_trial(
     config: ExperimentConfig, maze: Maze, repertoire: Repertoire, *, trial: int,
     damage_leg: int | None = None, record_in: RunDirectory | None = None,
@@ -247,7 +232,7 @@ async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator,
         here = (
             (pose.x_m, pose.y_m)
             if grid.free(pose.x_m, pose.y_m)
-            else _nearest_free(grid, pose.x_m, pose.y_m)
+            else grid.nearest_free(pose.x_m, pose.y_m)
         )
         try:
             path = astar(grid, here, maze.goal)

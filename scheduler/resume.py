@@ -12,7 +12,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 from replay.checkpoint import Checkpoint, read_checkpoint
 from replay.run_directory import RunDirectory
@@ -23,6 +22,7 @@ from rfqd_rt.config import (
     ExperimentConfig,
     Override,
     config_to_mapping,
+    dotted_keys,
     parse_config,
     resume_frozen_keys,
 )
@@ -36,14 +36,6 @@ class ResumePlan:
     config: ExperimentConfig
     changes: list[str]  # "run.evaluations = 60 (recorded: 30)", one per changed key
     checkpoint: Checkpoint
-
-
-def _dotted(mapping: dict[str, Any]) -> dict[str, Any]:
-    return {
-        f"{section}.{key}": value
-        for section, table in mapping.items()
-        for key, value in table.items()
-    }
 
 
 def _allowed() -> str:
@@ -65,7 +57,7 @@ def plan_resume(path: Path, overrides: Sequence[Override]) -> ResumePlan:
             f"--resume: the run's recorded config does not load here: {err}"
         ) from None
     config = parse_config(text, overrides, source=str(recorded_path))
-    before, after = _dotted(config_to_mapping(recorded)), _dotted(config_to_mapping(config))
+    before, after = dotted_keys(config_to_mapping(recorded)), dotted_keys(config_to_mapping(config))
     frozen = resume_frozen_keys()
     changes = []
     for key in sorted(after):
