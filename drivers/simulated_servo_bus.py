@@ -118,6 +118,7 @@ class SimulatedServoBus:
         tty.setraw(self._slave)
         self.port = os.ttyname(self._slave)
         self._stop = threading.Event()
+        self._busy = False  # handling bytes it has read
         self._thread = threading.Thread(target=self._serve, name="servo-bus", daemon=True)
         self.instructions = 0  # instruction packets received
         self.writes = 0  # write and sync write instructions (anything that may move a servo)
@@ -159,6 +160,7 @@ class SimulatedServoBus:
             ready, _, _ = select.select([self._master], [], [], 0.05)
             if not ready:
                 continue
+            self._busy = True
             try:
                 buffer += os.read(self._master, 4096)
             except OSError:
@@ -168,6 +170,18 @@ class SimulatedServoBus:
                 if packet is None:
                     break
                 self._handle(packet)
+            self._busy = False
+
+    def wait_until_idle(self, timeout_s: float = 2.0) -> None:
+        """Until everything written to the bus so far has been handled (a client's last
+        sync write has no reply to wait for)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            unread, _, _ = select.select([self._master], [], [], 0)
+            if not unread and not self._busy:
+                return
+            time.sleep(0.001)
+        raise TimeoutError(f"simulated servo bus still busy after {timeout_s} s")
 
     def _take_packet(self, buffer: bytearray) -> bytes | None:
         start = buffer.find(dxl.HEADER)

@@ -31,7 +31,7 @@ def wiring(bus: SimulatedServoBus, sender: StreamingSender) -> list[str]:
     return [
         "--set", f"servos.port='{bus.port}'",
         "--set", f"tracker.command_port={sender.command_port}",
-        "--set", "servos.timeout_ms=20", "--set", "robot.stand_s=0.3",
+        "--set", "servos.timeout_ms=250", "--set", "robot.stand_s=0.3",
     ]  # fmt: skip
 
 
@@ -46,6 +46,7 @@ def test_check_hardware_dry_run_reports_everything_and_moves_nothing(world, caps
     assert "20 tracked (100%)" in out
     assert "last pose: x +0.000 y +0.000 z +0.100 m" in out
     assert out.rstrip().endswith("hardware ready")
+    bus.wait_until_idle()
     assert bus.writes == 0
 
 
@@ -56,6 +57,7 @@ def test_check_hardware_stands_the_robot_then_lets_go(world, capsys) -> None:
         "stood (torque on, neutral pose, torque off): worst joint 0.000 rad"
         in capsys.readouterr().out
     )
+    bus.wait_until_idle()
     assert bus.writes > 0
     assert not any(bus.torque(i) for i in IDS)
 
@@ -78,6 +80,8 @@ def test_run_on_the_real_robot_path(world, tmp_path: Path, capsys) -> None:
     code = main([
         "run", "--robot", "qutee", "--variant", "random", "--evaluations", "2",
         "--run-dir", str(run_dir), *ANY_PORT, "--set", "controller.execution_s=0.3",
+        # A safety stop ends the run instead of halting for an operator: a test never hangs.
+        "--set", "watchdog.on_safety_stop=end",
         *wiring(bus, sender),
     ])  # fmt: skip
     out = capsys.readouterr().out
@@ -86,6 +90,7 @@ def test_run_on_the_real_robot_path(world, tmp_path: Path, capsys) -> None:
     assert "NatNet 4.1" in out
     assert "stopped after 2 evaluations: evaluation budget reached" in out
     assert [r["episode"] for r in read_metrics(run_dir / "metrics.csv")] == ["0", "1"]
+    bus.wait_until_idle()
     assert not any(bus.torque(i) for i in IDS)  # torque off at the end
 
 
@@ -93,6 +98,7 @@ def test_a_bus_that_is_not_the_qutee_refuses_to_run(tmp_path: Path, capsys) -> N
     with SimulatedServoBus(IDS, model_number=1060) as bus:
         code = main(["run", "--robot", "qutee", "--run-dir", str(tmp_path / "r"), *ANY_PORT,
                      "--set", f"servos.port='{bus.port}'"])  # fmt: skip
+        bus.wait_until_idle()
         assert bus.writes == 0
     assert code == 2
     assert (

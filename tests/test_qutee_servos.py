@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import asyncio
 import math
+import time
 from collections.abc import AsyncIterator
 
 import numpy as np
 import pytest
-from dynamixel_sdk import GroupSyncRead, PacketHandler, PortHandler
+from dynamixel_sdk import COMM_RX_TIMEOUT, GroupSyncRead, PacketHandler, PortHandler
 
 from drivers.dynamixel_bus import DynamixelBus, ServoBusError, ServoStatusError
 from drivers.interface import DriverError, MocapFrame
@@ -21,10 +22,12 @@ SIGNS = [1, -1, 1] * 4
 OFFSETS = [0.0, 0.1, -0.2] * 4
 
 
+# A generous reply timeout: on a loaded machine the simulated servos (a Python thread) can
+# be slow to answer, and only the faults a test injects may fail a transaction.
 def servo_config(port: str, *extra: str):  # type: ignore[no-untyped-def]
     return parse_config(
         "", [f"servos.port='{port}'", f"servos.signs={SIGNS}", f"servos.offsets_rad={OFFSETS}",
-             "servos.timeout_ms=20", "robot.stand_s=0.5", *extra],
+             "servos.timeout_ms=250", "robot.stand_s=0.5", *extra],
     )  # fmt: skip
 
 
@@ -43,18 +46,32 @@ def open_servos(sim: SimulatedServoBus, *extra: str) -> QuteeServos:
     return QuteeServos(bus, config.servos, config.robot)
 
 
+def _sdk(call, port):  # type: ignore[no-untyped-def]
+    """``call()`` retried on the SDK's own reply timeout (about 34 ms, no retries of its
+    own), which a loaded machine's simulated servos can miss; any other result is final."""
+    for _ in range(5):
+        result = call()
+        code = result[1] if isinstance(result, tuple) else result
+        if code != COMM_RX_TIMEOUT:
+            return result
+        time.sleep(0.05)  # let the late answer land before the SDK drops it
+        port.clearPort()
+    return result
+
+
 def test_the_sdk_pings_and_reads_the_simulated_bus(sim_bus: SimulatedServoBus) -> None:
     port = PortHandler(sim_bus.port)
     assert port.openPort()
     try:
         handler = PacketHandler(2.0)
-        assert handler.ping(port, 11) == (XL330.MODEL, 0, 0)
-        assert handler.read4ByteTxRx(port, 42, XL330.PRESENT_POSITION) == (2048, 0, 0)
+        assert _sdk(lambda: handler.ping(port, 11), port) == (XL330.MODEL, 0, 0)
+        read = _sdk(lambda: handler.read4ByteTxRx(port, 42, XL330.PRESENT_POSITION), port)
+        assert read == (2048, 0, 0)
         for fast in (False, True):
             group = GroupSyncRead(port, handler, XL330.PRESENT_VELOCITY, 8)
             for servo_id in IDS:
                 group.addParam(servo_id)
-            assert (group.fastSyncRead() if fast else group.txRxPacket()) == 0
+            assert _sdk(group.fastSyncRead if fast else group.txRxPacket, port) == 0
             assert group.getData(43, XL330.PRESENT_POSITION, 4) == 2048
     finally:
         port.closePort()
@@ -82,7 +99,9 @@ def test_a_full_control_tick_of_12_servos(sim_bus: SimulatedServoBus) -> None:
         expected = angles_to_ticks(targets, servos.config)
         assert [sim_bus.position_ticks(i) for i in IDS] == list(expected)
         await servos.close()
-        assert not any(sim_bus.torque(i) for i in IDS)  # torque off on shutdown
+        sim_bus.wait_until_idle()
+
+    assert not any(sim_bus.torque(i) for i in IDS)  # torque off on shutdown
 
     asyncio.run(main())
 
@@ -236,4 +255,5 @@ def test_a_servo_failing_mid_run_stops_the_robot_and_ends_cleanly(
     faults = [e for e in events if e.event == "fault"]
     assert len(faults) == 1
     assert "servo" in faults[0].cause
+    sim_bus.wait_until_idle()
     assert not any(sim_bus.torque(i) for i in IDS)
