@@ -81,6 +81,26 @@ class TransitionBuffer:
             self._execution[rows],
         )
 
+    @property
+    def first_row(self) -> int:
+        """The global index (counting every row ever added) of the oldest row held."""
+        return self.total_added - self._size
+
+    def rows(self, first: int, count: int) -> tuple[Transitions, np.ndarray]:
+        """Rows ``first .. first + count - 1`` by global index, and their executions;
+        raises ValueError when some are no longer (or not yet) held."""
+        if first < self.first_row or first + count > self.total_added or count < 0:
+            raise ValueError(
+                f"rows {first}..{first + count - 1}: this buffer holds "
+                f"{self.first_row}..{self.total_added - 1}"
+            )
+        offset = first - self.first_row
+        order = self._order()[offset : offset + count]
+        return (
+            Transitions(self._states[order], self._actions[order], self._next[order]),
+            self._execution[order],
+        )
+
     def state(self) -> dict[str, np.ndarray | int]:
         t = self.transitions()
         return {

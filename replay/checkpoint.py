@@ -8,7 +8,7 @@ A checkpoint is the folder ``<run>/checkpoint/``:
   messages) as tensors plus JSON metadata, with a SHA-256 of the tensors. Replaced
   atomically (write ``state.tmp``, fsync, rename): it is the commit point of a checkpoint;
 - ``model-v<N>.safetensors``: the model's weights and optimiser state, written once per
-  model version (they change only when retrained);
+  model version (they change only when retrained; none before the first model);
 - ``transitions.f64``: the replay buffer as an append-only log of float64 rows
   (execution, state, action, next state); the state file says how many rows are committed,
   so rows of an execution whose checkpoint never committed are ignored (and cut on resume).
@@ -29,12 +29,12 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import safetensors.numpy
 
 from replay.buffer import TransitionBuffer
+from replay.tensor_tree import flatten, unflatten
 from rfqd_rt.algorithm import RFQD
 from rfqd_rt.config import (
     ExperimentConfig,
@@ -106,33 +106,6 @@ def _pose(value: Mapping[str, float]) -> Pose2D:
 
 def _pose_dict(pose: Pose2D) -> dict[str, float]:
     return {"x_m": pose.x_m, "y_m": pose.y_m, "yaw_rad": pose.yaw_rad}
-
-
-# -- nested state <-> tensors + JSON --------------------------------------------------------
-
-
-def _flatten(value: Any, path: str, tensors: dict[str, np.ndarray]) -> Any:
-    """``value`` as JSON, its arrays moved into ``tensors`` under their path."""
-    if isinstance(value, np.ndarray):
-        tensors[path] = np.ascontiguousarray(value)
-        return {"__tensor__": path}
-    if isinstance(value, Mapping):
-        return {str(k): _flatten(v, f"{path}/{k}", tensors) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_flatten(v, f"{path}/{i}", tensors) for i, v in enumerate(value)]
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
-
-
-def _unflatten(value: Any, tensors: Mapping[str, np.ndarray]) -> Any:
-    if isinstance(value, dict):
-        if set(value) == {"__tensor__"}:
-            return tensors[value["__tensor__"]]
-        return {k: _unflatten(v, tensors) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_unflatten(v, tensors) for v in value]
-    return value
 
 
 def _digest(tensors: Mapping[str, np.ndarray]) -> str:
@@ -219,7 +192,7 @@ class CheckpointWriter:
         model_written = self._write_model(algorithm)
         tensors: dict[str, np.ndarray] = {}
         state = {
-            "algorithm": _flatten(algorithm.state(), "algorithm", tensors),
+            "algorithm": flatten(algorithm.state(), "algorithm", tensors),
             "progress": {
                 "episodes": progress.episodes, "preempted": progress.preempted,
                 "run_time_s": progress.run_time_s,
@@ -264,12 +237,12 @@ class CheckpointWriter:
         return len(rows)
 
     def _write_model(self, algorithm: RFQD) -> bool:
-        model = algorithm.model
-        if model is None or model.version == self._model_version:
+        snapshot = algorithm.learning_snapshot()
+        if snapshot is None or snapshot.model_version == self._model_version:
             return False
-        path = self.directory / _model_file(model.version)
-        _write_atomically(path, model.to_bytes(), fsync=self._fsync)
-        self._model_version = model.version
+        path = self.directory / _model_file(snapshot.model_version)
+        _write_atomically(path, snapshot.weights, fsync=self._fsync)
+        self._model_version = snapshot.model_version
         return True
 
     def _remove_old_models(self) -> None:
@@ -374,7 +347,7 @@ def read_checkpoint(directory: Path, config: ExperimentConfig) -> Checkpoint:
                 raise CheckpointError(
                     f"checkpoint {directory}: {model_path.name} is missing"
                 ) from None
-        algorithm = RFQD.from_state(config, _unflatten(state["algorithm"], tensors), weights)
+        algorithm = RFQD.from_state(config, unflatten(state["algorithm"], tensors), weights)
         buffer = _read_transitions(
             directory, int(state["log_rows"]), int(state["buffer"]["capacity"]),
             int(state["buffer"]["total_added"]),

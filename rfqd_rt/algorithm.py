@@ -1,4 +1,4 @@
-"""RF-QD and its ablations as one ask/tell object (the paper's four variants).
+"""RF-QD and its ablations, the real side: archive, recovery and counters (the paper's variants).
 
 =============== =============== ========= ==================================================
 variant         dynamics model  recovery  what it executes while exploring
@@ -13,18 +13,28 @@ variant         dynamics model  recovery  what it executes while exploring
 All share the meta-parameters: ``qd.initial_random`` random controllers first, retraining
 after every ``model.retrain_every`` real evaluations, the same archive and variation.
 
-Per real evaluation the caller (the runtime) does::
+The model side (ensemble, imagination, the BSP's ranking) is
+:class:`rfqd_rt.learning.ModelLearner`. It runs in the learner node, another process, so
+the decision is split in two halves around it::
 
-    plan = algorithm.ask(context)          # which controller, in which mode, and why
-    ... execute plan.genotype, measure ...
+    request = algorithm.plan(context)      # a Plan, or a SelectionRequest for the BSP
+    while isinstance(request, SelectionRequest):
+        selection = ...the model side's answer, or None without one...
+        request = algorithm.complete(context, request, selection)
+    ... execute request.genotype, measure ...
     report = algorithm.tell(plan, outcome) # archive verdict (or controller update)
 
-and, for the model variants, ``train(...)`` when :meth:`training_due` and ``imagine()``
-between evaluations (bounded work per call). Without recovery, or with the model not yet
-trained, a model variant explores like MAP-Elites; when the BSP finds no safe candidate a
-recovery variant runs one recovery controller, ``no-recovery`` the least unsafe candidate.
-When no archive controller brings the robot nearer the centre, recovery tries a new one
-(see :meth:`RFQD._new_homing_plan`).
+:meth:`RFQD.ask` does exactly that with a model side in this process (tests, benches), and
+:meth:`train` / :meth:`imagine` drive that in-process model side as the sequential schedule
+does. The runtime instead tells the real side what the learner did:
+:meth:`model_adopted` when a new model is live.
+
+Without recovery, or with no model yet, a model variant explores like MAP-Elites; when the
+BSP finds no safe candidate a recovery variant runs one recovery controller,
+``no-recovery`` the least unsafe candidate; when imagination has no candidate yet, it
+explores like MAP-Elites too. When no archive controller brings the robot nearer the
+centre, recovery tries a new one (the imagined candidate ending nearest the centre, else an
+exploration step).
 """
 
 from __future__ import annotations
@@ -32,32 +42,33 @@ from __future__ import annotations
 import copy
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from rfqd_rt.archive import AddResult, ArchiveMetrics, UnstructuredArchive
 from rfqd_rt.config import ExperimentConfig
 from rfqd_rt.controller import GENOTYPE_DIM, validate_genotypes
-from rfqd_rt.imagination import Candidates, ImaginedQD
-from rfqd_rt.model import ProbabilisticEnsemble, TrainReport, Transitions
 from rfqd_rt.pose import Pose2D
-from rfqd_rt.qd import IMAGINED_EXTRAS, MapElites, RandomControllers, make_archive
+from rfqd_rt.qd import MapElites, RandomControllers, make_archive
 from rfqd_rt.recovery import Mode, RecoveryPolicy, update_controller
 from rfqd_rt.seeding import rng_for
-from rfqd_rt.selection import SelectionResult, select_behaviour
+
+if TYPE_CHECKING:  # the model side imports torch: only the in-process path needs it
+    from rfqd_rt.imagination import ImaginedQD
+    from rfqd_rt.learning import ModelLearner, Purpose, Selection, TrainingJob, TrainingResult
+    from rfqd_rt.model import ProbabilisticEnsemble, TrainReport, Transitions
 
 __all__ = [
     "RFQD",
     "VARIANTS",
     "Context",
+    "LearningSnapshot",
     "Outcome",
     "Plan",
+    "SelectionRequest",
     "TellReport",
-    "TrainingJob",
-    "TrainingResult",
     "VariantSpec",
-    "run_training_job",
 ]
 
 
@@ -111,30 +122,10 @@ class Outcome:
 
 
 @dataclass(frozen=True, slots=True)
-class TrainingJob:
-    """A retraining to run elsewhere: the current weights, the data and a seed."""
+class SelectionRequest:
+    """The model side is wanted: a candidate for ``purpose`` from the robot's state."""
 
-    weights: bytes  # safetensors, with the optimiser state (warm start)
-    transitions: Transitions
-    seed: int
-    trained_at: int  # evaluations done when the data was taken
-
-
-@dataclass(frozen=True, slots=True)
-class TrainingResult:
-    weights: bytes
-    report: TrainReport
-    trained_at: int
-
-
-def run_training_job(config: ExperimentConfig, job: TrainingJob) -> TrainingResult:
-    """Train a model restored from ``job`` (pure: any thread or process may run it)."""
-    model = ProbabilisticEnsemble(
-        config.model, config.controller, control_hz=config.robot.control_hz, seed=job.seed
-    )
-    model.load_bytes(job.weights)
-    report = model.train(job.transitions, np.random.default_rng(job.seed))
-    return TrainingResult(weights=model.to_bytes(), report=report, trained_at=job.trained_at)
+    purpose: Purpose
 
 
 @dataclass(frozen=True, slots=True)
@@ -143,8 +134,18 @@ class TellReport:
     mode: Mode
 
 
+@dataclass(frozen=True, slots=True)
+class LearningSnapshot:
+    """The model side's state at one moment, as a checkpoint keeps it."""
+
+    model_version: int
+    weights: bytes  # safetensors, optimiser state included
+    imagination: Mapping[str, Any] | None  # ImaginedQD.state()
+
+
 class RFQD:
-    """Reset-Free QD and its ablations; the variant is chosen by name (module docstring)."""
+    """Reset-Free QD and its ablations, the real side (module docstring); the variant is
+    chosen by name."""
 
     def __init__(self, config: ExperimentConfig, *, variant: str | None = None) -> None:
         name = variant or config.run.variant
@@ -156,7 +157,7 @@ class RFQD:
         seed = config.run.seed
         self._train_rng = rng_for(seed, "training")
         # Exploration without the model, the real archive and the initial random phase are
-        # the QD loop's; this class adds the model, the BSP and recovery around it.
+        # the QD loop's; this class adds the model side's answers and recovery around it.
         loop = RandomControllers if self.spec.random_only else MapElites
         self.qd: MapElites = loop.from_config(config, rng_for(seed, "algorithm"))
         self.recovery = RecoveryPolicy(
@@ -164,21 +165,17 @@ class RFQD:
             recovery_radius_m=config.zones.recovery_radius_m,
             beta_m=config.zones.beta_m,
         )
-        self.model: ProbabilisticEnsemble | None = None
-        self.imagination: ImaginedQD | None = None
-        if self.spec.uses_model:
-            self.model = ProbabilisticEnsemble(
-                config.model, config.controller, control_hz=config.robot.control_hz, seed=seed
-            )
-            self.imagination = ImaginedQD(
-                archive=make_archive(config, IMAGINED_EXTRAS), model=self.model,
-                rng=rng_for(seed, "imagination"),
-                batch_size=config.imagination.batch_size, sigma_iso=config.variation.sigma_iso,
-                sigma_line=config.variation.sigma_line,
-            )  # fmt: skip
         self.evaluations = 0
         self.trained_at = 0
+        self.model_version = 0  # of the live model (0: none yet)
         self.mode_counts = {mode: 0 for mode in Mode}
+        # Every judged genotype, in order: the imagination never offers them again, and a
+        # learner that starts afresh learns them from here.
+        self.executed: list[np.ndarray] = []
+        # The model side's latest state, for checkpoints: kept up to date by whoever runs
+        # the model side (the in-process one below, or the runtime for a learner node).
+        self.snapshot: LearningSnapshot | None = None
+        self._local: ModelLearner | None = None
 
     @property
     def archive(self) -> UnstructuredArchive:
@@ -189,7 +186,52 @@ class RFQD:
     def in_random_start(self) -> bool:
         return self.qd.evaluations < self.config.qd.initial_random
 
-    # -- model ---------------------------------------------------------------------------------
+    @property
+    def model_ready(self) -> bool:
+        """True when a trained model is live (the BSP can be asked)."""
+        return self.spec.uses_model and self.model_version > 0
+
+    # -- the in-process model side ---------------------------------------------------------
+
+    def local_learner(self) -> ModelLearner:
+        """The model side in this process (built on first use, from :attr:`snapshot`)."""
+        if not self.spec.uses_model:
+            raise RuntimeError(f"variant {self.name!r} has no model")
+        if self._local is None:
+            from rfqd_rt.learning import ModelLearner
+
+            local = ModelLearner(self.config, lambda: self.archive)
+            if self.snapshot is not None:
+                local.load(self.snapshot.weights, self.snapshot.imagination)
+            if self.snapshot is None or self.snapshot.imagination is None:
+                for genotype in self.executed:
+                    local.mark_executed(genotype, None)
+            self._local = local
+        return self._local
+
+    @property
+    def model(self) -> ProbabilisticEnsemble | None:
+        """The in-process model (None for the variants without one)."""
+        return self.local_learner().model if self.spec.uses_model else None
+
+    @property
+    def imagination(self) -> ImaginedQD | None:
+        """The in-process imagination (None for the variants without a model)."""
+        return self.local_learner().imagination if self.spec.uses_model else None
+
+    def _local_snapshot(self, *, with_weights: bool = True) -> LearningSnapshot | None:
+        local = self._local
+        if local is None or not local.model.trained:
+            return self.snapshot
+        version = local.model.version
+        if not with_weights:
+            return LearningSnapshot(version, b"", local.state())
+        if self.snapshot is None or self.snapshot.model_version != version:
+            # Serialising the weights costs tens of ms: once per model version.
+            self.snapshot = LearningSnapshot(version, local.weights(), None)
+        return LearningSnapshot(version, self.snapshot.weights, local.state())
+
+    # -- model -----------------------------------------------------------------------------
 
     def training_due(self) -> bool:
         """True when the model should be retrained before the next evaluation."""
@@ -200,46 +242,42 @@ class RFQD:
             or self.evaluations - self.trained_at >= self.config.model.retrain_every
         )
 
-    def train(self, transitions: Transitions, reference_state: np.ndarray) -> TrainReport:
-        """Retrain the model and re-sync the imagination on it (sequential schedule)."""
-        if self.model is None or self.imagination is None:
-            raise RuntimeError(f"variant {self.name!r} has no model")
-        report = self.model.train(transitions, self._train_rng)
-        self.trained_at = self.evaluations
-        self.imagination.resync(self.archive, reference_state)
-        return report
+    def next_training_seed(self) -> int:
+        """The seed of the next retraining (from the run's training stream)."""
+        return int(self._train_rng.integers(2**63))
 
-    # The concurrent schedule trains off the control path, in another process: the job
-    # carries everything training needs (bytes and arrays only), and ask() keeps using the
-    # current model until the result is adopted.
+    def model_adopted(self, version: int, trained_at: int) -> None:
+        """A model trained on the data of ``trained_at`` evaluations is now live."""
+        self.model_version = version
+        self.trained_at = trained_at
 
     def training_job(self, transitions: Transitions) -> TrainingJob:
-        """What :func:`run_training_job` needs to retrain the model on ``transitions``."""
-        if self.model is None:
-            raise RuntimeError(f"variant {self.name!r} has no model")
-        return TrainingJob(
-            weights=self.model.to_bytes(), transitions=transitions,
-            seed=int(self._train_rng.integers(2**63)), trained_at=self.evaluations,
-        )  # fmt: skip
+        """A retraining of the in-process model on ``transitions``."""
+        return self.local_learner().training_job(
+            transitions, seed=self.next_training_seed(), trained_at=self.evaluations
+        )
 
     def adopt(self, result: TrainingResult, reference_state: np.ndarray) -> None:
-        """Make the trained weights the live model and re-sync imagination on them."""
-        if self.model is None or self.imagination is None:
-            raise RuntimeError(f"variant {self.name!r} has no model")
-        self.model.load_bytes(result.weights)
-        self.trained_at = result.trained_at
-        self.imagination.resync(self.archive, reference_state)
+        """Make a trained model live in the in-process model side and re-sync imagination."""
+        self.local_learner().adopt(result.weights, reference_state)
+        self.model_adopted(result.version, result.trained_at)
+
+    def train(self, transitions: Transitions, reference_state: np.ndarray) -> TrainReport:
+        """Retrain the in-process model and re-sync imagination on it (sequential schedule)."""
+        from rfqd_rt.learning import run_training_job
+
+        result = run_training_job(self.config, self.training_job(transitions))
+        self.adopt(result, reference_state)
+        return result.report
 
     def imagine(self, batches: int = 1) -> int:
-        """Up to ``batches`` slices of QD in imagination; returns imagined evaluations done."""
-        if self.imagination is None or self.model is None or not self.model.trained:
+        """Up to ``batches`` in-process slices of QD in imagination; returns imagined
+        evaluations done."""
+        if not self.model_ready:
             return 0
-        before = self.imagination.imagined_evaluations
-        for _ in range(batches):
-            self.imagination.step()
-        return self.imagination.imagined_evaluations - before
+        return self.local_learner().imagine(batches)
 
-    # -- ask -----------------------------------------------------------------------------------
+    # -- ask -------------------------------------------------------------------------------
 
     def _explore_without_model(self, reason: str | None = None) -> Plan:
         if reason is None:
@@ -248,10 +286,14 @@ class RFQD:
                 reason = "random start"
         return Plan(genotype=self.qd.ask(), mode=Mode.EXPLORE, reason=reason)
 
-    def _recovery_plan(self, context: Context, reason: str) -> Plan:
+    def _recovery_plan(self, context: Context, reason: str) -> Plan | SelectionRequest:
         choice = self.recovery.choose(context.pose, self.archive)
         if not choice.makes_progress:
-            return self._new_homing_plan(context)
+            # No archive controller brings the robot nearer: try a new one rather than
+            # repeat a useless one (it joins the archive, which helps later recoveries).
+            if self.model_ready:
+                return SelectionRequest("home")
+            return self._new_controller_plan()
         index = choice.index
         return Plan(
             genotype=self.archive.genotypes[index].copy(), mode=Mode.RECOVER, reason=reason,
@@ -260,34 +302,11 @@ class RFQD:
             predicted_fitness=float(self.archive.fitnesses[index]),
         )  # fmt: skip
 
-    def _new_homing_plan(self, context: Context) -> Plan:
-        """No archive controller brings the robot nearer: try a new one rather than repeat.
-
-        With a trained model, the imagined candidate predicted to end nearest the centre;
-        otherwise an exploration step. Either way the result joins the archive, which gives
-        later recoveries more to choose from.
-        """
-        if self.model is not None and self.model.trained and self.imagination is not None:
-            candidates = self.imagination.candidates()
-            if len(candidates) > 0:
-                z = self.config.zones
-                choice = select_behaviour(
-                    context.pose, candidates.descriptors, radius_m=z.exploration_radius_m,
-                    beta_m=z.beta_m, priority="safety",
-                )  # fmt: skip
-                i = int(np.argmax(choice.exploration))
-                return Plan(
-                    genotype=candidates.genotypes[i].copy(), mode=Mode.RECOVER,
-                    reason="recovery: imagined", candidate_id=int(candidates.ids[i]),
-                    predicted_descriptor=candidates.descriptors[i].copy(),
-                    predicted_fitness=float(candidates.fitness[i]),
-                    disagreement=float(candidates.disagreement[i]),
-                    exploration=float(choice.exploration[i]),
-                )  # fmt: skip
+    def _new_controller_plan(self) -> Plan:
         return Plan(genotype=self.qd.ask(), mode=Mode.RECOVER, reason="recovery: new controller")
 
-    def ask(self, context: Context) -> Plan:
-        """The next controller to execute from ``context``."""
+    def plan(self, context: Context) -> Plan | SelectionRequest:
+        """The next controller to execute from ``context``, or the request for the BSP."""
         if self.spec.uses_recovery:
             mode = self.recovery.update(context.pose)
             if mode is Mode.STOP:
@@ -296,79 +315,49 @@ class RFQD:
                 )
             if mode is Mode.RECOVER and len(self.archive) > 0:
                 return self._recovery_plan(context, "recovery")
-        if self.in_random_start:
+        if self.in_random_start or not self.model_ready:
             return self._explore_without_model()
-        if self.model is not None and self.model.trained and self.imagination is not None:
-            return self._bsp_plan(context)
-        return self._explore_without_model()
+        return SelectionRequest("explore")
 
-    def _bsp_plan(self, context: Context) -> Plan:
-        assert self.imagination is not None
-        candidates = self.imagination.candidates()
-        if len(candidates) == 0:
-            if self.spec.uses_recovery and len(self.archive) > 0:
-                return self._recovery_plan(context, "no candidate")
+    def complete(
+        self, context: Context, request: SelectionRequest, selection: Selection | None
+    ) -> Plan | SelectionRequest:
+        """The plan once the model side has answered ``request`` (None: it could not)."""
+        s = selection
+        if request.purpose == "home":
+            if s is None or not s.chosen:
+                return self._new_controller_plan()
+            return Plan(
+                genotype=np.asarray(s.genotype).copy(), mode=Mode.RECOVER,
+                reason="recovery: imagined", candidate_id=s.candidate_id,
+                predicted_descriptor=s.predicted_descriptor, predicted_fitness=s.predicted_fitness,
+                disagreement=s.disagreement, exploration=s.exploration,
+            )  # fmt: skip
+        if s is None or not s.chosen:
+            # Nothing imagined yet (a model just adopted, or none at hand): exploring like
+            # MAP-Elites inside the zone is safe; the watchdog guards the ring.
             return self._explore_without_model("no candidate: variation")
-        candidates, choice = self._select(context, candidates)
-        index = choice.index
-        reason = "bsp"
-        if index is None:
+        reason = "bsp: stale candidates" if s.stale else "bsp"
+        if not s.is_safe:
             if self.spec.uses_recovery and len(self.archive) > 0:
                 return self._recovery_plan(context, "no safe candidate")
-            index = int(np.argmax(choice.exploration))
             reason = "no safe candidate: least unsafe"
         return Plan(
-            genotype=candidates.genotypes[index].copy(), mode=Mode.EXPLORE, reason=reason,
-            candidate_id=int(candidates.ids[index]),
-            predicted_descriptor=candidates.descriptors[index].copy(),
-            predicted_fitness=float(candidates.fitness[index]),
-            disagreement=float(candidates.disagreement[index]),
-            exploration=float(choice.exploration[index]), safe_candidates=int(choice.safe.sum()),
+            genotype=np.asarray(s.genotype).copy(), mode=Mode.EXPLORE, reason=reason,
+            candidate_id=s.candidate_id, predicted_descriptor=s.predicted_descriptor,
+            predicted_fitness=s.predicted_fitness, disagreement=s.disagreement,
+            exploration=s.exploration, safe_candidates=s.safe,
         )  # fmt: skip
 
-    def _select(
-        self, context: Context, candidates: Candidates
-    ) -> tuple[Candidates, SelectionResult]:
-        """The BSP over ``candidates``, with the shortlist re-predicted from the current state.
+    def ask(self, context: Context) -> Plan:
+        """The next controller to execute from ``context``, asking the in-process model side."""
+        request = self.plan(context)
+        while isinstance(request, SelectionRequest):
+            selection = self.local_learner().select(context.pose, context.state, request.purpose)
+            request = self.complete(context, request, selection)
+        return request
 
-        The imagined predictions start from the reference state of the last re-sync, and
-        the most novel of them are the most extreme predictions, where the model errs most.
-        So the best ``imagination.shortlist`` safe candidates are rolled out again from the
-        robot's actual state, and novelty is discounted by ``disagreement_penalty`` times
-        the model's disagreement (both in metres) before the final choice.
-        """
-        cfg = self.config.imagination
-        z = self.config.zones
-
-        def discounted_novelty(c: Candidates) -> np.ndarray:
-            return self.archive.novelty(c.descriptors) - cfg.disagreement_penalty * c.disagreement
-
-        def choose(c: Candidates) -> SelectionResult:
-            return select_behaviour(
-                context.pose, c.descriptors, radius_m=z.exploration_radius_m, beta_m=z.beta_m,
-                priority=cfg.priority, novelty=discounted_novelty(c), disagreement=c.disagreement,
-            )  # fmt: skip
-
-        first = choose(candidates)
-        if first.index is None or cfg.shortlist == 0 or self.model is None:
-            return candidates, first
-        scores = {
-            "novelty": discounted_novelty,
-            "safety": lambda c: first.exploration,
-            "disagreement": lambda c: c.disagreement,
-        }
-        score = scores[cfg.priority](candidates)
-        ranked = np.argsort(-np.where(first.safe, score, -np.inf), kind="stable")
-        short = ranked[: min(cfg.shortlist, int(first.safe.sum()))]
-        rollout = self.model.rollout(context.state, candidates.genotypes[short])
-        fresh = Candidates(
-            ids=candidates.ids[short], genotypes=candidates.genotypes[short],
-            descriptors=rollout.descriptors, fitness=rollout.fitness,
-            heading_change=rollout.heading_change, disagreement=rollout.disagreement,
-        )  # fmt: skip
-        return fresh, choose(fresh)
-
-    # -- tell ----------------------------------------------------------------------------------
+    # -- tell ------------------------------------------------------------------------------
 
     def tell(self, plan: Plan, outcome: Outcome) -> TellReport:
         """Report the execution of ``plan``; returns the archive's verdict."""
@@ -377,8 +366,10 @@ class RFQD:
         genotype = validate_genotypes(plan.genotype)[0]
         self.evaluations += 1
         self.mode_counts[plan.mode] += 1
-        if self.imagination is not None:
-            self.imagination.mark_executed(genotype, plan.candidate_id)
+        if self.spec.uses_model:
+            self.executed.append(genotype.copy())
+            if self._local is not None:
+                self._local.mark_executed(genotype, plan.candidate_id)
         if plan.mode is Mode.RECOVER and plan.archive_id is not None:
             try:
                 index = self.archive.index_of(plan.archive_id)
@@ -398,14 +389,20 @@ class RFQD:
     def metrics(self) -> ArchiveMetrics:
         return self.archive.metrics()
 
-    # -- state ---------------------------------------------------------------------------------
+    # -- state -----------------------------------------------------------------------------
 
     # The state is numpy arrays and plain values (the checkpoint stores them without
     # pickling); the model's weights travel separately, as safetensors bytes
-    # (:meth:`ProbabilisticEnsemble.to_bytes`), since they change only when retrained.
+    # (:meth:`learning_snapshot`), since they change only when retrained.
+
+    def learning_snapshot(self) -> LearningSnapshot | None:
+        """The model side's weights and imagination now (None before the first model)."""
+        return self._local_snapshot()
 
     def state(self) -> dict[str, Any]:
         """Everything needed to continue exactly, except the model's weights."""
+        snapshot = self._local_snapshot(with_weights=False)
+        dim = GENOTYPE_DIM
         return {
             "variant": self.name,
             "qd": self.qd.state(),
@@ -413,8 +410,10 @@ class RFQD:
             "recovery_mode": self.recovery.mode.value,
             "evaluations": self.evaluations,
             "trained_at": self.trained_at,
+            "model_version": self.model_version,
             "mode_counts": {mode.value: count for mode, count in self.mode_counts.items()},
-            "imagination": self.imagination.state() if self.imagination is not None else None,
+            "executed": np.array(self.executed).reshape(-1, dim),
+            "imagination": snapshot.imagination if snapshot is not None else None,
         }
 
     @classmethod
@@ -439,12 +438,26 @@ class RFQD:
         algorithm.mode_counts = {
             mode: int(state["mode_counts"].get(mode.value, 0)) for mode in Mode
         }
-        if algorithm.model is not None:
+        imagination = state.get("imagination")
+        executed = state.get("executed")
+        if executed is None and imagination is not None:  # checkpoints before "executed"
+            executed = imagination["executed_genotypes"]
+        if executed is not None:
+            algorithm.executed = [np.array(g) for g in np.asarray(executed)]
+        if algorithm.spec.uses_model and (model_weights is not None or imagination is not None):
             if model_weights is None:
                 raise ValueError(f"variant {algorithm.name!r} needs the model's weights")
-            algorithm.model.load_bytes(model_weights)
-        if algorithm.imagination is not None:
-            if state.get("imagination") is None:
+            if imagination is None:
                 raise ValueError(f"variant {algorithm.name!r} needs the imagination's state")
-            algorithm.imagination.load_state(state["imagination"])
+            version = int(state.get("model_version") or _weights_version(model_weights))
+            algorithm.model_version = version
+            algorithm.snapshot = LearningSnapshot(version, model_weights, imagination)
         return algorithm
+
+
+def _weights_version(weights: bytes) -> int:
+    """The model version in a weights blob's safetensors metadata."""
+    import json
+
+    header = json.loads(weights[8 : 8 + int.from_bytes(weights[:8], "little")])
+    return int(header.get("__metadata__", {}).get("version", 0))

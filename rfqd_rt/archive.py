@@ -38,7 +38,20 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["AddResult", "AddStatus", "ArchiveMetrics", "UnstructuredArchive"]
+__all__ = ["AddResult", "AddStatus", "ArchiveMetrics", "UnstructuredArchive", "knn_novelty"]
+
+
+def knn_novelty(elites: np.ndarray, descriptors: np.ndarray, k: int) -> np.ndarray:
+    """Mean distance of each descriptor (m, D) to its ``k`` nearest of ``elites`` (n, D).
+
+    Returns (m,); ``k`` is capped at n, and against no elites everything is infinitely novel.
+    """
+    n = len(elites)
+    if n == 0:
+        return np.full(len(descriptors), np.inf)
+    k = min(k, n)
+    dist, _ = cKDTree(elites).query(descriptors, k=k)
+    return np.asarray(dist, dtype=np.float64).reshape(len(descriptors), k).mean(axis=1)
 
 
 class AddStatus(enum.Enum):
@@ -382,11 +395,7 @@ class UnstructuredArchive:
             raise ValueError(f"descriptors: shape {d.shape}, must be (m, {self.descriptor_dim})")
         if not np.all(np.isfinite(d)):
             raise ValueError("descriptors: contains NaN or infinite values")
-        if self._size == 0:
-            return np.full(len(d), np.inf)
-        k = min(self.k, self._size)
-        dist, _ = cKDTree(self._descriptors[: self._size]).query(d, k=k)
-        return np.asarray(dist, dtype=np.float64).reshape(len(d), k).mean(axis=1)
+        return knn_novelty(self._descriptors[: self._size], d, self.k)
 
     def metrics(self) -> ArchiveMetrics:
         """Coverage, fitness statistics and QD score (see :class:`ArchiveMetrics`)."""

@@ -29,6 +29,7 @@ __all__ = [
     "EstimatorConfig",
     "ExperimentConfig",
     "ImaginationConfig",
+    "LearnerConfig",
     "MocapConfig",
     "ModelConfig",
     "NavigationConfig",
@@ -475,6 +476,48 @@ class NavigationConfig:
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
+class LearnerConfig:
+    """The learner node: where training and imagination run, and what they cost in simulation."""
+
+    mode: Literal["local", "remote"] = key(
+        "local",
+        "local: the daemon spawns its learner process; remote: use one already on the bus "
+        "(rfqd-rt learner)",
+    )
+    cost: Literal["modelled", "measured"] = key(
+        "modelled",
+        "simulation only: a learner job takes the simulated time the cost model gives it "
+        "(reproducible), or its own wall duration (measured)",
+    )
+    compute_scale: float = key(
+        1.0, "simulated cost = cost x this: > 1 a slower robot computer, < 1 a faster one", gt=0
+    )
+    train_s_per_sample_epoch: float = key(
+        1.0e-4, "modelled training time per transition and epoch (s; rfqd-rt calibrate)", gt=0
+    )
+    rollout_s_per_call: float = key(
+        0.008, "modelled fixed time of one batched rollout (s; rfqd-rt calibrate)", ge=0
+    )
+    rollout_s_per_candidate: float = key(
+        1.1e-3, "modelled rollout time per imagined controller (s; rfqd-rt calibrate)", gt=0
+    )
+    job_overhead_s: float = key(
+        0.002, "modelled fixed time of every learner job: messages, bookkeeping (s)", gt=0
+    )
+    timeout_s: float = key(
+        30.0, "a learner silent this long (wall s) while a job is due is declared lost", gt=0
+    )
+    connect_timeout_s: float = key(
+        60.0,
+        "how long a run waits (wall s) for its learner to come up before going on without",
+        gt=0,
+    )
+    fallback_candidates: int = key(
+        256, "imagined candidates the daemon keeps to select from if the learner is lost", ge=0
+    )
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class RecordingConfig:
     """Run directories and MCAP recording."""
 
@@ -510,6 +553,7 @@ class ExperimentConfig:
     servos: ServosConfig = dataclasses.field(default_factory=ServosConfig)
     tracker: TrackerConfig = dataclasses.field(default_factory=TrackerConfig)
     navigation: NavigationConfig = dataclasses.field(default_factory=NavigationConfig)
+    learner: LearnerConfig = dataclasses.field(default_factory=LearnerConfig)
 
     def __post_init__(self) -> None:
         ratio = self.robot.control_hz / self.model.step_hz
@@ -694,8 +738,11 @@ def field_docs(cls: type = ExperimentConfig) -> dict[str, str]:
 # zones...), so a checkpoint taken under another value of it is refused.
 RESUME_OVERRIDABLE_KEYS = (
     "run.evaluations", "run.duration_s", "run.speed", "run.schedule", "run.name",
+    "model.device", "model.threads",
 )  # fmt: skip
-RESUME_OVERRIDABLE_SECTIONS = ("bus", "watchdog", "recording", "servos", "tracker", "navigation")
+RESUME_OVERRIDABLE_SECTIONS = (
+    "bus", "watchdog", "recording", "servos", "tracker", "navigation", "learner",
+)  # fmt: skip
 
 
 def resume_frozen_keys() -> frozenset[str]:

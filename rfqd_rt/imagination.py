@@ -21,6 +21,7 @@ no longer offered as candidates: the BSP picks among what the robot has not trie
 from __future__ import annotations
 
 import copy
+import dataclasses
 from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -33,6 +34,9 @@ from rfqd_rt.model import ProbabilisticEnsemble, Rollout
 from rfqd_rt.variation import iso_line_dd
 
 __all__ = ["Candidates", "ImaginedQD"]
+
+# Added to the ids of the candidates offered from before a resync (see ImaginedQD.candidates).
+_PREVIOUS_IDS = 1 << 40
 
 
 @dataclass(frozen=True, slots=True)
@@ -48,6 +52,20 @@ class Candidates:
 
     def __len__(self) -> int:
         return len(self.ids)
+
+    def take(self, positions: np.ndarray) -> Candidates:
+        """The candidates at ``positions`` (copies)."""
+        return Candidates(
+            ids=self.ids[positions].copy(), genotypes=self.genotypes[positions].copy(),
+            descriptors=self.descriptors[positions].copy(), fitness=self.fitness[positions].copy(),
+            heading_change=self.heading_change[positions].copy(),
+            disagreement=self.disagreement[positions].copy(),
+        )  # fmt: skip
+
+    def without(self, genotype: np.ndarray) -> Candidates:
+        """These candidates less any whose genotype equals ``genotype``."""
+        keep = ~np.all(self.genotypes == np.asarray(genotype), axis=1)
+        return self.take(np.flatnonzero(keep))
 
 
 class ImaginedQD:
@@ -75,6 +93,7 @@ class ImaginedQD:
         self._pending: deque[np.ndarray] = deque()
         self._executed: set[int] = set()
         self._executed_genotypes: list[np.ndarray] = []
+        self._previous: Candidates | None = None  # the archive before the last resync's
         self.reference_state: np.ndarray | None = None
         self.model_version = -1
         self.imagined_evaluations = 0
@@ -85,6 +104,12 @@ class ImaginedQD:
         """Rebuild on the current model from ``reference_state``: queue every real elite and
         every imagined entry for prediction, and empty the imagined archive."""
         queued = list(real_archive.genotypes) + list(self.archive.genotypes)
+        # Until the rebuilt archive holds something, the previous one still answers
+        # candidates() (its predictions are a model older, better than none).
+        if len(self.archive) > 0:
+            previous = self.candidates()
+            # Their ids must not name entries of the new archive (whose ids start at 0).
+            self._previous = dataclasses.replace(previous, ids=previous.ids + _PREVIOUS_IDS)
         self.archive = UnstructuredArchive(**self._empty_params)
         self._pending = deque(np.array(g) for g in queued)
         self._executed.clear()
@@ -92,11 +117,15 @@ class ImaginedQD:
         self.model_version = self.model.version
 
     def mark_executed(self, genotype: np.ndarray, candidate_id: int | None = None) -> None:
-        """The robot ran ``genotype``: never offer it again (it stays a parent)."""
+        """The robot ran ``genotype``: never offer it again (it stays a parent). Without a
+        ``candidate_id``, every imagined entry with that genotype is marked."""
         g = np.asarray(genotype, dtype=np.float64)
         self._executed_genotypes.append(g.copy())
         if candidate_id is not None:
             self._executed.add(int(candidate_id))
+        elif len(self.archive) > 0:
+            same = np.all(self.archive.genotypes == g, axis=1)
+            self._executed.update(int(i) for i in self.archive.ids[same])
 
     @property
     def pending(self) -> int:
@@ -144,6 +173,7 @@ class ImaginedQD:
             if result.status is AddStatus.REJECTED:
                 continue
             kept += 1
+            self._previous = None
             if result.replaced_id is not None:
                 self._executed.discard(result.replaced_id)
             if executed is not None and np.any(np.all(executed == genotype, axis=1)):
@@ -194,7 +224,13 @@ class ImaginedQD:
     # -- candidates ----------------------------------------------------------------------------
 
     def candidates(self) -> Candidates:
-        """Imagined elites the robot has not executed."""
+        """Imagined elites the robot has not executed (right after a resync, before any
+        slice landed, the previous archive's)."""
+        if len(self.archive) == 0 and self._previous is not None:
+            previous = self._previous
+            for genotype in self._executed_genotypes[-len(previous) :]:
+                previous = previous.without(genotype)
+            return previous
         ids = self.archive.ids
         offer = np.array([int(i) not in self._executed for i in ids], dtype=bool)
         return Candidates(

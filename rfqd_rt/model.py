@@ -31,7 +31,7 @@ import itertools
 import json
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -268,8 +268,18 @@ class ProbabilisticEnsemble:
 
     # -- training ------------------------------------------------------------------------------
 
-    def train(self, transitions: Transitions, rng: np.random.Generator) -> TrainReport:
-        """Retrain on ``transitions`` (warm start); keeps the weights of the best holdout epoch."""
+    def train(
+        self,
+        transitions: Transitions,
+        rng: np.random.Generator,
+        *,
+        on_epoch: Callable[[int, float], None] | None = None,
+    ) -> TrainReport:
+        """Retrain on ``transitions`` (warm start); keeps the weights of the best holdout epoch.
+
+        ``on_epoch(epochs_done, holdout_nll)`` is called after every epoch (progress reports:
+        the learner node tells the daemon how far a long retraining has got).
+        """
         start = time.perf_counter()
         n = len(transitions)
         if n < 2:
@@ -329,6 +339,8 @@ class ProbabilisticEnsemble:
                 steps += 1
             train_nll = total / steps
             mse, nll = holdout_scores()
+            if on_epoch is not None:
+                on_epoch(epochs, nll)
             # Early stop on holdout NLL (what is trained): selecting on MSE let the variance
             # heads overfit small buffers (holdout NLL rose while MSE fell).
             if nll < best_nll - 1e-3 * max(1.0, abs(best_nll)):

@@ -33,7 +33,7 @@ import zenoh
 from rfqd_rt.config import BusConfig
 from scheduler.messages import STREAM_TOPICS, TOPICS, Message
 
-__all__ = ["Bus", "BusError", "Subscription", "open_zenoh", "robot_key"]
+__all__ = ["Bus", "BusError", "Subscription", "open_zenoh", "robot_key", "with_concrete_ports"]
 
 M = TypeVar("M", bound=Message)
 
@@ -48,6 +48,27 @@ class BusError(RuntimeError):
 def robot_key(robot: str, topic: str = "**") -> str:
     """The zenoh key expression of ``topic`` for ``robot``: ``rfqd/<robot>/<topic>``."""
     return f"rfqd/{robot}/{topic}"
+
+
+def with_concrete_ports(config: BusConfig) -> BusConfig:
+    """``config`` with every ``tcp/<host>:0`` listen endpoint given a free port now: the
+    processes a daemon starts (its learner) must know where to find it."""
+    import dataclasses
+    import re
+    import socket
+
+    def concrete(endpoint: str) -> str:
+        match = re.fullmatch(r"tcp/(.+):0", endpoint)
+        if match is None:
+            return endpoint
+        host = match.group(1).strip("[]")
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        with socket.socket(family) as probe:
+            probe.bind((host, 0))
+            port = probe.getsockname()[1]
+        return f"tcp/{match.group(1)}:{port}"
+
+    return dataclasses.replace(config, listen=tuple(concrete(e) for e in config.listen))
 
 
 def zenoh_config(config: BusConfig) -> zenoh.Config:
@@ -132,13 +153,21 @@ class Bus:
         if self._session is not None:
             self._publisher(message.topic).put(message.model_dump_json(), encoding=_JSON)
 
-    def publish_bytes(self, topic: str, payload: bytes) -> None:
-        """A binary payload (model weights as safetensors) on ``topic``."""
+    def publish_bytes(self, topic: str, payload: bytes, *, local: bool = True) -> None:
+        """A binary payload (safetensors) on ``topic``; ``local=False`` sends it to other
+        sessions only (safe from a helper thread, for payloads too big for the loop)."""
         self.published += 1
-        for callback in tuple(self._local.get(topic, ())):
-            callback(payload)
+        if local:
+            for callback in tuple(self._local.get(topic, ())):
+                callback(payload)
         if self._session is not None:
             self._publisher(topic).put(payload, encoding=_BINARY)
+
+    def prepare(self, topic: str) -> None:
+        """Declare ``topic``'s publisher now (on the loop), so that a helper thread may
+        publish on it later (:meth:`publish_bytes` with ``local=False``)."""
+        if self._session is not None:
+            self._publisher(topic)
 
     def _publisher(self, topic: str) -> zenoh.Publisher:
         publisher = self._publishers.get(topic)
@@ -194,6 +223,47 @@ class Bus:
     def subscribe_local_bytes(self, topic: str, callback: Callable[[bytes], None]) -> Subscription:
         """In-process subscriber to a binary topic (``model/weights``)."""
         return Subscription([self._add_local(topic, callback)])
+
+    def subscribe_bytes(
+        self, topic: str, callback: Callable[[bytes], None], *, local: bool = True
+    ) -> Subscription:
+        """Binary payloads on ``topic`` published here (``local``) and by other sessions."""
+        subscription = Subscription()
+        if local:
+            subscription._closers.append(self._add_local(topic, callback))
+        if self._session is not None:
+            subscription._closers.append(
+                self._declare_remote(self.key(topic), lambda key, payload: callback(payload))
+            )
+        return subscription
+
+    # -- presence ------------------------------------------------------------------------------
+
+    def declare_presence(self, topic: str) -> Subscription:
+        """A zenoh liveliness token on ``topic``: other sessions see it appear now and vanish
+        when this session closes or its host drops off the bus (zenoh's lease). Nothing
+        without a zenoh session."""
+        if self._session is None:
+            return Subscription()
+        token = self._session.liveliness().declare_token(self.key(topic))
+        return Subscription([token.undeclare])
+
+    def watch_presence(self, topic: str, callback: Callable[[str, bool], None]) -> Subscription:
+        """``callback(key, alive)`` on the loop for every liveliness token under ``topic``
+        that appears (including those already there) or vanishes."""
+        if self._session is None:
+            return Subscription()
+        loop = self._loop or asyncio.get_running_loop()
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            alive = sample.kind == zenoh.SampleKind.PUT
+            with contextlib.suppress(RuntimeError):  # the loop has closed
+                loop.call_soon_threadsafe(callback, str(sample.key_expr), alive)
+
+        subscriber = self._session.liveliness().declare_subscriber(
+            self.key(f"{topic}/**"), on_sample, history=True
+        )
+        return Subscription([subscriber.undeclare])
 
     def _add_local(self, topic: str, callback: Callable[[Any], None]) -> Callable[[], None]:
         """Register an in-process callback; returns what removes it."""

@@ -9,6 +9,8 @@ Commands:
     rfqd-rt replay   republish a recorded run onto the bus, or print it as JSON lines
     rfqd-rt report   PNG figures and a summary of a run (--compare: several runs overlaid)
     rfqd-rt config   print the resolved configuration as TOML
+    rfqd-rt learner  the learner node on its own (another machine, a GPU): training, imagination
+    rfqd-rt calibrate  measure the learner's cost model on this machine, printed as TOML
     rfqd-rt check-hardware  what is on the servo bus and the mocap stream ([servos], [tracker])
     rfqd-rt navigate a run's repertoire through a maze (A* + Reset-free Trial-and-Error)
 
@@ -275,6 +277,34 @@ def build_parser() -> argparse.ArgumentParser:
         "--frames", type=int, default=100, metavar="N", help="mocap frames to take (default 100)"
     )
 
+    learner = commands.add_parser(
+        "learner",
+        help="run the learner node (training and imagination) for a daemon on the bus",
+        description="The learner node on its own: trains the ensemble and runs QD in "
+        "imagination for the daemon of robot --robot, found on the bus (--connect: where the "
+        'daemon listens, or a zenoh router). Start the daemon with learner.mode = "remote" '
+        "(--set learner.mode=remote) so that it uses this one instead of spawning its own. "
+        "The daemon's sync brings the experiment's configuration; --set may only change "
+        "where the learner computes (model.device, model.threads). Runs until Ctrl-C; a "
+        "daemon that loses it goes on with its last model and takes it back when it returns.",
+    )
+    _add_config_arguments(learner)
+    _add_client_arguments(learner)
+
+    calibrate = commands.add_parser(
+        "calibrate",
+        help="measure the learner's cost model on this machine (printed as TOML)",
+        description="Time retrainings and slices of imagination of the configured model as "
+        "the learner runs them, and print the [learner] keys of the cost model "
+        "(train_s_per_sample_epoch, rollout_s_per_call, rollout_s_per_candidate) as TOML, to "
+        "paste into a config: in simulation every learner job then costs the simulated time "
+        "this machine takes for it (times learner.compute_scale).",
+    )
+    _add_config_arguments(calibrate)
+    calibrate.add_argument(
+        "--repeats", type=int, default=5, metavar="N", help="runs of each measurement (median)"
+    )
+
     show = commands.add_parser(
         "config",
         help="print the resolved configuration",
@@ -485,6 +515,31 @@ def _command_navigate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _command_learner(args: argparse.Namespace) -> int:
+    from scheduler.learner_node import LOCAL_KEYS, run_learner_process
+
+    for override in args.overrides:
+        name = override.partition("=")[0].strip()
+        if name not in LOCAL_KEYS:
+            raise CommandError(
+                f"--set {name}: a learner takes the experiment's keys from its daemon; it may "
+                f"set only {', '.join(LOCAL_KEYS)}"
+            )
+    bus, robot = _client(argparse.Namespace(**{**vars(args), "overrides": []}))
+    return run_learner_process(robot, bus, args.overrides)
+
+
+def _command_calibrate(args: argparse.Namespace) -> int:
+    from scheduler.calibrate import calibrate
+
+    if args.repeats < 1:
+        raise CommandError(f"--repeats {args.repeats}: must be at least 1")
+    config = load_config(args.config, args.overrides)
+    result = calibrate(config, repeats=args.repeats, out=sys.stderr)
+    sys.stdout.write(result.toml(config))
+    return 0
+
+
 def _command_config(args: argparse.Namespace) -> int:
     config = load_config(args.config, args.overrides)
     sys.stdout.write(tomli_w.dumps(config_to_mapping(config)))
@@ -505,6 +560,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "check-hardware": _command_check_hardware,
         "navigate": _command_navigate,
         "config": _command_config,
+        "learner": _command_learner,
+        "calibrate": _command_calibrate,
     }
     try:
         return commands[args.command](args)

@@ -10,6 +10,13 @@ between hardware and simulation is the loop:
   the world* (steps the physics) to the earliest timer. At ``speed=inf`` it never waits on
   the wall clock; at ``speed=N`` it paces the world to N simulated seconds per wall second.
 
+A simulated loop can also be *held* (:meth:`SimulatedTimeEventLoop.hold`): while a hold
+at ``t`` is active the world stays strictly before ``t`` and the loop waits on I/O
+instead. That is how compute becomes part of simulated time: a learner job due at ``t`` holds
+the world there until its result has really arrived (the world waits for the learner, never
+the reverse), and the timer that delivers the result at ``t`` then fires in its place among
+the world's own timers, whatever the wall clock did meanwhile.
+
 Because every asyncio timer (``asyncio.sleep``, ``wait_for``, ``call_at``) runs on the
 loop's time, the same task code runs unchanged on both, and tests can exercise timing
 behaviour without waiting on the wall clock. I/O readiness (zenoh callbacks delivered with
@@ -28,6 +35,7 @@ from dataclasses import dataclass
 from typing import Protocol, TypeVar
 
 __all__ = [
+    "Hold",
     "LoopClock",
     "SimulatedTimeEventLoop",
     "SimulatedWorld",
@@ -52,7 +60,9 @@ class SimulatedWorld(Protocol):
 
     def advance_to(self, t_s: float) -> None:
         """Advance to the next step at or past ``t_s``; afterwards ``time_s >= t_s - 1e-10``
-        (the loop fires timers within 1 ns, so a smaller shortfall would stall it)."""
+        (the loop fires timers within 1 ns, so a smaller shortfall would stall it). A world
+        that advances in steps says how long they are as ``physics_dt_s`` (holds stop it a
+        step and a half early)."""
 
 
 class TimeOnlyWorld:
@@ -66,6 +76,11 @@ class TimeOnlyWorld:
     def time_s(self) -> float:
         return self._time_s
 
+    @property
+    def physics_dt_s(self) -> float:
+        """Its step (0: continuous), as a stepped world tells the loop."""
+        return self._step_s
+
     def advance_to(self, t_s: float) -> None:
         if t_s <= self._time_s:
             return
@@ -74,6 +89,33 @@ class TimeOnlyWorld:
             self._time_s += steps * self._step_s
         else:
             self._time_s = t_s
+
+
+# While held, the loop waits on I/O this long at a time (wall s) before looking again: the
+# result that releases a hold wakes it at once; this only bounds a wait nobody ends.
+_HOLD_POLL_S = 0.05
+
+
+class Hold:
+    """Keeps a simulated world strictly before ``limit_s`` until released (see the module
+    docstring); :meth:`move_to` raises the limit (never lowers it)."""
+
+    def __init__(self, holds: list[Hold], limit_s: float) -> None:
+        self._holds = holds
+        self.limit_s = limit_s
+        holds.append(self)
+
+    @property
+    def active(self) -> bool:
+        return self in self._holds
+
+    def move_to(self, limit_s: float) -> None:
+        self.limit_s = max(self.limit_s, limit_s)
+
+    def release(self) -> None:
+        """Let the world go on (idempotent)."""
+        if self in self._holds:
+            self._holds.remove(self)
 
 
 class _WorldAdvancingSelector(selectors.BaseSelector):
@@ -87,6 +129,30 @@ class _WorldAdvancingSelector(selectors.BaseSelector):
         self._speed = speed
         self._wall = wall
         self._anchor: tuple[float, float] | None = None  # (wall, simulated) at pacing start
+        self.holds: list[Hold] = []
+        # How far before a hold's limit the world must stop: a timer at the limit must not
+        # fire (the loop fires timers within 1 ns), and a stepped world lands on the first
+        # step at or past its target, so aim one and a half steps early.
+        step = float(getattr(world, "physics_dt_s", 0.0))
+        self._hold_margin_s = max(1.5 * step, 1e-6)
+        self.held_wall_s = 0.0  # wall time spent waiting for holds (bench/realtime.py)
+
+    def _hold_target(self, target_s: float) -> float | None:
+        """``target_s`` clamped by the holds; None when the world may not move at all."""
+        if not self.holds:
+            return target_s
+        limit = min(h.limit_s for h in self.holds) - self._hold_margin_s
+        if target_s <= limit:
+            return target_s
+        if limit <= self._world.time_s:
+            return None
+        return limit
+
+    def _held_select(self):  # type: ignore[no-untyped-def]
+        started = self._wall()
+        events = self._inner.select(_HOLD_POLL_S)
+        self.held_wall_s += self._wall() - started
+        return events
 
     # Registration is the inner selector's business.
     def register(self, fileobj, events, data=None):  # type: ignore[no-untyped-def]
@@ -110,7 +176,9 @@ class _WorldAdvancingSelector(selectors.BaseSelector):
             return self._inner.select(None)
         if timeout <= 0.0:
             return self._inner.select(0)
-        target_s = self._world.time_s + timeout
+        target_s = self._hold_target(self._world.time_s + timeout)
+        if target_s is None:
+            return self._held_select()
         if math.isinf(self._speed):
             events = self._inner.select(0)
             if not events:
@@ -157,13 +225,25 @@ class SimulatedTimeEventLoop(asyncio.SelectorEventLoop):
     def time(self) -> float:
         return self.world.time_s
 
+    def hold(self, limit_s: float) -> Hold:
+        """Keep the world strictly before ``limit_s`` until the hold is released."""
+        return Hold(self._simulated_selector().holds, limit_s)
+
+    @property
+    def held_wall_s(self) -> float:
+        """Wall seconds the loop has spent waiting for holds (the world waiting for compute)."""
+        return self._simulated_selector().held_wall_s
+
+    def _simulated_selector(self) -> _WorldAdvancingSelector:
+        selector = self._selector
+        assert isinstance(selector, _WorldAdvancingSelector)
+        return selector
+
     def pacing_lag_s(self) -> float:
         """How late, in wall seconds, the loop runs behind ``speed`` x the wall clock now:
         at a timer's callback, that timer's wall-clock lateness (what ``--speed 1`` users
         feel as control-tick lateness)."""
-        selector = self._selector
-        assert isinstance(selector, _WorldAdvancingSelector)
-        return selector.pacing_lag_s()
+        return self._simulated_selector().pacing_lag_s()
 
 
 def run_simulated(

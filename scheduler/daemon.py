@@ -8,6 +8,7 @@ closes the bus, and the process exits 0 after its summary; a second signal exits
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import os
 import signal
 import sys
@@ -15,8 +16,9 @@ from pathlib import Path
 from typing import TextIO
 
 from replay.run_directory import RunDirectory
+from rfqd_rt.algorithm import VARIANTS
 from rfqd_rt.config import ExperimentConfig
-from scheduler.bus import open_zenoh
+from scheduler.bus import open_zenoh, with_concrete_ports
 from scheduler.hardware_run import run_hardware_session
 from scheduler.resume import ResumePlan
 from scheduler.session import Session, SessionSummary
@@ -69,6 +71,8 @@ def run_daemon(
     recorded in ``run_dir`` (default: a new folder under ``recording.root``), or, with
     ``resume``, as the next segment of that plan's run."""
     signals = SignalStop(out)
+    if VARIANTS[config.run.variant].uses_model and config.learner.mode == "local":
+        config = dataclasses.replace(config, bus=with_concrete_ports(config.bus))
     with open_zenoh(config.bus) as zenoh_session:
         if resume is not None:
             directory = resume.directory

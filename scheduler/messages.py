@@ -50,6 +50,9 @@ class Message(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid", ser_json_inf_nan="null")
     topic: ClassVar[str] = ""  # the key below rfqd/<robot>/, set per class
+    # Who publishes it: the daemon, an operator, or the learner node. A daemon records what
+    # it publishes itself and what the others send it.
+    origin: ClassVar[str] = "daemon"
 
 
 class PoseMessage(BaseModel):
@@ -201,23 +204,284 @@ class StatusMessage(Message):
     uptime_s: Finite
     model_version: int = Field(ge=0)
     dropped_messages: int = Field(ge=0)
+    # The learner node as the daemon sees it (none: a variant without a model).
+    learner: Literal["none", "starting", "ready", "lost"] = "none"
+    learner_activity: Literal["none", "idle", "training", "imagining", "training and imagining"] = (
+        "none"
+    )
 
 
 class ControlMessage(Message):
     """An operator command."""
 
     topic: ClassVar[str] = "control"
+    origin: ClassVar[str] = "operator"
     command: Literal["pause", "resume", "stop"]
     sender: str = ""
+
+
+# -- the learner node's keys (rfqd/<robot>/learner/...) -----------------------------------------
+#
+# The daemon sends jobs, numbered in the order it issues them (``seq``), within one
+# ``session`` (a random id per run segment, set by a sync); the learner answers each with a
+# result of the same number. See scheduler.learner_client for the protocol and its timing.
+
+State37 = Annotated[list[Finite], Field(min_length=37, max_length=37)]
+Genotype = Annotated[list[Finite], Field(min_length=24, max_length=24)]
+
+
+class ArchiveDeltaMessage(BaseModel):
+    """What changed in the real archive (rfqd_rt.archive_mirror.ArchiveDelta)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    removed_ids: list[int]
+    ids: list[int]
+    genotypes: list[Genotype]
+    fitnesses: list[Finite]
+    descriptors_m: list[tuple[Finite, Finite]]
+    extras: list[list[Finite]]
+    size: int = Field(ge=0)
+
+
+class TrainJob(BaseModel):
+    """Retrain on the buffer's rows ``first_row .. first_row + rows - 1`` (global row numbers:
+    every transition ever added counts), all from episodes ``< episodes``."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    kind: Literal["train"] = "train"
+    seed: int = Field(ge=0)
+    trained_at: int = Field(ge=0)
+    episodes: int = Field(ge=0)
+    first_row: int = Field(ge=0)
+    rows: int = Field(ge=0)
+
+
+class AdoptJob(BaseModel):
+    """Make trained model ``version`` live; re-sync imagination from ``reference_state``."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    kind: Literal["adopt"] = "adopt"
+    version: int = Field(ge=1)
+    reference_state: State37
+
+
+class ImagineJob(BaseModel):
+    """Propose and roll out one slice of QD in imagination (judged at its commit)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    kind: Literal["imagine"] = "imagine"
+
+
+class CommitJob(BaseModel):
+    """Judge the slice of job ``slice_seq`` into the imagined archive (its simulated end)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    kind: Literal["commit"] = "commit"
+    slice_seq: int = Field(ge=0)
+
+
+class SelectJob(BaseModel):
+    """The BSP from the robot's pose and state (the selection service)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    kind: Literal["select"] = "select"
+    purpose: Literal["explore", "home"]
+    pose: PoseMessage
+    state: State37
+
+
+class TellJob(BaseModel):
+    """A judged execution: the archive's change and the genotype never to offer again."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    kind: Literal["tell"] = "tell"
+    episode: int = Field(ge=0)
+    genotype: Genotype
+    candidate_id: int | None = None
+    archive: ArchiveDeltaMessage
+
+
+class SnapshotJob(BaseModel):
+    """The imagination's state now, for the daemon's checkpoint (bytes on learner/state)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    kind: Literal["snapshot"] = "snapshot"
+
+
+LearnerJob = Annotated[
+    TrainJob | AdoptJob | ImagineJob | CommitJob | SelectJob | TellJob | SnapshotJob,
+    Field(discriminator="kind"),
+]
+
+
+class LearnerJobMessage(Message):
+    """A job for the learner node, number ``seq`` of ``session``."""
+
+    topic: ClassVar[str] = "learner/job"
+    session: str = Field(min_length=1, max_length=64)
+    seq: int = Field(ge=1)
+    job: LearnerJob
+
+
+class TrainOutcome(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    kind: Literal["train"] = "train"
+    version: int = Field(ge=1)
+    trained_at: int = Field(ge=0)
+    transitions: int = Field(ge=0)
+    epochs: int = Field(ge=0)
+    train_nll: Finite
+    holdout_nll: Finite
+    holdout_nll_before: Finite | None = None
+    holdout_mse: Finite
+    duration_s: Finite
+    weights_bytes: int = Field(ge=0)  # the weights follow on learner/weights
+
+
+class AdoptOutcome(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    kind: Literal["adopt"] = "adopt"
+    version: int = Field(ge=1)
+    pending: int = Field(ge=0)  # genotypes queued to be re-predicted
+
+
+class ImagineOutcome(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    kind: Literal["imagine"] = "imagine"
+    rolled_out: int = Field(ge=0)
+
+
+class CommitOutcome(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    kind: Literal["commit"] = "commit"
+    kept: int = Field(ge=0)
+    candidates: int = Field(ge=0)
+    imagined_evaluations: int = Field(ge=0)
+    model_version: int = Field(ge=0)
+    descriptors_m: list[tuple[Finite, Finite]]  # the 16 least uncertain candidates
+    disagreement_m: list[Finite]
+
+
+class ChosenCandidate(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    candidate_id: int = Field(ge=0)
+    genotype: Genotype
+    predicted_descriptor_m: tuple[Finite, Finite]
+    predicted_fitness: Finite
+    disagreement_m: Finite
+    exploration: Finite
+    is_safe: bool
+
+
+class SelectOutcome(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    kind: Literal["select"] = "select"
+    offered: int = Field(ge=0)
+    safe: int = Field(ge=0)
+    chosen: ChosenCandidate | None = None
+
+
+class TellOutcome(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    kind: Literal["tell"] = "tell"
+    archive_size: int = Field(ge=0)
+
+
+class SnapshotOutcome(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    kind: Literal["snapshot"] = "snapshot"
+    model_version: int = Field(ge=0)
+    state_bytes: int = Field(ge=0)  # the state follows on learner/state
+
+
+class SyncOutcome(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    kind: Literal["sync"] = "sync"
+    model_version: int = Field(ge=0)
+    archive_size: int = Field(ge=0)
+    buffer_rows: int = Field(ge=0)
+
+
+class ErrorOutcome(BaseModel):
+    """The job failed; ``resync``: the learner's copy is out of step, send a sync."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    kind: Literal["error"] = "error"
+    message: str
+    resync: bool = False
+
+
+LearnerOutcome = Annotated[
+    TrainOutcome
+    | AdoptOutcome
+    | ImagineOutcome
+    | CommitOutcome
+    | SelectOutcome
+    | TellOutcome
+    | SnapshotOutcome
+    | SyncOutcome
+    | ErrorOutcome,
+    Field(discriminator="kind"),
+]
+
+
+class LearnerResultMessage(Message):
+    """The answer to job ``seq``: what it did and what it cost (unscaled seconds)."""
+
+    topic: ClassVar[str] = "learner/result"
+    origin: ClassVar[str] = "learner"
+    session: str = Field(min_length=1, max_length=64)
+    seq: int = Field(ge=0)  # 0 answers the sync
+    cost_s: Finite  # the cost model's, or the measured wall time (learner.cost)
+    wall_s: Finite  # what it really took on the learner
+    result: LearnerOutcome
+
+
+class LearnerProgressMessage(Message):
+    """How far a retraining (job ``seq``) has got: the daemon's world may advance that far."""
+
+    topic: ClassVar[str] = "learner/progress"
+    origin: ClassVar[str] = "learner"
+    session: str = Field(min_length=1, max_length=64)
+    seq: int = Field(ge=1)
+    epochs: int = Field(ge=0)
+    transitions: int = Field(ge=0)
+    elapsed_s: Finite
+    holdout_nll: Finite | None = None
+
+
+class LearnerStatusMessage(Message):
+    """The learner node's heartbeat (every second of its own clock)."""
+
+    topic: ClassVar[str] = "learner/status"
+    origin: ClassVar[str] = "learner"
+    learner: str  # the node's id (host and process)
+    session: str | None = None  # the run segment it serves (None: waiting for a sync)
+    activity: Literal["waiting", "idle", "training", "imagining", "training and imagining"]
+    model_version: int = Field(ge=0)
+    buffer_rows: int = Field(ge=0)
+    archive_size: int = Field(ge=0)
+    candidates: int = Field(ge=0)
+    jobs: int = Field(ge=0)
+    dropped_messages: int = Field(ge=0)
 
 
 _ALL: tuple[type[Message], ...] = (
     MocapMessage, StateMessage, JointsMessage, CommandMessage, EpisodeMessage,
     TransitionsMessage, ModelMessage, CandidatesMessage, ArchiveMessage, SafetyMessage,
-    StatusMessage, ControlMessage,
+    StatusMessage, ControlMessage, LearnerJobMessage, LearnerResultMessage,
+    LearnerProgressMessage, LearnerStatusMessage,
 )  # fmt: skip
 TOPICS: dict[str, type[Message]] = {cls.topic: cls for cls in _ALL}
 WEIGHTS_TOPIC = "model/weights"
+# Binary payloads of the learner protocol (safetensors; their metadata names session and seq).
+SYNC_TOPIC = "learner/sync"  # daemon -> learner: the state to start from
+LEARNER_WEIGHTS_TOPIC = "learner/weights"  # learner -> daemon: a trained model, optimiser included
+LEARNER_STATE_TOPIC = "learner/state"  # learner -> daemon: the imagination's state (snapshot job)
+FALLBACK_TOPIC = "learner/candidates"  # learner -> daemon: candidates to use if it is lost
+LIVELINESS_KEY = (
+    "learner/alive"  # learner's zenoh liveliness token: rfqd/<robot>/learner/alive/<id>
+)
 # High-rate streams: a newer sample supersedes a lost one, so under congestion they may be
 # dropped. Everything else (episodes, archive, safety, control...) must arrive.
 STREAM_TOPICS = frozenset({"mocap", "state", "joints", "command"})

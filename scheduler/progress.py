@@ -60,13 +60,17 @@ class ProgressPrinter:
         self._out = out
         self._live = out.isatty() if live is None else live
         self._status_shown = False
+        self._learner: str | None = None  # its state, shown while it is not ready
 
     def episode(self, report: EpisodeReport) -> None:
+        status = format_status(report)
+        if self._learner not in (None, "ready"):
+            status += f"  learner {self._learner}"
         if self._live:
-            self._out.write(f"{_CLEAR_LINE}{format_episode(report)}\n{format_status(report)}")
+            self._out.write(f"{_CLEAR_LINE}{format_episode(report)}\n{status}")
             self._status_shown = True
         else:
-            self._out.write(f"{format_episode(report)}  |  {format_status(report)}\n")
+            self._out.write(f"{format_episode(report)}  |  {status}\n")
         self._out.flush()
 
     def safety(self, message: SafetyMessage) -> None:
@@ -82,6 +86,11 @@ class ProgressPrinter:
 
     def trained(self, report: TrainReport) -> None:
         self._line(format_training(report))
+
+    def learner(self, state: str, why: str) -> None:
+        """The learner node came up, was lost, or came back."""
+        self._learner = state
+        self._line(f"learner {state}: {why}")
 
     def close(self) -> None:
         """End the live line so what follows starts on a fresh line."""

@@ -53,9 +53,10 @@ class RunRecorder:
         self._model_version = 0
         self.recorded = 0  # messages written
         self.busy_s = 0.0  # CPU time spent recording on the loop (bench/recorder.py)
-        # In-process: what the daemon publishes. Remote: only what others send it (/control).
+        # In-process: what the daemon publishes. Remote: only what others send it (operator
+        # commands, the learner's answers).
         self._subscriptions: list[Subscription] = [
-            bus.subscribe(cls, self._on_message, remote=cls is msg.ControlMessage)
+            bus.subscribe(cls, self._on_message, remote=cls.origin != "daemon")
             for cls in msg.TOPICS.values()
         ]
         self._subscriptions.append(bus.subscribe_local_bytes(msg.WEIGHTS_TOPIC, self._on_weights))

@@ -14,10 +14,12 @@
 - the **executor** (the session's body): asks the algorithm for a plan, streams it
   (``/joints``, ``/command``), measures the outcome and publishes ``/episode``,
   ``/transitions`` and ``/archive``;
-- the **learner** (``run.schedule = "concurrent"``, model variants): retrains and imagines
-  on a worker thread while the robot walks (:mod:`scheduler.learner`), publishing
-  ``/model`` and ``/candidates``. With ``"sequential"`` the executor retrains and imagines
-  between executions instead, as in the paper (the robot stands meanwhile).
+- the **learner** (model variants): the schedule of the learner node, which trains and
+  imagines in a process of its own (:mod:`scheduler.learner_client`), publishing ``/model``
+  and ``/candidates``. With ``run.schedule = "concurrent"`` it works while the robot walks;
+  with ``"sequential"`` the executor awaits it between executions, as in the paper (the
+  robot stands meanwhile, the other tasks go on). On a bus without zenoh (tests, benches)
+  the node runs on threads beside the session (:class:`scheduler.learner_node.LearnerNode`).
 
 A preempted execution is not judged by the archive (its displacement is not a 5 s
 behaviour) but its transitions still go to the replay buffer. After a stop the robot stands
@@ -30,9 +32,9 @@ robot's pose when the run started is the origin, heading along +x.
 
 After every execution, before its ``/episode`` is published, ``checkpoint`` (if given) is
 called with the algorithm, the buffer and the run's :class:`~replay.checkpoint.RunProgress`
-(under the learner's lock in the concurrent schedule, so the state is consistent). A
-session resumed from a checkpoint (``resume``) continues its episode numbering, run time
-and run frame.
+(the learner's imagination fetched first, so the state is of one moment). A session
+resumed from a checkpoint (``resume``) continues its episode numbering, run time and run
+frame, and its learner is synced from the checkpoint's model and imagination.
 """
 
 from __future__ import annotations
@@ -48,7 +50,7 @@ import numpy as np
 from drivers.interface import DriverError, JointState, MocapSource, RobotDriver
 from replay.buffer import TransitionBuffer
 from replay.checkpoint import RunProgress
-from rfqd_rt.algorithm import RFQD, Context, Outcome, Plan, TellReport
+from rfqd_rt.algorithm import RFQD, Context, Outcome, Plan, SelectionRequest, TellReport
 from rfqd_rt.archive import AddResult, ArchiveMetrics
 from rfqd_rt.config import ExperimentConfig
 from rfqd_rt.controller import PeriodicGaitController
@@ -61,7 +63,7 @@ from scheduler.bus import Bus
 from scheduler.clock import LoopClock
 from scheduler.estimator import KalmanPoseEstimator, PoseEstimate
 from scheduler.execution import ExecutionTrace, execute_controller, full_state
-from scheduler.learner import ConcurrentLearner
+from scheduler.learner_client import LearnerClient, LearnerState
 from scheduler.taskgroup import owned_tasks
 from scheduler.watchdog import SafetyAction, SafetyCause, SafetyVerdict, Watchdog
 
@@ -224,6 +226,7 @@ class Session:
         buffer: TransitionBuffer | None = None,
         on_episode: Callable[[EpisodeReport], None] = lambda report: None,
         on_train: Callable[[TrainReport], None] = lambda report: None,
+        on_learner: Callable[[str, str], None] = lambda state, why: None,
         checkpoint: Callable[[RFQD, TransitionBuffer, RunProgress], object] | None = None,
         resume: RunProgress | None = None,
         segment: int = 1,
@@ -238,6 +241,7 @@ class Session:
         )
         self.on_episode = on_episode
         self.on_train = on_train
+        self.on_learner = on_learner
         self.checkpoint = checkpoint
         self.segment = segment
         self.clock = LoopClock()
@@ -278,11 +282,14 @@ class Session:
         self._last_state: np.ndarray | None = None  # at the start of the latest plan
         self._candidates_published_at = -1
         self._last_messages: tuple[msg.EpisodeMessage, msg.ArchiveMessage] | None = None
-        self.learner: ConcurrentLearner | None = None
-        if config.run.schedule == "concurrent" and algorithm.spec.uses_model:
-            self.learner = ConcurrentLearner(
-                algorithm=algorithm, buffer=self.buffer, reference_state=self._reference_state,
+        self.learner: LearnerClient | None = None
+        self.learner_node = None  # the in-process node, on a bus without zenoh
+        if algorithm.spec.uses_model:
+            self.learner = LearnerClient(
+                config=config, bus=self.bus, algorithm=algorithm, buffer=self.buffer,
+                episodes=lambda: self.episodes, reference_state=lambda: self._last_state,
                 on_trained=self._trained, on_imagined=self._imagined,
+                on_change=self._learner_changed,
             )  # fmt: skip
 
     def run_time_s(self) -> float:
@@ -407,15 +414,29 @@ class Session:
             self.publish_status(tick.index)
 
     def publish_status(self, heartbeat: int = 0) -> None:
-        model = self.algorithm.model
+        learner = self.learner
         self.bus.publish(
             msg.StatusMessage(
                 time_s=self.clock.now_s(), heartbeat=heartbeat, mode=self._mode_now(),  # type: ignore[arg-type]
                 evaluations=self.algorithm.evaluations, preempted=self.preempted,
                 uptime_s=self.clock.now_s() - self._started_s,
-                model_version=model.version if model else 0, dropped_messages=self.bus.dropped,
+                model_version=self.algorithm.model_version, dropped_messages=self.bus.dropped,
+                learner=learner.state.value if learner is not None else "none",  # type: ignore[arg-type]
+                learner_activity=learner.activity if learner is not None else "none",  # type: ignore[arg-type]
             )
         )  # fmt: skip
+
+    def _start_learner(self) -> None:
+        """Start the learner client, and on a bus without zenoh the node beside it."""
+        learner = self.learner
+        assert learner is not None
+        learner.start()
+        if not self.bus.remote:
+            from scheduler.learner_node import LearnerNode
+
+            self.learner_node = LearnerNode(self.bus, name="in-process")
+            self.learner_node.start()
+            learner.attach_in_process()
 
     # -- executor ------------------------------------------------------------------------------
 
@@ -471,69 +492,78 @@ class Session:
             await self._wake.wait()
             self._wake.clear()
 
-    def _train_and_imagine(self, context: Context) -> None:
-        """The sequential schedule: retrain when due, then a few slices of imagination."""
-        algorithm = self.algorithm
-        if algorithm.training_due() and len(self.buffer) >= 2:
-            self._trained(algorithm.train(self.buffer.transitions(), context.state))
-        if algorithm.imagine(self.config.imagination.batches_per_evaluation):
-            self._publish_candidates()
-
-    def _reference_state(self) -> np.ndarray:
-        assert self._last_state is not None
-        return self._last_state
-
-    def _trained(self, report: TrainReport) -> None:
-        self.on_train(report)
-        self._publish_model(report)
-
-    def _imagined(self, kept: int) -> None:
-        # At most once per evaluation: a monitor needs no more, and the loop has better to do.
-        if self._candidates_published_at != self.algorithm.evaluations:
-            self._candidates_published_at = self.algorithm.evaluations
-            self._publish_candidates()
-
-    async def _plan(self, context: Context) -> Plan:
-        self._last_state = context.state
-        if self.learner is not None:
-            return await self.learner.ask(context)
-        self._train_and_imagine(context)
-        return self.algorithm.ask(context)
-
-    async def _tell(self, plan: Plan, outcome: Outcome) -> TellReport:
-        if self.learner is not None:
-            return await self.learner.tell(plan, outcome)
-        return self.algorithm.tell(plan, outcome)
-
-    def _publish_model(self, report: TrainReport) -> None:
-        model = self.algorithm.model
-        assert model is not None
-        weights = model.to_bytes()
-        self.bus.publish(
-            msg.ModelMessage(
-                version=model.version, transitions=report.transitions, epochs=report.epochs,
-                train_nll=report.train_nll, holdout_nll=report.holdout_nll,
-                holdout_nll_before=msg.finite_or_none(report.holdout_nll_before),
-                holdout_mse=report.holdout_mse, duration_s=report.duration_s,
-                weights_bytes=len(weights),
+    def _trained(self, outcome: msg.TrainOutcome) -> None:
+        self.on_train(
+            TrainReport(
+                transitions=outcome.transitions, epochs=outcome.epochs,
+                train_nll=outcome.train_nll, holdout_mse=outcome.holdout_mse,
+                holdout_nll=outcome.holdout_nll,
+                holdout_nll_before=(
+                    outcome.holdout_nll_before
+                    if outcome.holdout_nll_before is not None else math.nan
+                ),
+                duration_s=outcome.duration_s,
             )
         )  # fmt: skip
-        self.bus.publish_bytes(msg.WEIGHTS_TOPIC, weights)
 
-    def _publish_candidates(self) -> None:
-        imagination, model = self.algorithm.imagination, self.algorithm.model
-        assert imagination is not None
-        assert model is not None
-        candidates = imagination.candidates()
-        best = np.argsort(candidates.disagreement, kind="stable")[:_CANDIDATES_SHOWN]
+    def _imagined(self, outcome: msg.CommitOutcome) -> None:
+        # At most once per evaluation: a monitor needs no more, and the loop has better to do.
+        if self._candidates_published_at == self.algorithm.evaluations:
+            return
+        self._candidates_published_at = self.algorithm.evaluations
         self.bus.publish(
             msg.CandidatesMessage(
-                model_version=model.version, count=len(candidates),
-                imagined_evaluations=imagination.imagined_evaluations,
-                descriptors_m=[tuple(d) for d in candidates.descriptors[best].tolist()],
-                disagreement_m=candidates.disagreement[best].tolist(),
+                model_version=outcome.model_version, count=outcome.candidates,
+                imagined_evaluations=outcome.imagined_evaluations,
+                descriptors_m=outcome.descriptors_m, disagreement_m=outcome.disagreement_m,
             )
         )  # fmt: skip
+
+    def _learner_changed(self, state: LearnerState, why: str) -> None:
+        self.on_learner(state.value, why)
+        self.publish_status()  # now, not at the next heartbeat
+
+    async def _plan(self, context: Context) -> tuple[Plan, Context]:
+        """The plan from ``context`` (in the sequential schedule after the learner's work,
+        from the context once it is done: the robot stood meanwhile)."""
+        self._last_state = context.state
+        learner = self.learner
+        if learner is not None:
+            learner.wake()
+            if self.config.run.schedule == "sequential":
+                await learner.between_executions()
+                context = await self._context()
+                self._last_state = context.state
+        request = self.algorithm.plan(context)
+        while isinstance(request, SelectionRequest):
+            selection = await learner.select(context, request.purpose) if learner else None
+            request = self.algorithm.complete(context, request, selection)
+        return request, context
+
+    async def _plan_interruptibly(self, context: Context) -> tuple[Plan, Context] | None:
+        """:meth:`_plan`, abandoned (None) if a stop, halt or pause comes meanwhile."""
+        self._preempt.clear()  # set again by any of them from here on
+        planning = asyncio.ensure_future(self._plan(context))
+        interrupted = asyncio.ensure_future(self._preempt.wait())
+        try:
+            await asyncio.wait([planning, interrupted], return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            interrupted.cancel()
+        if planning.done() and not self._interrupted():
+            return planning.result()
+        planning.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await planning
+        return None
+
+    def _interrupted(self) -> bool:
+        return self._stop is not None or self._halted is not None or self._paused
+
+    def _tell(self, plan: Plan, outcome: Outcome) -> TellReport:
+        told = self.algorithm.tell(plan, outcome)
+        if self.learner is not None:
+            self.learner.told(plan, self.episodes)
+        return told
 
     def _driver_fault(self, fault: DriverError) -> None:
         """A driver that failed after its own retries: a safety stop (``fault`` event)."""
@@ -582,7 +612,7 @@ class Session:
         )  # fmt: skip
         told = None
         if trace.completed:
-            told = await self._tell(
+            told = self._tell(
                 plan, Outcome(fitness=fitness, descriptor=bd, heading_change_rad=turn)
             )
         else:
@@ -592,11 +622,10 @@ class Session:
         latency = None
         if self._preempted_at_s is not None and not trace.completed:
             latency = trace.end_s - self._preempted_at_s
-        model = self.algorithm.model
         return EpisodeReport(
             index=self.episodes, plan=plan, start=start, end=end, descriptor=bd, fitness=fitness,
             trace=trace, told=told, metrics=self.algorithm.metrics(),
-            model_version=model.version if model else 0, preempt_latency_s=latency,
+            model_version=self.algorithm.model_version, preempt_latency_s=latency,
         )  # fmt: skip
 
     def _episode_messages(
@@ -640,9 +669,8 @@ class Session:
             last_archive_json=last[1].model_dump_json() if last else None,
         )  # fmt: skip
         if self.learner is not None:
-            await self.learner.locked(self.checkpoint, self.algorithm, self.buffer, progress)
-        else:
-            self.checkpoint(self.algorithm, self.buffer, progress)
+            await self.learner.snapshot()
+        self.checkpoint(self.algorithm, self.buffer, progress)
 
     async def _episodes(self) -> str:
         """The executor: episodes until a reason to stop, which it returns."""
@@ -671,10 +699,15 @@ class Session:
                 continue
             try:
                 context = await self._context()
+                planned = await self._plan_interruptibly(context)
             except DriverError as fault:
                 self._driver_fault(fault)
                 continue
-            plan = await self._plan(context)
+            # A stop, halt or pause while the plan was made (the sequential schedule waits
+            # for the learner meanwhile) wins: nothing starts after it.
+            if planned is None or self.clock.now_s() >= deadline:
+                continue
+            plan, context = planned
             if plan.mode is Mode.STOP:
                 self._act(
                     SafetyVerdict(
@@ -710,7 +743,11 @@ class Session:
                     tasks.create_task(self._heartbeat(), name="heartbeat"),
                 ]
                 if self.learner is not None:
-                    helpers.append(tasks.create_task(self.learner.run(), name="learner"))
+                    self._start_learner()
+                    if self.learner_node is not None:
+                        helpers.append(tasks.create_task(self.learner_node.run(), name="node"))
+                    if self.config.run.schedule == "concurrent":
+                        helpers.append(tasks.create_task(self.learner.run(), name="learner"))
                 try:
                     await self.robot.set_torque(True)
                     await self.robot.stand()
@@ -727,6 +764,8 @@ class Session:
         finally:
             if self.learner is not None:
                 await self.learner.close()
+            if self.learner_node is not None:
+                self.learner_node.close()
             control.close()
             states.close()
         algorithm = self.algorithm
@@ -739,9 +778,9 @@ class Session:
             metrics=algorithm.metrics(),
             mode_counts=dict(algorithm.mode_counts),
             imagined_evaluations=(
-                algorithm.imagination.imagined_evaluations if algorithm.imagination else 0
+                self.learner.stats.imagined_evaluations if self.learner is not None else 0
             ),
-            model_version=algorithm.model.version if algorithm.model else 0,
+            model_version=algorithm.model_version,
             safety_events=self.safety_events,
             dropped_messages=self.bus.dropped,
         )

@@ -97,6 +97,7 @@ def session_main(
             buffer=resume.buffer if resume is not None else None,
             bus=bus, on_episode=episode,
             on_train=printer.trained if printer else lambda report: None,
+            on_learner=printer.learner if printer else lambda state, why: None,
             checkpoint=writer.write if writer is not None else None,
             resume=resume.progress if resume is not None else None, segment=o.segment,
         )  # fmt: skip

@@ -189,3 +189,99 @@ def test_tick_period_must_be_positive() -> None:
 
     with pytest.raises(ValueError, match="period_s"):
         run_simulated(main, TimeOnlyWorld())
+
+
+def test_a_hold_keeps_the_world_before_its_limit_until_released() -> None:
+    world = TimeOnlyWorld(step_s=0.004)
+    seen: list[float] = []
+
+    async def main() -> float:
+        loop = asyncio.get_running_loop()
+        assert isinstance(loop, SimulatedTimeEventLoop)
+        hold = loop.hold(1.0)
+        # A thread releases it after the loop has sat at the hold for a while (wall time):
+        # the world must not move meanwhile, and the timer at the limit must wait too.
+        loop.call_at(1.0, lambda: seen.append(world.time_s))
+
+        def release_later() -> None:
+            import time
+
+            time.sleep(0.2)
+            seen.append(world.time_s)  # where the world waited
+            loop.call_soon_threadsafe(hold.release)
+
+        import threading
+
+        threading.Thread(target=release_later).start()
+        await asyncio.sleep(2.0)
+        return world.time_s
+
+    assert run_simulated(main, world) == pytest.approx(2.0)
+    waited, fired = seen
+    assert 1.0 - 0.01 < waited < 1.0  # strictly before the limit, within two steps of it
+    assert fired == pytest.approx(1.0, abs=0.004)  # the timer at the limit, once released
+
+
+def test_a_hold_moves_forward_and_several_holds_take_the_earliest() -> None:
+    world = TimeOnlyWorld()
+
+    async def main() -> list[float]:
+        loop = asyncio.get_running_loop()
+        assert isinstance(loop, SimulatedTimeEventLoop)
+        first, second = loop.hold(0.5), loop.hold(3.0)
+        positions = []
+
+        async def watch() -> None:
+            await asyncio.sleep(5.0)  # a timer past the holds: the world goes as far as it may
+            positions.append(world.time_s)
+
+        task = asyncio.create_task(watch())
+        await asyncio.sleep(0)
+
+        def step(action, then) -> None:  # type: ignore[no-untyped-def]
+            positions.append(world.time_s)
+            action()
+            loop.call_soon_threadsafe(then)
+
+        import threading
+
+        done = asyncio.Event()
+        threading.Timer(0.1, lambda: loop.call_soon_threadsafe(
+            step, lambda: first.move_to(1.0), lambda: None)).start()  # fmt: skip
+        threading.Timer(0.3, lambda: loop.call_soon_threadsafe(
+            step, first.release, lambda: None)).start()  # fmt: skip
+        threading.Timer(0.5, lambda: loop.call_soon_threadsafe(
+            step, second.release, done.set)).start()  # fmt: skip
+        await done.wait()
+        await task
+        return positions
+
+    positions = run_simulated(main, world)
+    at_first, at_moved, at_second = positions[0], positions[1], positions[2]
+    assert at_first == pytest.approx(0.5, abs=1e-5)
+    assert at_first < 0.5
+    assert at_moved == pytest.approx(1.0, abs=1e-5)
+    assert at_moved < 1.0
+    assert at_second == pytest.approx(3.0, abs=1e-5)
+    assert at_second < 3.0
+
+
+def test_a_paced_loop_respects_holds_too() -> None:
+    world = TimeOnlyWorld()
+
+    async def main() -> float:
+        loop = asyncio.get_running_loop()
+        assert isinstance(loop, SimulatedTimeEventLoop)
+        hold = loop.hold(0.05)
+        loop.call_later(0.0, lambda: None)
+        import threading
+
+        threading.Timer(0.3, lambda: loop.call_soon_threadsafe(hold.release)).start()
+        before = []
+        threading.Timer(0.25, lambda: before.append(world.time_s)).start()
+        await asyncio.sleep(0.1)
+        assert before
+        assert before[0] < 0.05
+        return world.time_s
+
+    assert run_simulated(main, world, speed=100.0) == pytest.approx(0.1)

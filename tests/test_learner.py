@@ -1,137 +1,164 @@
-"""scheduler.learner: training in another process and imagination on a thread, while the
-loop keeps its ticks (simulated clock: the loop never waits on the wall clock itself)."""
+"""The learner node and its client in a session, on the simulated clock (in-process bus).
+
+What the daemon does with a learner in another process is the same code with a zenoh bus
+(``test_learner_processes.py``); here the node runs on threads beside the session.
+"""
 
 from __future__ import annotations
 
-import asyncio
+import dataclasses
+import itertools
 
 import numpy as np
 import pytest
-import safetensors.torch
-import torch
+from conftest import small_rfqd_config
 
-from replay.buffer import TransitionBuffer
-from rfqd_rt.algorithm import RFQD, Context, Outcome, run_training_job
-from rfqd_rt.config import parse_config
-from rfqd_rt.controller import GENOTYPE_DIM
-from rfqd_rt.pose import Pose2D
-from scheduler.clock import LoopClock, TimeOnlyWorld, run_simulated
-from scheduler.learner import ConcurrentLearner
-
-SMALL = [
-    "model.hidden_units=64", "model.max_epochs=5", "imagination.batch_size=32",
-    "qd.initial_random=1",
-]  # fmt: skip
+from drivers.sim_mocap import SimulatedMocap
+from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
+from rfqd_rt.algorithm import RFQD
+from rfqd_rt.compute_cost import selection_cost_s, training_cost_s
+from rfqd_rt.recovery import Mode
+from scheduler import messages as msg
+from scheduler.clock import run_simulated
+from scheduler.session import EpisodeReport, Session, StopReason
+from scheduler.simulated_run import run_simulated_session
 
 
-def past_the_random_start(config) -> RFQD:
-    algorithm = RFQD(config)
-    rng = np.random.default_rng(0)
-    for _ in range(3):
-        plan = algorithm.ask(Context(pose=Pose2D(0.0, 0.0, 0.0), state=np.zeros(37)))
-        d = rng.uniform(-0.2, 0.2, size=2)
-        algorithm.tell(plan, Outcome(fitness=-1.0, descriptor=d, heading_change_rad=0.0))
-    return algorithm
+def rows(reports: list[EpisodeReport]) -> list[tuple]:
+    return [
+        (r.index, r.plan.reason, r.mode.value, tuple(r.descriptor.tolist()), r.trace.start_s,
+         r.fitness, r.model_version, r.metrics.qd_score)
+        for r in reports
+    ]  # fmt: skip
 
 
-def test_the_loop_keeps_ticking_while_the_model_trains(robot_transitions) -> None:
-    config = parse_config("", SMALL)
-    algorithm = past_the_random_start(config)
-    assert algorithm.training_due()
-    buffer = TransitionBuffer(10_000)
-    buffer.add(robot_transitions, execution=0)
-    trained = []
-    imagined = []
-    ticks_before_trained: list[int] = []
+def run(config, on_start=lambda session: None):  # type: ignore[no-untyped-def]
+    reports: list[EpisodeReport] = []
+    sessions: list[Session] = []
 
-    async def main() -> int:
-        learner = ConcurrentLearner(
-            algorithm=algorithm, buffer=buffer, reference_state=lambda: robot_transitions.states[0],
-            on_trained=trained.append, on_imagined=imagined.append,
+    def started(session: Session) -> None:
+        sessions.append(session)
+        on_start(session)
+
+    summary = run_simulated_session(config, on_episode=reports.append, on_start=started)
+    return summary, reports, sessions[0]
+
+
+@pytest.mark.parametrize("schedule", ["concurrent", "sequential"])
+def test_the_same_seed_gives_the_same_run_in_either_schedule(schedule: str) -> None:
+    config = small_rfqd_config(f"run.schedule={schedule}", "run.evaluations=9", "run.seed=4")
+    first, a, _ = run(config)
+    second, b, _ = run(config)
+    assert rows(a) == rows(b)
+    assert first.simulated_s == second.simulated_s
+    assert first.model_version >= 2
+    assert "bsp" in {r.plan.reason for r in a}
+
+
+def test_a_sequential_robot_stands_for_the_modelled_cost_and_the_loop_keeps_beating() -> None:
+    scale = 200.0
+    config = small_rfqd_config("run.schedule=sequential", "run.evaluations=5",
+                               f"learner.compute_scale={scale}")  # fmt: skip
+    statuses: list[float] = []
+    commands: list[float] = []
+    trainings: list[msg.ModelMessage] = []
+
+    def watch(session: Session) -> None:
+        session.bus.subscribe(msg.StatusMessage, lambda m: statuses.append(m.time_s), remote=False)
+        session.bus.subscribe(msg.CommandMessage, lambda m: commands.append(m.time_s),
+                              remote=False)  # fmt: skip
+        session.bus.subscribe(msg.ModelMessage, trainings.append, remote=False)
+
+    reports: list[EpisodeReport] = []
+    run_simulated_session(config, on_episode=reports.append, on_start=watch)
+    # The first retraining is due after the random start (3 executions): the robot stood
+    # from the end of the third execution to the start of the fourth for at least its cost.
+    first_model = trainings[0]
+    cost = scale * training_cost_s(config, transitions=first_model.transitions,
+                                   epochs=first_model.epochs)  # fmt: skip
+    stood_from, stood_to = reports[2].trace.end_s, reports[3].trace.start_s
+    assert stood_to - stood_from >= cost + scale * selection_cost_s(config) - 0.01
+    assert not [t for t in commands if stood_from + 0.05 < t < stood_to - 0.05]
+    # ...while the heartbeat kept its period (the loop never blocked on learning).
+    beats = [t for t in statuses if stood_from <= t <= stood_to]
+    assert len(beats) >= int(cost) - 1
+    assert np.allclose(np.diff(beats), config.watchdog.status_period_s, atol=0.02)
+
+
+class SilencedMocap:
+    """Simulated mocap that delivers nothing between two simulated times."""
+
+    def __init__(self, inner: SimulatedMocap, silent_from_s: float, silent_to_s: float) -> None:
+        self._inner, self._window = inner, (silent_from_s, silent_to_s)
+
+    async def frames(self):  # type: ignore[no-untyped-def]
+        async for frame in self._inner.frames():
+            if not self._window[0] <= frame.receive_time_s < self._window[1]:
+                yield frame
+
+
+def test_a_mocap_dropout_during_a_sequential_retraining_still_stops_the_robot() -> None:
+    config = small_rfqd_config("run.schedule=sequential", "run.evaluations=5",
+                               "learner.compute_scale=500")  # fmt: skip
+    safety: list[msg.SafetyMessage] = []
+    with QuteeSimulation(config.sim) as world:
+        session = Session(
+            config=config, robot=SimulatedQutee(world, config.robot),
+            mocap=SilencedMocap(SimulatedMocap(world, config.mocap, np.random.default_rng(0)),
+                                17.0, 60.0),
+            algorithm=RFQD(config),
         )  # fmt: skip
-        task = asyncio.create_task(learner.run())
-        ticks = 0
-        async for _ in LoopClock().ticks(1.0 / 50.0):
-            ticks += 1
-            if trained and not ticks_before_trained:
-                ticks_before_trained.append(ticks)
-            if len(imagined) >= 3:
-                break
-        task.cancel()
-        await learner.close()
-        return ticks
-
-    run_simulated(main, TimeOnlyWorld())
-    # The control loop went on at 50 Hz (simulated) the whole time the process trained.
-    assert ticks_before_trained[0] > 10
-    assert len(trained) == 1
-    assert trained[0].transitions == len(robot_transitions.states)
-    assert algorithm.model.version == 1
-    assert algorithm.imagination.model_version == 1  # re-synced on the new model
-    assert algorithm.imagination.imagined_evaluations >= 3 * 32
-    assert not algorithm.training_due()
+        session.bus.subscribe(msg.SafetyMessage, safety.append, remote=False)
+        summary = run_simulated(session.run, world)
+    # Three random executions end at 16 s; the retraining (about 20 s at this scale) starts
+    # then, the robot standing; the mocap goes silent at 17 s: stale 0.5 s later.
+    assert summary.stop_reason == StopReason.MOCAP_STALE
+    assert summary.evaluations == 3
+    (stop,) = [m for m in safety if m.event == "stop"]
+    assert 17.4 < stop.time_s < 17.7
 
 
-def test_a_training_job_is_the_same_wherever_it_runs(robot_transitions) -> None:
-    config = parse_config("", SMALL)
-    a = past_the_random_start(config)
-    b = past_the_random_start(config)
-    job_a = a.training_job(robot_transitions)
-    job_b = b.training_job(robot_transitions)
-    assert job_a.seed == job_b.seed
-    result_a = run_training_job(config, job_a)
-    result_b = run_training_job(config, job_b)
-    tensors_a = safetensors.torch.load(result_a.weights)
-    tensors_b = safetensors.torch.load(result_b.weights)
-    assert tensors_a.keys() == tensors_b.keys()
-    for name, tensor in tensors_a.items():
-        assert torch.equal(tensor, tensors_b[name]), name
-    a.adopt(result_a, robot_transitions.states[0])
-    assert a.model.version == 1
-    assert a.trained_at == 3
+def test_a_concurrent_robot_keeps_walking_while_the_model_trains() -> None:
+    config = small_rfqd_config("run.schedule=concurrent", "run.evaluations=10",
+                               "learner.compute_scale=20")  # fmt: skip
+    summary, reports, session = run(config)
+    gaps = [b.trace.start_s - a.trace.end_s for a, b in itertools.pairwise(reports)]
+    select_s = 20 * selection_cost_s(config) + 0.05  # the BSP's own cost, and a tick
+    assert max(gaps) <= select_s
+    assert summary.model_version >= 1  # trainings (each ~10 s here) landed meanwhile
+    assert session.learner is not None
+    assert session.learner.stats.trainings >= 1
 
 
-def test_ask_and_tell_through_the_learner() -> None:
-    config = parse_config("", SMALL)
-    algorithm = RFQD(config)
-    buffer = TransitionBuffer(10)
-
-    async def main() -> tuple:
-        learner = ConcurrentLearner(
-            algorithm=algorithm, buffer=buffer, reference_state=lambda: np.zeros(37)
-        )
-        plan = await learner.ask(Context(pose=Pose2D(0.0, 0.0, 0.0), state=np.zeros(37)))
-        told = await learner.tell(
-            plan, Outcome(fitness=-0.5, descriptor=np.array([0.1, 0.0]), heading_change_rad=0.0)
-        )
-        await learner.close()
-        return plan, told
-
-    plan, told = run_simulated(main, TimeOnlyWorld())
-    assert plan.genotype.shape == (GENOTYPE_DIM,)
-    assert told.verdict.status.value == "added"
-    assert algorithm.evaluations == 1
+def test_the_concurrent_schedule_never_recovers_for_want_of_a_candidate() -> None:
+    # Wide zones: every execution starts inside the exploration zone.
+    config = small_rfqd_config("run.schedule=concurrent", "run.evaluations=14",
+                               "model.retrain_every=3")  # fmt: skip
+    summary, reports, _ = run(config)
+    assert summary.model_version >= 3
+    assert all(r.mode is Mode.EXPLORE for r in reports)
+    after_model = [r.plan.reason for r in reports if r.index >= config.qd.initial_random + 1]
+    assert after_model.count("bsp") >= len(after_model) - 2
 
 
-@pytest.mark.slow
-def test_a_concurrent_rfqd_session_learns_while_it_walks() -> None:
-    from test_session import SHORT_RFQD, session
+def test_the_session_reports_its_learner() -> None:
+    config = small_rfqd_config("run.evaluations=4")
+    statuses: list[msg.StatusMessage] = []
+    _summary, _, session = run(
+        config,
+        on_start=lambda s: s.bus.subscribe(msg.StatusMessage, statuses.append, remote=False),
+    )
+    assert {s.learner for s in statuses} <= {"starting", "ready"}
+    assert statuses[-1].learner == "ready"
+    assert session.learner_node is not None
+    assert session.learner_node.jobs_done > 0
 
-    # Concurrently at full speed, what happens depends on how fast this machine trains and
-    # imagines against a world that does not wait: a small model and small batches keep
-    # the learner up with it, and zones too wide to leave keep any trajectory going for 40
-    # evaluations (staying inside the paper's zones is test_session's sequential test).
-    overrides = [o for o in SHORT_RFQD if not o.startswith("run.schedule")]
-    config = parse_config(
-        "",
-        [
-            *overrides, "run.schedule=concurrent", "model.hidden_units=64",
-            "model.max_epochs=10", "imagination.batch_size=32",
-            "zones.exploration_radius_m=2", "zones.recovery_radius_m=3",
-        ],
-    )  # fmt: skip
-    summary, reports, _ = session(config)
-    assert summary.evaluations == 40
-    assert summary.model_version >= 2
-    assert summary.imagined_evaluations > 0
-    assert "bsp" in {r.plan.reason for r in reports}
+
+def test_variants_without_a_model_have_no_learner() -> None:
+    config = dataclasses.replace(
+        small_rfqd_config("run.evaluations=2"),
+        run=dataclasses.replace(small_rfqd_config().run, variant="no-da", evaluations=2),
+    )
+    _, _, session = run(config)
+    assert session.learner is None
+    assert session.learner_node is None

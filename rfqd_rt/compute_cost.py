@@ -1,0 +1,52 @@
+"""What a learner job costs in simulated time: the cost model of ``[learner]``.
+
+In simulation the learner's compute is part of simulated time (see
+:mod:`scheduler.learner_client`): a job started at simulated time ``t`` delivers its result
+at ``t + cost``. With ``learner.cost = "modelled"`` the cost is a deterministic function of
+the job's size, so a run is reproducible from its seed at any speed:
+
+- a retraining: ``job_overhead + train_s_per_sample_epoch x transitions x epochs`` (the
+  epochs are the training's own, known when it ends; it is deterministic too);
+- one slice of imagination: ``job_overhead + rollout_s_per_call + rollout_s_per_candidate x
+  imagination.batch_size`` (always charged as a full batch, even the last slice of a
+  re-prediction, so that its cost is known when it starts);
+- one selection (the BSP's shortlist re-predicted from the robot's state): ``job_overhead +
+  rollout_s_per_call + rollout_s_per_candidate x imagination.shortlist``;
+- adopting a model, a commit or any other bookkeeping job: ``job_overhead``.
+
+With ``"measured"`` it is the job's wall duration on the learner. Either is multiplied by
+``learner.compute_scale`` (1: this machine; > 1: a slower robot computer; < 1: a faster
+one). ``rfqd-rt calibrate`` measures the constants on the current machine.
+"""
+
+from __future__ import annotations
+
+from rfqd_rt.config import ExperimentConfig
+
+__all__ = ["selection_cost_s", "slice_cost_s", "training_cost_s", "unit_cost_s"]
+
+
+def unit_cost_s(config: ExperimentConfig) -> float:
+    """A bookkeeping job (adopt, commit): the fixed overhead, unscaled (s)."""
+    return config.learner.job_overhead_s
+
+
+def training_cost_s(config: ExperimentConfig, *, transitions: int, epochs: int) -> float:
+    """A retraining on ``transitions`` that ran ``epochs`` epochs, unscaled (s)."""
+    c = config.learner
+    return c.job_overhead_s + c.train_s_per_sample_epoch * transitions * epochs
+
+
+def _rollout_cost_s(config: ExperimentConfig, candidates: int) -> float:
+    c = config.learner
+    return c.job_overhead_s + c.rollout_s_per_call + c.rollout_s_per_candidate * candidates
+
+
+def slice_cost_s(config: ExperimentConfig) -> float:
+    """One slice of QD in imagination (a full batch), unscaled (s)."""
+    return _rollout_cost_s(config, config.imagination.batch_size)
+
+
+def selection_cost_s(config: ExperimentConfig) -> float:
+    """One BSP selection with its shortlist re-predicted, unscaled (s)."""
+    return _rollout_cost_s(config, config.imagination.shortlist)

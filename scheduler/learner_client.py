@@ -1,0 +1,817 @@
+"""The daemon's side of the learner node: jobs over the bus, on the loop's clock.
+
+:class:`LearnerClient` is a task of the session. It decides *when* the learner works (the
+schedule, the clock master) and the learner node (:mod:`scheduler.learner_node`) does the
+work, in its own process; they meet only on ``rfqd/<robot>/learner/...``.
+
+**Schedules.** Both go through the same jobs:
+
+- ``concurrent``: :meth:`run` retrains whenever the algorithm says so (the robot keeps
+  walking on the current model; the new one is adopted when it is back) and runs up to
+  ``imagination.batches_per_evaluation`` slices of imagination per real evaluation while
+  the robot walks;
+- ``sequential``: :meth:`between_executions` retrains when due, then runs those slices,
+  and the executor awaits it while the robot stands (the loop keeps running the estimator,
+  the watchdog, the heartbeat and operator commands meanwhile).
+
+The executor asks :meth:`select` for the BSP's pick and :meth:`told` after each judged
+execution (the archive's change goes to the learner's mirror).
+
+**Time.** On hardware the clock is the wall and a result is used when it arrives. In
+simulation every job costs simulated time (:mod:`rfqd_rt.compute_cost`, scaled by
+``learner.compute_scale``): a job issued at ``t`` starts when its track is free (slices of
+imagination one after another; selections, snapshots and retrainings beside them), and its
+result is delivered at ``start + cost`` by a timer of the loop, never earlier. Until the
+result has really arrived the loop is *held* just before that time
+(:meth:`scheduler.clock.SimulatedTimeEventLoop.hold`): the world waits for the learner,
+never the reverse. A retraining's cost depends on its epochs, known at its end: its hold
+follows the epochs reported so far (``learner/progress``). So a simulated run is the same
+at any ``--speed``, concurrent or sequential, and the paper's training penalty appears
+when the sequential robot stands for it.
+
+**Presence.** The learner announces itself with a zenoh liveliness token; the client then
+sends it a sync (the whole state to start from, in a new session) and the jobs follow. If
+it vanishes (its process died, its host left the bus), stays silent for
+``learner.timeout_s`` or never comes up within ``learner.connect_timeout_s``, the learner
+is *lost*: jobs in flight are dropped, the robot goes on with the last model, selecting
+from the last candidates the learner sent (then as no-DA does, from Iso+LineDD
+offspring), and a learner that comes back is synced from the daemon's archive, buffer and
+last model and adopted at its next retraining.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import dataclasses
+import enum
+import math
+import multiprocessing
+import os
+import threading
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import tomli_w
+
+from replay.buffer import TransitionBuffer
+from rfqd_rt.algorithm import RFQD, Context, LearningSnapshot, Plan
+from rfqd_rt.archive_mirror import ArchiveDelta, ArchiveDeltaTracker
+from rfqd_rt.compute_cost import selection_cost_s, slice_cost_s, training_cost_s, unit_cost_s
+from rfqd_rt.config import ExperimentConfig, config_to_mapping
+from rfqd_rt.imagination import Candidates
+from rfqd_rt.learning import Purpose, Selection, select_candidate
+from scheduler import messages as msg
+from scheduler.bus import Bus, Subscription
+from scheduler.clock import Hold, SimulatedTimeEventLoop
+from scheduler.learner_payloads import (
+    SyncPayload,
+    Tagged,
+    compact_weights,
+    pack_sync,
+    unpack_candidates,
+    unpack_tagged,
+)
+
+__all__ = ["LearnerClient", "LearnerLostError", "LearnerState"]
+
+
+class LearnerState(enum.Enum):
+    STARTING = "starting"  # no learner synced yet: jobs wait for it
+    READY = "ready"
+    LOST = "lost"  # gone: the run goes on without it until one comes back
+
+
+class LearnerLostError(RuntimeError):
+    """The learner went away with this job in flight."""
+
+
+# Tracks of simulated time: slices of imagination run one after the other; the rest beside.
+_IMAGINATION, _SERVICE, _TRAINING, _NONE = "imagination", "service", "training", "none"
+_WATCH_PERIOD_S = 0.25  # how often the wall-clock watchdog looks at the learner
+_MAX_RESPAWNS = 3  # a local learner that keeps dying is not started a fourth time
+
+
+@dataclass(eq=False)
+class _Job:
+    seq: int
+    message: msg.LearnerJobMessage
+    track: str
+    start_s: float
+    due_s: float | None  # None: known when the result arrives
+    future: asyncio.Future
+    needs_blob: str | None = None  # the binary topic its answer comes with
+    timed: bool = True  # delivered at its simulated due time (else when it arrives)
+    hold: Hold | None = None
+    timer: asyncio.TimerHandle | None = None
+    result: msg.LearnerResultMessage | None = None
+    blob: Tagged | None = None
+    deliver_on_arrival: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class _Baseline:
+    """The state a sync gives a learner, but for the buffer."""
+
+    next_seq: int
+    archive: ArchiveDelta
+    weights: bytes | None
+    model_version: int
+    imagination: Any
+    executed: np.ndarray
+
+
+@dataclass(frozen=True, slots=True)
+class Delivered:
+    """A job's answer as the executor or the schedule receives it."""
+
+    outcome: Any
+    cost_s: float  # scaled: the simulated time it took
+    blob: Tagged | None = None
+
+
+@dataclass
+class _Stats:
+    jobs: int = 0
+    trainings: int = 0
+    slices: int = 0
+    selections: int = 0
+    fallback_selections: int = 0
+    losses: int = 0
+    syncs: int = 0
+    imagined_evaluations: int = 0
+    candidates: int = 0
+    busy_s: dict[str, float] = field(default_factory=dict)
+
+
+class LearnerClient:
+    """The learner's schedule and protocol for one session (module docstring).
+
+    Args:
+        config: the run's configuration.
+        bus: the session's bus (zenoh, or in-process with a node attached by
+            :meth:`attach_in_process`).
+        algorithm: the real side; the client keeps its model version and snapshot current.
+        buffer: the replay buffer (the learner's copy is synced from it).
+        episodes: the next episode's index (what the buffer holds transitions below).
+        reference_state: the state imagination re-syncs from (None before the first plan).
+        on_trained: a new model is live (after the ``/model`` message is published).
+        on_imagined: a slice was judged into the imagined archive.
+        on_change: the learner became ready, or was lost (with why).
+    """
+
+    def __init__(
+        self,
+        *,
+        config: ExperimentConfig,
+        bus: Bus,
+        algorithm: RFQD,
+        buffer: TransitionBuffer,
+        episodes: Callable[[], int],
+        reference_state: Callable[[], np.ndarray | None],
+        on_trained: Callable[[msg.TrainOutcome], None] = lambda outcome: None,
+        on_imagined: Callable[[msg.CommitOutcome], None] = lambda outcome: None,
+        on_change: Callable[[LearnerState, str], None] = lambda state, why: None,
+    ) -> None:
+        self.config = config
+        self.bus = bus
+        self.algorithm = algorithm
+        self.buffer = buffer
+        self._episodes = episodes
+        self._reference_state = reference_state
+        self._on_trained = on_trained
+        self._on_imagined = on_imagined
+        self._on_change = on_change
+        self.state = LearnerState.STARTING
+        self.learner: str | None = None  # the node served by, by its id
+        self.why = "waiting for the learner"
+        self.stats = _Stats()
+        self._scale = config.learner.compute_scale
+        self._session = ""
+        self._seq = 0
+        self._jobs: dict[int, _Job] = {}
+        self._queued: list[msg.LearnerJobMessage] = []  # issued before the sync was answered
+        self._track_free = {_IMAGINATION: -math.inf}
+        self._tracker = ArchiveDeltaTracker()
+        self._weights: dict[int, bytes] = {}  # trained, by version (until adopted)
+        self._stale = _empty_candidates()  # what to select from when the learner is lost
+        self._allowance = 0  # slices of imagination left for this evaluation (concurrent)
+        self._trained: tuple[msg.TrainOutcome, bytes] | None = None  # delivered, not adopted
+        self._training: _Job | None = None
+        self._wake = asyncio.Event()
+        self._subscriptions: list[Subscription] = []
+        self._process: Any = None
+        self._respawns = 0
+        self._in_process = False
+        self._baseline: _Baseline | None = None
+        self._last_heard_wall = time.monotonic()
+        self._started_wall = time.monotonic()
+        self._watchdog: threading.Thread | None = None
+        self._closing = threading.Event()
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self.candidates_offered = 0  # the learner's latest count of candidates
+
+    # -- lifecycle -------------------------------------------------------------------------
+
+    @property
+    def simulated(self) -> bool:
+        return isinstance(self._loop, SimulatedTimeEventLoop)
+
+    def start(self) -> None:
+        """Subscribe, watch for learners, spawn one (``learner.mode = "local"``); on the loop."""
+        self._loop = asyncio.get_running_loop()
+        # What the first learner starts from: the state now, when the session starts (a
+        # deterministic moment), whenever it comes up; the jobs issued meanwhile follow it.
+        self._baseline = self._state_now()
+        b = self.bus
+        self._subscriptions = [
+            b.subscribe(msg.LearnerResultMessage, self._on_result),
+            b.subscribe(msg.LearnerProgressMessage, self._on_progress),
+            b.subscribe(msg.LearnerStatusMessage, self._heard),
+            b.subscribe_bytes(msg.LEARNER_WEIGHTS_TOPIC, self._on_blob(msg.LEARNER_WEIGHTS_TOPIC)),
+            b.subscribe_bytes(msg.LEARNER_STATE_TOPIC, self._on_blob(msg.LEARNER_STATE_TOPIC)),
+            b.subscribe_bytes(msg.FALLBACK_TOPIC, self._on_fallback),
+        ]
+        if b.remote:
+            self._subscriptions.append(b.watch_presence(msg.LIVELINESS_KEY, self._on_presence))
+            if self.config.learner.mode == "local":
+                self._spawn()
+            self._watchdog = threading.Thread(
+                target=self._watch, name="learner-watchdog", daemon=True
+            )
+            self._watchdog.start()
+
+    def attach_in_process(self, name: str = "in-process") -> None:
+        """A node on this bus (no zenoh): it is present from the start."""
+        self._in_process = True
+        self._found(name)
+
+    def _spawn(self) -> None:
+        from scheduler.learner_node import run_learner_process
+
+        endpoints = tuple(self.config.bus.listen) or tuple(self.config.bus.connect)
+        if any(e.endswith(":0") for e in endpoints):
+            raise RuntimeError("a local learner needs the daemon's actual endpoint")
+        context = multiprocessing.get_context("spawn")
+        bus = _client_bus(self.config, endpoints)
+        self._process = context.Process(
+            target=run_learner_process, name="rfqd-learner",
+            args=(self.config.run.name, bus, _local_overrides(self.config)),
+            kwargs={"parent_pid": os.getpid(), "quiet": True}, daemon=True,
+        )  # fmt: skip
+        self._process.start()
+
+    async def close(self) -> None:
+        """Drop what is in flight, stop a spawned learner; the loop keeps running meanwhile."""
+        self._closing.set()
+        self._drop_jobs("the session ended")
+        for subscription in self._subscriptions:
+            subscription.close()
+        self._subscriptions.clear()
+        process = self._process
+        if process is not None and process.is_alive():
+            process.terminate()
+            await asyncio.get_running_loop().run_in_executor(None, process.join, 10.0)
+            if process.is_alive():
+                process.kill()
+
+    # -- presence and sync -----------------------------------------------------------------
+
+    def _on_presence(self, key: str, alive: bool) -> None:
+        name = key.rsplit("/", 1)[-1]
+        if alive:
+            if self.state is not LearnerState.READY and not self._syncing:
+                self._found(name)
+        elif name == self.learner:
+            self._lose(f"learner {name} left the bus")
+
+    _syncing = False
+
+    def _found(self, name: str) -> None:
+        """A learner is up: give it a new session and the whole state to start from."""
+        self.learner = name
+        self._session = uuid.uuid4().hex[:16]
+        self._syncing = True
+        self._heard()
+        payload = self._sync_payload()
+        self._baseline = None  # later syncs (after a loss) start from the state then
+        # Untimed: jobs wait for the sync anyway, and their times were fixed when issued.
+        job = self._new_job(None, _NONE, None, timed=False)
+        job.future.add_done_callback(lambda f: self._synced(f, name))
+        if self.bus.remote:
+            # A big state (a resumed run's buffer) is packed and sent off the loop.
+            assert self._loop is not None
+            self.bus.prepare(msg.SYNC_TOPIC)
+            self._loop.run_in_executor(
+                None,
+                lambda: self.bus.publish_bytes(msg.SYNC_TOPIC, pack_sync(payload), local=False),
+            )
+        else:
+            self.bus.publish_bytes(msg.SYNC_TOPIC, pack_sync(payload))
+
+    def _state_now(self) -> _Baseline:
+        a = self.algorithm
+        snapshot = a.snapshot
+        return _Baseline(
+            next_seq=self._seq + 1, archive=self._tracker.full(a.archive),
+            weights=snapshot.weights if snapshot is not None else None,
+            model_version=a.model_version,
+            imagination=snapshot.imagination if snapshot is not None else None,
+            executed=np.array(a.executed).reshape(-1, 24),
+        )  # fmt: skip
+
+    def _sync_payload(self) -> SyncPayload:
+        """The session's baseline for the first learner, the state now for a later one;
+        with the buffer as it is now (a training names its rows, so more does no harm)."""
+        base = self._baseline or self._state_now()
+        return SyncPayload(
+            session=self._session, next_seq=base.next_seq,
+            config_toml=tomli_w.dumps(config_to_mapping(self.config)),
+            episodes=self._episodes(), archive=base.archive, buffer=self.buffer.state(),
+            weights=base.weights, model_version=base.model_version,
+            imagination=base.imagination, executed=base.executed,
+        )  # fmt: skip
+
+    def _synced(self, future: asyncio.Future, name: str) -> None:
+        self._syncing = False
+        if future.cancelled() or future.exception() is not None:
+            return
+        delivered = future.result()
+        if isinstance(delivered.outcome, msg.ErrorOutcome):
+            self._lose(f"learner {name} refused the sync: {delivered.outcome.message}")
+            return
+        self.stats.syncs += 1
+        self._set_state(LearnerState.READY, f"learner {name} ready")
+        queued, self._queued = self._queued, []
+        for message in queued:
+            self._send(message)
+        self._wake.set()
+
+    def _set_state(self, state: LearnerState, why: str) -> None:
+        if state is self.state and why == self.why:
+            return
+        self.state, self.why = state, why
+        self._on_change(state, why)
+
+    def _lose(self, why: str) -> None:
+        """The learner is gone: drop its jobs, let the world go on, keep the last model."""
+        if self.state is LearnerState.LOST:
+            return
+        self.stats.losses += 1
+        self._syncing = False
+        self._set_state(LearnerState.LOST, why)
+        self._drop_jobs(why)
+        self._queued.clear()
+        self._trained = None
+        self._wake.set()
+        process = self._process
+        died = process is not None and not process.is_alive() and not self._closing.is_set()
+        if died and self._respawns < _MAX_RESPAWNS:  # its own learner died: start another
+            self._respawns += 1
+            self._spawn()
+
+    def _drop_jobs(self, why: str) -> None:
+        for job in list(self._jobs.values()):
+            self._finish(job)
+            if not job.future.done():
+                job.future.set_exception(LearnerLostError(why))
+                job.future.exception()  # retrieved: nobody need await a dropped job
+        self._training = None
+
+    def _heard(self, _message: object = None) -> None:
+        self._last_heard_wall = time.monotonic()
+
+    def _watch(self) -> None:
+        """Wall-clock watchdog (a thread: a held simulated loop runs no timers)."""
+        while not self._closing.wait(_WATCH_PERIOD_S):
+            try:
+                why = self._why_lost(time.monotonic())
+            except RuntimeError:  # the jobs changed under us: look again next time
+                continue
+            if why is not None and self._loop is not None:
+                with contextlib.suppress(RuntimeError):
+                    self._loop.call_soon_threadsafe(self._lose, why)
+
+    def _why_lost(self, now: float) -> str | None:
+        """Why the learner counts as lost now (None: it does not)."""
+        c = self.config.learner
+        waiting = any(j.result is None and j.timed for j in list(self._jobs.values()))
+        silent_s = now - self._last_heard_wall
+        if self.state is LearnerState.READY and waiting and silent_s > c.timeout_s:
+            return f"learner silent for {c.timeout_s:.0f} s"
+        starting = self.state is LearnerState.STARTING and (waiting or self._syncing)
+        if starting and now - self._started_wall > c.connect_timeout_s:
+            return f"no learner came up within {c.connect_timeout_s:.0f} s"
+        process = self._process
+        if process is not None and not process.is_alive() and self.state is not LearnerState.LOST:
+            return f"the learner process exited (status {process.exitcode})"
+        return None
+
+    # -- jobs ------------------------------------------------------------------------------
+
+    def _new_job(
+        self,
+        job: Any,
+        track: str,
+        cost_s: float | None,
+        blob: str | None = None,
+        *,
+        timed: bool = True,
+    ) -> _Job:
+        """Issue ``job`` now (None: the sync, number 0); a timed job's result is delivered at
+        its start + ``cost_s`` (scaled; None: known from the result)."""
+        assert self._loop is not None
+        now = self._loop.time()
+        message = None
+        seq = 0
+        if job is not None:
+            self._seq += 1
+            seq = self._seq
+            message = msg.LearnerJobMessage(session=self._session or "-", seq=seq, job=job)
+        start = max(now, self._track_free[track]) if track in self._track_free else now
+        modelled = self.config.learner.cost == "modelled"
+        due = start + self._scale * cost_s if (cost_s is not None and modelled) else None
+        if timed and track in self._track_free and due is not None:
+            self._track_free[track] = due
+        entry = _Job(seq, message, track, start, due if timed else None,  # type: ignore[arg-type]
+                     self._loop.create_future(), blob, timed=timed)  # fmt: skip
+        self._jobs[seq] = entry
+        self.stats.jobs += 1
+        if timed and self.simulated:
+            assert isinstance(self._loop, SimulatedTimeEventLoop)
+            entry.hold = self._loop.hold(due if due is not None else start)
+            if due is not None:
+                entry.timer = self._loop.call_at(due, self._deliver, entry)
+        if message is not None and self.state is not LearnerState.LOST:
+            self._send(message)
+        return entry
+
+    def _send(self, message: msg.LearnerJobMessage) -> None:
+        """Publish a job, or keep it for when the learner has answered its sync."""
+        if self.state is not LearnerState.READY or self._syncing:
+            self._queued.append(message)
+            return
+        if message.session != self._session:  # issued before the sync named the session
+            message = message.model_copy(update={"session": self._session})
+        self.bus.publish(message)
+
+    def _issue(
+        self, job: Any, track: str, cost_s: float | None, blob: str | None = None,
+        *, timed: bool = True,
+    ) -> _Job:  # fmt: skip
+        entry = self._new_job(job, track, cost_s, blob, timed=timed)
+        if self.state is LearnerState.LOST:
+            self._finish(entry)
+            entry.future.set_exception(LearnerLostError(self.why))
+            entry.future.exception()
+        return entry
+
+    def _on_result(self, message: msg.LearnerResultMessage) -> None:
+        self._heard()
+        if message.session != self._session:
+            return  # a previous session's
+        entry = self._jobs.get(message.seq)
+        if entry is None or entry.result is not None:
+            return
+        entry.result = message
+        outcome = message.result
+        if isinstance(outcome, msg.ErrorOutcome) and outcome.resync and entry.seq != 0:
+            name = self.learner
+            self._lose(f"learner out of step: {outcome.message}")
+            if name is not None and not self._closing.is_set():
+                self._found(name)  # still there: start it again from the state now
+            return
+        self._maybe_arrived(entry)
+
+    def _on_blob(self, topic: str) -> Callable[[bytes], None]:
+        kind = {msg.LEARNER_WEIGHTS_TOPIC: "weights", msg.LEARNER_STATE_TOPIC: "state"}[topic]
+
+        def on_blob(payload: bytes) -> None:
+            self._heard()
+            try:
+                tagged = unpack_tagged(kind, payload)
+            except ValueError:
+                self.bus.dropped += 1
+                return
+            entry = self._jobs.get(tagged.seq)
+            if tagged.session != self._session or entry is None or entry.needs_blob != topic:
+                return
+            entry.blob = tagged
+            self._maybe_arrived(entry)
+
+        return on_blob
+
+    def _maybe_arrived(self, entry: _Job) -> None:
+        result = entry.result
+        if result is None:
+            return
+        failed = isinstance(result.result, msg.ErrorOutcome)
+        if entry.needs_blob is not None and entry.blob is None and not failed:
+            return
+        assert self._loop is not None
+        if not entry.timed or not self.simulated:
+            self._deliver(entry)
+            return
+        if entry.due_s is None:  # known now: a retraining's epochs, or a measured cost
+            entry.due_s = max(entry.start_s + self._scale * result.cost_s, self._loop.time())
+            if entry.track in self._track_free:
+                self._track_free[entry.track] = max(self._track_free[entry.track], entry.due_s)
+            entry.timer = self._loop.call_at(entry.due_s, self._deliver, entry)
+        if entry.hold is not None:
+            entry.hold.release()  # the timer at the due time delivers it
+        if entry.deliver_on_arrival:
+            self._deliver(entry)
+
+    def _on_progress(self, message: msg.LearnerProgressMessage) -> None:
+        self._heard()
+        entry = self._jobs.get(message.seq)
+        if message.session != self._session or entry is None or entry.hold is None:
+            return
+        if self.config.learner.cost == "modelled":
+            done = training_cost_s(self.config, transitions=message.transitions,
+                                   epochs=message.epochs)  # fmt: skip
+        else:
+            done = message.elapsed_s
+        entry.hold.move_to(entry.start_s + self._scale * done)
+
+    def _deliver(self, entry: _Job) -> None:
+        if entry.future.done():  # its waiter gave up (a stop during a sequential wait)
+            self._finish(entry)
+            return
+        if entry.result is None:  # only if the hold was lifted early: deliver on arrival
+            entry.deliver_on_arrival = True
+            return
+        self._finish(entry)
+        result = entry.result
+        cost = (entry.due_s - entry.start_s) if entry.due_s is not None else result.cost_s
+        track = entry.track
+        self.stats.busy_s[track] = self.stats.busy_s.get(track, 0.0) + cost
+        entry.future.set_result(Delivered(result.result, cost, entry.blob))
+
+    def _finish(self, entry: _Job) -> None:
+        self._jobs.pop(entry.seq, None)
+        if entry.hold is not None:
+            entry.hold.release()
+        if entry.timer is not None:
+            entry.timer.cancel()
+
+    def _on_fallback(self, payload: bytes) -> None:
+        self._heard()
+        try:
+            candidates, tagged = unpack_candidates(payload)
+        except ValueError:
+            self.bus.dropped += 1
+            return
+        if tagged.session == self._session:
+            executed = self.algorithm.executed
+            for genotype in executed[-64:]:  # judged since the learner picked them
+                candidates = candidates.without(genotype)
+            self._stale = candidates
+
+    # -- what the executor calls -----------------------------------------------------------
+
+    @property
+    def usable(self) -> bool:
+        """True when jobs can be given (a learner is, or will be, there)."""
+        return self.state is not LearnerState.LOST
+
+    async def select(self, context: Context, purpose: Purpose) -> Selection | None:
+        """The BSP's pick from ``context`` (the learner's; without one, from the last
+        candidates it sent); None when there is nothing to pick from."""
+        if self.usable:
+            job = msg.SelectJob(
+                purpose=purpose,
+                pose=msg.PoseMessage(x_m=context.pose.x_m, y_m=context.pose.y_m,
+                                     yaw_rad=context.pose.yaw_rad),
+                state=context.state.tolist(),
+            )  # fmt: skip
+            entry = self._issue(job, _SERVICE, selection_cost_s(self.config))
+            try:
+                delivered = await entry.future
+            except LearnerLostError:
+                pass
+            else:
+                self.stats.selections += 1
+                return _selection(delivered.outcome)
+        if len(self._stale) == 0:
+            return None
+        self.stats.fallback_selections += 1
+        selection = select_candidate(
+            self.config, context.pose, self._stale, novelty=self.algorithm.archive.novelty,
+            purpose=purpose,
+        )  # fmt: skip
+        return dataclasses.replace(selection, stale=True)
+
+    def told(self, plan: Plan, episode: int) -> None:
+        """A judged execution: the archive's change and the executed genotype to the learner."""
+        self._stale = self._stale.without(plan.genotype)
+        self._allowance = self.config.imagination.batches_per_evaluation
+        self._wake.set()
+        if not self.usable:
+            return
+        delta = self._tracker.delta(self.algorithm.archive)
+        job = msg.TellJob(
+            episode=episode, genotype=np.asarray(plan.genotype).tolist(),
+            candidate_id=plan.candidate_id, archive=_delta_message(delta),
+        )  # fmt: skip
+        self._issue(job, _NONE, None, timed=False)
+
+    def notify(self) -> None:
+        """New transitions without a judged execution (a preempted one)."""
+        self._wake.set()
+
+    async def snapshot(self) -> None:
+        """Bring :attr:`RFQD.snapshot` up to date from the learner (before a checkpoint)."""
+        a = self.algorithm
+        if not (self.usable and a.model_ready):
+            return
+        entry = self._issue(msg.SnapshotJob(), _SERVICE, unit_cost_s(self.config),
+                            blob=msg.LEARNER_STATE_TOPIC)  # fmt: skip
+        try:
+            delivered = await entry.future
+        except LearnerLostError:
+            return
+        tagged = delivered.blob
+        snapshot = a.snapshot
+        if tagged is None or snapshot is None or tagged.model_version != snapshot.model_version:
+            return
+        a.snapshot = LearningSnapshot(snapshot.model_version, snapshot.weights, tagged.tree)
+
+    # -- the schedule ----------------------------------------------------------------------
+
+    def _training_wanted(self) -> bool:
+        return (
+            self.usable and self._training is None and self._trained is None
+            and self.algorithm.training_due() and len(self.buffer) >= 2
+            and self._reference_state() is not None
+        )  # fmt: skip
+
+    def _start_training(self) -> _Job:
+        a = self.algorithm
+        job = msg.TrainJob(
+            seed=a.next_training_seed() % (2**63), trained_at=a.evaluations,
+            episodes=self._episodes(), first_row=self.buffer.first_row, rows=len(self.buffer),
+        )  # fmt: skip
+        entry = self._issue(job, _TRAINING, None, blob=msg.LEARNER_WEIGHTS_TOPIC)
+        self._training = entry
+
+        def done(future: asyncio.Future) -> None:
+            if self._training is entry:
+                self._training = None
+            if future.cancelled() or future.exception() is not None:
+                return
+            delivered = future.result()
+            outcome = delivered.outcome
+            if isinstance(outcome, msg.TrainOutcome) and delivered.blob is not None:
+                self.stats.trainings += 1
+                self._trained = (outcome, delivered.blob.data or b"")
+            self._wake.set()
+
+        entry.future.add_done_callback(done)
+        return entry
+
+    async def _adopt(self) -> None:
+        """Make the delivered model live (an imagination-track job), then announce it."""
+        assert self._trained is not None
+        outcome, weights = self._trained
+        self._trained = None
+        reference = self._reference_state()
+        assert reference is not None
+        job = msg.AdoptJob(version=outcome.version, reference_state=reference.tolist())
+        try:
+            await self._issue(job, _IMAGINATION, unit_cost_s(self.config)).future
+        except LearnerLostError:
+            return
+        a = self.algorithm
+        a.model_adopted(outcome.version, outcome.trained_at)
+        a.snapshot = LearningSnapshot(outcome.version, weights, None)
+        self._publish_model(outcome, weights)
+        self._on_trained(outcome)
+
+    def _publish_model(self, outcome: msg.TrainOutcome, weights: bytes) -> None:
+        compact = compact_weights(weights)
+        self.bus.publish(
+            msg.ModelMessage(
+                version=outcome.version, transitions=outcome.transitions, epochs=outcome.epochs,
+                train_nll=outcome.train_nll, holdout_nll=outcome.holdout_nll,
+                holdout_nll_before=outcome.holdout_nll_before, holdout_mse=outcome.holdout_mse,
+                duration_s=outcome.duration_s, weights_bytes=len(compact),
+            )
+        )  # fmt: skip
+        self.bus.publish_bytes(msg.WEIGHTS_TOPIC, compact)
+
+    async def _imagine(self) -> msg.CommitOutcome | None:
+        """One slice: proposed and rolled out, then judged at its simulated end."""
+        try:
+            sliced = self._issue(msg.ImagineJob(), _IMAGINATION, slice_cost_s(self.config))
+            await sliced.future
+            commit = msg.CommitJob(slice_seq=sliced.seq)
+            committed = await self._issue(commit, _IMAGINATION, unit_cost_s(self.config)).future
+        except LearnerLostError:
+            return None
+        outcome = committed.outcome
+        if not isinstance(outcome, msg.CommitOutcome):
+            return None
+        self.stats.slices += 1
+        self.stats.imagined_evaluations = outcome.imagined_evaluations
+        self.candidates_offered = outcome.candidates
+        self._last_commit = outcome
+        self._on_imagined(outcome)
+        return outcome
+
+    _last_commit: msg.CommitOutcome | None = None
+
+    @property
+    def last_commit(self) -> msg.CommitOutcome | None:
+        """The latest slice's view of the candidates (what ``/candidates`` shows)."""
+        return self._last_commit
+
+    async def between_executions(self) -> None:
+        """The sequential schedule: retrain when due, then the evaluation's slices."""
+        if self._training_wanted():
+            try:
+                await self._start_training().future
+            except LearnerLostError:
+                return
+        if self._trained is not None:
+            await self._adopt()
+        if self.algorithm.model_ready:
+            for _ in range(self.config.imagination.batches_per_evaluation):
+                if not self.usable or await self._imagine() is None:
+                    break
+
+    async def run(self) -> None:
+        """The concurrent schedule (module docstring); cancelled with the session."""
+        while True:
+            if self._training_wanted():
+                self._start_training()
+            if self._trained is not None and self.usable:
+                await self._adopt()
+                continue
+            if self.usable and self.algorithm.model_ready and self._allowance > 0:
+                self._allowance -= 1
+                if await self._imagine() is not None:
+                    continue
+            self._wake.clear()
+            await self._wake.wait()
+
+    def wake(self) -> None:
+        """Something changed that the schedule may act on (a context, new data)."""
+        self._wake.set()
+
+    @property
+    def activity(self) -> str:
+        """What the learner is doing now, as the daemon sees it."""
+        busy = {j.track for j in self._jobs.values()}
+        if _TRAINING in busy and _IMAGINATION in busy:
+            return "training and imagining"
+        if _TRAINING in busy:
+            return "training"
+        if _IMAGINATION in busy:
+            return "imagining"
+        return "idle"
+
+
+def _selection(outcome: Any) -> Selection | None:
+    if not isinstance(outcome, msg.SelectOutcome):
+        return None
+    c = outcome.chosen
+    if c is None:
+        return Selection(offered=outcome.offered, safe=outcome.safe)
+    return Selection(
+        offered=outcome.offered, safe=outcome.safe, candidate_id=c.candidate_id,
+        genotype=np.array(c.genotype), predicted_descriptor=np.array(c.predicted_descriptor_m),
+        predicted_fitness=c.predicted_fitness, disagreement=c.disagreement_m,
+        exploration=c.exploration, is_safe=c.is_safe,
+    )  # fmt: skip
+
+
+def _delta_message(delta: ArchiveDelta) -> msg.ArchiveDeltaMessage:
+    return msg.ArchiveDeltaMessage(
+        removed_ids=delta.removed_ids.tolist(), ids=delta.ids.tolist(),
+        genotypes=delta.genotypes.tolist(), fitnesses=delta.fitnesses.tolist(),
+        descriptors_m=[tuple(d) for d in delta.descriptors.tolist()],
+        extras=delta.extras.tolist(), size=delta.size,
+    )  # fmt: skip
+
+
+def _empty_candidates() -> Candidates:
+    empty = np.empty(0)
+    return Candidates(
+        ids=np.empty(0, dtype=np.int64), genotypes=np.empty((0, 24)),
+        descriptors=np.empty((0, 2)), fitness=empty, heading_change=empty, disagreement=empty,
+    )  # fmt: skip
+
+
+def _local_overrides(config: ExperimentConfig) -> list[tuple[str, object]]:
+    return [("model.device", config.model.device), ("model.threads", config.model.threads)]
+
+
+def _client_bus(config: ExperimentConfig, endpoints: tuple[str, ...]) -> Any:
+    import dataclasses
+
+    return dataclasses.replace(config.bus, mode="peer", listen=(), connect=endpoints)

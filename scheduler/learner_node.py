@@ -1,0 +1,644 @@
+"""The learner node: training and QD in imagination, a zenoh node of its own.
+
+It owns the model side of RF-QD (:class:`rfqd_rt.learning.ModelLearner`: the ensemble and
+the imagined archive), a copy of the replay buffer it trains on and a mirror of the real
+archive (:class:`rfqd_rt.archive_mirror.ArchiveMirror`), and meets its daemon only on the
+bus, under ``rfqd/<robot>/``:
+
+======================== ========= ===========================================================
+key                      direction what
+======================== ========= ===========================================================
+``learner/alive/<id>``   out       zenoh liveliness token: the node is up (gone when it dies)
+``learner/status``       out       heartbeat every second: activity, model, buffer, jobs
+``learner/sync``         in        the state to start a run segment from (binary)
+``transitions``          in        every execution's transitions (the daemon's own topic)
+``learner/job``          in        jobs, numbered: train, adopt, imagine, commit, select,
+                                   tell, snapshot
+``learner/result``       out       one result per job, with its cost
+``learner/progress``     out       a retraining's epochs so far
+``learner/weights``      out       a trained model (binary, optimiser included)
+``learner/state``        out       the imagination's state for a checkpoint (binary)
+``learner/candidates``   out       the best candidates, for a daemon that loses its learner
+======================== ========= ===========================================================
+
+Jobs run strictly in their number's order on one *imagination* worker thread (adopt,
+imagine, commit, select, tell, snapshot), so the imagined archive evolves the same way
+whatever the timing; retrainings run on a *training* worker thread beside it, on a copy of
+the data (a pure job), and their weights wait until the daemon says ``adopt``. A slice of
+imagination is proposed and rolled out by its ``imagine`` job but judged into the archive
+only by its ``commit``, which the daemon sends at the slice's (simulated) end: a selection
+in between sees the archive as it was, as it would on the robot's computer.
+
+Sharing, written down (the node's concurrency contract):
+
+============================ ============================== ==================================
+state                        who reads and writes           how
+============================ ============================== ==================================
+model, imagined archive,     the imagination worker only    jobs queued in seq order
+archive mirror, uncommitted
+slices, trained weights by
+version
+replay buffer copy           the node's loop thread         transitions and the sync arrive
+                                                            there; a retraining gets a copy
+the retraining in flight     the training worker            its inputs are copies; its output
+                                                            goes back through the loop thread
+results, progress, status    published on the loop thread   ``call_soon_threadsafe``
+============================ ============================== ==================================
+
+The node runs as ``rfqd-rt learner`` (on any machine of the bus), spawned by the daemon
+(``learner.mode = "local"``), or on threads beside a daemon whose bus has no zenoh session
+(tests and benches: the same code, an in-process transport).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import contextlib
+import os
+import socket
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from replay.buffer import TransitionBuffer
+from rfqd_rt.archive_mirror import ArchiveDelta, ArchiveMirror, MirrorError
+from rfqd_rt.compute_cost import selection_cost_s, slice_cost_s, training_cost_s, unit_cost_s
+from rfqd_rt.config import ExperimentConfig, Override, parse_config
+from rfqd_rt.learning import ModelLearner, Selection, TrainingJob, run_training_job
+from rfqd_rt.model import Transitions
+from rfqd_rt.pose import Pose2D
+from rfqd_rt.qd import REAL_EXTRAS, make_archive
+from scheduler import messages as msg
+from scheduler.bus import Bus, Subscription
+from scheduler.learner_payloads import (
+    SyncPayload,
+    pack_candidates,
+    pack_tagged,
+    unpack_sync,
+)
+
+__all__ = ["LOCAL_KEYS", "LearnerNode", "learner_id"]
+
+# Keys a learner may set for itself over what its daemon's sync says: where and how it
+# computes, never what it computes.
+LOCAL_KEYS = ("model.device", "model.threads")
+# Publish the fallback candidates after this many commits (and when a re-sync's
+# re-prediction is done).
+_FALLBACK_EVERY = 8
+_CANDIDATES_SHOWN = 16  # in a commit's result: the least uncertain few, for /candidates
+_STATUS_PERIOD_S = 1.0
+
+
+def learner_id() -> str:
+    """``<host>-<pid>``: how a learner names itself on the bus."""
+    return f"{socket.gethostname()}-{os.getpid()}"
+
+
+@dataclass
+class _Slice:
+    genotypes: np.ndarray
+    rollout: Any
+    model_version: int
+
+
+class _SessionState:
+    """What the node holds for the run segment it serves (replaced by every sync)."""
+
+    def __init__(self, config: ExperimentConfig, sync: SyncPayload) -> None:
+        self.config = config
+        self.session = sync.session
+        self.mirror = ArchiveMirror.like(make_archive(config, REAL_EXTRAS))
+        self.mirror.apply(sync.archive)
+        self.learner = ModelLearner(config, lambda: self.mirror)
+        self.learner.load(sync.weights, sync.imagination)
+        # The complete list of judged genotypes wins over a snapshot's (which may predate a
+        # few): marking by genotype also marks entries already imagined.
+        known = len(self.learner.imagination._executed_genotypes)
+        for genotype in sync.executed[known:]:
+            self.learner.mark_executed(genotype, None)
+        self.weights = sync.weights
+        self.model_version = sync.model_version
+        self.trained: dict[int, bytes] = {}
+        self.slices: dict[int, _Slice] = {}
+        self.commits = 0
+
+
+class LearnerNode:
+    """The learner (module docstring), on ``bus``; :meth:`run` until closed.
+
+    Args:
+        robot: the robot whose ``rfqd/<robot>/`` keys it serves.
+        bus: its bus (a zenoh session of its own, or the daemon's in-process bus).
+        local_overrides: its own settings of :data:`LOCAL_KEYS` (e.g. ``model.device=cuda``).
+        name: how it names itself (default :func:`learner_id`).
+    """
+
+    def __init__(
+        self,
+        bus: Bus,
+        *,
+        local_overrides: Sequence[Override] = (),
+        name: str | None = None,
+        out: Any = None,
+    ) -> None:
+        self.bus = bus
+        self.name = name or learner_id()
+        self._overrides = list(local_overrides)
+        self._out = out
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._imagine_pool = concurrent.futures.ThreadPoolExecutor(
+            1, thread_name_prefix="imagination"
+        )
+        self._train_pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="training")
+        self._state: _SessionState | None = None  # touched on the imagination worker only
+        self._session: str | None = None  # the loop thread's view of it
+        self._next_seq = 1
+        self._jobs: dict[int, msg.LearnerJobMessage] = {}
+        self._trains: list[msg.LearnerJobMessage] = []  # waiting for their transitions
+        self._buffer: TransitionBuffer | None = None
+        self._next_episode = 0
+        self._early: dict[int, msg.TransitionsMessage] = {}
+        self._busy = {"training": 0, "imagining": 0}
+        self.jobs_done = 0
+        self.dropped = 0
+        self._subscriptions: list[Subscription] = []
+        self._closed = asyncio.Event()
+        self._summary = {"model_version": 0, "archive_size": 0, "candidates": 0}
+
+    # -- lifecycle -------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Subscribe and announce (on the running loop); jobs are served from here on."""
+        self._loop = asyncio.get_running_loop()
+        b = self.bus
+        self._subscriptions = [
+            b.subscribe(msg.LearnerJobMessage, self._on_job),
+            b.subscribe(msg.TransitionsMessage, self._on_transitions),
+            b.subscribe_bytes(msg.SYNC_TOPIC, self._on_sync),
+        ]
+        # The token goes up last: whoever sees it may send at once.
+        self._subscriptions.append(b.declare_presence(f"{msg.LIVELINESS_KEY}/{self.name}"))
+        self._say(f"learner {self.name}: up on rfqd/{b.robot}/, waiting for its daemon")
+
+    async def run(self, stop: asyncio.Event | None = None) -> None:
+        """Serve until :meth:`close` (or ``stop`` is set), with a status heartbeat."""
+        if self._loop is None:
+            self.start()
+        stop = stop or self._closed
+        while not stop.is_set() and not self._closed.is_set():
+            self._publish_status()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), _STATUS_PERIOD_S)
+
+    def close(self) -> None:
+        """Stop serving; work in flight finishes on its thread and is dropped."""
+        self._closed.set()
+        for subscription in self._subscriptions:
+            subscription.close()
+        self._subscriptions.clear()
+        self._imagine_pool.shutdown(wait=False, cancel_futures=True)
+        self._train_pool.shutdown(wait=False, cancel_futures=True)
+
+    def wait_idle(self, timeout_s: float = 60.0) -> None:
+        """Block until the workers have finished what they were given (tests, shutdown)."""
+        for pool in (self._imagine_pool, self._train_pool):
+            with contextlib.suppress(RuntimeError):
+                pool.submit(lambda: None).result(timeout_s)
+
+    def _say(self, text: str) -> None:
+        if self._out is not None:
+            print(text, file=self._out, flush=True)
+
+    # -- publishing (loop thread) ----------------------------------------------------------
+
+    def _post(self, function: Callable[..., None], *args: Any) -> None:
+        """Run ``function(*args)`` on the node's loop (from a worker thread)."""
+        assert self._loop is not None
+        with contextlib.suppress(RuntimeError):  # the loop has closed: nobody to tell
+            self._loop.call_soon_threadsafe(function, *args)
+
+    def _result(self, session: str, seq: int, outcome: Any, cost_s: float, wall_s: float) -> None:
+        if self._closed.is_set():
+            return
+        self.jobs_done += 1
+        cost = wall_s if self._cost_measured() else cost_s
+        self.bus.publish(
+            msg.LearnerResultMessage(
+                session=session, seq=seq, cost_s=cost, wall_s=wall_s, result=outcome
+            )
+        )
+
+    def _publish_bytes(self, topic: str, payload: bytes) -> None:
+        if not self._closed.is_set():
+            self.bus.publish_bytes(topic, payload)
+
+    def _cost_measured(self) -> bool:
+        state = self._state
+        return state is not None and state.config.learner.cost == "measured"
+
+    def _publish_status(self) -> None:
+        if self._busy["training"] and self._busy["imagining"]:
+            activity = "training and imagining"
+        elif self._busy["training"]:
+            activity = "training"
+        elif self._busy["imagining"]:
+            activity = "imagining"
+        else:
+            activity = "idle" if self._session is not None else "waiting"
+        s = self._summary
+        self.bus.publish(
+            msg.LearnerStatusMessage(
+                learner=self.name, session=self._session, activity=activity,  # type: ignore[arg-type]
+                model_version=s["model_version"], archive_size=s["archive_size"],
+                buffer_rows=len(self._buffer) if self._buffer is not None else 0,
+                candidates=s["candidates"], jobs=self.jobs_done,
+                dropped_messages=self.dropped + self.bus.dropped,
+            )
+        )  # fmt: skip
+
+    # -- the sync --------------------------------------------------------------------------
+
+    def _on_sync(self, payload: bytes) -> None:
+        try:
+            sync = unpack_sync(payload)
+            config = parse_config(sync.config_toml, self._overrides, source="the daemon's sync")
+        except ValueError as err:
+            self.dropped += 1
+            self._say(f"learner {self.name}: dropped a sync: {err}")
+            return
+        # Everything of the previous session is dropped; jobs of the new one may already
+        # have arrived (they are kept by number).
+        self._session = sync.session
+        self._next_seq = sync.next_seq
+        self._jobs = {s: j for s, j in self._jobs.items() if j.session == sync.session}
+        self._trains = []
+        # More room than the daemon's buffer: a retraining names rows the daemon held when
+        # it asked, and transitions that arrived since must not have pushed them out.
+        capacity = config.model.buffer_capacity
+        self._buffer = TransitionBuffer(capacity + max(capacity // 4, 5000))
+        held = sync.buffer
+        executions = np.asarray(held["executions"], dtype=np.int64)
+        states, actions = np.asarray(held["states"]), np.asarray(held["actions"])
+        next_states = np.asarray(held["next_states"])
+        # Rows come oldest first and an execution's rows are contiguous.
+        bounds = np.flatnonzero(np.diff(executions)) + 1
+        for rows in np.split(np.arange(len(executions)), bounds):
+            if len(rows):
+                self._buffer.add(
+                    Transitions(states[rows], actions[rows], next_states[rows]),
+                    int(executions[rows[0]]),
+                )
+        self._buffer.total_added = int(held["total_added"])
+        self._next_episode = sync.episodes
+        early, self._early = self._early, {}
+        for message in sorted(early.values(), key=lambda m: m.episode):
+            self._on_transitions(message)
+        self._imagine_pool.submit(self._apply_sync, config, sync)
+        self._drain()
+
+    def _apply_sync(self, config: ExperimentConfig, sync: SyncPayload) -> None:
+        started = time.perf_counter()
+        try:
+            import torch
+
+            # One torch thread per worker unless configured: deterministic arithmetic, and
+            # the other core stays with the robot's loop when the learner runs beside it.
+            torch.set_num_threads(config.model.threads or 1)
+            state = _SessionState(config, sync)
+        except (ValueError, MirrorError) as err:
+            self._post(self._result, sync.session, 0, msg.ErrorOutcome(message=str(err)), 0.0, 0.0)
+            return
+        self._state = state
+        self._summarise(state)
+        outcome = msg.SyncOutcome(
+            model_version=state.model_version, archive_size=len(state.mirror),
+            buffer_rows=len(sync.buffer["executions"]),
+        )  # fmt: skip
+        wall = time.perf_counter() - started
+        self._post(self._result, sync.session, 0, outcome, unit_cost_s(config), wall)
+        self._post(self._say, f"learner {self.name}: serving session {sync.session} "
+                   f"(model v{state.model_version}, {len(state.mirror)} elites, "
+                   f"{len(sync.buffer['executions'])} transitions)")  # fmt: skip
+
+    def _summarise(self, state: _SessionState) -> None:
+        imagination = state.learner.imagination
+        self._summary = {
+            "model_version": state.model_version, "archive_size": len(state.mirror),
+            "candidates": len(imagination.archive),
+        }  # fmt: skip
+
+    # -- transitions (loop thread) ---------------------------------------------------------
+
+    def _on_transitions(self, message: msg.TransitionsMessage) -> None:
+        if self._buffer is None:
+            self._early[message.episode] = message  # before the first sync
+            return
+        if message.episode < self._next_episode:
+            return  # already in the buffer (came with the sync)
+        self._early[message.episode] = message
+        while self._next_episode in self._early:
+            m = self._early.pop(self._next_episode)
+            if m.states:
+                self._buffer.add(
+                    Transitions(np.array(m.states), np.array(m.actions), np.array(m.next_states)),
+                    execution=m.episode,
+                )
+            self._next_episode += 1
+        self._start_trainings()
+
+    # -- jobs (loop thread) ----------------------------------------------------------------
+
+    def _on_job(self, message: msg.LearnerJobMessage) -> None:
+        if message.session != self._session:
+            if self._session is None:
+                self._jobs[message.seq] = message  # may belong to the sync on its way
+            else:
+                self.dropped += 1
+            return
+        if message.seq >= self._next_seq:
+            self._jobs[message.seq] = message
+            self._drain()
+
+    def _drain(self) -> None:
+        while self._next_seq in self._jobs:
+            message = self._jobs.pop(self._next_seq)
+            self._next_seq += 1
+            if message.session != self._session:
+                continue
+            if isinstance(message.job, msg.TrainJob):
+                self._trains.append(message)
+                self._start_trainings()
+            else:
+                self._busy["imagining"] += 1
+                self._imagine_pool.submit(self._run_job, message)
+
+    def _start_trainings(self) -> None:
+        """Start every waiting retraining whose transitions have all arrived."""
+        waiting, self._trains = self._trains, []
+        for message in waiting:
+            job = message.job
+            assert isinstance(job, msg.TrainJob)
+            if self._buffer is None or self._next_episode < job.episodes:
+                self._trains.append(message)
+                continue
+            try:
+                transitions, executions = self._buffer.rows(job.first_row, job.rows)
+                if len(executions) and executions.max() >= job.episodes:
+                    raise ValueError(f"rows from episode {executions.max()} >= {job.episodes}")
+            except ValueError as err:
+                outcome = msg.ErrorOutcome(message=f"training data: {err}", resync=True)
+                self._result(message.session, message.seq, outcome, 0.0, 0.0)
+                continue
+            self._busy["training"] += 1
+            self._imagine_pool.submit(self._launch_training, message, transitions)
+
+    def _launch_training(self, message: msg.LearnerJobMessage, transitions: Transitions) -> None:
+        """On the imagination worker (which owns the weights): hand the job to training."""
+        state = self._state
+        if state is None or state.session != message.session or state.weights is None:
+            weights = state.learner.weights() if state is not None else None
+        else:
+            weights = state.weights
+        if state is None or weights is None:
+            self._post(self._busy_done, "training")
+            return
+        job = message.job
+        assert isinstance(job, msg.TrainJob)
+        training = TrainingJob(weights, transitions, job.seed, job.trained_at)
+        self._train_pool.submit(self._train, state, message, training)
+
+    def _busy_done(self, track: str) -> None:
+        self._busy[track] = max(0, self._busy[track] - 1)
+
+    # -- the training worker ---------------------------------------------------------------
+
+    def _train(
+        self, state: _SessionState, message: msg.LearnerJobMessage, job: TrainingJob
+    ) -> None:
+        started = time.perf_counter()
+        session, seq, config = message.session, message.seq, state.config
+        n = len(job.transitions)
+
+        def on_epoch(epochs: int, holdout_nll: float) -> None:
+            self._post(
+                self.bus.publish,
+                msg.LearnerProgressMessage(
+                    session=session, seq=seq, epochs=epochs, transitions=n,
+                    elapsed_s=time.perf_counter() - started,
+                    holdout_nll=holdout_nll if np.isfinite(holdout_nll) else None,
+                ),
+            )  # fmt: skip
+
+        try:
+            result = run_training_job(config, job, on_epoch=on_epoch)
+        except Exception as err:  # report any failure of the job rather than die silently
+            self._post(self._result, session, seq, msg.ErrorOutcome(message=f"training: {err}"),
+                       0.0, time.perf_counter() - started)  # fmt: skip
+            self._post(self._busy_done, "training")
+            return
+        wall = time.perf_counter() - started
+        self._imagine_pool.submit(self._keep_trained, state, result.version, result.weights)
+        r = result.report
+        outcome = msg.TrainOutcome(
+            version=result.version, trained_at=result.trained_at, transitions=r.transitions,
+            epochs=r.epochs, train_nll=r.train_nll, holdout_nll=r.holdout_nll,
+            holdout_nll_before=msg.finite_or_none(r.holdout_nll_before),
+            holdout_mse=r.holdout_mse, duration_s=r.duration_s,
+            weights_bytes=len(result.weights),
+        )  # fmt: skip
+        weights = pack_tagged(
+            "weights", session=session, seq=seq, model_version=result.version,
+            data=result.weights,
+        )  # fmt: skip
+        cost = training_cost_s(config, transitions=n, epochs=r.epochs)
+        self._post(self._publish_bytes, msg.LEARNER_WEIGHTS_TOPIC, weights)
+        self._post(self._result, session, seq, outcome, cost, wall)
+        self._post(self._busy_done, "training")
+
+    def _keep_trained(self, state: _SessionState, version: int, weights: bytes) -> None:
+        state.trained[version] = weights
+
+    # -- the imagination worker ------------------------------------------------------------
+
+    def _run_job(self, message: msg.LearnerJobMessage) -> None:
+        started = time.perf_counter()
+        state = self._state
+        try:
+            if state is None or state.session != message.session:
+                return
+            outcome, cost = self._serve(state, message.seq, message.job)
+            self._summarise(state)
+        except MirrorError as err:
+            outcome, cost = msg.ErrorOutcome(message=str(err), resync=True), 0.0
+        except Exception as err:  # a failed job is answered, never silently lost
+            outcome, cost = msg.ErrorOutcome(message=f"{message.job.kind}: {err}"), 0.0
+        finally:
+            self._post(self._busy_done, "imagining")
+        assert state is not None
+        self._post(self._result, message.session, message.seq, outcome, cost,
+                   time.perf_counter() - started)  # fmt: skip
+
+    def _serve(self, state: _SessionState, seq: int, job: Any) -> tuple[Any, float]:
+        """One job on the imagination worker: its outcome and modelled cost."""
+        config, learner = state.config, state.learner
+        if isinstance(job, msg.TellJob):
+            state.mirror.apply(_delta(job.archive))
+            learner.mark_executed(np.array(job.genotype), job.candidate_id)
+            return msg.TellOutcome(archive_size=len(state.mirror)), 0.0
+        if isinstance(job, msg.AdoptJob):
+            weights = state.trained.pop(job.version, None)
+            if weights is None:
+                raise ValueError(f"adopt: model v{job.version} was never trained here")
+            state.trained = {v: w for v, w in state.trained.items() if v > job.version}
+            learner.adopt(weights, np.array(job.reference_state))
+            state.weights, state.model_version = weights, job.version
+            state.slices.clear()  # rolled out on the previous model: void
+            return (
+                msg.AdoptOutcome(version=job.version, pending=learner.imagination.pending),
+                unit_cost_s(config),
+            )
+        if isinstance(job, msg.ImagineJob):
+            genotypes = learner.propose() if learner.ready else None
+            rolled = 0
+            if genotypes is not None:
+                state.slices[seq] = _Slice(genotypes, learner.rollout(genotypes),
+                                           state.model_version)  # fmt: skip
+                rolled = len(genotypes)
+            return msg.ImagineOutcome(rolled_out=rolled), slice_cost_s(config)
+        if isinstance(job, msg.CommitJob):
+            return self._commit(state, job.slice_seq), unit_cost_s(config)
+        if isinstance(job, msg.SelectJob):
+            pose = Pose2D(job.pose.x_m, job.pose.y_m, job.pose.yaw_rad)
+            selection = learner.select(pose, np.array(job.state), job.purpose)
+            return _select_outcome(selection), selection_cost_s(config)
+        if isinstance(job, msg.SnapshotJob):
+            imagination = dict(learner.state())
+            uncommitted = [s.genotypes for _, s in sorted(state.slices.items())]
+            if uncommitted:  # proposed but not judged yet: to be re-predicted on resume
+                imagination["pending"] = np.concatenate([*uncommitted, imagination["pending"]])
+            payload = pack_tagged(
+                "state", session=state.session, seq=seq, model_version=state.model_version,
+                tree=imagination,
+            )  # fmt: skip
+            self._post(self._publish_bytes, msg.LEARNER_STATE_TOPIC, payload)
+            return (
+                msg.SnapshotOutcome(model_version=state.model_version, state_bytes=len(payload)),
+                unit_cost_s(config),
+            )
+        raise ValueError(f"unknown job {job!r}")
+
+    def _commit(self, state: _SessionState, slice_seq: int) -> msg.CommitOutcome:
+        learner = state.learner
+        chunk = state.slices.pop(slice_seq, None)
+        kept = 0
+        if chunk is not None and chunk.model_version == state.model_version:
+            kept = learner.insert(chunk.genotypes, chunk.rollout)
+        state.commits += 1
+        candidates = learner.imagination.candidates() if learner.ready else None
+        count = len(candidates) if candidates is not None else 0
+        best = np.empty(0, dtype=np.int64)
+        if candidates is not None and count:
+            best = np.argsort(candidates.disagreement, kind="stable")[:_CANDIDATES_SHOWN]
+        limit = state.config.learner.fallback_candidates
+        if (
+            limit
+            and count
+            and (state.commits % _FALLBACK_EVERY == 0 or learner.imagination.pending == 0)
+        ):
+            fallback = learner.fallback_candidates(limit)
+            payload = pack_candidates(
+                fallback, session=state.session, model_version=state.model_version
+            )
+            self._post(self._publish_bytes, msg.FALLBACK_TOPIC, payload)
+        return msg.CommitOutcome(
+            kept=kept, candidates=count,
+            imagined_evaluations=learner.imagination.imagined_evaluations,
+            model_version=state.model_version,
+            descriptors_m=[tuple(d) for d in candidates.descriptors[best].tolist()]
+            if candidates is not None else [],
+            disagreement_m=candidates.disagreement[best].tolist() if candidates is not None else [],
+        )  # fmt: skip
+
+
+def _delta(message: msg.ArchiveDeltaMessage) -> ArchiveDelta:
+    extra_dim = len(REAL_EXTRAS)
+    return ArchiveDelta(
+        removed_ids=np.array(message.removed_ids, dtype=np.int64),
+        ids=np.array(message.ids, dtype=np.int64),
+        genotypes=np.array(message.genotypes, dtype=np.float64).reshape(-1, 24),
+        fitnesses=np.array(message.fitnesses, dtype=np.float64),
+        descriptors=np.array(message.descriptors_m, dtype=np.float64).reshape(-1, 2),
+        extras=np.array(message.extras, dtype=np.float64).reshape(-1, extra_dim),
+        size=message.size,
+    )
+
+
+def _select_outcome(selection: Selection) -> msg.SelectOutcome:
+    chosen = None
+    if selection.chosen:
+        assert selection.genotype is not None
+        assert selection.predicted_descriptor is not None
+        chosen = msg.ChosenCandidate(
+            candidate_id=int(selection.candidate_id or 0),
+            genotype=selection.genotype.tolist(),
+            predicted_descriptor_m=tuple(selection.predicted_descriptor.tolist()),
+            predicted_fitness=float(selection.predicted_fitness or 0.0),
+            disagreement_m=float(selection.disagreement or 0.0),
+            exploration=float(selection.exploration or 0.0), is_safe=selection.is_safe,
+        )  # fmt: skip
+    return msg.SelectOutcome(offered=selection.offered, safe=selection.safe, chosen=chosen)
+
+
+def run_learner_process(
+    robot: str,
+    bus_config: Any,
+    local_overrides: Sequence[Override] = (),
+    *,
+    parent_pid: int | None = None,
+    quiet: bool = False,
+) -> int:
+    """``rfqd-rt learner`` and the daemon's spawned learner: serve ``robot`` until SIGINT,
+    SIGTERM, or (spawned) until the parent process is gone."""
+    import signal
+
+    from scheduler.bus import open_zenoh
+
+    if parent_pid is not None:  # spawned: Ctrl-C to the group is the daemon's to handle
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    async def main() -> int:
+        loop = asyncio.get_running_loop()
+        stop = asyncio.Event()
+        for signum in (signal.SIGTERM,) + (() if parent_pid is not None else (signal.SIGINT,)):
+            loop.add_signal_handler(signum, stop.set)
+        with open_zenoh(bus_config) as session:
+            bus = Bus(robot, session=session, loop=loop)
+            node = LearnerNode(bus, local_overrides=local_overrides,
+                               out=None if quiet else sys.stdout)  # fmt: skip
+            node.start()
+            if parent_pid is not None:
+                threading.Thread(
+                    target=_watch_parent, args=(parent_pid, loop, stop), daemon=True
+                ).start()
+            try:
+                await node.run(stop)
+            finally:
+                node.close()
+                bus.close()
+        return 0
+
+    return asyncio.run(main())
+
+
+def _watch_parent(parent_pid: int, loop: asyncio.AbstractEventLoop, stop: asyncio.Event) -> None:
+    """A spawned learner outlives no daemon: stop when the parent is gone (even SIGKILLed)."""
+    while os.getppid() == parent_pid:
+        time.sleep(0.5)
+    with contextlib.suppress(RuntimeError):
+        loop.call_soon_threadsafe(stop.set)
