@@ -5,9 +5,10 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-# Arguments of the short demo session of `make run`. Sequential: at full speed the world
-# would outrun a concurrent trainer, and the demo should show the model at work.
-RUN_ARGS ?= --speed max --evaluations 30 --schedule sequential
+# Arguments of the short demo session of `make run`: 30 evaluations at full speed, in the
+# default (concurrent) schedule: the model trains while the robot walks, and since the
+# learner's compute is charged on the simulated clock the run is the same every time.
+RUN_ARGS ?= --speed max --evaluations 30
 
 .PHONY: run test lint format bench clean
 
@@ -15,7 +16,8 @@ $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "rfqd-rt needs Python >= 3.11 (found " + sys.version.split()[0] + "); install python3.11")'
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	# torch first and pinned: 2.13.0 is the CPU build on this machine's disk.
+	# torch first and pinned to 2.13.0, the CPU build: any other version, or torch unpinned
+	# as a dependency of another package, pulls a CUDA build of several GB.
 	$(BIN)/python -m pip install --quiet torch==2.13.0
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $(STAMP)

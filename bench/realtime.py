@@ -1,12 +1,15 @@
 """Does the runtime keep real time while it learns? The simulated robot, paced at --speed 1.
 
 Runs RF-QD on the simulated Qutee at 1x real time for ``--seconds`` (default 150) of wall
-time per schedule, first ``concurrent`` then ``sequential``, and prints:
+time per schedule, first ``concurrent`` then ``sequential``, with the learner's results used
+when they arrive as on hardware (``learner.cost = "wall"``: in a reproducible simulation the
+world would wait for a learner slower than its cost model, and that waiting is not what is
+measured here), and prints:
 
 (a) control-tick lateness (wall clock: how late each 50 Hz tick ran behind its paced
-    deadline), p50 / p99 / max, split by whether the learner (trainer process or imaginer
-    thread) was busy at that tick, from the same concurrent run; target: p99 busy at most
-    1 ms above p99 idle;
+    deadline), p50 / p99 / max, split by whether the learner node (its own process, on
+    zenoh, as ``rfqd-rt run`` spawns it) was busy at that tick, from the same concurrent
+    run; target: p99 busy at most 1 ms above p99 idle;
 (b) the robot's duty cycle: wall time executing controllers over wall time since the
     first execution started, concurrent vs sequential; target at least 0.97 concurrent;
 Also the lateness of a bare 50 Hz sleep loop on this machine, the floor under (a): a shared
@@ -14,7 +17,9 @@ machine's scheduler alone can be tens of ms late.
 
 (c) watchdog reaction: first state outside the exploration zone -> controller stopped,
     p50 / p99 / max over the preemptions of both runs (the exploration zone is shrunk to
-    ``--exploration-radius``, beta to a third of it, so that there are some).
+    ``--exploration-radius``, beta to a third of it, so that there are some);
+(d) the zenoh round trip of the learner's answers, wall clock from the job's issue to its
+    result, p50 / p99: the BSP's selection and its prefetched shortlist, and the rest.
 
     .venv/bin/python bench/realtime.py [--seconds 150] [--seed 0]
 """
@@ -23,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import dataclasses
 import selectors
 import sys
 import time
@@ -35,7 +41,7 @@ from rfqd_rt.algorithm import RFQD
 from rfqd_rt.config import parse_config
 from rfqd_rt.seeding import rng_for
 from scheduler import messages as msg
-from scheduler.bus import Bus
+from scheduler.bus import Bus, open_zenoh, with_concrete_ports
 from scheduler.clock import SimulatedTimeEventLoop, run_simulated
 from scheduler.session import EpisodeReport, Session
 
@@ -44,38 +50,46 @@ def run_schedule(schedule: str, seconds: float, seed: int, radius_m: float) -> d
     config = parse_config(
         "",
         [
-            "run.speed=1", f"run.seed={seed}", f"run.schedule={schedule}",
+            "run.speed=1", f"run.seed={seed}", f"run.schedule={schedule}", "learner.cost=wall",
             f"run.duration_s={seconds}", f"zones.exploration_radius_m={radius_m}",
             f"zones.beta_m={min(0.3, radius_m / 3):.3f}",
         ],
     )  # fmt: skip
-    lateness: list[tuple[float, bool]] = []
+    config = dataclasses.replace(config, bus=with_concrete_ports(config.bus))
+    lateness: list[tuple[float, str | None]] = []
     executions_wall: list[tuple[float, float]] = []
     reports: list[EpisodeReport] = []
-    with QuteeSimulation(config.sim) as world:
+    round_trips: dict[str, list[float]] = {}
+    with QuteeSimulation(config.sim) as world, open_zenoh(config.bus) as zenoh_session:
         robot = SimulatedQutee(world, config.robot)
         mocap = SimulatedMocap(world, config.mocap, rng_for(seed, "mocap"))
 
         async def main():
             loop = asyncio.get_running_loop()
             assert isinstance(loop, SimulatedTimeEventLoop)
-            bus = Bus(config.run.name)
+            bus = Bus(config.run.name, session=zenoh_session, loop=loop)
             session = Session(
                 config=config, robot=robot, mocap=mocap, algorithm=RFQD(config), bus=bus,
                 on_episode=reports.append,
             )  # fmt: skip
 
             def on_command(message: msg.CommandMessage) -> None:
-                activity = session.learner.activity if session.learner is not None else None
-                lateness.append((loop.pacing_lag_s(), activity))
+                learner = session.learner
+                activity = learner.activity if learner is not None else None
+                lateness.append((loop.pacing_lag_s(), None if activity == "idle" else activity))
 
             def on_episode(message: msg.EpisodeMessage) -> None:
                 end_wall = time.monotonic()
                 executions_wall.append((end_wall - (message.end_s - message.start_s), end_wall))
 
-            bus.subscribe(msg.CommandMessage, on_command)
-            bus.subscribe(msg.EpisodeMessage, on_episode)
-            return await session.run()
+            bus.subscribe(msg.CommandMessage, on_command, remote=False)
+            bus.subscribe(msg.EpisodeMessage, on_episode, remote=False)
+            try:
+                return await session.run()
+            finally:
+                if session.learner is not None:
+                    round_trips.update(session.learner.stats.round_trips_s)
+                bus.close()
 
         summary = run_simulated(main, world, speed=1.0)
     busy_time = sum(end - start for start, end in executions_wall)
@@ -87,6 +101,7 @@ def run_schedule(schedule: str, seconds: float, seed: int, radius_m: float) -> d
         "duty": busy_time / span,
         "reactions": [r.preempt_latency_s for r in reports if r.preempt_latency_s is not None],
         "trainings": summary.model_version,
+        "round_trips": round_trips,
     }
 
 
@@ -137,7 +152,7 @@ def main() -> None:
     idle = [late for late, activity in concurrent["lateness"] if not activity]
     print("\n(a) control-tick lateness, concurrent run:")
     print(f"  learner busy: {percentiles_ms(busy)}")
-    for activity in ("training", "adopting", "imagining"):
+    for activity in ("training", "imagining", "training and imagining"):
         during = [late for late, a in concurrent["lateness"] if a == activity]
         print(f"    of which {activity:9s} {percentiles_ms(during)}")
     print(f"  learner idle: {percentiles_ms(idle)}")
@@ -158,6 +173,11 @@ def main() -> None:
     reactions = concurrent["reactions"] + runs["sequential"]["reactions"]
     print("\n(c) watchdog reaction (first outside state -> controller stopped):")
     print(f"  {percentiles_ms(reactions)} (control period 20 ms)")
+    print("\n(d) learner round trip over zenoh (job issued -> result back), concurrent run:")
+    for kind in ("shortlist", "select", "imagine", "commit", "tell", "snapshot", "train"):
+        trips = concurrent["round_trips"].get(kind)
+        if trips:
+            print(f"  {kind:9s} {percentiles_ms(trips)}")
 
 
 if __name__ == "__main__":

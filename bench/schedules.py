@@ -32,7 +32,7 @@ from scheduler.cli import parse_duration_s  # noqa: E402
 
 def run(schedule: str, scale: float, duration_s: float, seed: int, folder: Path) -> dict:
     """One run; its metrics.csv reduced to the figures of the table."""
-    run_dir = folder / f"{schedule}-k{scale:.3f}"
+    run_dir = folder / f"{schedule}-k{scale:.3f}-s{seed}-{len(list(folder.iterdir()))}"
     started = time.perf_counter()
     result = subprocess.run(
         [sys.executable, "-m", "scheduler.cli", "run", "--speed", "max", "--seed", str(seed),

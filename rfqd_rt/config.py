@@ -247,7 +247,7 @@ class ImaginationConfig:
 
     batch_size: int = key(256, "imagined offspring per batch (one batched rollout)", ge=1)
     batches_per_evaluation: int = key(
-        4, "imagined batches between two real evaluations (sequential schedule)", ge=0
+        4, "most imagined batches per real evaluation (while it walks, or stands: sequential)", ge=0
     )
     priority: Literal["novelty", "safety", "disagreement"] = key(
         "novelty", "how the BSP ranks safe candidates: novelty, safety or disagreement"
@@ -484,10 +484,11 @@ class LearnerConfig:
         "local: the daemon spawns its learner process; remote: use one already on the bus "
         "(rfqd-rt learner)",
     )
-    cost: Literal["modelled", "measured"] = key(
+    cost: Literal["modelled", "measured", "wall"] = key(
         "modelled",
-        "simulation only: a learner job takes the simulated time the cost model gives it "
-        "(reproducible), or its own wall duration (measured)",
+        "simulation: a learner job takes the simulated time the cost model gives it "
+        "(modelled, reproducible) or its own wall duration (measured); wall: results are "
+        "used when they arrive, as on hardware (not reproducible)",
     )
     compute_scale: float = key(
         1.0, "simulated cost = cost x this: > 1 a slower robot computer, < 1 a faster one", gt=0

@@ -284,6 +284,41 @@ class ModelLearner:
             repredict=repredict,
         )  # fmt: skip
 
+    def shortlist(self, pose: Pose2D, state: np.ndarray) -> Candidates:
+        """The BSP's shortlist from ``pose`` and ``state``, re-predicted from ``state``: what
+        the final choice is made among (:func:`select_candidate` without ``repredict``),
+        which then needs no model. Without any safe candidate, the least unsafe ones as
+        imagined (recovery will be chosen from them, or the least unsafe)."""
+        candidates = self.imagination.candidates() if self.ready else _no_candidates()
+        if len(candidates) == 0:
+            return candidates
+        z, cfg = self.config.zones, self.config.imagination
+        novelty = self._archive().novelty(candidates.descriptors)
+        penalty = cfg.disagreement_penalty
+        choice = select_behaviour(
+            pose, candidates.descriptors, radius_m=z.exploration_radius_m, beta_m=z.beta_m,
+            priority=cfg.priority, novelty=novelty - penalty * candidates.disagreement,
+            disagreement=candidates.disagreement,
+        )  # fmt: skip
+        size = max(cfg.shortlist, 1)
+        if choice.index is None:
+            return candidates.take(np.argsort(-choice.exploration, kind="stable")[:size])
+        scores = {
+            "novelty": novelty - penalty * candidates.disagreement,
+            "safety": choice.exploration,
+            "disagreement": candidates.disagreement,
+        }
+        ranked = np.argsort(-np.where(choice.safe, scores[cfg.priority], -np.inf), kind="stable")
+        short = ranked[: min(size, int(choice.safe.sum()))]
+        if cfg.shortlist == 0:
+            return candidates.take(short)
+        rollout = self.model.rollout(state, candidates.genotypes[short])
+        return Candidates(
+            ids=candidates.ids[short], genotypes=candidates.genotypes[short],
+            descriptors=rollout.descriptors, fitness=rollout.fitness,
+            heading_change=rollout.heading_change, disagreement=rollout.disagreement,
+        )  # fmt: skip
+
     def fallback_candidates(self, limit: int) -> Candidates:
         """The ``limit`` candidates the BSP would rank first now (by discounted novelty): what
         a daemon keeps to select from if it loses its learner."""

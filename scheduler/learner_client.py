@@ -111,6 +111,7 @@ class _Job:
     result: msg.LearnerResultMessage | None = None
     blob: Tagged | None = None
     deliver_on_arrival: bool = False
+    issued_wall_s: float = field(default_factory=time.monotonic)
 
 
 @dataclass(frozen=True, slots=True)
@@ -146,6 +147,9 @@ class _Stats:
     imagined_evaluations: int = 0
     candidates: int = 0
     busy_s: dict[str, float] = field(default_factory=dict)
+    # Wall time from a job's issue to its result, by kind (bench/realtime.py): at most the
+    # last 10,000 of each.
+    round_trips_s: dict[str, list[float]] = field(default_factory=dict)
 
 
 class LearnerClient:
@@ -208,18 +212,23 @@ class LearnerClient:
         self._respawns = 0
         self._in_process = False
         self._baseline: _Baseline | None = None
+        self._present: set[str] = set()  # learners whose liveliness token is up
+        self._syncing = False
+        self._sync_started_wall = 0.0
         self._last_heard_wall = time.monotonic()
         self._started_wall = time.monotonic()
         self._watchdog: threading.Thread | None = None
         self._closing = threading.Event()
         self._loop: asyncio.AbstractEventLoop | None = None
         self.candidates_offered = 0  # the learner's latest count of candidates
+        self._prefetched: tuple[_Job, np.ndarray, int] | None = None
 
     # -- lifecycle -------------------------------------------------------------------------
 
     @property
     def simulated(self) -> bool:
-        return isinstance(self._loop, SimulatedTimeEventLoop)
+        """True when jobs take simulated time (a simulated loop, ``learner.cost`` not wall)."""
+        return isinstance(self._loop, SimulatedTimeEventLoop) and self.config.learner.cost != "wall"
 
     def start(self) -> None:
         """Subscribe, watch for learners, spawn one (``learner.mode = "local"``); on the loop."""
@@ -284,18 +293,33 @@ class LearnerClient:
     def _on_presence(self, key: str, alive: bool) -> None:
         name = key.rsplit("/", 1)[-1]
         if alive:
+            self._present.add(name)
             if self.state is not LearnerState.READY and not self._syncing:
                 self._found(name)
-        elif name == self.learner:
+            return
+        self._present.discard(name)
+        if name == self.learner:
             self._lose(f"learner {name} left the bus")
+            self._sync_another()
 
-    _syncing = False
+    def _sync_another(self) -> None:
+        """Give the session to another learner that is up, if there is one."""
+        if self._present and not self._syncing and not self._closing.is_set():
+            self._found(sorted(self._present)[0])
+
+    def _abandon_sync(self) -> None:
+        """A sync nobody answered: let the next learner have a go."""
+        if self._syncing:
+            self._syncing = False
+            self._present.discard(self.learner or "")
+            self._sync_another()
 
     def _found(self, name: str) -> None:
         """A learner is up: give it a new session and the whole state to start from."""
         self.learner = name
         self._session = uuid.uuid4().hex[:16]
         self._syncing = True
+        self._sync_started_wall = time.monotonic()
         self._heard()
         payload = self._sync_payload()
         self._baseline = None  # later syncs (after a loss) start from the state then
@@ -395,6 +419,11 @@ class LearnerClient:
             if why is not None and self._loop is not None:
                 with contextlib.suppress(RuntimeError):
                     self._loop.call_soon_threadsafe(self._lose, why)
+            stuck = self._syncing and self.state is LearnerState.LOST
+            timeout = self.config.learner.connect_timeout_s
+            if stuck and time.monotonic() - self._sync_started_wall > timeout and self._loop:
+                with contextlib.suppress(RuntimeError):
+                    self._loop.call_soon_threadsafe(self._abandon_sync)
 
     def _why_lost(self, now: float) -> str | None:
         """Why the learner counts as lost now (None: it does not)."""
@@ -478,6 +507,10 @@ class LearnerClient:
         if entry is None or entry.result is not None:
             return
         entry.result = message
+        if entry.message is not None:
+            trips = self.stats.round_trips_s.setdefault(entry.message.job.kind, [])
+            trips.append(time.monotonic() - entry.issued_wall_s)
+            del trips[:-10_000]
         outcome = message.result
         if isinstance(outcome, msg.ErrorOutcome) and outcome.resync and entry.seq != 0:
             name = self.learner
@@ -579,16 +612,61 @@ class LearnerClient:
         """True when jobs can be given (a learner is, or will be, there)."""
         return self.state is not LearnerState.LOST
 
+    def prefetch_lead_s(self) -> float:
+        """How long before a controller ends to ask for the next shortlist: the modelled
+        cost of a selection, scaled, and two control ticks; on the wall clock at least the
+        slowest of the last 20 shortlists took (one may wait behind a slice on the learner)."""
+        lead = self._scale * selection_cost_s(self.config)
+        if not self.simulated:
+            recent = self.stats.round_trips_s.get("shortlist", [])[-20:]
+            lead = max([lead, *recent])
+        return lead + 2.0 / self.config.robot.control_hz
+
+    def prefetch(self, context: Context, running: np.ndarray) -> None:
+        """Ask for the BSP's shortlist from ``context`` now, while the ``running``
+        controller ends: the next :meth:`select` then only makes the final choice, with
+        the robot's actual pose and no model (the robot need not stand while it waits)."""
+        self._prefetched = None
+        if not (self.usable and self.algorithm.model_ready):
+            return
+        job = msg.ShortlistJob(pose=_pose(context), state=context.state.tolist())
+        entry = self._issue(job, _SERVICE, selection_cost_s(self.config))
+        self._prefetched = (entry, np.asarray(running).copy(), self.algorithm.model_version)
+
+    async def _from_prefetch(self, context: Context) -> Selection | None:
+        """The final choice among the prefetched shortlist (None: none to use)."""
+        prefetched, self._prefetched = self._prefetched, None
+        if prefetched is None or not self.usable:
+            return None
+        entry, running, version = prefetched
+        try:
+            delivered = await entry.future
+        except LearnerLostError:
+            return None
+        outcome = delivered.outcome
+        if not isinstance(outcome, msg.ShortlistOutcome) or version != self.algorithm.model_version:
+            return None  # a new model since: its candidates are not these
+        if outcome.offered == 0:
+            return Selection(offered=0, safe=0)
+        pool = _candidates(outcome.shortlist).without(running)
+        if len(pool) == 0:
+            return None
+        self.stats.selections += 1
+        selection = select_candidate(
+            self.config, context.pose, pool, novelty=self.algorithm.archive.novelty
+        )
+        return dataclasses.replace(selection, offered=outcome.offered)
+
     async def select(self, context: Context, purpose: Purpose) -> Selection | None:
         """The BSP's pick from ``context`` (the learner's; without one, from the last
         candidates it sent); None when there is nothing to pick from."""
+        if purpose == "explore":
+            selection = await self._from_prefetch(context)
+            if selection is not None:
+                return selection
+        self._prefetched = None
         if self.usable:
-            job = msg.SelectJob(
-                purpose=purpose,
-                pose=msg.PoseMessage(x_m=context.pose.x_m, y_m=context.pose.y_m,
-                                     yaw_rad=context.pose.yaw_rad),
-                state=context.state.tolist(),
-            )  # fmt: skip
+            job = msg.SelectJob(purpose=purpose, pose=_pose(context), state=context.state.tolist())
             entry = self._issue(job, _SERVICE, selection_cost_s(self.config))
             try:
                 delivered = await entry.future
@@ -730,6 +808,14 @@ class LearnerClient:
         """The latest slice's view of the candidates (what ``/candidates`` shows)."""
         return self._last_commit
 
+    def has_work(self) -> bool:
+        """True when :meth:`between_executions` would do something (sequential)."""
+        imagining = (
+            self.usable and self.algorithm.model_ready
+            and self.config.imagination.batches_per_evaluation > 0
+        )  # fmt: skip
+        return self._training_wanted() or self._trained is not None or imagining
+
     async def between_executions(self) -> None:
         """The sequential schedule: retrain when due, then the evaluation's slices."""
         if self._training_wanted():
@@ -788,6 +874,22 @@ def _selection(outcome: Any) -> Selection | None:
         predicted_fitness=c.predicted_fitness, disagreement=c.disagreement_m,
         exploration=c.exploration, is_safe=c.is_safe,
     )  # fmt: skip
+
+
+def _pose(context: Context) -> msg.PoseMessage:
+    p = context.pose
+    return msg.PoseMessage(x_m=p.x_m, y_m=p.y_m, yaw_rad=p.yaw_rad)
+
+
+def _candidates(block: msg.CandidatesBlock) -> Candidates:
+    return Candidates(
+        ids=np.array(block.ids, dtype=np.int64),
+        genotypes=np.array(block.genotypes, dtype=np.float64).reshape(-1, 24),
+        descriptors=np.array(block.descriptors_m, dtype=np.float64).reshape(-1, 2),
+        fitness=np.array(block.fitness, dtype=np.float64),
+        heading_change=np.array(block.heading_change_rad, dtype=np.float64),
+        disagreement=np.array(block.disagreement_m, dtype=np.float64),
+    )
 
 
 def _delta_message(delta: ArchiveDelta) -> msg.ArchiveDeltaMessage:

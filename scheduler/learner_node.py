@@ -70,6 +70,7 @@ from replay.buffer import TransitionBuffer
 from rfqd_rt.archive_mirror import ArchiveDelta, ArchiveMirror, MirrorError
 from rfqd_rt.compute_cost import selection_cost_s, slice_cost_s, training_cost_s, unit_cost_s
 from rfqd_rt.config import ExperimentConfig, Override, parse_config
+from rfqd_rt.imagination import Candidates
 from rfqd_rt.learning import ModelLearner, Selection, TrainingJob, run_training_job
 from rfqd_rt.model import Transitions
 from rfqd_rt.pose import Pose2D
@@ -228,11 +229,16 @@ class LearnerNode:
             return
         self.jobs_done += 1
         cost = wall_s if self._cost_measured() else cost_s
-        self.bus.publish(
-            msg.LearnerResultMessage(
+        try:
+            message = msg.LearnerResultMessage(
                 session=session, seq=seq, cost_s=cost, wall_s=wall_s, result=outcome
             )
-        )
+        except ValueError as err:  # e.g. a NaN: answer anyway, the daemon waits for it
+            error = msg.ErrorOutcome(message=f"{outcome.kind}: unpublishable result ({err})"[:500])
+            message = msg.LearnerResultMessage(
+                session=session, seq=seq, cost_s=cost, wall_s=wall_s, result=error
+            )
+        self.bus.publish(message)
 
     def _publish_bytes(self, topic: str, payload: bytes) -> None:
         if not self._closed.is_set():
@@ -517,6 +523,14 @@ class LearnerNode:
             pose = Pose2D(job.pose.x_m, job.pose.y_m, job.pose.yaw_rad)
             selection = learner.select(pose, np.array(job.state), job.purpose)
             return _select_outcome(selection), selection_cost_s(config)
+        if isinstance(job, msg.ShortlistJob):
+            pose = Pose2D(job.pose.x_m, job.pose.y_m, job.pose.yaw_rad)
+            pool = learner.shortlist(pose, np.array(job.state))
+            offered = len(learner.imagination.candidates()) if learner.ready else 0
+            outcome = msg.ShortlistOutcome(
+                offered=offered, model_version=state.model_version, shortlist=_block(pool)
+            )
+            return outcome, selection_cost_s(config)
         if isinstance(job, msg.SnapshotJob):
             imagination = dict(learner.state())
             uncommitted = [s.genotypes for _, s in sorted(state.slices.items())]
@@ -577,6 +591,15 @@ def _delta(message: msg.ArchiveDeltaMessage) -> ArchiveDelta:
         extras=np.array(message.extras, dtype=np.float64).reshape(-1, extra_dim),
         size=message.size,
     )
+
+
+def _block(candidates: Candidates) -> msg.CandidatesBlock:
+    return msg.CandidatesBlock(
+        ids=candidates.ids.tolist(), genotypes=candidates.genotypes.tolist(),
+        descriptors_m=[tuple(d) for d in candidates.descriptors.tolist()],
+        fitness=candidates.fitness.tolist(), heading_change_rad=candidates.heading_change.tolist(),
+        disagreement_m=candidates.disagreement.tolist(),
+    )  # fmt: skip
 
 
 def _select_outcome(selection: Selection) -> msg.SelectOutcome:

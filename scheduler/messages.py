@@ -290,6 +290,16 @@ class SelectJob(BaseModel):
     state: State37
 
 
+class ShortlistJob(BaseModel):
+    """The BSP's shortlist, re-predicted from this state, for a final choice made later by
+    the daemon (asked before the running controller ends, so the robot need not wait)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    kind: Literal["shortlist"] = "shortlist"
+    pose: PoseMessage
+    state: State37
+
+
 class TellJob(BaseModel):
     """A judged execution: the archive's change and the genotype never to offer again."""
 
@@ -309,7 +319,7 @@ class SnapshotJob(BaseModel):
 
 
 LearnerJob = Annotated[
-    TrainJob | AdoptJob | ImagineJob | CommitJob | SelectJob | TellJob | SnapshotJob,
+    TrainJob | AdoptJob | ImagineJob | CommitJob | SelectJob | ShortlistJob | TellJob | SnapshotJob,
     Field(discriminator="kind"),
 ]
 
@@ -381,6 +391,26 @@ class SelectOutcome(BaseModel):
     chosen: ChosenCandidate | None = None
 
 
+class CandidatesBlock(BaseModel):
+    """Imagined candidates with their predictions, as parallel lists."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    ids: list[int]
+    genotypes: list[Genotype]
+    descriptors_m: list[tuple[Finite, Finite]]
+    fitness: list[Finite]
+    heading_change_rad: list[Finite]
+    disagreement_m: list[Finite]
+
+
+class ShortlistOutcome(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    kind: Literal["shortlist"] = "shortlist"
+    offered: int = Field(ge=0)
+    model_version: int = Field(ge=0)
+    shortlist: CandidatesBlock
+
+
 class TellOutcome(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
     kind: Literal["tell"] = "tell"
@@ -417,6 +447,7 @@ LearnerOutcome = Annotated[
     | ImagineOutcome
     | CommitOutcome
     | SelectOutcome
+    | ShortlistOutcome
     | TellOutcome
     | SnapshotOutcome
     | SyncOutcome

@@ -48,6 +48,8 @@ class MonitorView:
         self.model: msg.ModelMessage | None = None
         self.state: msg.StateMessage | None = None
         self.episode: msg.EpisodeMessage | None = None
+        self.learner: msg.LearnerStatusMessage | None = None
+        self.learner_wall_s: float | None = None
         self.safety: collections.deque[msg.SafetyMessage] = collections.deque(maxlen=5)
         self.received = 0
         self.last_received_wall_s: float | None = None
@@ -67,6 +69,8 @@ class MonitorView:
             self.episode = message
         elif isinstance(message, msg.SafetyMessage):
             self.safety.append(message)
+        elif isinstance(message, msg.LearnerStatusMessage):
+            self.learner, self.learner_wall_s = message, time.monotonic()
 
     def render(self, *, dropped: int = 0) -> str:
         """The view as text (no terminal control codes)."""
@@ -96,6 +100,17 @@ class MonitorView:
             )
         else:
             lines.append("model: none yet")
+        if s is not None and s.learner != "none":
+            line = f"learner {s.learner} ({s.learner_activity})"
+            node = self.learner
+            if node is not None and self.learner_wall_s is not None:
+                age = time.monotonic() - self.learner_wall_s
+                line += (
+                    f"  node {node.learner}: {node.activity}, model v{node.model_version}, "
+                    f"{node.buffer_rows} transitions, {node.candidates} imagined, "
+                    f"{node.jobs} jobs, heard {age:.0f} s ago"
+                )
+            lines.append(line)
         st = self.state
         if st is not None:
             lines.append(

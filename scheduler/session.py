@@ -264,6 +264,7 @@ class Session:
         self._preempt = asyncio.Event()  # abort the running controller
         self._wake = asyncio.Event()  # resume, stop: wake a paused or halted executor
         self._executing: Plan | None = None
+        self._prefetch_at_s: float | None = None  # when to ask for the next shortlist
         # Only *leaving* the zone preempts: an exploring controller that starts outside it
         # (no archive yet to recover with) would otherwise be cut at its first tick, forever.
         self._started_inside = False
@@ -463,6 +464,12 @@ class Session:
         return Context(pose=self._pose_now(), state=full_state(self._body_now(), joints))
 
     def _on_tick(self, time_s: float, joints: JointState, targets_rad: np.ndarray) -> None:
+        if self._prefetch_at_s is not None and time_s >= self._prefetch_at_s:
+            self._prefetch_at_s = None
+            assert self.learner is not None
+            assert self._executing is not None
+            context = Context(pose=self._pose_now(), state=full_state(self._body_now(), joints))
+            self.learner.prefetch(context, self._executing.genotype)
         self.bus.publish(
             msg.JointsMessage(
                 time_s=time_s, positions_rad=joints.positions_rad.tolist(),
@@ -530,8 +537,10 @@ class Session:
         learner = self.learner
         if learner is not None:
             learner.wake()
-            if self.config.run.schedule == "sequential":
-                await learner.between_executions()
+            if self.config.run.schedule == "sequential" and learner.has_work():
+                # The robot stands while the learner works (held in the last gait's
+                # posture, servos under load creep the robot over the floor).
+                await asyncio.gather(self.robot.stand(), learner.between_executions())
                 context = await self._context()
                 self._last_state = context.state
         request = self.algorithm.plan(context)
@@ -587,6 +596,14 @@ class Session:
         self._preempted_at_s = None
         self._started_inside = start.distance_from_origin_m() <= self.watchdog.exploration_radius_m
         self._executing = plan
+        self._prefetch_at_s = None
+        learner = self.learner
+        if learner is not None and config.run.schedule == "concurrent":
+            # The next BSP shortlist is asked for before this controller ends.
+            duration = config.controller.execution_s
+            self._prefetch_at_s = self.clock.now_s() + max(
+                0.0, duration - learner.prefetch_lead_s()
+            )
         try:
             trace = await execute_controller(
                 self.robot, PeriodicGaitController(plan.genotype, config.controller), self.clock,

@@ -118,16 +118,112 @@ def test_a_mocap_dropout_during_a_sequential_retraining_still_stops_the_robot() 
     assert 17.4 < stop.time_s < 17.7
 
 
-def test_a_concurrent_robot_keeps_walking_while_the_model_trains() -> None:
-    config = small_rfqd_config("run.schedule=concurrent", "run.evaluations=10",
-                               "learner.compute_scale=20")  # fmt: skip
+def test_a_concurrent_robot_keeps_walking_while_the_model_trains_and_selects() -> None:
+    config = small_rfqd_config(
+        "run.schedule=concurrent", "run.evaluations=12", "learner.compute_scale=20"
+    )
     summary, reports, session = run(config)
     gaps = [b.trace.start_s - a.trace.end_s for a, b in itertools.pairwise(reports)]
-    select_s = 20 * selection_cost_s(config) + 0.05  # the BSP's own cost, and a tick
-    assert max(gaps) <= select_s
-    assert summary.model_version >= 1  # trainings (each ~10 s here) landed meanwhile
+    # The BSP's shortlist is asked for before each controller ends: no standing for it, but
+    # for the first selection after a model lands (asked for when it is needed).
+    select_s = 20 * selection_cost_s(config)
+    assert select_s > 1.0
+    assert sum(gap > 0.05 for gap in gaps) <= summary.model_version
+    assert max(gaps) <= select_s + 0.05
+    assert summary.model_version >= 2  # retrainings (a few s each here) landed meanwhile
     assert session.learner is not None
-    assert session.learner.stats.trainings >= 1
+    assert session.learner.stats.trainings >= 2
+    assert "bsp" in {r.plan.reason for r in reports}
+
+
+def test_after_losing_its_learner_a_session_selects_from_the_last_candidates() -> None:
+    config = small_rfqd_config(
+        "run.schedule=concurrent", "run.evaluations=14", "learner.fallback_candidates=3"
+    )
+    sessions: list[Session] = []
+    reports: list[EpisodeReport] = []
+    changes: list[tuple[str, str]] = []
+
+    def started(session: Session) -> None:
+        sessions.append(session)
+        session.on_learner = lambda state, why: changes.append((state, why))
+
+    def on_episode(report: EpisodeReport) -> None:
+        reports.append(report)
+        session = sessions[0]
+        if report.index == 8:  # the node dies
+            assert session.learner_node is not None
+            assert session.learner is not None
+            session.learner_node.close()
+            session.learner._lose("killed by the test")
+
+    summary = run_simulated_session(config, on_episode=on_episode, on_start=started)
+    assert summary.evaluations == 14
+    assert ("lost", "killed by the test") in changes
+    after = [r.plan.reason for r in reports if r.index > 8]
+    assert "bsp: stale candidates" in after
+    allowed = {"bsp: stale candidates", "no candidate: variation", "recovery", "no safe candidate"}
+    assert set(after) <= allowed
+    assert after.count("bsp: stale candidates") <= 3  # each stale candidate is used once
+    assert {r.model_version for r in reports if r.index > 8} == {reports[8].model_version}
+
+
+def test_the_client_on_a_wall_clock_loop_uses_results_as_they_arrive(robot_transitions) -> None:
+    import asyncio
+
+    from replay.buffer import TransitionBuffer
+    from rfqd_rt.algorithm import Context, Outcome
+    from rfqd_rt.pose import Pose2D
+    from scheduler.bus import Bus
+    from scheduler.learner_client import LearnerClient
+    from scheduler.learner_node import LearnerNode
+
+    config = small_rfqd_config()
+    algorithm = RFQD(config)
+    context = Context(pose=Pose2D(0.0, 0.0, 0.0), state=robot_transitions.states[0])
+    for i in range(3):
+        plan = algorithm.plan(context)
+        algorithm.tell(plan, Outcome(-1.0, np.array([0.04 * i, 0.01]), 0.0))  # type: ignore[arg-type]
+    buffer = TransitionBuffer(10_000)
+    buffer.add(robot_transitions, execution=0)
+
+    async def main():  # type: ignore[no-untyped-def]
+        bus = Bus(config.run.name)  # in-process, on asyncio's own loop: the wall clock
+        node = LearnerNode(bus, name="beside")
+        client = LearnerClient(
+            config=config, bus=bus, algorithm=algorithm, buffer=buffer, episodes=lambda: 1,
+            reference_state=lambda: context.state,
+        )  # fmt: skip
+        node.start()
+        client.start()
+        client.attach_in_process()
+        assert not client.simulated
+        await client.between_executions()  # retrains, adopts, imagines
+        selection = await client.select(context, "explore")
+        await client.close()
+        node.close()
+        return selection
+
+    selection = asyncio.run(main())
+    assert (algorithm.model_version, algorithm.trained_at) == (1, 3)
+    assert selection is not None
+    assert selection.chosen
+
+
+def test_a_measured_cost_charges_what_the_learner_took() -> None:
+    config = small_rfqd_config(
+        "run.schedule=sequential", "run.evaluations=5", "learner.cost=measured",
+        "learner.compute_scale=50",
+    )  # fmt: skip
+    summary, reports, session = run(config)
+    assert summary.evaluations == 5
+    assert summary.model_version >= 1
+    assert session.learner is not None
+    busy = session.learner.stats.busy_s
+    # The robot stood for 50 times what the jobs took on this machine.
+    assert busy["training"] > 50 * 0.001
+    stood = reports[3].trace.start_s - reports[2].trace.end_s
+    assert stood >= busy["training"] / session.learner.stats.trainings - 0.05
 
 
 def test_the_concurrent_schedule_never_recovers_for_want_of_a_candidate() -> None:
