@@ -333,6 +333,27 @@ class EstimatorConfig:
     reinit_after_s: float = key(
         0.5, "a gap without accepted frames this long restarts the filter (s)", gt=0
     )
+    # A frame the gate rejects but that is physically reachable from the last accepted one
+    # is a manoeuvre, not an outlier (a fast wobble reached 500 rad/s^2 and was rejected
+    # for 100 ms while the estimate coasted to a false fall).
+    max_speed_m_s: float = key(
+        1.0,
+        "fastest the body can move: a farther jump between frames is an outlier (m/s)",
+        gt=0,
+    )
+    max_angular_rate_rad_s: float = key(
+        40.0,
+        "fastest the body can turn: a larger change between frames is an outlier (rad/s)",
+        gt=0,
+    )
+    jump_m: float = key(
+        0.25,
+        "a restart that moves the body farther than this is a jump of the tracking (m)",
+        gt=0,
+    )
+    clock_jump_back_s: float = key(
+        0.5, "a frame this much older than the last one: the source clock was reset (s)", gt=0
+    )
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -363,6 +384,11 @@ class WatchdogConfig:
         "(end in simulation, halt on hardware)",
     )
     status_period_s: float = key(1.0, "period of the /status heartbeat (s)", gt=0)
+    max_coast_s: float = key(
+        0.05,
+        "do not act on a state the estimator predicted this long past its last accepted frame (s)",
+        gt=0,
+    )
 
 
 # The Qutee's servo ids in rfqd_rt.controller.JOINT_NAMES order: leg L's shoulder, elbow and

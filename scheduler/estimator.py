@@ -7,15 +7,37 @@ pitch, yaw), so twelve states: the six coordinates then their six rates. Attitud
 are kept *unwrapped*: each measured angle is brought within pi of the prediction before
 the update, so a robot turning past +-pi does not see a jump of 2 pi.
 
-Robustness:
+Robustness (each a verdict of :meth:`KalmanPoseEstimator.update`, on ``/state`` as ``frame``):
 
 - **dropped frames**: the filter simply predicts over the longer interval;
-- **outliers**: a frame whose innovation has a squared Mahalanobis distance above
-  ``gate_chi2`` (chi-square with 6 degrees of freedom) is rejected and counted; after
-  ``max_consecutive_rejections`` in a row the measurements win (the robot really moved,
-  e.g. it was picked up) and the filter restarts from the next frame;
+- **manoeuvres** (``manoeuvre``): a frame whose innovation has a squared Mahalanobis
+  distance above ``gate_chi2`` (chi-square, 6 degrees of freedom) but that the body could
+  physically have reached from the last accepted frame (within ``max_speed_m_s`` and
+  ``max_angular_rate_rad_s``) is a fast motion the constant-velocity model did not foresee:
+  the rates' uncertainty is widened and the frame accepted. (Measured on the fixture of
+  issue 14: a wobble reversing at 500 rad/s^2 was rejected for ten frames while the
+  estimate coasted on its velocity to a 1.0 rad "fall" the frames never showed);
+- **outliers** (``outlier``): a frame above the gate that no motion of the body explains
+  (a marker swap, a reflection: 10 cm in 10 ms) is rejected and counted; after
+  ``max_consecutive_rejections`` in a row the measurements win and the filter restarts
+  from the frame (``reinit``); if that moves the body farther than ``jump_m`` the tracking
+  jumped (the verdict's ``jump_m``: the pose before and after cannot both be right);
 - **long gaps**: with no accepted frame for ``reinit_after_s`` the filter restarts from the
-  next frame rather than trusting a prediction extrapolated over the gap.
+  next frame rather than trusting a prediction extrapolated over the gap (``reinit``);
+- **a frozen tracker**: a frame bit-identical to the one before is fused as usual but is
+  not *fresh* (:meth:`KalmanPoseEstimator.fresh_since_s`) when the configured mocap noise
+  is not zero (a real tracker's noise never repeats): the watchdog's staleness rule sees a
+  repeating stream as the silence it is, and says why (``last_rejection`` = ``frozen``);
+- **a source clock that jumps**: a capture time more than ``clock_jump_back_s`` before its
+  frame's arrival, or after it, is not believed: the arrival time stands in for it
+  (counted in ``clock_fixes``); and a frame ``clock_jump_back_s`` older than the last one
+  restarts the filter on the new time base (``clock``; a merely late frame is ``stale``).
+
+Freshness (:meth:`KalmanPoseEstimator.fresh_since_s`) is the capture time of the last
+accepted frame that was new (capture times being believable, as above).
+
+:attr:`PoseEstimate.coasting_s` is how long the estimate has run on prediction alone
+since the last accepted frame: the watchdog holds back on states that coasted too long.
 """
 
 from __future__ import annotations
@@ -49,6 +71,11 @@ class PoseEstimate:
     last_frame_s: float
 
     @property
+    def coasting_s(self) -> float:
+        """Time the estimate has run on prediction alone (since the last accepted frame)."""
+        return max(0.0, self.time_s - self.last_frame_s)
+
+    @property
     def yaw_rad(self) -> float:
         return self.attitude_rad[2]
 
@@ -66,7 +93,8 @@ class PoseEstimate:
 @dataclass(frozen=True, slots=True)
 class FrameVerdict:
     accepted: bool
-    reason: str  # "init", "update", "outlier", "invalid", "stale", "reinit"
+    reason: str  # init, update, manoeuvre, outlier, invalid, stale, reinit, clock
+    jump_m: float = 0.0  # a restart past estimator.jump_m: how far the pose jumped (m)
 
 
 def _attitude(quaternion_xyzw: tuple[float, float, float, float]) -> np.ndarray:
@@ -84,12 +112,24 @@ class KalmanPoseEstimator:
         self._time_s = 0.0
         self._last_accepted_s = -math.inf
         self._rejections_in_row = 0
+        self._accepted_z: np.ndarray | None = None  # the last accepted measurement
+        self._accepted_t = -math.inf
+        self._previous_z: np.ndarray | None = None  # the last frame's, accepted or not
+        self._changed_s = -math.inf  # capture time of the last frame unlike the one before
+        # With noise configured, two identical frames cannot both be measurements.
+        self._noisy = mocap.position_noise_m > 0 or mocap.orientation_noise_rad > 0
         # Frames mostly arrive at a few fixed intervals: cache (F, Q) per interval.
         self._transitions: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.accepted = 0
         self.rejected = 0
         self.invalid = 0
         self.reinitialised = 0
+        self.manoeuvres = 0
+        self.jumps = 0
+        self.frozen = 0
+        self.clock_resets = 0
+        self.last_rejection = ""  # the verdict on the latest frame not accepted
+        self.clock_fixes = 0
 
     @property
     def initialised(self) -> bool:
@@ -136,11 +176,44 @@ class KalmanPoseEstimator:
         )
         self._kf = kf
         self._time_s = t_s
+        self._accept(z, t_s)
+
+    def _accept(self, z: np.ndarray, t_s: float) -> None:
         self._last_accepted_s = t_s
         self._rejections_in_row = 0
+        self._accepted_z, self._accepted_t = z.copy(), t_s
+
+    def _reachable(self, z: np.ndarray, t_s: float) -> bool:
+        """Could the body have got from the last accepted measurement to ``z`` by ``t_s``?"""
+        if self._accepted_z is None:
+            return False
+        c = self.config
+        dt = max(t_s - self._accepted_t, 1e-3)
+        # Noise margins: a few standard deviations of the measurement itself.
+        moved = float(np.linalg.norm(z[:3] - self._accepted_z[:3]))
+        turned = float(np.max(np.abs(wrap_angle(z[3:] - self._accepted_z[3:]))))
+        return moved <= c.max_speed_m_s * dt + 5.0 * math.sqrt(
+            self._position_var
+        ) and turned <= c.max_angular_rate_rad_s * dt + 5.0 * math.sqrt(self._attitude_var)
+
+    def fresh_since_s(self) -> float:
+        """Capture time of the last frame that was accepted and new (not a repeat)."""
+        return min(self._last_accepted_s, self._changed_s)
 
     def update(self, frame: MocapFrame) -> FrameVerdict:
         """Fuse one frame (frames must come in capture-time order)."""
+        c = self.config
+        r = frame.receive_time_s
+        if not r - c.clock_jump_back_s <= frame.capture_time_s <= r + 1e-9:
+            # A capture stamp from another clock: trust the arrival instead.
+            self.clock_fixes += 1
+            frame = MocapFrame(r, r, frame.position_m, frame.quaternion_xyzw, frame.valid)
+        verdict = self._update(frame)
+        if not verdict.accepted:
+            self.last_rejection = verdict.reason
+        return verdict
+
+    def _update(self, frame: MocapFrame) -> FrameVerdict:
         if not frame.valid:
             self.invalid += 1
             return FrameVerdict(False, "invalid")
@@ -149,10 +222,22 @@ class KalmanPoseEstimator:
         if not np.all(np.isfinite(z)):
             self.invalid += 1
             return FrameVerdict(False, "invalid")
+        repeated = self._previous_z is not None and np.array_equal(z, self._previous_z)
+        self._previous_z = z.copy()
+        if repeated and self._noisy:
+            self.frozen += 1
+            self.last_rejection = "frozen"
+        else:
+            self._changed_s = frame.capture_time_s
         if self._kf is None:
             self._start(z, t)
             self.accepted += 1
             return FrameVerdict(True, "init")
+        if t < self._time_s - self.config.clock_jump_back_s:
+            self.clock_resets += 1
+            self._start(z, t)
+            self.accepted += 1
+            return FrameVerdict(True, "clock")
         if t < self._time_s:
             return FrameVerdict(False, "stale")
         if t - self._last_accepted_s > self.config.reinit_after_s:
@@ -170,20 +255,32 @@ class KalmanPoseEstimator:
         innovation = z - kf.H @ kf.x
         S = kf.H @ kf.P @ kf.H.T + kf.R
         d2 = float(innovation @ np.linalg.solve(S, innovation))
+        reason = "update"
         if d2 > self.config.gate_chi2:
-            self.rejected += 1
-            self._rejections_in_row += 1
-            if self._rejections_in_row >= self.config.max_consecutive_rejections:
-                # Persistent disagreement: trust the measurements, restart from this frame.
-                self.reinitialised += 1
-                self._start(z, t)
-                return FrameVerdict(True, "reinit")
-            return FrameVerdict(False, "outlier")
+            if not self._reachable(z, t):
+                self.rejected += 1
+                self._rejections_in_row += 1
+                if self._rejections_in_row >= self.config.max_consecutive_rejections:
+                    # Persistent disagreement: trust the measurements, restart from here.
+                    assert self._accepted_z is not None
+                    jumped = float(np.linalg.norm(z[:3] - self._accepted_z[:3]))
+                    self._start(z, t)
+                    self.reinitialised += 1
+                    if jumped > self.config.jump_m:
+                        self.jumps += 1
+                        return FrameVerdict(True, "reinit", jump_m=jumped)
+                    return FrameVerdict(True, "reinit")
+                return FrameVerdict(False, "outlier")
+            # A motion the model did not foresee: let the rates follow it.
+            c = self.config
+            rates = [c.max_speed_m_s**2] * 3 + [c.max_angular_rate_rad_s**2] * 3
+            kf.P[_N:, _N:] += np.diag(rates)
+            self.manoeuvres += 1
+            reason = "manoeuvre"
         kf.update(z)
-        self._rejections_in_row = 0
-        self._last_accepted_s = t
+        self._accept(z, t)
         self.accepted += 1
-        return FrameVerdict(True, "update")
+        return FrameVerdict(True, reason)
 
     def estimate(self, t_s: float | None = None) -> PoseEstimate:
         """The state predicted to ``t_s`` (default: the last frame's time); filter untouched."""

@@ -87,6 +87,7 @@ class StopReason:
     FALL = "the robot fell"
     LEFT_RECOVERY_ZONE = "the robot left the recovery zone"
     MOCAP_STALE = "motion capture went stale"
+    TRACKING_JUMP = "the motion capture's tracking jumped"
     DRIVER_FAULT = "the robot's driver failed"
     OPERATOR = "stopped by the operator"
     REQUESTED = "stop requested"
@@ -96,6 +97,7 @@ _STOP_REASON_OF_CAUSE = {
     SafetyCause.FALL: StopReason.FALL,
     SafetyCause.LEFT_RECOVERY_ZONE: StopReason.LEFT_RECOVERY_ZONE,
     SafetyCause.MOCAP_STALE: StopReason.MOCAP_STALE,
+    SafetyCause.TRACKING_JUMP: StopReason.TRACKING_JUMP,
     SafetyCause.DRIVER_FAULT: StopReason.DRIVER_FAULT,
 }
 
@@ -255,6 +257,7 @@ class Session:
             preempt_on_exploration_exit=(
                 config.watchdog.preempt_on_exploration_exit and algorithm.spec.uses_recovery
             ),
+            max_coast_s=config.watchdog.max_coast_s,
         )
         self.frame: RunFrame | None = None
         self._frame_origin = resume.frame_origin if resume is not None else None
@@ -270,6 +273,7 @@ class Session:
         self._started_inside = False
         self._outside_exploration_zone = False
         self._preempted_at_s: float | None = None
+        self._held_back_at = -1  # the episode of the last "hold" event
         self._paused = False
         self._halted: SafetyVerdict | None = None
         self._stop: str | None = None
@@ -357,16 +361,26 @@ class Session:
         exploring = self._executing is not None and self._executing.mode is Mode.EXPLORE
         verdict = self.watchdog.judge_state(
             distance_from_centre_m=state.distance_from_centre_m, tilt_rad=state.tilt_rad,
-            exploring=exploring,
+            exploring=exploring, jump_m=state.jump_m, coasting_s=state.coasting_s,
         )  # fmt: skip
         pose = Pose2D(state.pose.x_m, state.pose.y_m, state.pose.yaw_rad)
+        if verdict.action is SafetyAction.HOLD_BACK:
+            # Said once per execution (and between two), kept on the bus and in the record.
+            if self._held_back_at != self.episodes:
+                self._held_back_at = self.episodes
+                self._publish_safety("hold", verdict.cause, pose)
+            return
         self._act(verdict, pose)
 
     async def _watch_freshness(self) -> None:
         await self._frame_ready.wait()
         async for tick in self.clock.ticks(1.0 / self.config.robot.control_hz):
-            last = self.estimator.estimate().last_frame_s
-            self._act(self.watchdog.judge_freshness(now_s=tick.deadline_s, last_frame_s=last), None)
+            last = self.estimator.fresh_since_s()
+            verdict = self.watchdog.judge_freshness(
+                now_s=tick.deadline_s, last_frame_s=last,
+                last_rejection=self.estimator.last_rejection,
+            )  # fmt: skip
+            self._act(verdict, None)
 
     # -- estimator and heartbeat ---------------------------------------------------------------
 
@@ -396,6 +410,7 @@ class Session:
                     yaw_rate_rad_s=estimate.angular_velocity_rad_s[2], tilt_rad=estimate.tilt_rad,
                     distance_from_centre_m=pose.distance_from_origin_m(),
                     position_std_m=estimate.position_std_m, frame=verdict.reason,  # type: ignore[arg-type]
+                    coasting_s=estimate.coasting_s, jump_m=verdict.jump_m,
                 )
             )  # fmt: skip
 

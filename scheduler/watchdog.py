@@ -8,6 +8,11 @@ halts learning (until an operator resumes, or for good in simulation).
 
 The rules, in order:
 
+0. a state the estimator predicted more than ``watchdog.max_coast_s`` past its last
+   accepted frame is not acted on (*hold back*: the session says so): a fall or a zone exit
+   must be the robot's, not the filter's, and rule 4 stops the robot if no frame is
+   accepted for long; a tracking jump (the estimator restarted with the body's pose moved
+   farther than ``estimator.jump_m``) stops: where the robot is is not known;
 1. a fall (tilt past ``robot.fall_tilt_rad``) stops;
 2. leaving the recovery zone stops;
 3. leaving the exploration zone while exploring preempts (once per controller), when the
@@ -28,6 +33,7 @@ __all__ = ["SafetyAction", "SafetyCause", "SafetyVerdict", "Watchdog"]
 
 class SafetyAction(enum.Enum):
     NONE = "none"
+    HOLD_BACK = "hold back"  # nothing done, on purpose: the state is not to be trusted
     PREEMPT = "preempt"
     STOP = "stop"
 
@@ -40,6 +46,8 @@ class SafetyCause(enum.Enum):
     LEFT_RECOVERY_ZONE = "left the recovery zone"
     LEFT_EXPLORATION_ZONE = "left the exploration zone"
     MOCAP_STALE = "mocap stale"
+    TRACKING_JUMP = "tracking jump"
+    COASTING = "estimate coasting"
     DRIVER_FAULT = "driver fault"
 
 
@@ -64,6 +72,7 @@ class Watchdog:
         fall_tilt_rad: float,
         mocap_stale_s: float,
         preempt_on_exploration_exit: bool,
+        max_coast_s: float = 0.05,
     ) -> None:
         if not 0.0 < exploration_radius_m < recovery_radius_m:
             raise ValueError(
@@ -75,11 +84,35 @@ class Watchdog:
         self.fall_tilt_rad = fall_tilt_rad
         self.mocap_stale_s = mocap_stale_s
         self.preempt_on_exploration_exit = preempt_on_exploration_exit
+        self.max_coast_s = max_coast_s
 
     def judge_state(
-        self, *, distance_from_centre_m: float, tilt_rad: float, exploring: bool
+        self,
+        *,
+        distance_from_centre_m: float,
+        tilt_rad: float,
+        exploring: bool,
+        jump_m: float = 0.0,
+        coasting_s: float = 0.0,
     ) -> SafetyVerdict:
-        """The verdict on one filtered state (rules 1-3)."""
+        """The verdict on one filtered state (rules 0-3); ``jump_m`` is how far the
+        estimator's pose jumped at a restart (0: none), ``coasting_s`` how long it predicted
+        alone."""
+        if jump_m > 0.0:
+            return SafetyVerdict(
+                SafetyAction.STOP,
+                SafetyCause.TRACKING_JUMP,
+                f"motion capture: the body's tracked pose jumped {jump_m:.2f} m (a lost or "
+                "swapped body): where the robot is is not known",
+            )
+        if coasting_s > self.max_coast_s:
+            return SafetyVerdict(
+                SafetyAction.HOLD_BACK,
+                SafetyCause.COASTING,
+                f"estimate predicted {coasting_s:.2f} s past its last accepted frame "
+                f"(> {self.max_coast_s} s): tilt {tilt_rad:.2f} rad, "
+                f"{distance_from_centre_m:.2f} m from the centre not acted on",
+            )
         if tilt_rad > self.fall_tilt_rad:
             return SafetyVerdict(
                 SafetyAction.STOP,
@@ -106,13 +139,21 @@ class Watchdog:
             )
         return _FINE
 
-    def judge_freshness(self, *, now_s: float, last_frame_s: float) -> SafetyVerdict:
-        """The verdict on mocap freshness (rule 4)."""
+    def judge_freshness(
+        self, *, now_s: float, last_frame_s: float, last_rejection: str = ""
+    ) -> SafetyVerdict:
+        """The verdict on mocap freshness (rule 4); ``last_rejection``: what the estimator
+        last said of a frame it did not accept (e.g. ``frozen``), for the cause text."""
         age = now_s - last_frame_s
         if age > self.mocap_stale_s:
+            why = {
+                "frozen": " (the tracker repeats the same frame)",
+                "outlier": " (every frame rejected as an outlier)",
+                "invalid": " (the body is not tracked)",
+            }.get(last_rejection, "")
             return SafetyVerdict(
                 SafetyAction.STOP,
                 SafetyCause.MOCAP_STALE,
-                f"mocap stale: no usable frame for {age:.2f} s > {self.mocap_stale_s} s",
+                f"mocap stale: no usable frame for {age:.2f} s > {self.mocap_stale_s} s{why}",
             )
         return _FINE

@@ -127,3 +127,106 @@ def test_tilt_of_the_estimate() -> None:
         MocapFrame(0.0, 0.0, (0.0, 0.0, 0.1), (math.sin(roll / 2), 0.0, 0.0, math.cos(roll / 2)))
     )
     assert est.estimate().tilt_rad == pytest.approx(roll)
+
+
+def tilt_of(frame_: MocapFrame) -> float:
+    x, y, _, _ = frame_.quaternion_xyzw
+    return math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y))))
+
+
+def test_the_false_fall_fixture_gives_no_stop_and_an_honest_tilt() -> None:
+    """Issue 14's recording: a fast wobble the filter once rejected for ten frames, coasting
+    to a 1.0 rad "fall" the frames never showed (their tilt stays below 0.5 rad)."""
+    import json
+    from pathlib import Path
+
+    from rfqd_rt.config import ExperimentConfig
+    from scheduler.watchdog import SafetyAction, Watchdog
+
+    config = ExperimentConfig()
+    path = Path(__file__).parent / "data" / "false-fall-mocap.jsonl"
+    frames = [
+        MocapFrame(
+            **{k: tuple(v) if isinstance(v, list) else v for k, v in json.loads(line).items()}
+        )
+        for line in path.read_text().splitlines()
+    ]
+    est = KalmanPoseEstimator(config.estimator, config.mocap)
+    watchdog = Watchdog(
+        exploration_radius_m=50.0, recovery_radius_m=100.0,
+        fall_tilt_rad=config.robot.fall_tilt_rad, mocap_stale_s=config.watchdog.mocap_stale_s,
+        preempt_on_exploration_exit=True, max_coast_s=config.watchdog.max_coast_s,
+    )  # fmt: skip
+    worst = 0.0
+    for f in frames:
+        verdict = est.update(f)
+        estimate = est.estimate()
+        worst = max(worst, abs(estimate.tilt_rad - tilt_of(f)))
+        judged = watchdog.judge_state(
+            distance_from_centre_m=0.1, tilt_rad=estimate.tilt_rad, exploring=True,
+            jump_m=verdict.jump_m, coasting_s=estimate.coasting_s,
+        )  # fmt: skip
+        assert judged.action is not SafetyAction.STOP, (f.capture_time_s, judged.cause)
+    assert worst <= 0.1
+    assert max(tilt_of(f) for f in frames) < 0.5
+
+
+def test_a_fast_consistent_rotation_is_followed_not_rejected() -> None:
+    # The body rocks in pitch at 6 Hz by 0.35 rad: up to 500 rad/s^2, far beyond the
+    # constant-velocity model's process noise, and every frame is genuine.
+    rng = np.random.default_rng(2)
+    est = KalmanPoseEstimator(EstimatorConfig(), MOCAP)
+    worst, reasons = 0.0, set()
+    for i in range(300):
+        t = i * 0.01
+        pitch = 0.35 * math.sin(2 * math.pi * 6 * t)
+        q = (0.0, math.sin(pitch / 2), 0.0, math.cos(pitch / 2))
+        f = MocapFrame(t, t, (0.1 + rng.normal(0, 0.002), 0.0, 0.1 + 0.02 * abs(math.sin(pitch))),
+                       q)  # fmt: skip
+        reasons.add(est.update(f).reason)
+        worst = max(worst, abs(est.estimate().tilt_rad - abs(pitch)))
+    assert "outlier" not in reasons
+    assert worst < 0.05
+    assert est.estimate().coasting_s == 0.0
+
+
+def test_an_outlier_during_a_fast_rotation_is_still_rejected() -> None:
+    est = KalmanPoseEstimator(EstimatorConfig(), MOCAP)
+    for i in range(100):
+        t = i * 0.01
+        pitch = 0.3 * math.sin(2 * math.pi * 5 * t)
+        est.update(MocapFrame(t, t, (0.0, 0.0, 0.1), (0.0, math.sin(pitch / 2), 0.0,
+                                                        math.cos(pitch / 2))))  # fmt: skip
+    # A marker swap: 12 cm away in 10 ms (12 m/s), no body does that.
+    verdict = est.update(MocapFrame(1.0, 1.0, (0.12, 0.0, 0.1), (0.0, 0.0, 0.0, 1.0)))
+    assert verdict.reason == "outlier"
+    assert est.estimate().coasting_s == pytest.approx(0.01)
+
+
+def test_a_teleport_that_stays_restarts_with_its_jump_and_a_clock_reset_restarts() -> None:
+    est = KalmanPoseEstimator(EstimatorConfig(max_consecutive_rejections=5), MOCAP)
+    for i in range(100):
+        est.update(frame(i * 0.01, 0.0, 0.0, 0.0))
+    verdicts = [est.update(frame(1.0 + i * 0.01, 1.0, 0.0, 0.0)) for i in range(6)]
+    assert [v.reason for v in verdicts[:5]] == ["outlier"] * 4 + ["reinit"]
+    assert verdicts[4].jump_m == pytest.approx(1.0, abs=0.01)
+    assert est.jumps == 1
+    # The source clock restarts: frames 100 s "older" are a new time base, not stale ones.
+    verdict = est.update(frame(0.01, 1.0, 0.0, 0.0))
+    assert (verdict.accepted, verdict.reason) == (True, "clock")
+    assert est.update(frame(0.02, 1.0, 0.0, 0.0)).accepted
+
+
+def test_repeated_frames_are_not_fresh() -> None:
+    est = KalmanPoseEstimator(EstimatorConfig(), MOCAP)  # noise configured: repeats are not real
+    for i in range(50):
+        est.update(frame(i * 0.01, 0.001 * i, 0.0, 0.0))
+    for i in range(50, 80):  # frozen: the last frame again and again, with new time stamps
+        est.update(frame(i * 0.01, 0.049, 0.0, 0.0))
+    assert est.fresh_since_s() == pytest.approx(0.49)
+    assert est.last_rejection == "frozen"
+    noise_free = MocapConfig(position_noise_m=0.0, orientation_noise_rad=0.0)
+    quiet = KalmanPoseEstimator(EstimatorConfig(), noise_free)
+    for i in range(30):  # a noise-free source may repeat itself: still fresh
+        quiet.update(frame(i * 0.01, 0.0, 0.0, 0.0))
+    assert quiet.fresh_since_s() == pytest.approx(0.29)
