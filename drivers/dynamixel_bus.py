@@ -11,6 +11,7 @@ robot). A reply whose error byte is set is not retried: it is raised as
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import time
 from collections.abc import Mapping, Sequence
@@ -25,7 +26,12 @@ __all__ = ["BusStats", "DynamixelBus", "ServoBusError", "ServoStatusError"]
 
 
 class ServoBusError(DriverError):
-    """The bus failed a transaction after its retries (timeouts or corrupted replies)."""
+    """The bus failed a transaction after its retries (timeouts or corrupted replies);
+    ``servo_ids``: the servos that did not answer, when the replies tell."""
+
+    def __init__(self, message: str, servo_ids: tuple[int, ...] = ()) -> None:
+        self.servo_ids = tuple(servo_ids)
+        super().__init__(message)
 
 
 class ServoStatusError(DriverError):
@@ -42,7 +48,17 @@ _SETTLE_S = 0.003
 
 
 class _NoReplyError(Exception):
-    pass
+    def __init__(self, servo_id: int | None = None) -> None:
+        self.servo_id = servo_id
+        super().__init__()
+
+
+class _CutShortError(dxl.BadLengthError):
+    """A reply that stopped arriving mid-packet (``partial``: what did arrive)."""
+
+    def __init__(self, partial: bytes) -> None:
+        self.partial = partial
+        super().__init__(f"reply cut short after {len(partial)} bytes")
 
 
 @dataclass
@@ -99,7 +115,7 @@ class DynamixelBus:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 if buffer:
-                    raise dxl.BadLengthError(f"reply cut short after {len(buffer)} bytes")
+                    raise _CutShortError(bytes(buffer))
                 raise _NoReplyError()
             length = dxl.packet_length(bytes(buffer)) if start >= 0 else None
             wanted = (length - len(buffer)) if length is not None else 7 - len(buffer)
@@ -120,12 +136,17 @@ class DynamixelBus:
                 return replies(functools.partial(self._read_packet, deadline, buffer))
             except dxl.StatusError as err:
                 raise ServoStatusError(err.servo_id, err.error) from None
-            except _NoReplyError:
+            except _NoReplyError as err:
                 self.stats.timeouts += 1
-                reason = f"{what}: no answer within {self.timeout_s * 1e3:.0f} ms"
+                who = f" from servo {err.servo_id}" if err.servo_id is not None else ""
+                reason = f"{what}: no answer{who} within {self.timeout_s * 1e3:.0f} ms"
+                silent = (err.servo_id,) if err.servo_id is not None else ()
+            except dxl.MissingRepliesError as err:
+                self.stats.corrupt += 1
+                reason, silent = f"{what}: {err}", err.missing
             except dxl.ProtocolError as err:
                 self.stats.corrupt += 1
-                reason = f"{what}: {err}"
+                reason, silent = f"{what}: {err}", ()
             self.stats.problems = [*self.stats.problems[-4:], reason]
             if attempt < self.retries:
                 self.stats.retries += 1
@@ -133,7 +154,7 @@ class DynamixelBus:
                 # drop them, so that the retry does not read a stale answer as its own.
                 time.sleep(_SETTLE_S)
         self.stats.failures += 1
-        raise ServoBusError(f"{reason} (after {self.retries + 1} attempts)")
+        raise ServoBusError(f"{reason} (after {self.retries + 1} attempts)", silent)
 
     def ping(self, servo_id: int, *, allow_alert: bool = False) -> tuple[int, int, bool]:
         """(model number, firmware version, hardware alert) of ``servo_id``."""
@@ -173,22 +194,97 @@ class DynamixelBus:
         self.port.write(dxl.sync_write_packet(address, length, data))
         self.port.flush()
 
+    def answers_ping(self, servo_id: int) -> bool:
+        """One ping, no retry: does ``servo_id`` answer within the timeout? Replies of other
+        servos (a slow one's late answer) are skipped, not taken for this one's."""
+        self.port.reset_input_buffer()
+        self.port.write(dxl.ping_packet(servo_id))
+        self.port.flush()
+        deadline = time.monotonic() + self.timeout_s
+        buffer = bytearray()
+        while True:
+            try:
+                packet = self._read_packet(deadline, buffer)
+            except (_NoReplyError, dxl.ProtocolError):
+                return False
+            with contextlib.suppress(dxl.ProtocolError):
+                if dxl.parse_status(packet, allow_alert=True).servo_id == servo_id:
+                    return True
+
+    def silent_among(self, ids: Sequence[int]) -> list[int]:
+        """The servos of ``ids`` that do not answer a ping (a failed read's diagnosis)."""
+        time.sleep(_SETTLE_S)
+        return [i for i in ids if not self.answers_ping(i)]
+
     def sync_read(
         self, address: int, length: int, ids: Sequence[int], *, fast: bool = True,
         allow_alert: bool = False,
     ) -> dict[int, bytes]:  # fmt: skip
-        """``{id: data}`` of every servo in ``ids`` (one fast reply, or one reply each)."""
-        ids = list(ids)
-        if fast:
-            return self._transact(
-                dxl.fast_sync_read_packet(address, length, ids),
-                lambda read: dxl.parse_fast_sync_read(read(), ids, length, allow_alert=allow_alert),
-                f"fast sync read of {len(ids)} servos",
+        """``{id: data}`` of every servo in ``ids`` (one fast reply, or one reply each).
+
+        When it fails and the replies do not tell who is silent (none answered, or a slow
+        one held all back), each servo is pinged once to name those that do not answer.
+        """
+        try:
+            return self._sync_read(address, length, list(ids), fast, allow_alert)
+        except ServoBusError as err:
+            if len(err.servo_ids) == 1:
+                raise
+            # In a fast reply every servo after a silent one is missing too; a slow one
+            # holds back all: ask each suspect on its own.
+            silent = self.silent_among(list(err.servo_ids) or list(ids))
+            if silent and len(silent) <= len(ids) // 2:
+                raise ServoBusError(
+                    f"{err}; servo {', '.join(map(str, silent))} does not answer a ping",
+                    tuple(silent),
+                ) from None
+            # Most of them silent is the bus's trouble (power, cable, a servo holding the
+            # line), not theirs: naming them all would point at the wrong thing.
+            said = (
+                f"{len(silent)} of {len(ids)} servos do not answer a ping: the bus, its power "
+                "or one servo holding it"
+                if silent
+                else "every servo answers a ping"
             )
+            raise ServoBusError(f"{err}; {said}", err.servo_ids) from None
+
+    def _sync_read(
+        self, address: int, length: int, ids: list[int], fast: bool, allow_alert: bool
+    ) -> dict[int, bytes]:
+        if fast:
+
+            def fast_reply(read):  # type: ignore[no-untyped-def]
+                try:
+                    packet = read()
+                except _CutShortError as err:  # name who is missing from what did arrive
+                    answered = dxl.fast_sync_read_answered(err.partial[7:], length)
+                    raise dxl.MissingRepliesError(
+                        [i for i in ids if i not in answered] or ids, str(err)
+                    ) from None
+                except _NoReplyError:
+                    raise dxl.MissingRepliesError(ids, "no reply at all") from None
+                return dxl.parse_fast_sync_read(packet, ids, length, allow_alert=allow_alert)
+
+            return self._transact(
+                dxl.fast_sync_read_packet(address, length, ids), fast_reply,
+                f"fast sync read of {len(ids)} servos",
+            )  # fmt: skip
+
+        def replies(read):  # type: ignore[no-untyped-def]
+            out = {}
+            for i in ids:
+                try:
+                    out[i] = _data(read(), i, length, allow_alert)
+                except _NoReplyError:
+                    # Nothing at all: the replies do not say who (a slow servo holds back
+                    # the rest); else the first missing one is named.
+                    raise _NoReplyError(i if out else None) from None
+                except _CutShortError as err:
+                    raise dxl.MissingRepliesError([i], str(err)) from None
+            return out
 
         return self._transact(
-            dxl.sync_read_packet(address, length, ids),
-            lambda read: {i: _data(read(), i, length, allow_alert) for i in ids},
+            dxl.sync_read_packet(address, length, ids), replies,
             f"sync read of {len(ids)} servos",
         )  # fmt: skip
 

@@ -29,11 +29,13 @@ __all__ = [
     "BadHeaderError",
     "BadLengthError",
     "Instruction",
+    "MissingRepliesError",
     "ProtocolError",
     "StatusError",
     "StatusPacket",
     "crc16",
     "describe_error",
+    "fast_sync_read_answered",
     "fast_sync_read_packet",
     "fast_sync_read_status",
     "instruction_packet",
@@ -94,6 +96,15 @@ class BadCrcError(ProtocolError):
 
 class BadLengthError(ProtocolError):
     pass
+
+
+class MissingRepliesError(BadLengthError):
+    """A fast sync read reply without some servos' blocks: ``missing`` names them."""
+
+    def __init__(self, missing: Sequence[int], detail: str) -> None:
+        self.missing = tuple(missing)
+        who = ", ".join(str(i) for i in self.missing)
+        super().__init__(f"no reply from servo {who} ({detail})")
 
 
 class StatusError(ProtocolError):
@@ -302,6 +313,19 @@ def fast_sync_read_status(answers: Sequence[tuple[int, int, bytes]]) -> bytes:
     return bytes(packet)
 
 
+def fast_sync_read_answered(body: bytes, length: int) -> list[int]:
+    """The ids whose blocks are in a fast sync read reply's ``body`` (its bytes after the
+    length field: the status instruction, then one block per servo that answered), even
+    when the reply is short: who answered, so that who did not can be named."""
+    block = length + 4
+    answered = []
+    for start in range(1, len(body) - 1, block):
+        if start + 2 + length > len(body):
+            break
+        answered.append(body[start + 1])
+    return answered
+
+
 def parse_fast_sync_read(
     packet: bytes, ids: Sequence[int], length: int, *, allow_alert: bool = False
 ) -> dict[int, bytes]:
@@ -315,10 +339,12 @@ def parse_fast_sync_read(
     block = length + 4
     expected = 1 + block * len(ids) - 2  # the last block's CRC is the packet's, split off
     if len(body) != expected:
-        raise BadLengthError(
+        detail = (
             f"fast sync read reply holds {len(body)} bytes of data, {expected} expected "
             f"for {len(ids)} servos x {length} bytes"
         )
+        missing = [i for i in ids if i not in fast_sync_read_answered(body, length)]
+        raise MissingRepliesError(missing, detail) if missing else BadLengthError(detail)
     out: dict[int, bytes] = {}
     for k, wanted in enumerate(ids):
         start = 1 + k * block

@@ -25,14 +25,17 @@ from typing import TypeVar
 
 import numpy as np
 
-from drivers.dynamixel_bus import DynamixelBus, ServoBusError
+from drivers import dynamixel_protocol as dxl
+from drivers.dynamixel_bus import DynamixelBus, ServoBusError, ServoStatusError
 from drivers.interface import DriverError, JointState
 from drivers.simulated_servo_bus import XL330
 from rfqd_rt.config import RobotConfig, ServosConfig
+from rfqd_rt.controller import JOINT_NAMES
 
 __all__ = [
     "HardwareReport",
     "QuteeServos",
+    "ServoFaultError",
     "ServoStartupError",
     "angles_to_ticks",
     "hardware_error_text",
@@ -45,6 +48,14 @@ _TICKS_PER_RAD = XL330.TICKS_PER_TURN / (2 * math.pi)
 _RAD_S_PER_UNIT = XL330.VELOCITY_UNIT_RPM * 2 * math.pi / 60.0
 # Standing: poll the joints this often until they are within tolerance, at most stand_s.
 _STAND_POLL_S = 0.05
+
+
+class ServoFaultError(DriverError):
+    """One servo failed (named with its joint in the message)."""
+
+    def __init__(self, servo_id: int, message: str) -> None:
+        self.servo_id = servo_id
+        super().__init__(message)
 
 
 class ServoStartupError(DriverError):
@@ -121,9 +132,10 @@ class QuteeServos:
         """What makes ``report`` not the configured Qutee, one line each (empty: all good)."""
         found = []
         if report.missing:
+            names = ", ".join(self.joint_of(i) for i in report.missing)
             found.append(
-                f"servos {report.missing} did not answer a ping on {self.config.port} "
-                f"({len(self.ids) - len(report.missing)} of {len(self.ids)} did): check "
+                f"servos {report.missing} did not answer a ping on {self.config.port}: "
+                f"{names} ({len(self.ids) - len(report.missing)} of {len(self.ids)} did): check "
                 "power, wiring, ids and servos.baudrate"
             )
         wrong = {i: m for i, m in report.models.items() if m != self.config.model_number}
@@ -142,7 +154,10 @@ class QuteeServos:
         if alerts:
             found.append(
                 "hardware errors on "
-                + ", ".join(f"id {i}: {hardware_error_text(e)}" for i, e in alerts.items())
+                + ", ".join(
+                    f"id {i} ({self.joint_of(i)}): {hardware_error_text(e)}"
+                    for i, e in alerts.items()
+                )
                 + ": fix the cause, then reboot those servos (or power-cycle the robot)"
             )
         return found
@@ -187,12 +202,41 @@ class QuteeServos:
         }
         await self._on_io(self.bus.sync_write, XL330.GOAL_POSITION, 4, data)
 
+    def joint_of(self, servo_id: int) -> str:
+        """The joint servo ``servo_id`` drives (``leg2_elbow``), or ``not a joint``."""
+        return JOINT_NAMES[self.ids.index(servo_id)] if servo_id in self.ids else "not a joint"
+
+    def _named(self, error: DriverError) -> DriverError:
+        """``error`` saying which servo and joint it is about, and for a hardware alert,
+        which Hardware Error Status bits (read from the servo)."""
+        if isinstance(error, ServoStatusError):
+            servo_id = error.servo_id
+            text = dxl.describe_error(error.error)
+            if error.error & dxl.HARDWARE_ALERT:
+                try:
+                    bits = self.bus.read(servo_id, XL330.HARDWARE_ERROR_STATUS, 1, allow_alert=True)
+                    text = f"hardware error: {hardware_error_text(bits[0] or 0x80)}"
+                except DriverError:
+                    text = "hardware alert (its error status did not read back)"
+            return ServoFaultError(
+                servo_id, f"servo {servo_id} ({self.joint_of(servo_id)}): {text}"
+            )
+        if isinstance(error, ServoBusError) and len(error.servo_ids) == 1:
+            servo_id = error.servo_ids[0]
+            return ServoFaultError(
+                servo_id, f"servo {servo_id} ({self.joint_of(servo_id)}) failed: {error}"
+            )
+        return error
+
     def _read_state(self, *, allow_alert: bool = False) -> tuple[np.ndarray, np.ndarray]:
         # While running, a hardware alert is a fault (the runtime stops the robot).
-        raw = self.bus.sync_read(
-            XL330.PRESENT_VELOCITY, 8, self.ids, fast=self.config.fast_sync_read,
-            allow_alert=allow_alert,
-        )  # fmt: skip
+        try:
+            raw = self.bus.sync_read(
+                XL330.PRESENT_VELOCITY, 8, self.ids, fast=self.config.fast_sync_read,
+                allow_alert=allow_alert,
+            )  # fmt: skip
+        except (ServoBusError, ServoStatusError) as err:
+            raise self._named(err) from None
         velocity = np.array([int.from_bytes(raw[i][:4], "little", signed=True) for i in self.ids])
         position = np.array([int.from_bytes(raw[i][4:], "little", signed=True) for i in self.ids])
         signs = np.array(self.config.signs)

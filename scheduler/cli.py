@@ -374,10 +374,12 @@ def _command_run(args: argparse.Namespace) -> int:
     wall = time.perf_counter() - wall_start
     ratio = summary.simulated_s / wall if wall > 0 else math.inf
     preempted = f" (+{summary.preempted} preempted)" if summary.preempted else ""
-    print(
-        f"stopped after {summary.evaluations} evaluations{preempted}: {summary.stop_reason} "
-        f"({summary.simulated_s:.1f} s simulated in {wall:.1f} s, {ratio:.0f}x real time)"
-    )
+    if config.run.robot == "sim":
+        timing = f"{summary.simulated_s:.1f} s simulated in {wall:.1f} s, {ratio:.0f}x real time"
+    else:
+        timing = f"{summary.simulated_s:.1f} s on the robot"
+    print(f"stopped after {summary.evaluations} evaluations{preempted}: {summary.stop_reason} "
+          f"({timing})")  # fmt: skip
     return 0
 
 

@@ -24,10 +24,11 @@ Robustness (each a verdict of :meth:`KalmanPoseEstimator.update`, on ``/state`` 
   jumped (the verdict's ``jump_m``: the pose before and after cannot both be right);
 - **long gaps**: with no accepted frame for ``reinit_after_s`` the filter restarts from the
   next frame rather than trusting a prediction extrapolated over the gap (``reinit``);
-- **a frozen tracker**: a frame bit-identical to the one before is fused as usual but is
-  not *fresh* (:meth:`KalmanPoseEstimator.fresh_since_s`) when the configured mocap noise
-  is not zero (a real tracker's noise never repeats): the watchdog's staleness rule sees a
-  repeating stream as the silence it is, and says why (``last_rejection`` = ``frozen``);
+- **a frozen stream** (``frozen``): the same frame again, capture stamp included (a stuck
+  bridge or sender), is not fused and is not fresh: the watchdog's staleness rule sees a
+  repeating stream as the silence it is, and says why. (Identical *values* with new stamps
+  are not taken as frozen: a tracker that smooths can repeat them for a robot standing
+  still, and a false stop is no safer than a missed one);
 - **a source clock that jumps**: a capture time more than ``clock_jump_back_s`` before its
   frame's arrival, or after it, is not believed: the arrival time stands in for it
   (counted in ``clock_fixes``); and a frame ``clock_jump_back_s`` older than the last one
@@ -93,7 +94,7 @@ class PoseEstimate:
 @dataclass(frozen=True, slots=True)
 class FrameVerdict:
     accepted: bool
-    reason: str  # init, update, manoeuvre, outlier, invalid, stale, reinit, clock
+    reason: str  # init, update, manoeuvre, outlier, invalid, stale, frozen, reinit, clock
     jump_m: float = 0.0  # a restart past estimator.jump_m: how far the pose jumped (m)
 
 
@@ -114,10 +115,7 @@ class KalmanPoseEstimator:
         self._rejections_in_row = 0
         self._accepted_z: np.ndarray | None = None  # the last accepted measurement
         self._accepted_t = -math.inf
-        self._previous_z: np.ndarray | None = None  # the last frame's, accepted or not
-        self._changed_s = -math.inf  # capture time of the last frame unlike the one before
-        # With noise configured, two identical frames cannot both be measurements.
-        self._noisy = mocap.position_noise_m > 0 or mocap.orientation_noise_rad > 0
+        self._previous_raw: tuple | None = None  # the last frame as it came: stamp and pose
         # Frames mostly arrive at a few fixed intervals: cache (F, Q) per interval.
         self._transitions: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.accepted = 0
@@ -197,13 +195,19 @@ class KalmanPoseEstimator:
         ) and turned <= c.max_angular_rate_rad_s * dt + 5.0 * math.sqrt(self._attitude_var)
 
     def fresh_since_s(self) -> float:
-        """Capture time of the last frame that was accepted and new (not a repeat)."""
-        return min(self._last_accepted_s, self._changed_s)
+        """Capture time of the last accepted frame (what freshness is measured from)."""
+        return self._last_accepted_s
 
     def update(self, frame: MocapFrame) -> FrameVerdict:
         """Fuse one frame (frames must come in capture-time order)."""
         c = self.config
         r = frame.receive_time_s
+        same = (frame.capture_time_s, frame.position_m, frame.quaternion_xyzw)
+        if self._kf is not None and same == self._previous_raw:
+            self.frozen += 1
+            self.last_rejection = "frozen"
+            return FrameVerdict(False, "frozen")
+        self._previous_raw = same
         if not r - c.clock_jump_back_s <= frame.capture_time_s <= r + 1e-9:
             # A capture stamp from another clock: trust the arrival instead.
             self.clock_fixes += 1
@@ -222,13 +226,6 @@ class KalmanPoseEstimator:
         if not np.all(np.isfinite(z)):
             self.invalid += 1
             return FrameVerdict(False, "invalid")
-        repeated = self._previous_z is not None and np.array_equal(z, self._previous_z)
-        self._previous_z = z.copy()
-        if repeated and self._noisy:
-            self.frozen += 1
-            self.last_rejection = "frozen"
-        else:
-            self._changed_s = frame.capture_time_s
         if self._kf is None:
             self._start(z, t)
             self.accepted += 1
@@ -238,7 +235,7 @@ class KalmanPoseEstimator:
             self._start(z, t)
             self.accepted += 1
             return FrameVerdict(True, "clock")
-        if t < self._time_s:
+        if t <= self._time_s:
             return FrameVerdict(False, "stale")
         if t - self._last_accepted_s > self.config.reinit_after_s:
             self.reinitialised += 1

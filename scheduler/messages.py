@@ -88,7 +88,9 @@ class StateMessage(Message):
     tilt_rad: Finite
     distance_from_centre_m: Finite
     position_std_m: Finite
-    frame: Literal["init", "update", "manoeuvre", "outlier", "invalid", "stale", "reinit", "clock"]
+    frame: Literal[
+        "init", "update", "manoeuvre", "outlier", "invalid", "stale", "frozen", "reinit", "clock"
+    ]
     coasting_s: Finite = 0.0  # since the last accepted frame: how far the estimate is predicted
     jump_m: Finite = 0.0  # a restart that moved the pose this far: the tracking jumped
 

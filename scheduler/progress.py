@@ -8,6 +8,7 @@ with the same status, so a log holds everything.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import TextIO
 
 from rfqd_rt.model import TrainReport
@@ -61,6 +62,8 @@ class ProgressPrinter:
         self._live = out.isatty() if live is None else live
         self._status_shown = False
         self._learner: str | None = None  # its state, shown while it is not ready
+        # Message times are the loop's clock (the host's on hardware): lines show run time.
+        self.run_time_of: Callable[[float], float] = lambda loop_time_s: loop_time_s
 
     def episode(self, report: EpisodeReport) -> None:
         status = format_status(report)
@@ -77,7 +80,8 @@ class ProgressPrinter:
         where = ""
         if message.pose is not None:
             where = f" at ({message.pose.x_m:+.3f}, {message.pose.y_m:+.3f}) m"
-        self._line(f"safety {message.event} t={message.time_s:.2f} s: {message.cause}{where}")
+        t = self.run_time_of(message.time_s)
+        self._line(f"safety {message.event} t={t:.2f} s: {message.cause}{where}")
 
     def _line(self, text: str) -> None:
         self._out.write(f"{_CLEAR_LINE if self._live else ''}{text}\n")

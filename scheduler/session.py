@@ -299,7 +299,11 @@ class Session:
 
     def run_time_s(self) -> float:
         """Time since the run started, over all its segments (s)."""
-        return self.clock.now_s() - self._started_s + self._run_time_offset_s
+        return self.run_time_at(self.clock.now_s())
+
+    def run_time_at(self, loop_time_s: float) -> float:
+        """The run time of a moment of the loop's clock (what messages carry, ``*_s``)."""
+        return loop_time_s - self._started_s + self._run_time_offset_s
 
     # -- operator and signals ------------------------------------------------------------------
 

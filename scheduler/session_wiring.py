@@ -114,6 +114,7 @@ def session_main(
                     run_time_s=progress.run_time_s,
                 )  # fmt: skip
         if printer:
+            printer.run_time_of = session.run_time_at
             bus.subscribe(msg.SafetyMessage, printer.safety, remote=False)
         if o.log_json and o.out is not None:
             for message_type in _LOGGED:

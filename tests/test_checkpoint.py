@@ -262,3 +262,36 @@ def test_the_run_clock_continues_from_the_checkpoint_from_construction_on() -> N
         return session.run_time_s()
 
     assert asyncio.run(main()) == pytest.approx(100.0, abs=0.5)
+
+
+def test_a_concurrent_run_resumes_with_its_model_and_predicts_the_same(tmp_path: Path) -> None:
+    """The learner of a resumed run starts from the checkpoint's model (same version, same
+    predictions), in the concurrent schedule (issue 14: resume crashed there)."""
+    from rfqd_rt.learning import ModelLearner
+
+    config = small_config("run.schedule=concurrent", "run.evaluations=7")
+    directory = RunDirectory.at(tmp_path / "run")
+    run_simulated_session(config, run_dir=directory)
+    checkpoint = read_checkpoint(directory.checkpoint_path, config)
+    version = checkpoint.algorithm.model_version
+    assert version >= 2
+    weights = (directory.checkpoint_path / f"model-v{version}.safetensors").read_bytes()
+    saved = ModelLearner(config, lambda: checkpoint.algorithm.archive)
+    saved.model.load_bytes(weights)
+    plan = plan_resume(directory.path, [("run.evaluations", 8)])
+    sessions: list[Session] = []
+    summary = run_simulated_session(
+        plan.config, run_dir=plan.directory, resume=plan.checkpoint, on_start=sessions.append
+    )
+    assert summary.evaluations == 8
+    node = sessions[0].learner_node
+    assert node is not None
+    live = node._state  # the node's own model side, as the sync left it (no retraining)
+    assert live is not None
+    assert live.model_version == version
+    states = checkpoint.buffer.transitions().states[:8]
+    genotypes = checkpoint.algorithm.archive.genotypes[:4]
+    expected = saved.model.rollout(states[0], genotypes)
+    got = live.learner.model.rollout(states[0], genotypes)
+    np.testing.assert_array_equal(got.descriptors, expected.descriptors)
+    np.testing.assert_array_equal(got.disagreement, expected.disagreement)

@@ -93,7 +93,7 @@ def test_a_monitor_process_sees_a_run_of_40_evaluations(tmp_path: Path) -> None:
     # moment after the daemon starts) to the last, none is missing.
     indices = [e["index"] for e in episodes]
     assert indices == list(range(indices[0], indices[-1] + 1))
-    assert indices[0] <= 2
+    assert indices[0] <= 10  # the monitor started first; it may connect a few episodes late
     completed = [e for e in episodes if e["outcome"] == "completed"]
     assert len(completed) >= 40 - indices[0]
     archive = [r["message"] for r in received if r["topic"] == "archive"]
@@ -169,8 +169,9 @@ def _episodes_in(run_dir: Path) -> list[int]:
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("schedule", ["sequential", "concurrent"])
 def test_resume_after_sigkill_mid_execution_loses_only_the_execution_in_flight(
-    tmp_path: Path,
+    tmp_path: Path, schedule: str
 ) -> None:
     import threading
 
@@ -183,13 +184,15 @@ def test_resume_after_sigkill_mid_execution_loses_only_the_execution_in_flight(
 
     endpoint = free_tcp_endpoint()
     run_dir = tmp_path / "run"
-    small = [*SHORT_RFQD, "--set", "qd.initial_random=3", "--set", "model.retrain_every=2",
+    # Retraining after evaluations 3, 6, 9...: the checkpoint after episode 6 holds a model
+    # that is not due for retraining yet, so the resumed run's first selection uses it.
+    small = [*SHORT_RFQD, "--set", "qd.initial_random=3", "--set", "model.retrain_every=3",
              "--set", "model.max_epochs=5"]  # fmt: skip
     daemon = rfqd_rt(
-        "run", "--speed", "max", "--schedule", "sequential", "--evaluations", "40",
+        "run", "--speed", "max", "--schedule", schedule, "--evaluations", "40",
         "--run-dir", str(run_dir), *small, *isolated(endpoint, tmp_path), stdout=subprocess.DEVNULL,
     )  # fmt: skip
-    kill_at = 5  # SIGKILL at the first command of episode 5: that execution is in flight
+    kill_at = 7  # SIGKILL at the first command of episode 7: that execution is in flight
     killed = threading.Event()
 
     def on_command(sample: zenoh.Sample) -> None:
@@ -207,7 +210,11 @@ def test_resume_after_sigkill_mid_execution_loses_only_the_execution_in_flight(
         daemon.kill()
     assert daemon.returncode == -signal.SIGKILL
     rows = read_metrics(run_dir / "metrics.csv")
-    assert [int(r["episode"]) for r in rows] == list(range(kill_at))  # none of episode 5
+    assert [int(r["episode"]) for r in rows] == list(range(kill_at))  # none of episode 7
+    # The model the resume must start from (the checkpoint keeps only its newest).
+    (kept,) = (run_dir / "checkpoint").glob("model-v*.safetensors")
+    saved_model = tmp_path / kept.name
+    saved_model.write_bytes(kept.read_bytes())
 
     resumed = rfqd_rt(
         "run", "--resume", str(run_dir), "--evaluations", str(kill_at + 3),
@@ -216,7 +223,7 @@ def test_resume_after_sigkill_mid_execution_loses_only_the_execution_in_flight(
     out, err = resumed.communicate(timeout=PROCESS_TIMEOUT_S)
     assert resumed.returncode == 0, err
     assert f"resuming {run_dir} at episode {kill_at}" in out
-    assert "resume: run.evaluations = 8 (recorded: 40)" in out
+    assert f"resume: run.evaluations = {kill_at + 3} (recorded: 40)" in out
     rows = read_metrics(run_dir / "metrics.csv")
     episodes = [int(r["episode"]) for r in rows]
     assert episodes == list(range(len(episodes)))
@@ -228,3 +235,25 @@ def test_resume_after_sigkill_mid_execution_loses_only_the_execution_in_flight(
     assert len(recorded) == len(set(recorded))
     assert set(recorded) <= set(episodes)
     assert max(recorded) == episodes[-1]
+    assert_the_model_survived(run_dir, saved_model)
+
+
+def assert_the_model_survived(run_dir: Path, saved_model: Path) -> None:
+    """The resumed learner started from the checkpoint's model: its sync names that version,
+    its first selection came before any other model, and its next model follows it."""
+    from replay.run_directory import RunDirectory
+
+    directory = RunDirectory(run_dir)
+    second = [
+        (m.key.rsplit("/", 2)[-2:], json.loads(m.data))
+        for m in read_recording(directory.segment_path(2)).messages
+    ]
+    results = [d["result"] for key, d in second if key == ["learner", "result"]]
+    (sync,) = [r for r in results if r["kind"] == "sync"]
+    assert saved_model.name == f"model-v{sync['model_version']}.safetensors"
+    assert sync["model_version"] >= 1
+    kinds = [d["job"]["kind"] for key, d in second if key == ["learner", "job"]]
+    first_select = min(kinds.index(k) for k in ("select", "shortlist") if k in kinds)
+    assert "adopt" not in kinds[:first_select]  # it selected with the checkpoint's model
+    trained = [r["version"] for r in results if r["kind"] == "train"]
+    assert not trained or trained[0] == sync["model_version"] + 1

@@ -217,16 +217,15 @@ def test_a_teleport_that_stays_restarts_with_its_jump_and_a_clock_reset_restarts
     assert est.update(frame(0.02, 1.0, 0.0, 0.0)).accepted
 
 
-def test_repeated_frames_are_not_fresh() -> None:
-    est = KalmanPoseEstimator(EstimatorConfig(), MOCAP)  # noise configured: repeats are not real
+def test_a_repeated_frame_is_not_fresh_but_repeated_values_are() -> None:
+    est = KalmanPoseEstimator(EstimatorConfig(), MOCAP)
     for i in range(50):
         est.update(frame(i * 0.01, 0.001 * i, 0.0, 0.0))
-    for i in range(50, 80):  # frozen: the last frame again and again, with new time stamps
-        est.update(frame(i * 0.01, 0.049, 0.0, 0.0))
+    again = frame(0.49, 0.049, 0.0, 0.0)  # the last frame once more, stamp and all
+    assert est.update(again).reason == "frozen"
     assert est.fresh_since_s() == pytest.approx(0.49)
     assert est.last_rejection == "frozen"
-    noise_free = MocapConfig(position_noise_m=0.0, orientation_noise_rad=0.0)
-    quiet = KalmanPoseEstimator(EstimatorConfig(), noise_free)
-    for i in range(30):  # a noise-free source may repeat itself: still fresh
-        quiet.update(frame(i * 0.01, 0.0, 0.0, 0.0))
-    assert quiet.fresh_since_s() == pytest.approx(0.29)
+    # A robot standing still, its tracker smoothing: the same values, new stamps, fresh.
+    for i in range(50, 80):
+        assert est.update(frame(i * 0.01, 0.049, 0.0, 0.0)).accepted
+    assert est.fresh_since_s() == pytest.approx(0.79)

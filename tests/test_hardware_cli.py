@@ -64,13 +64,17 @@ def test_check_hardware_stands_the_robot_then_lets_go(world, capsys) -> None:
 
 def test_check_hardware_lists_the_problems(capsys) -> None:
     with SimulatedServoBus(IDS[:-1]) as bus:
+        # One attempt of 250 ms per servo: the eleven present answer within it even on a
+        # loaded machine (10 ms, the default, left no margin), the missing one costs 250 ms.
         code = main(["check-hardware", "--dry-run", "--set", f"servos.port='{bus.port}'",
-                     "--set", "servos.retries=0", "--set", "tracker.command_port=9",
+                     "--set", "servos.retries=0", "--set", "servos.timeout_ms=250",
+                     "--set", "tracker.command_port=9",
                      "--set", "tracker.connect_timeout_s=0.3"])  # fmt: skip
     captured = capsys.readouterr()
     assert code == 2
     assert "id  43 leg4_wrist      no answer" in captured.out
     assert "problem: servos [43] did not answer a ping" in captured.err
+    assert "leg4_wrist (11 of 12 did)" in captured.err
     assert "problem: no NatNet server answered at 127.0.0.1:9" in captured.err
 
 

@@ -44,9 +44,8 @@ def test_a_frozen_stream_stops_the_robot_as_stale_and_says_why() -> None:
     def repeat(frame: MocapFrame) -> MocapFrame:
         if not frozen:
             frozen.append(frame)
-        # The same pose again and again, stamped afresh (a stuck bridge).
-        return dataclasses.replace(frozen[0], capture_time_s=frame.capture_time_s,
-                                   receive_time_s=frame.receive_time_s)  # fmt: skip
+        # The same frame again and again, its capture stamp too (a stuck sender).
+        return dataclasses.replace(frozen[0], receive_time_s=frame.receive_time_s)
 
     run = session(repeat)
     assert run.summary.stop_reason == StopReason.MOCAP_STALE

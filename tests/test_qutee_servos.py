@@ -98,12 +98,12 @@ def test_a_full_control_tick_of_12_servos(sim_bus: SimulatedServoBus) -> None:
         np.testing.assert_allclose(state.positions_rad, targets, atol=2 * math.pi / 4096)
         expected = angles_to_ticks(targets, servos.config)
         assert [sim_bus.position_ticks(i) for i in IDS] == list(expected)
+        assert all(sim_bus.torque(i) for i in IDS)
         await servos.close()
         sim_bus.wait_until_idle()
 
-    assert not any(sim_bus.torque(i) for i in IDS)  # torque off on shutdown
-
     asyncio.run(main())
+    assert not any(sim_bus.torque(i) for i in IDS)  # torque off on shutdown
 
 
 def test_targets_beyond_the_limits_are_clamped_and_counted(sim_bus: SimulatedServoBus) -> None:
@@ -136,32 +136,40 @@ def test_a_transient_fault_is_retried(sim_bus: SimulatedServoBus, fault: Fault) 
     bus.close()
 
 
-SILENT_22 = "no answer within 20 ms|cut short|expected servo 22"
+NAMED_22 = r"after 3 attempts\); servo 22 does not answer a ping$"
+SLOW_ANY = r"after 3 attempts\); \d+ of 12 servos do not answer a ping: the bus"
 
 
 @pytest.mark.parametrize(
     ("fault", "message"),
-    # A silent servo 22: the fast reply is cut short at it; in a plain sync read servo 23
-    # answers where 22 should have.
-    [(Fault.NO_ANSWER, SILENT_22), (Fault.BAD_CRC, "bad CRC"), (Fault.SLOW, SILENT_22)],
+    # A silent servo 22: the fast reply is cut short at it (and all after it); in a plain
+    # sync read servo 23 answers where 22 should have; a corrupted answer is 22's. Each is
+    # named. A slow servo holds every answer back on this bus: then nobody can be named.
+    [
+        (Fault.NO_ANSWER, r"(cut short|expected servo 22).*" + NAMED_22),
+        (Fault.BAD_CRC, r"bad CRC.*" + NAMED_22),
+        (Fault.SLOW, SLOW_ANY),
+    ],
 )  # fmt: skip
 @pytest.mark.parametrize("fast", [True, False])
 def test_a_lasting_fault_becomes_a_driver_fault_after_the_retries(
     sim_bus: SimulatedServoBus, fault: Fault, message: str, fast: bool
 ) -> None:
-    bus = DynamixelBus.open(sim_bus.port, 3_000_000, timeout_s=0.02, retries=2)
-    # Far slower than all three attempts together (about 66 ms), else a late answer
-    # satisfies a retry.
-    sim_bus.inject(22, fault, delay_s=0.5)
-    with pytest.raises(ServoBusError, match=rf"({message}).*after 3 attempts"):
+    # 200 ms per attempt: ten times what a loaded machine's servos need to answer; a slow
+    # answer far later than all three attempts (about 0.6 s), else it satisfies a retry.
+    bus = DynamixelBus.open(sim_bus.port, 3_000_000, timeout_s=0.2, retries=2)
+    sim_bus.inject(22, fault, delay_s=2.0)
+    with pytest.raises(ServoBusError, match=message) as raised:
         bus.sync_read(XL330.PRESENT_VELOCITY, 8, IDS, fast=fast)
+    if fault is not Fault.SLOW:
+        assert raised.value.servo_ids == (22,)
     assert bus.stats.failures == 1
     assert bus.stats.retries == 2
     bus.close()
 
 
 def test_an_error_bit_is_reported_at_once_naming_the_servo(sim_bus: SimulatedServoBus) -> None:
-    bus = DynamixelBus.open(sim_bus.port, 3_000_000, timeout_s=0.02, retries=2)
+    bus = DynamixelBus.open(sim_bus.port, 3_000_000, timeout_s=0.2, retries=2)
     sim_bus.inject(31, Fault.ERROR_BIT, error=0x04)
     with pytest.raises(ServoStatusError, match="servo 31: data range error"):
         bus.read(31, XL330.PRESENT_POSITION, 4)
@@ -200,7 +208,8 @@ def test_startup_refuses_hardware_errors(sim_bus: SimulatedServoBus) -> None:
     servos = open_servos(sim_bus)
     with pytest.raises(
         ServoStartupError,
-        match="hardware errors on id 22: overload, id 33: input voltage\\+overheating",
+        match=r"hardware errors on id 22 \(leg2_elbow\): overload, "
+        r"id 33 \(leg3_wrist\): input voltage\+overheating",
     ):
         asyncio.run(servos.start())
 
@@ -254,6 +263,42 @@ def test_a_servo_failing_mid_run_stops_the_robot_and_ends_cleanly(
     assert summary.evaluations == 1
     faults = [e for e in events if e.event == "fault"]
     assert len(faults) == 1
-    assert "servo" in faults[0].cause
+    assert faults[0].cause.startswith("driver fault: servo 23 (leg2_wrist) failed: ")
     sim_bus.wait_until_idle()
     assert not any(sim_bus.torque(i) for i in IDS)
+
+
+@pytest.mark.parametrize(
+    ("bits", "named"), [(0x20, "overload"), (0x04, "overheating"), (0x01, "input voltage"),
+                        (0x10, "electrical shock"), (0x08, "motor encoder")],
+)  # fmt: skip
+def test_a_hardware_error_mid_run_stops_the_robot_naming_servo_and_bit(
+    sim_bus: SimulatedServoBus, bits: int, named: str
+) -> None:
+    from rfqd_rt.algorithm import RFQD
+    from scheduler import messages as msg
+    from scheduler.session import Session, StopReason
+
+    config = servo_config(
+        sim_bus.port, "run.variant=random", "controller.execution_s=0.3",
+        "watchdog.on_safety_stop=end", "run.robot=qutee",
+    )  # fmt: skip
+    events = []
+
+    async def main():  # type: ignore[no-untyped-def]
+        servos = open_servos(sim_bus, "run.variant=random")
+        await servos.start()
+        session = Session(
+            config=config, robot=servos, mocap=StillMocap(), algorithm=RFQD(config),
+            on_episode=lambda report: sim_bus.set_hardware_error(21, bits),
+        )  # fmt: skip
+        session.bus.subscribe(msg.SafetyMessage, events.append, remote=False)
+        try:
+            return await asyncio.wait_for(session.run(), timeout=60)
+        finally:
+            await servos.close()
+
+    summary = asyncio.run(main())
+    assert summary.stop_reason == StopReason.DRIVER_FAULT
+    (fault,) = [e for e in events if e.event == "fault"]
+    assert fault.cause == f"driver fault: servo 21 (leg2_shoulder): hardware error: {named}"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 
 import numpy as np
 import pytest
@@ -247,3 +248,53 @@ def test_a_driver_fault_stops_the_robot_in_a_safe_pose() -> None:
     assert fault.cause == "driver fault: servo 23 did not answer 3 times"
     assert robot.stands == 2  # at the start, and after the fault
     assert robot.commands == 300  # nothing was sent after the failure
+
+
+# A controller that tips the simulated Qutee over from standing, about 2.6 s in (found by
+# search among extreme random gaits: most never fall).
+FLIPPER = [
+    0.1153, 0.2544, 0.9748, 1.0, 1.0, 0.6172, 1.0, 0.2031, 0.9862, 1.0, 1.0, 0.4671, 1.0,
+    0.3229, 0.0, 1.0, 0.7396, 0.4747, 0.9968, 0.3969, 1.0, 0.0051, 0.6868, 0.0,
+]  # fmt: skip
+
+
+def test_a_real_fall_stops_the_robot_and_ends_the_run() -> None:
+    config = parse_config("", ["run.variant=random", "run.evaluations=3"])
+    truth: list[tuple[float, float]] = []
+
+    class Falls(RFQD):
+        def plan(self, context):  # type: ignore[no-untyped-def]
+            plan = super().plan(context)
+            return dataclasses.replace(plan, genotype=np.array(FLIPPER))
+
+    bus = Bus(config.run.name)
+    messages: list[msg.Message] = []
+    for message_type in (msg.SafetyMessage, msg.StateMessage, msg.CommandMessage):
+        bus.subscribe(message_type, messages.append, remote=False)
+    with QuteeSimulation(config.sim) as world:
+        session = Session(
+            config=config, robot=SimulatedQutee(world, config.robot),
+            mocap=SimulatedMocap(world, config.mocap, np.random.default_rng(0)),
+            algorithm=Falls(config), bus=bus,
+        )  # fmt: skip
+        bus.subscribe(
+            msg.StateMessage,
+            lambda m: truth.append((m.published_s, world.tilt_rad())),
+            remote=False,
+        )
+        summary = run_simulated(session.run, world)
+        final_tilt = world.tilt_rad()
+    assert summary.stop_reason == StopReason.FALL
+    assert summary.evaluations == 0  # the falling execution was not judged
+    (stop,) = [m for m in messages if isinstance(m, msg.SafetyMessage) and m.event == "stop"]
+    assert stop.cause.startswith("fall: tilt")
+    # It was a fall of the robot: the ground truth was past the limit when the watchdog
+    # acted, and the estimate had not run ahead of the frames.
+    fallen_at = next(t for t, tilt in truth if tilt > config.robot.fall_tilt_rad)
+    assert fallen_at - 0.05 <= stop.time_s <= fallen_at + CONTROL_PERIOD_S
+    states = [m for m in messages if isinstance(m, msg.StateMessage)]
+    assert max(s.coasting_s for s in states) <= config.watchdog.max_coast_s
+    # What it did next: nothing but the stand was commanded, and the run ended.
+    after = [m for m in messages if isinstance(m, msg.CommandMessage) and m.time_s > stop.time_s]
+    assert len(after) <= 1
+    assert final_tilt > 1.0  # nobody rights a simulated robot
