@@ -8,9 +8,15 @@
     thread (``thread_time`` spent recording / wall time) and its cost per message; median
     of ``--repeats`` (default 3). Then the same messages unpaced: the most it sustains.
 (b) the real workload: RF-QD on the simulated robot at 1x real time for ``--real-seconds``
-    (default 30) with the recorder on: messages per second and the recorder's CPU share.
+    (default 30) with the recorder on: messages per second and the recorder's CPU share;
+(c) the recording's size per robot-hour as a user gets it: ``rfqd-rt run --speed max
+    --duration D`` (``--size-duration``, default 30 min of run time: retrainings and their
+    weights included), MB of ``run.mcap`` per hour of run time with the default
+    ``recording.rates`` and ``weights_every``, and with every stream and model recorded,
+    split by topic. Target: at most 100 MB per robot-hour.
 
     .venv/bin/python bench/recorder.py [--seconds 10] [--repeats 3] [--real-seconds 30]
+                                       [--size-duration 30m]
 """
 
 from __future__ import annotations
@@ -142,12 +148,50 @@ def real_workload(seconds: float) -> dict[str, float]:
     }  # fmt: skip
 
 
+def recording_size(duration_s: float, *extra: str) -> dict:
+    """MB of run.mcap per hour of run time of a whole CLI run, and its split by topic."""
+    import subprocess
+    import sys
+
+    from mcap.reader import make_reader
+
+    with tempfile.TemporaryDirectory() as tmp:
+        run_dir = Path(tmp) / "run"
+        subprocess.run(
+            [sys.executable, "-m", "scheduler.cli", "run", "--speed", "max", "--seed", "1",
+             "--duration", str(duration_s), "--run-dir", str(run_dir),
+             "--set", 'bus.listen=["tcp/127.0.0.1:0"]', *extra],
+            check=True, capture_output=True, cwd=Path(__file__).resolve().parents[1],
+        )  # fmt: skip
+        path = run_dir / "run.mcap"
+        size = path.stat().st_size
+        by_topic: dict[str, int] = {}
+        with path.open("rb") as f:
+            reader = make_reader(f)
+            for _, channel, message in reader.iter_messages(log_time_order=False):
+                topic = channel.topic.split("/", 2)[-1]
+                by_topic[topic] = by_topic.get(topic, 0) + len(message.data)
+            attached = sum(len(a.data) for a in reader.iter_attachments())
+    hours = duration_s / 3600.0
+    raw = sum(by_topic.values()) + attached
+    top = sorted(by_topic.items(), key=lambda kv: -kv[1])[:5]
+    return {
+        "mb_per_hour": size / 1e6 / hours,
+        "weights_share": attached / raw,
+        "top": [(t, b / raw) for t, b in top],
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--real-seconds", type=float, default=30.0)
+    parser.add_argument("--size-duration", type=str, default="30m")
     args = parser.parse_args()
+    from scheduler.cli import parse_duration_s
+
+    size_s = parse_duration_s(args.size_duration)
 
     print(f"(a) {RATE_HZ:.0f} messages/s for {args.seconds:g} s, paced, {args.repeats} runs")
     runs = [synthetic(args.seconds, paced=True) for _ in range(args.repeats)]
@@ -173,6 +217,16 @@ def main() -> None:
         f"recorder CPU share {r['cpu_share']:.2%} of the wall time, "
         f"{r['us_per_message']:.1f} us/message, {r['mb_per_hour']:.0f} MB of MCAP per hour"
     )
+    print(f"(c) rfqd-rt run --speed max --duration {size_s:.0f}: MB of run.mcap per robot-hour")
+    for label, extra in (
+        ("defaults (recording.rates, weights_every)", ()),
+        ("every stream and model", ("--set", "recording.rates=[]", "--set",
+                                    "recording.weights_every=1")),
+    ):  # fmt: skip
+        c = recording_size(size_s, *extra)
+        split = ", ".join(f"{t} {share:.0%}" for t, share in c["top"])
+        print(f"    {label}: {c['mb_per_hour']:.0f} MB per hour (target <= 100); weights "
+              f"{c['weights_share']:.0%} of the raw bytes; largest topics: {split}")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -22,6 +22,7 @@ under a configuration that differs in a key the state depends on is refused with
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -50,6 +51,7 @@ __all__ = [
     "CHECKPOINT_FORMAT_VERSION",
     "Checkpoint",
     "CheckpointError",
+    "CheckpointWriteError",
     "CheckpointWriter",
     "RunProgress",
     "read_checkpoint",
@@ -66,6 +68,11 @@ _ROW_BYTES = _ROW * 8
 
 class CheckpointError(ValueError):
     """A checkpoint that cannot be resumed from; the message says why in one line."""
+
+
+class CheckpointWriteError(OSError):
+    """A checkpoint could not be written (a full disk, a file-size limit...): the previous
+    one is left as it was, usable; the message says so in one line."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -119,11 +126,15 @@ def _digest(tensors: Mapping[str, np.ndarray]) -> str:
 
 def _write_atomically(path: Path, data: bytes, *, fsync: bool) -> None:
     tmp = path.with_suffix(".tmp")
-    with tmp.open("wb") as f:
-        f.write(data)
-        if fsync:
-            f.flush()
-            os.fsync(f.fileno())
+    try:
+        with tmp.open("wb") as f:
+            f.write(data)
+            if fsync:
+                f.flush()
+                os.fsync(f.fileno())
+    except OSError as err:
+        err.filename = err.filename or str(path)  # which file the disk refused
+        raise
     os.replace(tmp, path)
     if fsync:
         _fsync_directory(path.parent)
@@ -186,7 +197,32 @@ class CheckpointWriter:
     def write(
         self, algorithm: RFQD, buffer: TransitionBuffer, progress: RunProgress
     ) -> CheckpointWrite:
-        """Commit a checkpoint of ``algorithm``, ``buffer`` and ``progress``."""
+        """Commit a checkpoint of ``algorithm``, ``buffer`` and ``progress``.
+
+        Raises :class:`CheckpointWriteError` (one line) when the disk refuses a write; the
+        previous checkpoint is then left committed and usable (an appended log tail past
+        its rows is cut again, a half-written file never replaces a whole one).
+        """
+        committed_rows, committed_added = self.log_rows, self._buffer_added
+        committed_model = self._model_version
+        try:
+            return self._write(algorithm, buffer, progress)
+        except OSError as err:
+            self.log_rows, self._buffer_added = committed_rows, committed_added
+            self._model_version = committed_model
+            with contextlib.suppress(OSError), self._log_path.open("r+b") as f:
+                f.truncate(committed_rows * _ROW_BYTES)
+            for leftover in self.directory.glob("*.tmp"):
+                leftover.unlink(missing_ok=True)
+            where = Path(err.filename).name if err.filename else self.directory.name
+            raise CheckpointWriteError(
+                f"checkpoint: cannot write {where} in {self.directory}: "
+                f"{err.strerror or err} (the previous checkpoint is kept, resume from it)",
+            ) from None
+
+    def _write(
+        self, algorithm: RFQD, buffer: TransitionBuffer, progress: RunProgress
+    ) -> CheckpointWrite:
         start = time.perf_counter()
         appended = self._append_transitions(buffer)
         model_written = self._write_model(algorithm)
@@ -227,11 +263,15 @@ class CheckpointWriter:
             [executions[:, None].astype(np.float64), transitions.states, transitions.actions,
              transitions.next_states], axis=1,
         )  # fmt: skip
-        with self._log_path.open("ab") as f:
-            f.write(np.ascontiguousarray(rows, dtype="<f8").tobytes())
-            if self._fsync:
-                f.flush()
-                os.fsync(f.fileno())
+        try:
+            with self._log_path.open("ab") as f:
+                f.write(np.ascontiguousarray(rows, dtype="<f8").tobytes())
+                if self._fsync:
+                    f.flush()
+                    os.fsync(f.fileno())
+        except OSError as err:
+            err.filename = err.filename or str(self._log_path)
+            raise
         self._buffer_added = buffer.total_added
         self.log_rows += len(rows)
         return len(rows)

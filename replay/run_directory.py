@@ -73,6 +73,17 @@ class RunDirectory:
             segment += 1
         return found
 
+    def last_segment(self) -> int:
+        """The highest segment number any file of the folder belongs to (0: none yet).
+        A segment that crashed before its first checkpoint still counts: the next one
+        must not write over its recording."""
+        highest = 1 if self.config_path.exists() or self.mcap_path.exists() else 0
+        for path in self.path.glob("run-*.mcap"):
+            highest = max(highest, _segment_number(path.stem, "run-"))
+        for path in self.path.glob("config-*.toml"):
+            highest = max(highest, _segment_number(path.stem, "config-"))
+        return highest
+
     @property
     def checkpoint_path(self) -> Path:
         return self.path / "checkpoint"
@@ -161,6 +172,11 @@ class MetricsCsv:
 
     def close(self) -> None:
         self._file.close()
+
+
+def _segment_number(stem: str, prefix: str) -> int:
+    number = stem.removeprefix(prefix)
+    return int(number) if number.isdigit() else 0
 
 
 def read_metrics(path: Path) -> list[dict[str, str]]:

@@ -555,6 +555,39 @@ class RecordingConfig:
     checkpoint_fsync: bool = key(
         True, "force each checkpoint to disk (survives a host power loss, not only a crash)"
     )
+    # Measured: an hour of RF-QD recorded every stream at full rate (~170 MB) and every
+    # model (~5 MB each, 70 an hour); these defaults keep an hour under 100 MB.
+    rates: tuple[str, ...] = key(
+        ("mocap=25", "state=25", "joints=10", "command=10"),
+        "most messages per second recorded of a stream, as 'topic=hz' (mocap, state, "
+        "joints, command); the bus itself is not thinned",
+    )
+    weights_every: int = key(
+        20,
+        "record the model weights of every N-th version (the checkpoint keeps the latest)",
+        ge=1,
+    )
+
+    def __post_init__(self) -> None:
+        self.stream_rates_hz()  # refuse a bad entry at load time, in one line
+
+    def stream_rates_hz(self) -> dict[str, float]:
+        """``rates`` as ``{topic: hz}``."""
+        out: dict[str, float] = {}
+        streams = ("mocap", "state", "joints", "command")
+        for entry in self.rates:
+            topic, sep, value = entry.partition("=")
+            try:
+                hz = float(value)
+            except ValueError:
+                hz = math.nan
+            if not sep or topic.strip() not in streams or not hz > 0:
+                raise ConfigError(
+                    f"config: recording.rates entry {entry!r}: must be 'topic=hz' with topic "
+                    f"one of {', '.join(streams)} and hz > 0 (e.g. 'mocap=25')"
+                )
+            out[topic.strip()] = hz
+        return out
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

@@ -380,6 +380,8 @@ def _command_run(args: argparse.Namespace) -> int:
         timing = f"{summary.simulated_s:.1f} s on the robot"
     print(f"stopped after {summary.evaluations} evaluations{preempted}: {summary.stop_reason} "
           f"({timing})")  # fmt: skip
+    if summary.failure is not None:
+        raise CommandError(summary.failure)
     return 0
 
 

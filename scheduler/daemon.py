@@ -82,21 +82,21 @@ def run_daemon(
             directory = RunDirectory.create(
                 Path(config.recording.root), variant=config.run.variant, seed=config.run.seed
             )
-        if not log_json:
-            if resume is not None:
-                p = resume.checkpoint.progress
-                print(f"resuming {directory.path} at episode {p.episodes} "
-                      f"({resume.checkpoint.algorithm.evaluations} evaluations, "
-                      f"{p.run_time_s:.0f} s of run time), segment {p.segment + 1}",
-                      file=out, flush=True)  # fmt: skip
-                for change in resume.changes:
-                    print(f"resume: {change}", file=out, flush=True)
-            else:
-                print(f"run directory: {directory.path}", file=out, flush=True)
         options = SessionOptions(
             out=out, zenoh_session=zenoh_session, on_start=signals.install,
             on_end=signals.uninstall, log_json=log_json, run_dir=directory,
             resume=resume.checkpoint if resume is not None else None,
         )  # fmt: skip
+        if not log_json:
+            if resume is not None:
+                p = resume.checkpoint.progress
+                print(f"resuming {directory.path} at episode {p.episodes} "
+                      f"({resume.checkpoint.algorithm.evaluations} evaluations, "
+                      f"{p.run_time_s:.0f} s of run time), segment {options.segment}",
+                      file=out, flush=True)  # fmt: skip
+                for change in resume.changes:
+                    print(f"resume: {change}", file=out, flush=True)
+            else:
+                print(f"run directory: {directory.path}", file=out, flush=True)
         run = run_hardware_session if config.run.robot == "qutee" else simulate
         return run(config, options)

@@ -134,6 +134,7 @@ class EpisodeMessage(Message):
     missed_ticks: int = Field(ge=0)
     max_lateness_s: Finite
     model_version: int = Field(ge=0)
+    archive_id: int | None = None  # recovery: the real elite executed (and updated)
 
 
 class TransitionsMessage(Message):

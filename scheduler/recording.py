@@ -4,18 +4,23 @@ a resumed run: ``run-<k>.mcap`` and ``config-<k>.toml``, the same ``metrics.csv`
 
 :class:`RunRecorder` subscribes to the daemon's own bus (so it sees exactly what the tasks
 publish, in order) and writes with the loop's clock as MCAP log time and the message's
-own time (:func:`scheduler.messages.message_time_s`) as publish time. Model weights go in
-as attachments ``model/weights/v<version>.safetensors``. ``run.mcap`` is flushed at least
-every ``recording.flush_interval_s`` while messages arrive, and the heartbeat guarantees
-one a second, so a crash loses about a second; :meth:`RunRecorder.close` finishes it.
+own time (:func:`scheduler.messages.message_time_s`) as publish time. The streams are
+thinned to ``recording.rates`` (e.g. mocap at 25 of its 100 Hz: the bus is not); model
+weights (without optimiser state) go in as attachments
+``model/weights/v<version>.safetensors`` for the first and every
+``recording.weights_every``-th version (the checkpoint keeps the latest). ``run.mcap`` is
+flushed at least every ``recording.flush_interval_s`` while messages arrive, and the
+heartbeat guarantees one a second, so a crash loses about a second;
+:meth:`RunRecorder.close` finishes it.
 """
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Callable
 
-from replay.recorder import McapRecorder
+from replay.recorder import McapRecorder, read_recording
 from replay.run_directory import MetricsCsv, RunDirectory, read_metrics
 from rfqd_rt.config import ExperimentConfig, config_to_mapping
 from scheduler import messages as msg
@@ -35,8 +40,10 @@ class RunRecorder:
         *,
         clock: Callable[[], float],
         segment: int = 1,
+        on_failure: Callable[[str], None] = lambda problem: None,
     ) -> None:
         self.run_dir = run_dir
+        self._segment = segment
         run_dir.write_config(config_to_mapping(config), segment)
         self._bus = bus
         self._clock = clock  # the run's clock: run time over all segments (s)
@@ -51,6 +58,12 @@ class RunRecorder:
         self._schemas = {topic: msg.json_schema(cls) for topic, cls in msg.TOPICS.items()}
         self._episode: msg.EpisodeMessage | None = None
         self._model_version = 0
+        self._weights_every = config.recording.weights_every
+        self._min_gap_s = {t: 1.0 / hz for t, hz in config.recording.stream_rates_hz().items()}
+        self._next_due_s: dict[str, float] = {}
+        self.thinned = 0  # stream messages not recorded (recording.rates)
+        self._on_failure = on_failure
+        self.failure: str | None = None  # the disk refused a write: recording stopped
         self.recorded = 0  # messages written
         self.busy_s = 0.0  # CPU time spent recording on the loop (bench/recorder.py)
         # In-process: what the daemon publishes. Remote: only what others send it (operator
@@ -74,12 +87,33 @@ class RunRecorder:
         return now
 
     def _on_message(self, message: msg.Message) -> None:
+        gap = self._min_gap_s.get(message.topic)
+        if gap is not None:
+            # On a grid of 1/rate (messages arrive on the physics steps, not on the rate's):
+            # the first at or past each grid time is recorded.
+            now = self._clock()
+            due = self._next_due_s.get(message.topic, now)
+            if now < due - 1e-9:
+                self.thinned += 1
+                return
+            self._next_due_s[message.topic] = due + gap if due + gap > now else now + gap
+        if self.failure is not None:
+            return
         started = time.thread_time()
         try:
             self._on_bus_message(message)
+        except OSError as err:  # never into the publishing task: the robot comes first
+            self._failed(err)
         finally:
             self.busy_s += time.thread_time() - started
             self.recorded += 1
+
+    def _failed(self, err: OSError) -> None:
+        self.failure = (
+            f"recording: cannot write to {self.run_dir.path}: {err.strerror or err} "
+            "(what was recorded so far is readable)"
+        )
+        self._on_failure(self.failure)
 
     def _on_bus_message(self, message: msg.Message) -> None:
         now = self._record(message)
@@ -92,35 +126,63 @@ class RunRecorder:
             self._episode = None
 
     def restore_episode(self, episode_json: str, archive_json: str, *, run_time_s: float) -> bool:
-        """Record the checkpoint's last episode (which ended at ``run_time_s``) if the
-        crashed segment did not get to it: it is published after the checkpoint commits.
-        Returns True if it was missing."""
+        """Record the checkpoint's last episode (which ended at ``run_time_s``) where the
+        crashed segment did not get to it: it is published after the checkpoint commits,
+        and a crash can lose it from ``metrics.csv`` (not written yet) or from the
+        recording (not flushed yet) independently. Returns True if anything was missing."""
         episode = msg.EpisodeMessage.model_validate_json(episode_json)
-        rows = read_metrics(self.run_dir.metrics_path)
-        if rows and int(rows[-1]["episode"]) >= episode.index:
-            return False
         archive = msg.ArchiveMessage.model_validate_json(archive_json)
+        rows = read_metrics(self.run_dir.metrics_path)
+        in_metrics = bool(rows) and int(rows[-1]["episode"]) >= episode.index
+        in_recording = self._mcap is None or self._recorded_before(episode.index)
+        if not in_recording:
+            self._record(episode)
+            self._record(archive)
+        if not in_metrics:
+            self._metrics.append(_metrics_row(episode, archive, run_time_s=run_time_s))
         self._episode = None
-        self._record(episode)
-        self._record(archive)
-        self._metrics.append(_metrics_row(episode, archive, run_time_s=run_time_s))
-        return True
+        return not (in_metrics and in_recording)
+
+    def _recorded_before(self, index: int) -> bool:
+        """Whether an earlier segment's recording (what of it is readable) holds episode
+        ``index``: the latest episode it holds is at least that one."""
+        for path in reversed(self.run_dir.segments()):
+            if path == self.run_dir.segment_path(self._segment):
+                continue
+            try:
+                recording = read_recording(
+                    path, keep=lambda key: key.endswith("/episode"), attachments=False
+                )
+            except Exception:  # unreadable: count it as lacking the episode
+                return False
+            if recording.messages:
+                return json.loads(recording.messages[-1].data)["index"] >= index
+        return False
 
     def _on_weights(self, data: bytes) -> None:
-        if self._mcap is not None:
-            self._mcap.attach(
-                f"model/weights/v{self._model_version}.safetensors", data,
-                log_time_s=self._clock(), media_type="application/vnd.safetensors",
-            )  # fmt: skip
+        if self._model_version % self._weights_every != 0 and self._model_version != 1:
+            return
+        if self._mcap is not None and self.failure is None:
+            try:
+                self._mcap.attach(
+                    f"model/weights/v{self._model_version}.safetensors", data,
+                    log_time_s=self._clock(), media_type="application/vnd.safetensors",
+                )  # fmt: skip
+            except OSError as err:
+                self._failed(err)
 
     def close(self) -> None:
         """Finish ``run.mcap`` and ``metrics.csv`` (idempotent)."""
         for subscription in self._subscriptions:
             subscription.close()
         self._subscriptions.clear()
-        if self._mcap is not None:
-            self._mcap.close()
-        self._metrics.close()
+        try:
+            if self._mcap is not None:
+                self._mcap.close()
+            self._metrics.close()
+        except OSError as err:  # a full disk at the very end: say so, do not crash
+            if self.failure is None:
+                self._failed(err)
 
 
 def _metrics_row(

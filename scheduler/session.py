@@ -49,7 +49,7 @@ import numpy as np
 
 from drivers.interface import DriverError, JointState, MocapSource, RobotDriver
 from replay.buffer import TransitionBuffer
-from replay.checkpoint import RunProgress
+from replay.checkpoint import CheckpointWriteError, RunProgress
 from rfqd_rt.algorithm import RFQD, Context, Outcome, Plan, SelectionRequest, TellReport
 from rfqd_rt.archive import AddResult, ArchiveMetrics
 from rfqd_rt.config import ExperimentConfig
@@ -91,6 +91,7 @@ class StopReason:
     DRIVER_FAULT = "the robot's driver failed"
     OPERATOR = "stopped by the operator"
     REQUESTED = "stop requested"
+    FAILURE = "the run could not record itself"
 
 
 _STOP_REASON_OF_CAUSE = {
@@ -153,6 +154,7 @@ class SessionSummary:
     model_version: int
     safety_events: int
     dropped_messages: int
+    failure: str | None = None  # set when the run ended because it could not record itself
 
 
 @dataclass(frozen=True, slots=True)
@@ -283,6 +285,7 @@ class Session:
         self.episodes = resume.episodes if resume is not None else 0
         self.preempted = resume.preempted if resume is not None else 0
         self.safety_events = 0
+        self.failure: str | None = None  # what broke, when the run ended for it (fail())
         self.status_mode: str = "starting"
         self._last_state: np.ndarray | None = None  # at the start of the latest plan
         self._candidates_published_at = -1
@@ -683,7 +686,7 @@ class Session:
                 ),
                 disagreement_m=plan.disagreement, start_s=trace.start_s, end_s=trace.end_s,
                 missed_ticks=trace.missed_ticks, max_lateness_s=trace.max_lateness_s,
-                model_version=report.model_version,
+                model_version=report.model_version, archive_id=plan.archive_id,
             ),
             msg.ArchiveMessage(
                 evaluations=self.algorithm.evaluations, size=m.size, coverage=m.coverage,
@@ -706,7 +709,17 @@ class Session:
         )  # fmt: skip
         if self.learner is not None:
             await self.learner.snapshot()
-        self.checkpoint(self.algorithm, self.buffer, progress)
+        try:
+            self.checkpoint(self.algorithm, self.buffer, progress)
+        except CheckpointWriteError as err:
+            self.fail(str(err))
+
+    def fail(self, problem: str) -> None:
+        """What the run relies on broke (a checkpoint or the recording could not be
+        written): stand the robot and end the run, saying why (the daemon exits 2)."""
+        if self.failure is None:
+            self.failure = problem
+        self.request_stop(StopReason.FAILURE)
 
     async def _episodes(self) -> str:
         """The executor: episodes until a reason to stop, which it returns."""
@@ -819,4 +832,5 @@ class Session:
             model_version=algorithm.model_version,
             safety_events=self.safety_events,
             dropped_messages=self.bus.dropped,
+            failure=self.failure,
         )

@@ -55,7 +55,12 @@ class SessionOptions:
 
     @property
     def segment(self) -> int:
-        return self.resume.progress.segment + 1 if self.resume is not None else 1
+        """This segment's number: after the checkpoint's, and after any segment that
+        crashed before it could checkpoint."""
+        if self.resume is None:
+            return 1
+        on_disk = self.run_dir.last_segment() if self.run_dir is not None else 0
+        return max(self.resume.progress.segment, on_disk) + 1
 
 
 def session_main(
@@ -104,7 +109,12 @@ def session_main(
         recorder = None
         if o.run_dir is not None:
             recorder = RunRecorder(
-                o.run_dir, config, bus, clock=session.run_time_s, segment=o.segment
+                o.run_dir,
+                config,
+                bus,
+                clock=session.run_time_s,
+                segment=o.segment,
+                on_failure=session.fail,
             )
             progress = resume.progress if resume is not None else None
             if progress is not None and progress.last_episode_json is not None:

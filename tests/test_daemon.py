@@ -257,3 +257,40 @@ def assert_the_model_survived(run_dir: Path, saved_model: Path) -> None:
     assert "adopt" not in kinds[:first_select]  # it selected with the checkpoint's model
     trained = [r["version"] for r in results if r["kind"] == "train"]
     assert not trained or trained[0] == sync["model_version"] + 1
+
+
+def test_a_full_disk_during_a_checkpoint_is_one_line_and_the_previous_one_resumes(
+    tmp_path: Path,
+) -> None:
+    """The child's files may not grow past 1 MB (RLIMIT_FSIZE, as a full disk does to a
+    write): the first model's file (about 15 MB) cannot be written."""
+    import resource
+
+    def small_disk() -> None:
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a refused write, not a killed process
+        resource.setrlimit(resource.RLIMIT_FSIZE, (1_000_000, 1_000_000))
+
+    run_dir = tmp_path / "run"
+    wide = ["--set", "zones.exploration_radius_m=50", "--set", "zones.recovery_radius_m=100",
+            "--set", "recording.mcap=false", "--set", "qd.initial_random=3"]  # fmt: skip
+    result = subprocess.run(
+        [sys.executable, "-m", "scheduler.cli", "run", "--speed", "max", "--evaluations", "8",
+         "--run-dir", str(run_dir), "--set", f'bus.listen=["{free_tcp_endpoint()}"]', *wide],
+        cwd=ROOT, capture_output=True, text=True, timeout=PROCESS_TIMEOUT_S,
+        preexec_fn=small_disk,
+    )  # fmt: skip
+    assert result.returncode == 2, result.stderr
+    (line,) = result.stderr.strip().splitlines()[-1:]
+    assert line.startswith("rfqd-rt: error: checkpoint: cannot write model-v1.safetensors")
+    assert "the previous checkpoint is kept" in line
+    assert "Traceback" not in result.stderr
+    assert not list((run_dir / "checkpoint").glob("*.tmp"))
+    # The previous checkpoint (after the third execution, before the first model) resumes.
+    resumed = rfqd_rt(
+        "run", "--resume", str(run_dir), "--evaluations", "4",
+        "--set", f'bus.listen=["{free_tcp_endpoint()}"]',
+    )  # fmt: skip
+    out, err = resumed.communicate(timeout=PROCESS_TIMEOUT_S)
+    assert resumed.returncode == 0, err
+    assert f"resuming {run_dir} at episode 3" in out
+    assert "stopped after 4 evaluations" in out
