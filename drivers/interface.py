@@ -71,5 +71,7 @@ class RobotDriver(Protocol):
 class MocapSource(Protocol):
     """A stream of poses of the robot's rigid body."""
 
+    malformed: int  # payloads that were not a frame, dropped (reported on /status)
+
     def frames(self) -> AsyncIterator[MocapFrame]:
         """Frames in delivery order, for as long as the caller iterates."""

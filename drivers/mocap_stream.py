@@ -53,6 +53,7 @@ class ThreadFedMocap:
         self._clock = SourceClock()
         self.received = 0
         self.dropped = 0
+        self.malformed = 0  # counted by the subclass that parses payloads
 
     def push(
         self, source_s: float | None, position_m: tuple[float, float, float],

@@ -50,6 +50,7 @@ class SimulatedMocap:
         self.captured = 0
         self.dropped = 0
         self.outliers = 0
+        self.malformed = 0  # a simulation parses no payload
 
     def _observe(self, receive_delay_s: float) -> tuple[float, MocapFrame | None]:
         """Capture one frame now; returns (delivery time, frame or None if lost)."""

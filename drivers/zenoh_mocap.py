@@ -52,7 +52,6 @@ class ZenohMocap(ThreadFedMocap):
         self.key = key
         self._session = session
         self._subscriber: zenoh.Subscriber | None = None
-        self.malformed = 0
 
     async def start(self) -> str:
         self._subscriber = self._session.declare_subscriber(self.key, self._on_sample)

@@ -10,7 +10,10 @@ Two kinds of subscriber, one publish call:
   receive what other zenoh sessions publish. zenoh calls back on its own threads; the
   callback only copies the payload and hands it to the loop with ``call_soon_threadsafe``,
   where it is decoded. A payload that fails to decode or validate is dropped and counted
-  in :attr:`Bus.dropped` (reported on ``/status``), never raised into a task.
+  in :attr:`Bus.dropped` (reported on ``/status``), never raised into a task. So is one
+  that is not even read: a JSON message above ``bus.max_message_bytes``, or anything
+  while ``bus.max_backlog_bytes`` of payloads already wait for the loop (a flood fills no
+  memory; what is dropped then may be real, and the learner's watchdog resyncs).
 
 A :class:`Bus` without a zenoh session is in-process only (tests, benches). Sessions are
 opened by :func:`open_zenoh`, a context manager that always closes them: an unclosed
@@ -23,6 +26,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
@@ -125,8 +129,15 @@ class Bus:
         *,
         session: zenoh.Session | None = None,
         loop: asyncio.AbstractEventLoop | None = None,
+        limits: BusConfig | None = None,
     ) -> None:
+        limits = limits or BusConfig()
         self.robot = robot
+        self._max_message_bytes = limits.max_message_bytes
+        self._max_backlog_bytes = limits.max_backlog_bytes
+        self._backlog_bytes = 0  # handed over by zenoh's threads, not yet handled by the loop
+        self._backlog_lock = threading.Lock()
+        self.received_remote = 0  # payloads zenoh delivered (counted on its threads)
         self._session = session
         self._loop = loop
         self._local: dict[str, list[Callable[[Any], None]]] = {}
@@ -233,7 +244,9 @@ class Bus:
             subscription._closers.append(self._add_local(topic, callback))
         if self._session is not None:
             subscription._closers.append(
-                self._declare_remote(self.key(topic), lambda key, payload: callback(payload))
+                self._declare_remote(
+                    self.key(topic), lambda key, payload: callback(payload), json_topic=False
+                )
             )
         return subscription
 
@@ -297,20 +310,42 @@ class Bus:
                 return
             callback(topic, message)
 
-        return Subscription([self._declare_remote(self.key("**"), on_loop)])
+        return Subscription([self._declare_remote(self.key("**"), on_loop, json_topic=False)])
+
+    def _count_dropped(self) -> None:
+        self.dropped += 1
 
     def _declare_remote(
-        self, key: str, on_loop: Callable[[str, bytes], None]
+        self, key: str, on_loop: Callable[[str, bytes], None], *, json_topic: bool = True
     ) -> Callable[[], None]:
-        """Subscribe to ``key`` from other sessions; returns what undeclares it."""
+        """Subscribe to ``key`` from other sessions; returns what undeclares it. A JSON
+        topic's payloads above ``bus.max_message_bytes`` are dropped unread."""
         assert self._session is not None
         loop = self._loop or asyncio.get_running_loop()
 
+        def handle(key: str, payload: bytes) -> None:  # the loop
+            with self._backlog_lock:
+                self._backlog_bytes -= len(payload)
+            on_loop(key, payload)
+
         def on_sample(sample: zenoh.Sample) -> None:
-            # zenoh's thread: copy and hand over, nothing else (never block zenoh).
+            # zenoh's thread: copy and hand over, nothing else (never block zenoh). Too big
+            # a message, or too much already waiting (a flood), is dropped here, unread.
+            payload = sample.payload.to_bytes()
+            size = len(payload)
+            with self._backlog_lock:
+                self.received_remote += 1
+                keep = self._backlog_bytes + size <= self._max_backlog_bytes and not (
+                    json_topic and size > self._max_message_bytes
+                )
+                if keep:
+                    self._backlog_bytes += size
             # RuntimeError: the loop has closed, the process is shutting down.
             with contextlib.suppress(RuntimeError):
-                loop.call_soon_threadsafe(on_loop, str(sample.key_expr), sample.payload.to_bytes())
+                if keep:
+                    loop.call_soon_threadsafe(handle, str(sample.key_expr), payload)
+                else:
+                    loop.call_soon_threadsafe(self._count_dropped)
 
         subscriber = self._session.declare_subscriber(
             key, on_sample, allowed_origin=zenoh.Locality.REMOTE

@@ -32,11 +32,12 @@ when the sequential robot stands for it.
 **Presence.** The learner announces itself with a zenoh liveliness token; the client then
 sends it a sync (the whole state to start from, in a new session) and the jobs follow. If
 it vanishes (its process died, its host left the bus), stays silent for
-``learner.timeout_s`` or never comes up within ``learner.connect_timeout_s``, the learner
-is *lost*: jobs in flight are dropped, the robot goes on with the last model, selecting
-from the last candidates the learner sent (then as no-DA does, from Iso+LineDD
-offspring), and a learner that comes back is synced from the daemon's archive, buffer and
-last model and adopted at its next retraining.
+``learner.timeout_s``, never comes up within ``learner.connect_timeout_s``, or says it is
+idle for ``learner.timeout_s`` while a job of ours is unanswered (a job it never got: it
+is then synced again at once), the learner is *lost*: jobs in flight are dropped, the
+robot goes on with the last model, selecting from the last candidates the learner sent
+(then as no-DA does, from Iso+LineDD offspring), and a learner that comes back is synced
+from the daemon's archive, buffer and last model and adopted at its next retraining.
 """
 
 from __future__ import annotations
@@ -197,6 +198,8 @@ class LearnerClient:
         self._scale = config.learner.compute_scale
         self._session = ""
         self._seq = 0
+        self._unsent = 0  # jobs issued while lost are numbered -1, -2...: never sent
+        self._idle_since_wall: float | None = None  # the learner's status says idle since
         self._jobs: dict[int, _Job] = {}
         self._queued: list[msg.LearnerJobMessage] = []  # issued before the sync was answered
         self._track_free = {_IMAGINATION: -math.inf}
@@ -240,7 +243,7 @@ class LearnerClient:
         self._subscriptions = [
             b.subscribe(msg.LearnerResultMessage, self._on_result),
             b.subscribe(msg.LearnerProgressMessage, self._on_progress),
-            b.subscribe(msg.LearnerStatusMessage, self._heard),
+            b.subscribe(msg.LearnerStatusMessage, self._on_status),
             b.subscribe_bytes(msg.LEARNER_WEIGHTS_TOPIC, self._on_blob(msg.LEARNER_WEIGHTS_TOPIC)),
             b.subscribe_bytes(msg.LEARNER_STATE_TOPIC, self._on_blob(msg.LEARNER_STATE_TOPIC)),
             b.subscribe_bytes(msg.FALLBACK_TOPIC, self._on_fallback),
@@ -318,6 +321,7 @@ class LearnerClient:
         """A learner is up: give it a new session and the whole state to start from."""
         self.learner = name
         self._session = uuid.uuid4().hex[:16]
+        self._idle_since_wall = None
         self._syncing = True
         self._sync_started_wall = time.monotonic()
         self._heard()
@@ -409,6 +413,14 @@ class LearnerClient:
     def _heard(self, _message: object = None) -> None:
         self._last_heard_wall = time.monotonic()
 
+    def _on_status(self, message: msg.LearnerStatusMessage) -> None:
+        self._heard()
+        if message.session == self._session and message.learner == self.learner:
+            self._idle_since_wall = (
+                None if message.activity != "idle"
+                else self._idle_since_wall or time.monotonic()
+            )  # fmt: skip
+
     def _watch(self) -> None:
         """Wall-clock watchdog (a thread: a held simulated loop runs no timers)."""
         while not self._closing.wait(_WATCH_PERIOD_S):
@@ -418,12 +430,18 @@ class LearnerClient:
                 continue
             if why is not None and self._loop is not None:
                 with contextlib.suppress(RuntimeError):
-                    self._loop.call_soon_threadsafe(self._lose, why)
+                    self._loop.call_soon_threadsafe(self._lost_by_watchdog, why)
             stuck = self._syncing and self.state is LearnerState.LOST
             timeout = self.config.learner.connect_timeout_s
             if stuck and time.monotonic() - self._sync_started_wall > timeout and self._loop:
                 with contextlib.suppress(RuntimeError):
                     self._loop.call_soon_threadsafe(self._abandon_sync)
+
+    def _lost_by_watchdog(self, why: str) -> None:
+        name = self.learner if why.startswith("learner out of step") else None
+        self._lose(why)
+        if name is not None and name in self._present and not self._closing.is_set():
+            self._found(name)  # still there and talking: start it again from the state now
 
     def _why_lost(self, now: float) -> str | None:
         """Why the learner counts as lost now (None: it does not)."""
@@ -432,6 +450,15 @@ class LearnerClient:
         silent_s = now - self._last_heard_wall
         if self.state is LearnerState.READY and waiting and silent_s > c.timeout_s:
             return f"learner silent for {c.timeout_s:.0f} s"
+        idle = self._idle_since_wall
+        if self.state is LearnerState.READY and idle is not None and now - idle > c.timeout_s:
+            # Talking, idle, and a job of ours unanswered since before it fell idle: a job
+            # it never received. Lost and synced again (_watch), not waited for forever.
+            unanswered = [j for j in list(self._jobs.values())
+                          if j.result is None and j.message is not None
+                          and j.issued_wall_s < idle]  # fmt: skip
+            if unanswered:
+                return f"learner out of step: job {min(j.seq for j in unanswered)} unanswered"
         starting = self.state is LearnerState.STARTING and (waiting or self._syncing)
         if starting and now - self._started_wall > c.connect_timeout_s:
             return f"no learner came up within {c.connect_timeout_s:.0f} s"
@@ -457,7 +484,12 @@ class LearnerClient:
         now = self._loop.time()
         message = None
         seq = 0
-        if job is not None:
+        if job is not None and self.state is LearnerState.LOST:
+            # Never sent: it must not take a number, or the next learner would wait for
+            # that number forever (the jobs are numbered without gaps, module docstring).
+            self._unsent -= 1
+            seq = self._unsent
+        elif job is not None:
             self._seq += 1
             seq = self._seq
             message = msg.LearnerJobMessage(session=self._session or "-", seq=seq, job=job)
@@ -475,7 +507,7 @@ class LearnerClient:
             entry.hold = self._loop.hold(due if due is not None else start)
             if due is not None:
                 entry.timer = self._loop.call_at(due, self._deliver, entry)
-        if message is not None and self.state is not LearnerState.LOST:
+        if message is not None:
             self._send(message)
         return entry
 

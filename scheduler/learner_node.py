@@ -274,7 +274,8 @@ class LearnerNode:
         try:
             sync = unpack_sync(payload)
             config = parse_config(sync.config_toml, self._overrides, source="the daemon's sync")
-        except ValueError as err:
+            buffer = self._sync_buffer(config, sync)
+        except (ValueError, KeyError, TypeError, IndexError) as err:  # not a sync we can use
             self.dropped += 1
             self._say(f"learner {self.name}: dropped a sync: {err}")
             return
@@ -284,10 +285,21 @@ class LearnerNode:
         self._next_seq = sync.next_seq
         self._jobs = {s: j for s, j in self._jobs.items() if j.session == sync.session}
         self._trains = []
+        self._buffer = buffer
+        self._next_episode = sync.episodes
+        early, self._early = self._early, {}
+        for message in sorted(early.values(), key=lambda m: m.episode):
+            self._on_transitions(message)
+        self._imagine_pool.submit(self._apply_sync, config, sync)
+        self._drain()
+
+    @staticmethod
+    def _sync_buffer(config: ExperimentConfig, sync: SyncPayload) -> TransitionBuffer:
+        """The sync's transitions in a buffer of this learner's own."""
         # More room than the daemon's buffer: a retraining names rows the daemon held when
         # it asked, and transitions that arrived since must not have pushed them out.
         capacity = config.model.buffer_capacity
-        self._buffer = TransitionBuffer(capacity + max(capacity // 4, 5000))
+        buffer = TransitionBuffer(capacity + max(capacity // 4, 5000))
         held = sync.buffer
         executions = np.asarray(held["executions"], dtype=np.int64)
         states, actions = np.asarray(held["states"]), np.asarray(held["actions"])
@@ -296,17 +308,12 @@ class LearnerNode:
         bounds = np.flatnonzero(np.diff(executions)) + 1
         for rows in np.split(np.arange(len(executions)), bounds):
             if len(rows):
-                self._buffer.add(
+                buffer.add(
                     Transitions(states[rows], actions[rows], next_states[rows]),
                     int(executions[rows[0]]),
                 )
-        self._buffer.total_added = int(held["total_added"])
-        self._next_episode = sync.episodes
-        early, self._early = self._early, {}
-        for message in sorted(early.values(), key=lambda m: m.episode):
-            self._on_transitions(message)
-        self._imagine_pool.submit(self._apply_sync, config, sync)
-        self._drain()
+        buffer.total_added = int(held["total_added"])
+        return buffer
 
     def _apply_sync(self, config: ExperimentConfig, sync: SyncPayload) -> None:
         started = time.perf_counter()
@@ -317,8 +324,9 @@ class LearnerNode:
             # the other core stays with the robot's loop when the learner runs beside it.
             torch.set_num_threads(config.model.threads or 1)
             state = _SessionState(config, sync)
-        except (ValueError, MirrorError) as err:
-            self._post(self._result, sync.session, 0, msg.ErrorOutcome(message=str(err)), 0.0, 0.0)
+        except Exception as err:  # on a worker thread: unanswered, the daemon would wait
+            why = str(err) if isinstance(err, ValueError | MirrorError) else repr(err)
+            self._post(self._result, sync.session, 0, msg.ErrorOutcome(message=why), 0.0, 0.0)
             return
         self._state = state
         self._summarise(state)
@@ -641,7 +649,7 @@ def run_learner_process(
         for signum in (signal.SIGTERM,) + (() if parent_pid is not None else (signal.SIGINT,)):
             loop.add_signal_handler(signum, stop.set)
         with open_zenoh(bus_config) as session:
-            bus = Bus(robot, session=session, loop=loop)
+            bus = Bus(robot, session=session, loop=loop, limits=bus_config)
             node = LearnerNode(bus, local_overrides=local_overrides,
                                out=None if quiet else sys.stdout)  # fmt: skip
             node.start()

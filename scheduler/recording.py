@@ -122,6 +122,12 @@ class RunRecorder:
         elif isinstance(message, msg.EpisodeMessage):
             self._episode = message
         elif isinstance(message, msg.ArchiveMessage) and self._episode is not None:
+            # The recording first: a row in metrics.csv then says the episode is in the
+            # MCAP too, and a crash loses at most the checkpoint's last episode from both
+            # (which the resume records again). At --speed max a second of flush interval
+            # is several executions (found by bench/chaos.py); one chunk per execution.
+            if self._mcap is not None:
+                self._mcap.flush()
             self._metrics.append(_metrics_row(self._episode, message, run_time_s=now))
             self._episode = None
 

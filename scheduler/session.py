@@ -436,6 +436,11 @@ class Session:
         async for tick in self.clock.ticks(self.config.watchdog.status_period_s):
             self.publish_status(tick.index)
 
+    @property
+    def dropped_messages(self) -> int:
+        """Payloads from outside that did not decode or validate: bus keys and mocap."""
+        return self.bus.dropped + self.mocap.malformed
+
     def publish_status(self, heartbeat: int = 0) -> None:
         learner = self.learner
         self.bus.publish(
@@ -443,7 +448,7 @@ class Session:
                 time_s=self.clock.now_s(), heartbeat=heartbeat, mode=self._mode_now(),  # type: ignore[arg-type]
                 evaluations=self.algorithm.evaluations, preempted=self.preempted,
                 uptime_s=self.clock.now_s() - self._started_s,
-                model_version=self.algorithm.model_version, dropped_messages=self.bus.dropped,
+                model_version=self.algorithm.model_version, dropped_messages=self.dropped_messages,
                 learner=learner.state.value if learner is not None else "none",  # type: ignore[arg-type]
                 learner_activity=learner.activity if learner is not None else "none",  # type: ignore[arg-type]
             )
@@ -831,6 +836,6 @@ class Session:
             ),
             model_version=algorithm.model_version,
             safety_events=self.safety_events,
-            dropped_messages=self.bus.dropped,
+            dropped_messages=self.dropped_messages,
             failure=self.failure,
         )

@@ -95,7 +95,12 @@ def session_main(
     resume = o.resume
 
     async def main() -> SessionSummary:
-        bus = Bus(config.run.name, session=o.zenoh_session, loop=asyncio.get_running_loop())
+        bus = Bus(
+            config.run.name,
+            session=o.zenoh_session,
+            loop=asyncio.get_running_loop(),
+            limits=config.bus,
+        )
         session = Session(
             config=config, robot=robot, mocap=mocap,
             algorithm=resume.algorithm if resume is not None else make_algorithm(config),

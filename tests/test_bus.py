@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import time
 
 import pytest
 import zenoh
@@ -145,3 +146,36 @@ def test_zenoh_config_has_no_scouting() -> None:
     assert json.loads(config.get_json("scouting/gossip/enabled")) is False
     assert json.loads(config.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7447"]
     assert isinstance(config, zenoh.Config)
+
+
+def test_too_big_a_message_and_a_flood_are_dropped_unread_and_counted() -> None:
+    endpoint = free_tcp_endpoint()
+    daemon_config, client_config = pair(endpoint)
+    limits = BusConfig(max_message_bytes=10_000, max_backlog_bytes=1_000_000)
+
+    async def main() -> None:
+        loop = asyncio.get_running_loop()
+        with open_zenoh(daemon_config) as a, open_zenoh(client_config) as b:
+            daemon = Bus("q", session=a, loop=loop, limits=limits)
+            client = Bus("q", session=b, loop=loop)
+            commands: list[str] = []
+            blobs: list[int] = []
+            daemon.subscribe(msg.ControlMessage, lambda m: commands.append(m.sender))
+            daemon.subscribe_bytes("learner/sync", lambda p: blobs.append(len(p)), local=False)
+            await until(lambda: client.has_subscriber("control"), "the daemon's /control")
+            client.publish(msg.ControlMessage(command="pause", sender="x" * 20_000))  # too big
+            client.publish_bytes("learner/sync", b"\x00" * 20_000)  # binary: no size limit
+            await until(lambda: daemon.dropped == 1 and blobs, "the big ones")
+            assert commands == []
+            # A flood arrives while the loop is busy (this test holds it): beyond 1 MB
+            # waiting, the rest is dropped, not queued.
+            for _ in range(60):
+                client.publish_bytes("learner/sync", b"\x01" * 50_000)
+            deadline = time.monotonic() + DELIVERY_TIMEOUT_S
+            while daemon.received_remote < 62 and time.monotonic() < deadline:
+                time.sleep(0.01)  # noqa: ASYNC251 (the loop blocked on purpose: zenoh receives)
+            await until(lambda: len(blobs) + daemon.dropped >= 61 + 1, "the flood")
+            assert 1 + 1 <= len(blobs) <= 1 + 20  # at most 1 MB of it was kept
+            assert daemon.dropped >= 1 + 40
+
+    asyncio.run(main())

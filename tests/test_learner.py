@@ -91,6 +91,8 @@ class SilencedMocap:
     def __init__(self, inner: SimulatedMocap, silent_from_s: float, silent_to_s: float) -> None:
         self._inner, self._window = inner, (silent_from_s, silent_to_s)
 
+    malformed = 0
+
     async def frames(self):  # type: ignore[no-untyped-def]
         async for frame in self._inner.frames():
             if not self._window[0] <= frame.receive_time_s < self._window[1]:
@@ -258,3 +260,54 @@ def test_variants_without_a_model_have_no_learner() -> None:
     _, _, session = run(config)
     assert session.learner is None
     assert session.learner_node is None
+
+
+def test_a_job_issued_while_the_learner_is_lost_takes_no_number(robot_transitions) -> None:
+    # Jobs are numbered without gaps and a learner serves them in order. A coroutine that
+    # resumes after a loss and a new sync (an imagined slice's commit) issued a job that was
+    # never sent but took a number: the next learner waited for it forever (bench/chaos.py).
+    import asyncio
+
+    from replay.buffer import TransitionBuffer
+    from scheduler.bus import Bus
+    from scheduler.learner_client import LearnerClient, LearnerLostError
+    from scheduler.learner_payloads import unpack_sync
+
+    config = small_rfqd_config()
+    buffer = TransitionBuffer(1000)
+    buffer.add(robot_transitions, execution=0)
+
+    async def main() -> tuple[int, list[int]]:
+        bus = Bus(config.run.name)  # in-process: the test plays the learner
+        syncs: list[int] = []
+        sent: list[int] = []
+        bus.subscribe_bytes(msg.SYNC_TOPIC, lambda p: syncs.append(unpack_sync(p).next_seq))
+        bus.subscribe(msg.LearnerJobMessage, lambda m: sent.append(m.seq), remote=False)
+        client = LearnerClient(
+            config=config, bus=bus, algorithm=RFQD(config), buffer=buffer, episodes=lambda: 1,
+            reference_state=lambda: robot_transitions.states[0],
+        )  # fmt: skip
+        client.start()
+
+        def answer_sync() -> None:
+            bus.publish(msg.LearnerResultMessage(
+                session=client._session, seq=0, cost_s=0.0, wall_s=0.0,
+                result=msg.SyncOutcome(model_version=0, archive_size=0, buffer_rows=0),
+            ))  # fmt: skip
+
+        client._found("first")
+        answer_sync()
+        await asyncio.sleep(0)
+        client._issue(msg.ImagineJob(), "imagination", 0.01)  # sent: 1
+        client._lose("gone")
+        client._found("second")  # syncing, still lost
+        with pytest.raises(LearnerLostError):
+            await client._issue(msg.CommitJob(slice_seq=1), "imagination", 0.01).future
+        answer_sync()
+        await asyncio.sleep(0)
+        client._issue(msg.ImagineJob(), "imagination", 0.01)
+        await client.close()
+        return syncs[-1], sent
+
+    next_seq, sent = asyncio.run(main())
+    assert sent[-1] == next_seq  # the second learner gets exactly the number it waits for

@@ -23,6 +23,8 @@ class Faulty:
     def __init__(self, inner: SimulatedMocap, from_s: float, change) -> None:  # type: ignore[no-untyped-def]
         self._inner, self._from_s, self._change = inner, from_s, change
 
+    malformed = 0
+
     async def frames(self):  # type: ignore[no-untyped-def]
         async for frame in self._inner.frames():
             yield self._change(frame) if frame.receive_time_s >= self._from_s else frame

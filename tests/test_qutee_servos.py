@@ -222,6 +222,8 @@ def test_a_missing_port_is_a_one_line_driver_error() -> None:
 class StillMocap:
     """The robot standing at the origin, seen at 100 Hz."""
 
+    malformed = 0
+
     async def frames(self) -> AsyncIterator[MocapFrame]:
         loop = asyncio.get_running_loop()
         while True:

@@ -117,6 +117,8 @@ class MocapThatDies:
         self.inner = inner
         self.cutoff_s = cutoff_s
 
+    malformed = 0
+
     async def frames(self):
         async for frame in self.inner.frames():
             if frame.receive_time_s >= self.cutoff_s:

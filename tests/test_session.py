@@ -131,6 +131,8 @@ def test_time_budget() -> None:
 
 def test_no_mocap_is_a_clear_error() -> None:
     class SilentMocap:
+        malformed = 0
+
         async def frames(self):
             await asyncio.Event().wait()
             yield
