@@ -117,9 +117,8 @@ class _Job:
 
 @dataclass(frozen=True, slots=True)
 class _Baseline:
-    """The state a sync gives a learner, but for the buffer."""
+    """The state a sync gives a learner, but for the buffer and the job numbers."""
 
-    next_seq: int
     archive: ArchiveDelta
     weights: bytes | None
     model_version: int
@@ -345,7 +344,7 @@ class LearnerClient:
         a = self.algorithm
         snapshot = a.snapshot
         return _Baseline(
-            next_seq=self._seq + 1, archive=self._tracker.full(a.archive),
+            archive=self._tracker.full(a.archive),
             weights=snapshot.weights if snapshot is not None else None,
             model_version=a.model_version,
             imagination=snapshot.imagination if snapshot is not None else None,
@@ -357,7 +356,11 @@ class LearnerClient:
         with the buffer as it is now (a training names its rows, so more does no harm)."""
         base = self._baseline or self._state_now()
         return SyncPayload(
-            session=self._session, next_seq=base.next_seq,
+            # The first job it will be sent: the oldest still queued, or the next to be
+            # issued. (Not the baseline's: jobs issued and dropped since it was taken, when
+            # an earlier learner was lost before its sync, would be a gap it waits on.)
+            session=self._session,
+            next_seq=min((m.seq for m in self._queued), default=self._seq + 1),
             config_toml=tomli_w.dumps(config_to_mapping(self.config)),
             episodes=self._episodes(), archive=base.archive, buffer=self.buffer.state(),
             weights=base.weights, model_version=base.model_version,

@@ -311,3 +311,45 @@ def test_a_job_issued_while_the_learner_is_lost_takes_no_number(robot_transition
 
     next_seq, sent = asyncio.run(main())
     assert sent[-1] == next_seq  # the second learner gets exactly the number it waits for
+
+
+def test_a_learner_lost_before_its_sync_leaves_no_gap_for_the_next_one(robot_transitions) -> None:
+    # Jobs issued while the first learner starts are queued for it; if it dies before its
+    # sync they are dropped, and the next learner must not be told to wait for them (the
+    # baseline taken at the start named the first of them: found by bench/chaos.py).
+    import asyncio
+
+    from replay.buffer import TransitionBuffer
+    from scheduler.bus import Bus
+    from scheduler.learner_client import LearnerClient
+    from scheduler.learner_payloads import unpack_sync
+
+    config = small_rfqd_config()
+    buffer = TransitionBuffer(1000)
+    buffer.add(robot_transitions, execution=0)
+
+    async def main() -> tuple[int, list[int]]:
+        bus = Bus(config.run.name)
+        syncs: list[int] = []
+        sent: list[int] = []
+        bus.subscribe_bytes(msg.SYNC_TOPIC, lambda p: syncs.append(unpack_sync(p).next_seq))
+        bus.subscribe(msg.LearnerJobMessage, lambda m: sent.append(m.seq), remote=False)
+        client = LearnerClient(
+            config=config, bus=bus, algorithm=RFQD(config), buffer=buffer, episodes=lambda: 1,
+            reference_state=lambda: robot_transitions.states[0],
+        )  # fmt: skip
+        client.start()
+        client._issue(msg.ImagineJob(), "imagination", 0.01)  # queued for the first: 1
+        client._lose("died before it came up")
+        client._found("second")
+        bus.publish(msg.LearnerResultMessage(
+            session=client._session, seq=0, cost_s=0.0, wall_s=0.0,
+            result=msg.SyncOutcome(model_version=0, archive_size=0, buffer_rows=0),
+        ))  # fmt: skip
+        await asyncio.sleep(0)
+        client._issue(msg.ImagineJob(), "imagination", 0.01)
+        await client.close()
+        return syncs[-1], sent
+
+    next_seq, sent = asyncio.run(main())
+    assert sent == [next_seq]  # the one job sent is the one the learner waits for
