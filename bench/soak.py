@@ -8,6 +8,12 @@ samples, each one's least-squares slope per 1,000 evaluations over the second ha
 run (once the replay buffer is full, memory must be flat), the checkpoint folder's and the
 recording's sizes, and the evaluations per wall minute over the first and the last 500.
 
+At ``--speed max`` a run goes no faster than its learner computes (the world waits for
+each job's modelled cost): with the default model a retraining every 10 evaluations on
+this 2-core machine holds the run near real time (measured: 170 evaluations in 37 wall
+minutes), so 3,000 evaluations take hours. ``--set model.hidden_units=64 --set
+model.max_epochs=10`` keeps learning on at a size that runs it in well under one.
+
 The zones are wide (nothing but the budget ends the run) and the replay buffer is kept
 small (``--buffer-capacity`` transitions, default 20,000: full after about a third of the
 default run) so that the run shows what happens *beyond* what the buffer keeps.
@@ -117,13 +123,17 @@ def rate_per_min(samples: list[Sample], lo: int, hi: int) -> float:
     return (b.evaluations - a.evaluations) / max(b.wall_s - a.wall_s, 1e-9) * 60
 
 
-def soak(evaluations: int, every: int, seed: int, buffer_capacity: int, run_dir: Path) -> None:
+def soak(
+    evaluations: int, every: int, seed: int, buffer_capacity: int, run_dir: Path,
+    overrides: list[str],
+) -> None:  # fmt: skip
     args = [
         sys.executable, "-m", "scheduler.cli", "run", "--speed", "max", "--seed", str(seed),
         "--evaluations", str(evaluations), "--run-dir", str(run_dir),
         "--set", "zones.exploration_radius_m=50", "--set", "zones.recovery_radius_m=100",
         "--set", f"model.buffer_capacity={buffer_capacity}",
         "--set", f'bus.listen=["{free_endpoint()}"]',
+        *[a for o in overrides for a in ("--set", o)],
     ]  # fmt: skip
     started = time.monotonic()
     run_dir.parent.mkdir(parents=True, exist_ok=True)
@@ -172,12 +182,16 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--buffer-capacity", type=int, default=20_000)
     parser.add_argument("--run-dir", type=Path, help="keep the run here (default: a temp dir)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="a config override for the run (repeatable)")  # fmt: skip
     args = parser.parse_args()
     if args.run_dir is not None:
-        soak(args.evaluations, args.every, args.seed, args.buffer_capacity, args.run_dir)
+        soak(args.evaluations, args.every, args.seed, args.buffer_capacity, args.run_dir,
+             args.set)  # fmt: skip
         return
     with tempfile.TemporaryDirectory(prefix="rfqd-soak-") as tmp:
-        soak(args.evaluations, args.every, args.seed, args.buffer_capacity, Path(tmp) / "run")
+        soak(args.evaluations, args.every, args.seed, args.buffer_capacity, Path(tmp) / "run",
+             args.set)  # fmt: skip
 
 
 if __name__ == "__main__":
