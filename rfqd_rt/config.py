@@ -401,6 +401,14 @@ class WatchdogConfig:
         "do not act on a state the estimator predicted this long past its last accepted frame (s)",
         gt=0,
     )
+    tip_min_tilt_rad: float = key(
+        0.5, "a tilt above this that is rising towards robot.fall_tilt_rad is tipping (rad)", gt=0
+    )
+    tip_horizon_s: float = key(
+        0.25,
+        "preempt (and stand) when the tilt, at its rate, would pass the fall limit within this (s)",
+        ge=0,
+    )
 
 
 # The Qutee's servo ids in rfqd_rt.controller.JOINT_NAMES order: leg L's shoulder, elbow and

@@ -90,6 +90,22 @@ class PoseEstimate:
         roll, pitch, _ = self.attitude_rad
         return math.acos(max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch))))
 
+    @property
+    def tilt_rate_rad_s(self) -> float:
+        """How fast :attr:`tilt_rad` grows (negative: the body rights itself), from the
+        filtered roll and pitch rates."""
+        roll, pitch, _ = self.attitude_rad
+        roll_rate, pitch_rate, _ = self.angular_velocity_rad_s
+        c = math.cos(roll) * math.cos(pitch)
+        s = math.sqrt(max(0.0, 1.0 - c * c))  # sin(tilt)
+        if s < 1e-6:  # upright: any rate tips it
+            return math.hypot(roll_rate, pitch_rate)
+        dc = (
+            -math.sin(roll) * math.cos(pitch) * roll_rate
+            - math.cos(roll) * math.sin(pitch) * pitch_rate
+        )
+        return -dc / s
+
 
 @dataclass(frozen=True, slots=True)
 class FrameVerdict:

@@ -86,6 +86,7 @@ class StateMessage(Message):
     linear_velocity_m_s: tuple[Finite, Finite, Finite]  # run frame
     yaw_rate_rad_s: Finite
     tilt_rad: Finite
+    tilt_rate_rad_s: Finite = 0.0  # how fast the tilt grows (negative: righting itself)
     distance_from_centre_m: Finite
     position_std_m: Finite
     frame: Literal[
@@ -214,6 +215,13 @@ class StatusMessage(Message):
     learner_activity: Literal["none", "idle", "training", "imagining", "training and imagining"] = (
         "none"
     )
+    # Safety over this segment: stops for a fall and for leaving the recovery zone, and
+    # executions preempted because the body was tipping; per hour of the segment's time.
+    falls: int = Field(default=0, ge=0)
+    zone_exits: int = Field(default=0, ge=0)
+    tip_preemptions: int = Field(default=0, ge=0)
+    falls_per_hour: Finite = 0.0
+    zone_exits_per_hour: Finite = 0.0
 
 
 class ControlMessage(Message):

@@ -260,6 +260,8 @@ class Session:
                 config.watchdog.preempt_on_exploration_exit and algorithm.spec.uses_recovery
             ),
             max_coast_s=config.watchdog.max_coast_s,
+            tip_min_tilt_rad=config.watchdog.tip_min_tilt_rad,
+            tip_horizon_s=config.watchdog.tip_horizon_s,
         )
         self.frame: RunFrame | None = None
         self._frame_origin = resume.frame_origin if resume is not None else None
@@ -275,6 +277,8 @@ class Session:
         self._started_inside = False
         self._outside_exploration_zone = False
         self._preempted_at_s: float | None = None
+        self._preempted_for = SafetyCause.NONE
+        self.safety_counts: dict[SafetyCause, int] = {}  # stops and preemptions, by cause
         self._held_back_at = -1  # the episode of the last "hold" event
         self._paused = False
         self._halted: SafetyVerdict | None = None
@@ -347,15 +351,20 @@ class Session:
         if verdict.action is SafetyAction.STOP and self._halted is None and self._stop is None:
             self._halted = verdict
             self._preempt.set()
+            self.safety_counts[verdict.kind] = self.safety_counts.get(verdict.kind, 0) + 1
             self._publish_safety(event, verdict.cause, pose)
         elif (
             verdict.action is SafetyAction.PREEMPT
             and self._executing is not None
-            and self._started_inside
+            # A recovering controller that started outside is not preempted for being
+            # outside; one that tips is, whatever it is.
+            and (self._started_inside or verdict.kind is SafetyCause.TIPPING)
             and not self._preempt.is_set()
         ):
             self._preempted_at_s = self.clock.now_s()
+            self._preempted_for = verdict.kind
             self._preempt.set()
+            self.safety_counts[verdict.kind] = self.safety_counts.get(verdict.kind, 0) + 1
             self._publish_safety("preemption", verdict.cause, pose)
 
     def _on_state(self, state: msg.StateMessage) -> None:
@@ -369,6 +378,7 @@ class Session:
         verdict = self.watchdog.judge_state(
             distance_from_centre_m=state.distance_from_centre_m, tilt_rad=state.tilt_rad,
             exploring=exploring, jump_m=state.jump_m, coasting_s=state.coasting_s,
+            tilt_rate_rad_s=state.tilt_rate_rad_s,
         )  # fmt: skip
         pose = Pose2D(state.pose.x_m, state.pose.y_m, state.pose.yaw_rad)
         if verdict.action is SafetyAction.HOLD_BACK:
@@ -415,6 +425,7 @@ class Session:
                     pose=_pose_message(pose), height_m=body.position_m[2],
                     linear_velocity_m_s=body.linear_velocity_m_s,
                     yaw_rate_rad_s=estimate.angular_velocity_rad_s[2], tilt_rad=estimate.tilt_rad,
+                    tilt_rate_rad_s=estimate.tilt_rate_rad_s,
                     distance_from_centre_m=pose.distance_from_origin_m(),
                     position_std_m=estimate.position_std_m, frame=verdict.reason,  # type: ignore[arg-type]
                     coasting_s=estimate.coasting_s, jump_m=verdict.jump_m,
@@ -451,8 +462,20 @@ class Session:
                 model_version=self.algorithm.model_version, dropped_messages=self.dropped_messages,
                 learner=learner.state.value if learner is not None else "none",  # type: ignore[arg-type]
                 learner_activity=learner.activity if learner is not None else "none",  # type: ignore[arg-type]
+                **self.safety_figures(),
             )
         )  # fmt: skip
+
+    def safety_figures(self) -> dict[str, float]:
+        """Falls, recovery-zone exits and tip preemptions of this segment, and per hour."""
+        hours = max(self.clock.now_s() - self._started_s, 1e-9) / 3600.0
+        falls = self.safety_counts.get(SafetyCause.FALL, 0)
+        exits = self.safety_counts.get(SafetyCause.LEFT_RECOVERY_ZONE, 0)
+        return {
+            "falls": falls, "zone_exits": exits,
+            "tip_preemptions": self.safety_counts.get(SafetyCause.TIPPING, 0),
+            "falls_per_hour": falls / hours, "zone_exits_per_hour": exits / hours,
+        }  # fmt: skip
 
     def _start_learner(self) -> None:
         """Start the learner client, and on a bus without zenoh the node beside it."""
@@ -621,6 +644,7 @@ class Session:
         config = self.config
         self._preempt.clear()
         self._preempted_at_s = None
+        self._preempted_for = SafetyCause.NONE
         self._started_inside = start.distance_from_origin_m() <= self.watchdog.exploration_radius_m
         self._executing = plan
         self._prefetch_at_s = None
@@ -639,6 +663,8 @@ class Session:
             )  # fmt: skip
         finally:
             self._executing = None
+        if self._preempted_for is SafetyCause.TIPPING and self._halted is None:
+            await self._safe_pose()  # let the body settle on its feet before the next one
         end = self._pose_now()
         bd = descriptor(start, end)
         turn = end.relative_to(start).yaw_rad

@@ -13,7 +13,10 @@ The rules, in order:
    must be the robot's, not the filter's, and rule 4 stops the robot if no frame is
    accepted for long; a tracking jump (the estimator restarted with the body's pose moved
    farther than ``estimator.jump_m``) stops: where the robot is is not known;
-1. a fall (tilt past ``robot.fall_tilt_rad``) stops;
+1. a fall (tilt past ``robot.fall_tilt_rad``) stops; a body *tipping* (tilt above
+   ``watchdog.tip_min_tilt_rad`` and, at its current rate, past the fall limit within
+   ``watchdog.tip_horizon_s``) preempts the running controller, whatever its mode, and
+   the robot stands: a fall avoided rather than recorded;
 2. leaving the recovery zone stops;
 3. leaving the exploration zone while exploring preempts (once per controller), when the
    variant has a recovery policy and ``watchdog.preempt_on_exploration_exit`` is on;
@@ -47,6 +50,7 @@ class SafetyCause(enum.Enum):
     LEFT_EXPLORATION_ZONE = "left the exploration zone"
     MOCAP_STALE = "mocap stale"
     TRACKING_JUMP = "tracking jump"
+    TIPPING = "tipping"
     COASTING = "estimate coasting"
     DRIVER_FAULT = "driver fault"
 
@@ -73,6 +77,8 @@ class Watchdog:
         mocap_stale_s: float,
         preempt_on_exploration_exit: bool,
         max_coast_s: float = 0.05,
+        tip_min_tilt_rad: float = 0.5,
+        tip_horizon_s: float = 0.25,
     ) -> None:
         if not 0.0 < exploration_radius_m < recovery_radius_m:
             raise ValueError(
@@ -85,6 +91,8 @@ class Watchdog:
         self.mocap_stale_s = mocap_stale_s
         self.preempt_on_exploration_exit = preempt_on_exploration_exit
         self.max_coast_s = max_coast_s
+        self.tip_min_tilt_rad = tip_min_tilt_rad
+        self.tip_horizon_s = tip_horizon_s
 
     def judge_state(
         self,
@@ -94,10 +102,11 @@ class Watchdog:
         exploring: bool,
         jump_m: float = 0.0,
         coasting_s: float = 0.0,
+        tilt_rate_rad_s: float = 0.0,
     ) -> SafetyVerdict:
         """The verdict on one filtered state (rules 0-3); ``jump_m`` is how far the
         estimator's pose jumped at a restart (0: none), ``coasting_s`` how long it predicted
-        alone."""
+        alone, ``tilt_rate_rad_s`` how fast its tilt grows."""
         if jump_m > 0.0:
             return SafetyVerdict(
                 SafetyAction.STOP,
@@ -118,6 +127,14 @@ class Watchdog:
                 SafetyAction.STOP,
                 SafetyCause.FALL,
                 f"fall: tilt {tilt_rad:.2f} rad > {self.fall_tilt_rad} rad",
+            )
+        reach = tilt_rad + max(0.0, tilt_rate_rad_s) * self.tip_horizon_s
+        if tilt_rad > self.tip_min_tilt_rad and reach > self.fall_tilt_rad:
+            return SafetyVerdict(
+                SafetyAction.PREEMPT,
+                SafetyCause.TIPPING,
+                f"tipping: tilt {tilt_rad:.2f} rad rising {tilt_rate_rad_s:.1f} rad/s, past "
+                f"{self.fall_tilt_rad} rad within {self.tip_horizon_s} s",
             )
         if distance_from_centre_m > self.recovery_radius_m:
             return SafetyVerdict(

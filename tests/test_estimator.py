@@ -156,6 +156,8 @@ def test_the_false_fall_fixture_gives_no_stop_and_an_honest_tilt() -> None:
         exploration_radius_m=50.0, recovery_radius_m=100.0,
         fall_tilt_rad=config.robot.fall_tilt_rad, mocap_stale_s=config.watchdog.mocap_stale_s,
         preempt_on_exploration_exit=True, max_coast_s=config.watchdog.max_coast_s,
+        tip_min_tilt_rad=config.watchdog.tip_min_tilt_rad,
+        tip_horizon_s=config.watchdog.tip_horizon_s,
     )  # fmt: skip
     worst = 0.0
     for f in frames:
@@ -165,8 +167,10 @@ def test_the_false_fall_fixture_gives_no_stop_and_an_honest_tilt() -> None:
         judged = watchdog.judge_state(
             distance_from_centre_m=0.1, tilt_rad=estimate.tilt_rad, exploring=True,
             jump_m=verdict.jump_m, coasting_s=estimate.coasting_s,
+            tilt_rate_rad_s=estimate.tilt_rate_rad_s,
         )  # fmt: skip
-        assert judged.action is not SafetyAction.STOP, (f.capture_time_s, judged.cause)
+        # No stop, and no preemption for tipping either: a wobble is not a fall coming.
+        assert judged.action is SafetyAction.NONE, (f.capture_time_s, judged.cause)
     assert worst <= 0.1
     assert max(tilt_of(f) for f in frames) < 0.5
 

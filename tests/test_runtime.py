@@ -261,7 +261,10 @@ FLIPPER = [
 
 
 def test_a_real_fall_stops_the_robot_and_ends_the_run() -> None:
-    config = parse_config("", ["run.variant=random", "run.evaluations=3"])
+    # Without the tipping rule (horizon 0): the fall itself is what is tested here.
+    config = parse_config(
+        "", ["run.variant=random", "run.evaluations=3", "watchdog.tip_horizon_s=0"]
+    )
     truth: list[tuple[float, float]] = []
 
     class Falls(RFQD):
@@ -300,3 +303,35 @@ def test_a_real_fall_stops_the_robot_and_ends_the_run() -> None:
     after = [m for m in messages if isinstance(m, msg.CommandMessage) and m.time_s > stop.time_s]
     assert len(after) <= 1
     assert final_tilt > 1.0  # nobody rights a simulated robot
+
+
+def test_a_controller_that_would_flip_the_robot_is_preempted_before_the_fall() -> None:
+    config = parse_config("", ["run.variant=random", "run.evaluations=3"])
+    truth: list[float] = []
+
+    class Flips(RFQD):
+        def plan(self, context):  # type: ignore[no-untyped-def]
+            plan = super().plan(context)
+            return dataclasses.replace(plan, genotype=np.array(FLIPPER))
+
+    bus = Bus(config.run.name)
+    safety: list[msg.SafetyMessage] = []
+    statuses: list[msg.StatusMessage] = []
+    bus.subscribe(msg.SafetyMessage, safety.append, remote=False)
+    bus.subscribe(msg.StatusMessage, statuses.append, remote=False)
+    with QuteeSimulation(config.sim) as world:
+        session = Session(
+            config=config, robot=SimulatedQutee(world, config.robot),
+            mocap=SimulatedMocap(world, config.mocap, np.random.default_rng(0)),
+            algorithm=Flips(config), bus=bus,
+        )  # fmt: skip
+        bus.subscribe(msg.StateMessage, lambda m: truth.append(world.tilt_rad()), remote=False)
+        summary = run_simulated(session.run, world)
+        final_tilt = world.tilt_rad()
+    tipping = [m for m in safety if m.event == "preemption" and m.cause.startswith("tipping")]
+    assert tipping  # the watchdog saw it coming...
+    assert summary.stop_reason != StopReason.FALL  # ...and the robot never fell
+    assert max(truth) < config.robot.fall_tilt_rad  # (the simulation's ground truth)
+    assert final_tilt < 0.3  # it stood back on its feet after each
+    assert 1 <= statuses[-1].tip_preemptions <= len(tipping)  # the last may follow it
+    assert statuses[-1].falls == 0

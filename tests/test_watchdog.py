@@ -60,3 +60,49 @@ def test_stale_mocap_stops_past_the_limit() -> None:
 def test_radii_are_checked() -> None:
     with pytest.raises(ValueError, match="0 < exploration_radius_m < recovery_radius_m"):
         dog(exploration_radius_m=0.8)
+
+
+@pytest.mark.parametrize(
+    ("tilt", "rate", "action"),
+    [
+        (0.6, 2.0, SafetyAction.PREEMPT),  # 0.6 + 2.0 x 0.25 = 1.1 > 1.0: tipping
+        (0.6, 1.0, SafetyAction.NONE),  # reaches 0.85 only: a wobble
+        (0.6, -5.0, SafetyAction.NONE),  # righting itself
+        (0.4, 20.0, SafetyAction.NONE),  # too upright to call it tipping
+        (1.05, -5.0, SafetyAction.STOP),  # past the limit is a fall whatever the rate
+    ],
+)
+def test_a_body_tipping_towards_a_fall_is_preempted_in_any_mode(
+    tilt: float, rate: float, action: SafetyAction
+) -> None:
+    w = dog(fall_tilt_rad=1.0, tip_min_tilt_rad=0.5, tip_horizon_s=0.25)
+    for exploring in (True, False):
+        verdict = w.judge_state(
+            distance_from_centre_m=0.1, tilt_rad=tilt, exploring=exploring, tilt_rate_rad_s=rate
+        )
+        assert verdict.action is action
+
+
+def test_the_tilt_rate_is_the_derivative_of_the_tilt() -> None:
+    from scheduler.estimator import PoseEstimate
+
+    def estimate(roll: float, pitch: float, roll_rate: float, pitch_rate: float) -> PoseEstimate:
+        return PoseEstimate(
+            time_s=0.0, position_m=(0.0, 0.0, 0.1), attitude_rad=(roll, pitch, 0.3),
+            linear_velocity_m_s=(0.0, 0.0, 0.0),
+            angular_velocity_rad_s=(roll_rate, pitch_rate, 1.0), position_std_m=0.0,
+            last_frame_s=0.0,
+        )  # fmt: skip
+
+    dt = 1e-6
+    for roll, pitch, rr, pr in [
+        (0.3, 0.2, 1.5, -0.7),
+        (-0.5, 0.1, -2.0, 3.0),
+        (0.0, 0.4, 0.0, 1.0),
+    ]:
+        now, later = (
+            estimate(roll, pitch, rr, pr),
+            estimate(roll + rr * dt, pitch + pr * dt, rr, pr),
+        )
+        assert now.tilt_rate_rad_s == pytest.approx((later.tilt_rad - now.tilt_rad) / dt, rel=1e-4)
+    assert estimate(0.0, 0.0, 3.0, 4.0).tilt_rate_rad_s == pytest.approx(5.0)  # upright
