@@ -386,6 +386,15 @@ class RFQD:
             self.qd.tell(genotype, outcome.fitness, outcome.descriptor, heading), plan.mode
         )
 
+    def discard(self, plan: Plan) -> None:
+        """``plan``'s controller was stopped for endangering the robot (it tipped it): not
+        judged, and never to be proposed again (the BSP would pick the same one at once)."""
+        genotype = validate_genotypes(plan.genotype)[0]
+        if self.spec.uses_model:
+            self.executed.append(genotype.copy())
+            if self._local is not None:
+                self._local.mark_executed(genotype, plan.candidate_id)
+
     def metrics(self) -> ArchiveMetrics:
         return self.archive.metrics()
 

@@ -367,13 +367,13 @@ class BusConfig:
     connect: tuple[str, ...] = key((), "zenoh endpoints to connect to (a router or a peer)")
     multicast_scouting: bool = key(False, "discover peers by UDP multicast (off: no network)")
     max_message_bytes: int = key(
-        4_000_000,
+        1_000_000,
         "drop (and count) a JSON message from another session larger than this, unread "
         "(bytes; the largest real one, an execution's transitions, is about 200 kB)",
         ge=1000,
     )
     max_backlog_bytes: int = key(
-        1_000_000_000,
+        256_000_000,
         "drop (and count) payloads from other sessions while this much waits for the loop "
         "(bytes; a flood must not eat the memory; a resumed run's sync is up to ~150 MB)",
         ge=1_000_000,

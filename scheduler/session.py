@@ -356,8 +356,8 @@ class Session:
         elif (
             verdict.action is SafetyAction.PREEMPT
             and self._executing is not None
-            # A recovering controller that started outside is not preempted for being
-            # outside; one that tips is, whatever it is.
+            # A controller that started outside is not preempted for being outside; one
+            # that tips is, wherever it started.
             and (self._started_inside or verdict.kind is SafetyCause.TIPPING)
             and not self._preempt.is_set()
         ):
@@ -687,7 +687,13 @@ class Session:
             )
         else:
             self.preempted += 1
-            if self.learner is not None:
+            if self._preempted_for is SafetyCause.TIPPING:
+                # Never again: unjudged, it would stay the BSP's best pick (found by
+                # bench/soak.py: 1,990 preemptions in a row of nearly the same controller).
+                self.algorithm.discard(plan)
+                if self.learner is not None:
+                    self.learner.told(plan, self.episodes)
+            elif self.learner is not None:
                 self.learner.notify()
         latency = None
         if self._preempted_at_s is not None and not trace.completed:

@@ -15,8 +15,9 @@ The rules, in order:
    farther than ``estimator.jump_m``) stops: where the robot is is not known;
 1. a fall (tilt past ``robot.fall_tilt_rad``) stops; a body *tipping* (tilt above
    ``watchdog.tip_min_tilt_rad`` and, at its current rate, past the fall limit within
-   ``watchdog.tip_horizon_s``) preempts the running controller, whatever its mode, and
-   the robot stands: a fall avoided rather than recorded;
+   ``watchdog.tip_horizon_s``) preempts an exploring controller, the robot stands, and
+   that controller is never proposed again: a fall avoided rather than recorded (a
+   recovery controller is an elite that was once executed whole: it is left to rule 1);
 2. leaving the recovery zone stops;
 3. leaving the exploration zone while exploring preempts (once per controller), when the
    variant has a recovery policy and ``watchdog.preempt_on_exploration_exit`` is on;
@@ -129,7 +130,7 @@ class Watchdog:
                 f"fall: tilt {tilt_rad:.2f} rad > {self.fall_tilt_rad} rad",
             )
         reach = tilt_rad + max(0.0, tilt_rate_rad_s) * self.tip_horizon_s
-        if tilt_rad > self.tip_min_tilt_rad and reach > self.fall_tilt_rad:
+        if exploring and tilt_rad > self.tip_min_tilt_rad and reach > self.fall_tilt_rad:
             return SafetyVerdict(
                 SafetyAction.PREEMPT,
                 SafetyCause.TIPPING,

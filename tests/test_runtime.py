@@ -309,10 +309,16 @@ def test_a_controller_that_would_flip_the_robot_is_preempted_before_the_fall() -
     config = parse_config("", ["run.variant=random", "run.evaluations=3"])
     truth: list[float] = []
 
+    discarded: list[np.ndarray] = []
+
     class Flips(RFQD):
         def plan(self, context):  # type: ignore[no-untyped-def]
             plan = super().plan(context)
             return dataclasses.replace(plan, genotype=np.array(FLIPPER))
+
+        def discard(self, plan):  # type: ignore[no-untyped-def]
+            discarded.append(plan.genotype)
+            super().discard(plan)
 
     bus = Bus(config.run.name)
     safety: list[msg.SafetyMessage] = []
@@ -335,3 +341,7 @@ def test_a_controller_that_would_flip_the_robot_is_preempted_before_the_fall() -
     assert final_tilt < 0.3  # it stood back on its feet after each
     assert 1 <= statuses[-1].tip_preemptions <= len(tipping)  # the last may follow it
     assert statuses[-1].falls == 0
+    # Each tipping controller is discarded: never proposed again (else the BSP, with the
+    # controller unjudged, picks it again and again: bench/soak.py saw 1,990 in a row).
+    assert len(discarded) == len(tipping)
+    assert summary.evaluations == 0

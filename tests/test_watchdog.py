@@ -72,15 +72,20 @@ def test_radii_are_checked() -> None:
         (1.05, -5.0, SafetyAction.STOP),  # past the limit is a fall whatever the rate
     ],
 )
-def test_a_body_tipping_towards_a_fall_is_preempted_in_any_mode(
+def test_a_body_tipping_towards_a_fall_is_preempted_while_exploring(
     tilt: float, rate: float, action: SafetyAction
 ) -> None:
     w = dog(fall_tilt_rad=1.0, tip_min_tilt_rad=0.5, tip_horizon_s=0.25)
-    for exploring in (True, False):
-        verdict = w.judge_state(
-            distance_from_centre_m=0.1, tilt_rad=tilt, exploring=exploring, tilt_rate_rad_s=rate
-        )
-        assert verdict.action is action
+    verdict = w.judge_state(
+        distance_from_centre_m=0.1, tilt_rad=tilt, exploring=True, tilt_rate_rad_s=rate
+    )
+    assert verdict.action is action
+    recovering = w.judge_state(
+        distance_from_centre_m=0.1, tilt_rad=tilt, exploring=False, tilt_rate_rad_s=rate
+    )
+    # A recovery controller (an elite once executed whole) is left to the fall rule.
+    assert recovering.action is (SafetyAction.STOP if action is SafetyAction.STOP
+                                 else SafetyAction.NONE)  # fmt: skip
 
 
 def test_the_tilt_rate_is_the_derivative_of_the_tilt() -> None:
