@@ -261,6 +261,34 @@ def _safety_figure(run: RunData, path: Path) -> Path:
     return _save(figure, path)
 
 
+def safety_rates(run: RunData) -> dict[str, float]:
+    """Falls, recovery-zone exits and tip preemptions, and each per hour of run time."""
+    m = run.metrics
+    times = m["run_time_s"] if len(m["evaluations"]) else np.array([])
+    hours = float(np.nanmax(times)) / 3600.0 if np.isfinite(times).any() else 0.0
+
+    def count(event: str, cause: str) -> int:
+        return sum(e.event == event and e.cause.startswith(cause) for e in run.safety)
+
+    counts = {
+        "falls": count("stop", "fall"),
+        "zone exits": count("stop", "left the recovery zone"),
+        "tip preemptions": count("preemption", "tipping"),
+    }
+    rates: dict[str, float] = {"hours": hours, **{k: float(v) for k, v in counts.items()}}
+    for key, value in counts.items():
+        rates[f"{key} per hour"] = value / hours if hours > 0 else float("nan")
+    return rates
+
+
+def safety_rates_text(run: RunData) -> str:
+    r = safety_rates(run)
+    return (f"per robot-hour ({r['hours']:.2f} h): falls {r['falls per hour']:.2f}, "
+            f"recovery-zone exits {r['zone exits per hour']:.2f}, tip preemptions "
+            f"{r['tip preemptions per hour']:.2f} ({r['falls']:.0f}, {r['zone exits']:.0f}, "
+            f"{r['tip preemptions']:.0f} in all)")  # fmt: skip
+
+
 def summary_text(run: RunData) -> str:
     """The run in a few lines of text."""
     m = run.metrics
@@ -293,6 +321,7 @@ def summary_text(run: RunData) -> str:
         kinds[event.event] = kinds.get(event.event, 0) + 1
     lines.append("safety events: " + (", ".join(f"{k} {v}" for k, v in sorted(kinds.items()))
                                       or "none"))  # fmt: skip
+    lines.append(safety_rates_text(run))
     if run.archive is None:
         lines.append(f"archive figure: not drawn ({run.archive_problem})")
     for problem in run.incomplete_segments:

@@ -103,3 +103,17 @@ def test_replay_of_a_resumed_run_plays_every_segment_in_order(two_runs, capsys) 
     assert [line["message"]["index"] for line in lines] == list(range(8))
     times = [line["log_time_s"] for line in lines]
     assert times == sorted(times)
+
+
+def test_falls_and_zone_exits_are_reported_per_robot_hour(two_runs) -> None:
+    from replay.report import safety_rates
+
+    for path in two_runs:
+        run = load_run(path)
+        rates = safety_rates(run)
+        stops = [e.cause for e in run.safety if e.event == "stop"]
+        assert rates["falls"] == sum(c.startswith("fall") for c in stops)
+        assert rates["zone exits"] == sum(c.startswith("left the recovery zone") for c in stops)
+        assert rates["hours"] == pytest.approx(np.nanmax(run.metrics["run_time_s"]) / 3600)
+        assert rates["zone exits per hour"] == pytest.approx(rates["zone exits"] / rates["hours"])
+        assert "per robot-hour" in summary_text(run)
