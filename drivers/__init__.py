@@ -1,1 +1,1 @@
-"""The world: the simulated Qutee and its mocap, and (later) the Dynamixel bus and mocap clients."""
+"""The world: the simulated Qutee and its mocap, the Dynamixel bus, NatNet and zenoh mocap."""

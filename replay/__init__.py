@@ -1,1 +1,1 @@
-"""Replay buffer, recordings, checkpoints and reports (filled in by later issues)."""
+"""Replay buffer, MCAP recordings, checkpoints, run folders and their integrity, reports."""

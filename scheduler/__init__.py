@@ -1,1 +1,1 @@
-"""The asyncio runtime: clock, session, command line (and later the zenoh bus and the daemon)."""
+"""The asyncio runtime: simulated clock, zenoh bus, session, learner node, daemon, command line."""
