@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from rfqd_rt.model import ACTION_DIM, Transitions
 from rfqd_rt.state import STATE_DIM
+from rfqd_rt.transitions import ACTION_DIM, Transitions
 
 __all__ = ["TransitionBuffer"]
 

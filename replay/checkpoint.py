@@ -43,9 +43,9 @@ from rfqd_rt.config import (
     dotted_keys,
     resume_frozen_keys,
 )
-from rfqd_rt.model import ACTION_DIM
 from rfqd_rt.pose import Pose2D
 from rfqd_rt.state import STATE_DIM
+from rfqd_rt.transitions import ACTION_DIM
 
 __all__ = [
     "CHECKPOINT_FORMAT_VERSION",

@@ -25,13 +25,15 @@ import dataclasses
 from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from rfqd_rt.archive import AddStatus, UnstructuredArchive
-from rfqd_rt.model import ProbabilisticEnsemble, Rollout
 from rfqd_rt.variation import iso_line_dd
+
+if TYPE_CHECKING:  # torch: only where a model runs (Candidates need none)
+    from rfqd_rt.model import ProbabilisticEnsemble, Rollout
 
 __all__ = ["Candidates", "ImaginedQD"]
 

@@ -22,17 +22,20 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any, Literal, Protocol
+from typing import TYPE_CHECKING, Any, Literal, Protocol
 
 import numpy as np
 
 from rfqd_rt.config import ExperimentConfig
 from rfqd_rt.imagination import Candidates, ImaginedQD
-from rfqd_rt.model import ProbabilisticEnsemble, Rollout, TrainReport, Transitions
 from rfqd_rt.pose import Pose2D
 from rfqd_rt.qd import IMAGINED_EXTRAS, make_archive
 from rfqd_rt.seeding import rng_for
 from rfqd_rt.selection import SelectionResult, select_behaviour
+from rfqd_rt.transitions import TrainReport, Transitions
+
+if TYPE_CHECKING:  # torch is imported where a model is made, not by the daemon's selection
+    from rfqd_rt.model import Rollout
 
 __all__ = [
     "ArchiveView",
@@ -89,6 +92,8 @@ def run_training_job(
     on_epoch: Callable[[int, float], None] | None = None,
 ) -> TrainingResult:
     """Train a model restored from ``job`` (pure: any thread or process may run it)."""
+    from rfqd_rt.model import ProbabilisticEnsemble
+
     model = ProbabilisticEnsemble(
         config.model, config.controller, control_hz=config.robot.control_hz, seed=job.seed
     )
@@ -209,6 +214,8 @@ class ModelLearner:
         self.config = config
         self._archive = archive
         seed = config.run.seed
+        from rfqd_rt.model import ProbabilisticEnsemble
+
         self.model = ProbabilisticEnsemble(
             config.model, config.controller, control_hz=config.robot.control_hz, seed=seed
         )

@@ -20,8 +20,8 @@ from typing import TextIO
 import numpy as np
 
 from rfqd_rt.config import ExperimentConfig
-from rfqd_rt.model import Transitions
 from rfqd_rt.state import STATE_DIM
+from rfqd_rt.transitions import Transitions
 
 __all__ = ["Calibration", "calibrate"]
 

@@ -19,7 +19,6 @@ from replay.run_directory import RunDirectory
 from rfqd_rt.algorithm import VARIANTS
 from rfqd_rt.config import ExperimentConfig
 from scheduler.bus import open_zenoh, with_concrete_ports
-from scheduler.hardware_run import run_hardware_session
 from scheduler.resume import ResumePlan
 from scheduler.session import Session, SessionSummary
 from scheduler.session_wiring import SessionOptions
@@ -98,5 +97,8 @@ def run_daemon(
                     print(f"resume: {change}", file=out, flush=True)
             else:
                 print(f"run directory: {directory.path}", file=out, flush=True)
-        run = run_hardware_session if config.run.robot == "qutee" else simulate
+        if config.run.robot == "qutee":  # the servo and mocap drivers: only for the robot
+            from scheduler.hardware_run import run_hardware_session as run
+        else:
+            run = simulate
         return run(config, options)

@@ -72,9 +72,9 @@ from rfqd_rt.compute_cost import selection_cost_s, slice_cost_s, training_cost_s
 from rfqd_rt.config import ExperimentConfig, Override, parse_config
 from rfqd_rt.imagination import Candidates
 from rfqd_rt.learning import ModelLearner, Selection, TrainingJob, run_training_job
-from rfqd_rt.model import Transitions
 from rfqd_rt.pose import Pose2D
 from rfqd_rt.qd import REAL_EXTRAS, make_archive
+from rfqd_rt.transitions import Transitions
 from scheduler import messages as msg
 from scheduler.bus import Bus, Subscription
 from scheduler.learner_payloads import (

@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import TextIO
 
-from rfqd_rt.model import TrainReport
+from rfqd_rt.transitions import TrainReport
 from scheduler.messages import SafetyMessage
 from scheduler.session import EpisodeReport
 

@@ -54,10 +54,10 @@ from rfqd_rt.algorithm import RFQD, Context, Outcome, Plan, SelectionRequest, Te
 from rfqd_rt.archive import AddResult, ArchiveMetrics
 from rfqd_rt.config import ExperimentConfig
 from rfqd_rt.controller import PeriodicGaitController
-from rfqd_rt.model import TrainReport, execution_transitions
 from rfqd_rt.pose import Pose2D, wrap_angle
 from rfqd_rt.recovery import Mode
 from rfqd_rt.task import arc_fitness, descriptor
+from rfqd_rt.transitions import TrainReport, execution_transitions
 from scheduler import messages as msg
 from scheduler.bus import Bus
 from scheduler.clock import LoopClock
