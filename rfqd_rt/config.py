@@ -405,8 +405,10 @@ class WatchdogConfig:
         0.5, "a tilt above this that is rising towards robot.fall_tilt_rad is tipping (rad)", gt=0
     )
     tip_horizon_s: float = key(
-        0.25,
-        "preempt (and stand) when the tilt, at its rate, would pass the fall limit within this (s)",
+        0.0,
+        "preempt (and stand) when the tilt, at its rate, would pass the fall limit within this "
+        "(s; 0: off, the default until tuned: 0.25 catches a flipping controller but also "
+        "preempted 55 % of a soak run's executions)",
         ge=0,
     )
 

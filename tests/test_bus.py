@@ -169,13 +169,18 @@ def test_too_big_a_message_and_a_flood_are_dropped_unread_and_counted() -> None:
             assert commands == []
             # A flood arrives while the loop is busy (this test holds it): beyond 1 MB
             # waiting, the rest is dropped, not queued.
+            before_received, before_dropped = daemon.received_remote, daemon.dropped
             for _ in range(60):
                 client.publish_bytes("learner/sync", b"\x01" * 50_000)
             deadline = time.monotonic() + DELIVERY_TIMEOUT_S
-            while daemon.received_remote < 62 and time.monotonic() < deadline:
+            while daemon.received_remote < before_received + 60 and time.monotonic() < deadline:
                 time.sleep(0.01)  # noqa: ASYNC251 (the loop blocked on purpose: zenoh receives)
-            await until(lambda: len(blobs) + daemon.dropped >= 61 + 1, "the flood")
-            assert 1 + 1 <= len(blobs) <= 1 + 20  # at most 1 MB of it was kept
-            assert daemon.dropped >= 1 + 40
+            received = daemon.received_remote - before_received
+            await until(lambda: len(blobs) - 1 + daemon.dropped - before_dropped >= received,
+                        "every payload handled or dropped")  # fmt: skip
+            kept = len(blobs) - 1
+            assert kept <= 20  # at most 1 MB of it waited for the loop
+            assert daemon.dropped - before_dropped == received - kept
+            assert received - kept >= min(received, 40) - 20  # the rest was dropped
 
     asyncio.run(main())

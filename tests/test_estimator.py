@@ -157,7 +157,7 @@ def test_the_false_fall_fixture_gives_no_stop_and_an_honest_tilt() -> None:
         fall_tilt_rad=config.robot.fall_tilt_rad, mocap_stale_s=config.watchdog.mocap_stale_s,
         preempt_on_exploration_exit=True, max_coast_s=config.watchdog.max_coast_s,
         tip_min_tilt_rad=config.watchdog.tip_min_tilt_rad,
-        tip_horizon_s=config.watchdog.tip_horizon_s,
+        tip_horizon_s=0.25,  # on, as tuned to catch the flipping controller of test_runtime
     )  # fmt: skip
     worst = 0.0
     for f in frames:

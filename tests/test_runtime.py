@@ -306,7 +306,9 @@ def test_a_real_fall_stops_the_robot_and_ends_the_run() -> None:
 
 
 def test_a_controller_that_would_flip_the_robot_is_preempted_before_the_fall() -> None:
-    config = parse_config("", ["run.variant=random", "run.evaluations=3"])
+    config = parse_config(
+        "", ["run.variant=random", "run.evaluations=3", "watchdog.tip_horizon_s=0.25"]
+    )
     truth: list[float] = []
 
     discarded: list[np.ndarray] = []
