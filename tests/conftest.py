@@ -74,6 +74,15 @@ SMALL_RFQD = [
 ]  # fmt: skip
 
 
+# The same for a whole `rfqd-rt run` process (the concurrent default, a learner process).
+SMALL_RUN_FLAGS = [
+    "--set", "model.hidden_units=32", "--set", "model.max_epochs=5",
+    "--set", "imagination.batch_size=32", "--set", "qd.initial_random=3",
+    "--set", "model.retrain_every=3", "--set", "zones.exploration_radius_m=50",
+    "--set", "zones.recovery_radius_m=100",
+]  # fmt: skip
+
+
 def small_rfqd_config(*extra: str):  # type: ignore[no-untyped-def]
     """:data:`SMALL_RFQD` with ``extra`` overrides."""
     return parse_config("", [*SMALL_RFQD, *extra])

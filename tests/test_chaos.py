@@ -16,19 +16,14 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import free_tcp_endpoint
+from conftest import SMALL_RUN_FLAGS, free_tcp_endpoint
 
 from replay.integrity import check_run
 from replay.run_directory import read_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
 WAIT_S = 300.0
-SMALL = [
-    "--set", "model.hidden_units=32", "--set", "model.max_epochs=5",
-    "--set", "imagination.batch_size=32", "--set", "qd.initial_random=3",
-    "--set", "model.retrain_every=3", "--set", "zones.exploration_radius_m=50",
-    "--set", "zones.recovery_radius_m=100",
-]  # fmt: skip
+SMALL = SMALL_RUN_FLAGS
 
 
 def daemon(*args: str) -> subprocess.Popen:

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pydantic
 import pytest
-from conftest import free_tcp_endpoint
+from conftest import SMALL_RUN_FLAGS, free_tcp_endpoint
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -137,12 +137,7 @@ def test_binary_decoders_raise_only_value_error(payload: bytes) -> None:
 
 # -- end to end -------------------------------------------------------------------------------
 
-SMALL = [
-    "--set", "model.hidden_units=32", "--set", "model.max_epochs=5",
-    "--set", "imagination.batch_size=32", "--set", "qd.initial_random=3",
-    "--set", "model.retrain_every=3", "--set", "zones.exploration_radius_m=50",
-    "--set", "zones.recovery_radius_m=100",
-]  # fmt: skip
+SMALL = SMALL_RUN_FLAGS
 
 KEYS = [
     "control", "learner/job", "learner/transitions", "learner/sync", "learner/result",

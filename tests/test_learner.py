@@ -262,52 +262,63 @@ def test_variants_without_a_model_have_no_learner() -> None:
     assert session.learner_node is None
 
 
+class PlayedLearner:
+    """A learner client on an in-process bus, with the test playing the learner: the syncs'
+    ``next_seq`` and the numbers of the jobs sent are kept."""
+
+    def __init__(self, robot_transitions) -> None:  # type: ignore[no-untyped-def]
+        from replay.buffer import TransitionBuffer
+        from scheduler.bus import Bus
+        from scheduler.learner_client import LearnerClient
+        from scheduler.learner_payloads import unpack_sync
+
+        config = small_rfqd_config()
+        buffer = TransitionBuffer(1000)
+        buffer.add(robot_transitions, execution=0)
+        self.bus = Bus(config.run.name)
+        self.syncs: list[int] = []
+        self.sent: list[int] = []
+        self.bus.subscribe_bytes(
+            msg.SYNC_TOPIC, lambda p: self.syncs.append(unpack_sync(p).next_seq)
+        )
+        self.bus.subscribe(msg.LearnerJobMessage, lambda m: self.sent.append(m.seq), remote=False)
+        self.client = LearnerClient(
+            config=config, bus=self.bus, algorithm=RFQD(config), buffer=buffer,
+            episodes=lambda: 1, reference_state=lambda: robot_transitions.states[0],
+        )  # fmt: skip
+
+    def answer_sync(self) -> None:
+        self.bus.publish(msg.LearnerResultMessage(
+            session=self.client._session, seq=0, cost_s=0.0, wall_s=0.0,
+            result=msg.SyncOutcome(model_version=0, archive_size=0, buffer_rows=0),
+        ))  # fmt: skip
+
+
 def test_a_job_issued_while_the_learner_is_lost_takes_no_number(robot_transitions) -> None:
     # Jobs are numbered without gaps and a learner serves them in order. A coroutine that
     # resumes after a loss and a new sync (an imagined slice's commit) issued a job that was
     # never sent but took a number: the next learner waited for it forever (bench/chaos.py).
     import asyncio
 
-    from replay.buffer import TransitionBuffer
-    from scheduler.bus import Bus
-    from scheduler.learner_client import LearnerClient, LearnerLostError
-    from scheduler.learner_payloads import unpack_sync
-
-    config = small_rfqd_config()
-    buffer = TransitionBuffer(1000)
-    buffer.add(robot_transitions, execution=0)
+    from scheduler.learner_client import LearnerLostError
 
     async def main() -> tuple[int, list[int]]:
-        bus = Bus(config.run.name)  # in-process: the test plays the learner
-        syncs: list[int] = []
-        sent: list[int] = []
-        bus.subscribe_bytes(msg.SYNC_TOPIC, lambda p: syncs.append(unpack_sync(p).next_seq))
-        bus.subscribe(msg.LearnerJobMessage, lambda m: sent.append(m.seq), remote=False)
-        client = LearnerClient(
-            config=config, bus=bus, algorithm=RFQD(config), buffer=buffer, episodes=lambda: 1,
-            reference_state=lambda: robot_transitions.states[0],
-        )  # fmt: skip
+        played = PlayedLearner(robot_transitions)
+        client = played.client
         client.start()
-
-        def answer_sync() -> None:
-            bus.publish(msg.LearnerResultMessage(
-                session=client._session, seq=0, cost_s=0.0, wall_s=0.0,
-                result=msg.SyncOutcome(model_version=0, archive_size=0, buffer_rows=0),
-            ))  # fmt: skip
-
         client._found("first")
-        answer_sync()
+        played.answer_sync()
         await asyncio.sleep(0)
         client._issue(msg.ImagineJob(), "imagination", 0.01)  # sent: 1
         client._lose("gone")
         client._found("second")  # syncing, still lost
         with pytest.raises(LearnerLostError):
             await client._issue(msg.CommitJob(slice_seq=1), "imagination", 0.01).future
-        answer_sync()
+        played.answer_sync()
         await asyncio.sleep(0)
         client._issue(msg.ImagineJob(), "imagination", 0.01)
         await client.close()
-        return syncs[-1], sent
+        return played.syncs[-1], played.sent
 
     next_seq, sent = asyncio.run(main())
     assert sent[-1] == next_seq  # the second learner gets exactly the number it waits for
@@ -319,37 +330,18 @@ def test_a_learner_lost_before_its_sync_leaves_no_gap_for_the_next_one(robot_tra
     # baseline taken at the start named the first of them: found by bench/chaos.py).
     import asyncio
 
-    from replay.buffer import TransitionBuffer
-    from scheduler.bus import Bus
-    from scheduler.learner_client import LearnerClient
-    from scheduler.learner_payloads import unpack_sync
-
-    config = small_rfqd_config()
-    buffer = TransitionBuffer(1000)
-    buffer.add(robot_transitions, execution=0)
-
     async def main() -> tuple[int, list[int]]:
-        bus = Bus(config.run.name)
-        syncs: list[int] = []
-        sent: list[int] = []
-        bus.subscribe_bytes(msg.SYNC_TOPIC, lambda p: syncs.append(unpack_sync(p).next_seq))
-        bus.subscribe(msg.LearnerJobMessage, lambda m: sent.append(m.seq), remote=False)
-        client = LearnerClient(
-            config=config, bus=bus, algorithm=RFQD(config), buffer=buffer, episodes=lambda: 1,
-            reference_state=lambda: robot_transitions.states[0],
-        )  # fmt: skip
+        played = PlayedLearner(robot_transitions)
+        client = played.client
         client.start()
         client._issue(msg.ImagineJob(), "imagination", 0.01)  # queued for the first: 1
         client._lose("died before it came up")
         client._found("second")
-        bus.publish(msg.LearnerResultMessage(
-            session=client._session, seq=0, cost_s=0.0, wall_s=0.0,
-            result=msg.SyncOutcome(model_version=0, archive_size=0, buffer_rows=0),
-        ))  # fmt: skip
+        played.answer_sync()
         await asyncio.sleep(0)
         client._issue(msg.ImagineJob(), "imagination", 0.01)
         await client.close()
-        return syncs[-1], sent
+        return played.syncs[-1], played.sent
 
     next_seq, sent = asyncio.run(main())
     assert sent == [next_seq]  # the one job sent is the one the learner waits for

@@ -232,35 +232,42 @@ class StillMocap:
             await asyncio.sleep(0.01)
 
 
-def test_a_servo_failing_mid_run_stops_the_robot_and_ends_cleanly(
-    sim_bus: SimulatedServoBus,
-) -> None:
-    """A session on the real-robot driver: the fault surfaces as a stop, torque goes off."""
+def run_until_a_fault(sim_bus: SimulatedServoBus, inject):  # type: ignore[no-untyped-def]
+    """A random-variant session on the real-robot driver, ``inject()`` called after each
+    episode; returns its summary and the ``/safety`` messages."""
     from rfqd_rt.algorithm import RFQD
-    from scheduler.session import Session, StopReason
+    from scheduler import messages as msg
+    from scheduler.session import Session
 
     config = servo_config(
         sim_bus.port, "run.variant=random", "controller.execution_s=0.3",
         "watchdog.on_safety_stop=end", "run.robot=qutee",
     )  # fmt: skip
-    events = []
+    events: list[msg.SafetyMessage] = []
 
     async def main():  # type: ignore[no-untyped-def]
         servos = open_servos(sim_bus, "run.variant=random")
         await servos.start()
         session = Session(
             config=config, robot=servos, mocap=StillMocap(), algorithm=RFQD(config),
-            on_episode=lambda report: sim_bus.inject(23, Fault.NO_ANSWER),
+            on_episode=lambda report: inject(),
         )  # fmt: skip
-        from scheduler import messages as msg
-
         session.bus.subscribe(msg.SafetyMessage, events.append, remote=False)
         try:
             return await asyncio.wait_for(session.run(), timeout=60)
         finally:
             await servos.close()
 
-    summary = asyncio.run(main())
+    return asyncio.run(main()), events
+
+
+def test_a_servo_failing_mid_run_stops_the_robot_and_ends_cleanly(
+    sim_bus: SimulatedServoBus,
+) -> None:
+    """A session on the real-robot driver: the fault surfaces as a stop, torque goes off."""
+    from scheduler.session import StopReason
+
+    summary, events = run_until_a_fault(sim_bus, lambda: sim_bus.inject(23, Fault.NO_ANSWER))
     assert summary.stop_reason == StopReason.DRIVER_FAULT
     assert summary.evaluations == 1
     faults = [e for e in events if e.event == "fault"]
@@ -277,30 +284,9 @@ def test_a_servo_failing_mid_run_stops_the_robot_and_ends_cleanly(
 def test_a_hardware_error_mid_run_stops_the_robot_naming_servo_and_bit(
     sim_bus: SimulatedServoBus, bits: int, named: str
 ) -> None:
-    from rfqd_rt.algorithm import RFQD
-    from scheduler import messages as msg
-    from scheduler.session import Session, StopReason
+    from scheduler.session import StopReason
 
-    config = servo_config(
-        sim_bus.port, "run.variant=random", "controller.execution_s=0.3",
-        "watchdog.on_safety_stop=end", "run.robot=qutee",
-    )  # fmt: skip
-    events = []
-
-    async def main():  # type: ignore[no-untyped-def]
-        servos = open_servos(sim_bus, "run.variant=random")
-        await servos.start()
-        session = Session(
-            config=config, robot=servos, mocap=StillMocap(), algorithm=RFQD(config),
-            on_episode=lambda report: sim_bus.set_hardware_error(21, bits),
-        )  # fmt: skip
-        session.bus.subscribe(msg.SafetyMessage, events.append, remote=False)
-        try:
-            return await asyncio.wait_for(session.run(), timeout=60)
-        finally:
-            await servos.close()
-
-    summary = asyncio.run(main())
+    summary, events = run_until_a_fault(sim_bus, lambda: sim_bus.set_hardware_error(21, bits))
     assert summary.stop_reason == StopReason.DRIVER_FAULT
     (fault,) = [e for e in events if e.event == "fault"]
     assert fault.cause == f"driver fault: servo 21 (leg2_shoulder): hardware error: {named}"
