@@ -21,7 +21,11 @@ machine's scheduler alone can be tens of ms late.
 (d) the zenoh round trip of the learner's answers, wall clock from the job's issue to its
     result, p50 / p99: the BSP's selection and its prefetched shortlist, and the rest.
 
-    .venv/bin/python bench/realtime.py [--seconds 150] [--seed 0]
+With ``--foxglove`` a third run, concurrent again, serves the live Foxglove view from the
+daemon (``foxglove.enabled``) with a WebSocket client subscribed to every channel, and (a),
+(b) and (c) are printed for it beside the run without: the view must not disturb the loop.
+
+    .venv/bin/python bench/realtime.py [--seconds 150] [--seed 0] [--foxglove]
 """
 
 from __future__ import annotations
@@ -29,8 +33,10 @@ from __future__ import annotations
 import argparse
 import asyncio
 import dataclasses
+import json
 import selectors
 import sys
+import threading
 import time
 
 import numpy as np
@@ -43,10 +49,51 @@ from rfqd_rt.seeding import rng_for
 from scheduler import messages as msg
 from scheduler.bus import Bus, open_zenoh, with_concrete_ports
 from scheduler.clock import SimulatedTimeEventLoop, run_simulated
+from scheduler.foxglove_live import FoxgloveFeed, FoxgloveServer
+from scheduler.foxglove_scene import scene_for
 from scheduler.session import EpisodeReport, Session
 
 
-def run_schedule(schedule: str, seconds: float, seed: int, radius_m: float) -> dict:
+class FoxgloveClient(threading.Thread):
+    """A Foxglove WebSocket client subscribed to every channel, counting what it gets."""
+
+    def __init__(self, url: str) -> None:
+        super().__init__(daemon=True)
+        self.url = url
+        self.messages = 0
+        self.bytes = 0
+        self.stop = threading.Event()
+
+    def run(self) -> None:
+        asyncio.run(self._main())
+
+    async def _main(self) -> None:
+        import websockets
+
+        async with websockets.connect(self.url, subprotocols=["foxglove.sdk.v1"]) as ws:
+            next_id = 0
+            while not self.stop.is_set():
+                try:
+                    data = await asyncio.wait_for(ws.recv(), 0.2)
+                except TimeoutError:
+                    continue
+                if isinstance(data, str):
+                    message = json.loads(data)
+                    if message["op"] == "advertise":
+                        subscriptions = []
+                        for channel in message["channels"]:
+                            subscriptions.append({"id": next_id, "channelId": channel["id"]})
+                            next_id += 1
+                        await ws.send(json.dumps({"op": "subscribe",
+                                                  "subscriptions": subscriptions}))  # fmt: skip
+                else:
+                    self.messages += 1
+                    self.bytes += len(data)
+
+
+def run_schedule(
+    schedule: str, seconds: float, seed: int, radius_m: float, foxglove: bool = False
+) -> dict:
     config = parse_config(
         "",
         [
@@ -60,6 +107,11 @@ def run_schedule(schedule: str, seconds: float, seed: int, radius_m: float) -> d
     executions_wall: list[tuple[float, float]] = []
     reports: list[EpisodeReport] = []
     round_trips: dict[str, list[float]] = {}
+    server = FoxgloveServer.start(config.run.name, config.foxglove) if foxglove else None
+    client = None
+    if server is not None:
+        client = FoxgloveClient(server.url)
+        client.start()
     with QuteeSimulation(config.sim) as world, open_zenoh(config.bus) as zenoh_session:
         robot = SimulatedQutee(world, config.robot)
         mocap = SimulatedMocap(world, config.mocap, rng_for(seed, "mocap"))
@@ -84,6 +136,8 @@ def run_schedule(schedule: str, seconds: float, seed: int, radius_m: float) -> d
 
             bus.subscribe(msg.CommandMessage, on_command, remote=False)
             bus.subscribe(msg.EpisodeMessage, on_episode, remote=False)
+            if server is not None:
+                FoxgloveFeed(server, scene_for(config.run.name, config.foxglove)).attach(bus)
             try:
                 return await session.run()
             finally:
@@ -92,6 +146,12 @@ def run_schedule(schedule: str, seconds: float, seed: int, radius_m: float) -> d
                 bus.close()
 
         summary = run_simulated(main, world, speed=1.0)
+    received = (0, 0)
+    if server is not None and client is not None:
+        client.stop.set()
+        client.join(5)
+        received = (client.messages, client.bytes)
+        server.close()
     busy_time = sum(end - start for start, end in executions_wall)
     span = executions_wall[-1][1] - executions_wall[0][0]
     return {
@@ -102,6 +162,7 @@ def run_schedule(schedule: str, seconds: float, seed: int, radius_m: float) -> d
         "reactions": [r.preempt_latency_s for r in reports if r.preempt_latency_s is not None],
         "trainings": summary.model_version,
         "round_trips": round_trips,
+        "foxglove_received": received,
     }
 
 
@@ -134,14 +195,20 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=150.0, help="wall time per schedule")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--exploration-radius", type=float, default=0.3)
+    parser.add_argument(
+        "--foxglove", action="store_true", help="a third run with a Foxglove client connected"
+    )
     args = parser.parse_args()
     if args.seconds < 120:
         print("note: the issue asks for at least 2 minutes per schedule", file=sys.stderr)
     runs = {}
-    for schedule in ("concurrent", "sequential"):
-        print(f"running {schedule} for {args.seconds:.0f} s at 1x ...", flush=True)
-        runs[schedule] = run_schedule(schedule, args.seconds, args.seed, args.exploration_radius)
-        s = runs[schedule]["summary"]
+    for name in ("concurrent", "sequential", *(["foxglove"] if args.foxglove else [])):
+        schedule = "concurrent" if name == "foxglove" else name
+        print(f"running {name} for {args.seconds:.0f} s at 1x ...", flush=True)
+        runs[name] = run_schedule(
+            schedule, args.seconds, args.seed, args.exploration_radius, foxglove=name == "foxglove"
+        )
+        s = runs[name]["summary"]
         print(
             f"  {s.evaluations} evaluations (+{s.preempted} preempted), model v{s.model_version}",
             flush=True,
@@ -161,6 +228,12 @@ def main() -> None:
         print(f"  p99 busy - p99 idle = {excess:+.2f} ms (target <= +1 ms)")
     sequential_late = [late for late, _ in runs["sequential"]["lateness"]]
     print(f"  sequential run, all ticks: {percentiles_ms(sequential_late)}")
+    if "foxglove" in runs:
+        for name in ("concurrent", "foxglove"):
+            late = [late for late, _ in runs[name]["lateness"]]
+            print(f"  {name:10s} run, all ticks: {percentiles_ms(late)}")
+        messages, size = runs["foxglove"]["foxglove_received"]
+        print(f"  (the Foxglove client received {messages} messages, {size / 1e6:.1f} MB)")
     floor = percentiles_ms(bare_timer_lateness(20))
     print(f"  bare 50 Hz sleep, no robot (this machine's floor): {floor}")
     print("\n(b) duty cycle (time executing controllers / wall time):")
@@ -170,6 +243,10 @@ def main() -> None:
         f"  ratio concurrent / sequential = {concurrent['duty'] / runs['sequential']['duty']:.3f}"
         " (target: concurrent >= 0.97)"
     )
+    if "foxglove" in runs:
+        print(
+            f"  watchdog reaction with the client: {percentiles_ms(runs['foxglove']['reactions'])}"
+        )
     reactions = concurrent["reactions"] + runs["sequential"]["reactions"]
     print("\n(c) watchdog reaction (first outside state -> controller stopped):")
     print(f"  {percentiles_ms(reactions)} (control period 20 ms)")

@@ -1,7 +1,8 @@
 """MCAP recording of bus messages, and reading it back even after a crash.
 
 :class:`McapRecorder` writes one MCAP channel per bus key (``rfqd/<robot>/<topic>``), each
-message as ``json`` with its topic's ``jsonschema`` schema (so Foxglove shows the fields),
+message as ``json`` with its topic's ``jsonschema`` schema (so Foxglove shows the fields;
+the Foxglove-schema channels beside them are ``protobuf``),
 in zstd-compressed chunks. Log time is the run's clock, publish time the message's own;
 both in integer nanoseconds as MCAP wants. Binary payloads (model weights, safetensors) go
 in as attachments, never into a JSON message. :meth:`McapRecorder.flush_if_due` closes the
@@ -26,9 +27,27 @@ from mcap.records import Attachment, Channel, Footer, Message, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-__all__ = ["McapRecorder", "RecordedAttachment", "RecordedMessage", "Recording", "read_recording"]
+__all__ = [
+    "VIEW_SEGMENT",
+    "McapRecorder",
+    "RecordedAttachment",
+    "RecordedMessage",
+    "Recording",
+    "is_view_key",
+    "read_recording",
+]
 
 _PROFILE = "rfqd-rt"
+
+# Channels ``rfqd/<robot>/foxglove/...`` hold views derived from the bus messages (Foxglove's
+# schemas): a reader of the run's own messages skips them, a replay does not republish them.
+VIEW_SEGMENT = "foxglove"
+
+
+def is_view_key(key: str) -> bool:
+    """Whether ``key`` is a derived view channel (``rfqd/<robot>/foxglove/...``)."""
+    parts = key.split("/")
+    return len(parts) > 3 and parts[2] == VIEW_SEGMENT
 
 
 def _seconds_to_ns(t_s: float) -> int:
@@ -62,17 +81,21 @@ class McapRecorder:
         self.attachments = 0
         self.closed = False
 
-    def _channel(self, key: str, schema_name: str, schema: str) -> int:
+    def _channel(
+        self, key: str, schema_name: str, schema: str | bytes, schema_encoding: str,
+        message_encoding: str,
+    ) -> int:  # fmt: skip
         channel = self._channels.get(key)
         if channel is None:
             schema_id = self._schemas.get(schema_name)
             if schema_id is None:
                 schema_id = self._writer.register_schema(
-                    name=schema_name, encoding="jsonschema", data=schema.encode()
-                )
+                    name=schema_name, encoding=schema_encoding,
+                    data=schema.encode() if isinstance(schema, str) else schema,
+                )  # fmt: skip
                 self._schemas[schema_name] = schema_id
             channel = self._writer.register_channel(
-                topic=key, message_encoding="json", schema_id=schema_id
+                topic=key, message_encoding=message_encoding, schema_id=schema_id
             )
             self._channels[key] = channel
         return channel
@@ -80,21 +103,24 @@ class McapRecorder:
     def record(
         self,
         key: str,
-        data_json: bytes,
+        data: bytes,
         *,
         schema_name: str,
-        schema: str,
+        schema: str | bytes,
         log_time_s: float,
         publish_time_s: float,
+        schema_encoding: str = "jsonschema",
+        message_encoding: str = "json",
     ) -> None:
-        """Append one JSON message on channel ``key``; ``schema`` (JSON Schema text) is
-        stored once per ``schema_name``, the channel once per key."""
+        """Append one message on channel ``key``: JSON with its JSON Schema text by default,
+        or e.g. ``protobuf`` with a serialised FileDescriptorSet (Foxglove's own schemas).
+        The schema is stored once per ``schema_name``, the channel once per key."""
         if self.closed:
             raise RuntimeError(f"recording {self.path} is closed")
         self._sequence += 1
         self._writer.add_message(
-            channel_id=self._channel(key, schema_name, schema),
-            log_time=_seconds_to_ns(log_time_s), data=data_json,
+            channel_id=self._channel(key, schema_name, schema, schema_encoding, message_encoding),
+            log_time=_seconds_to_ns(log_time_s), data=data,
             publish_time=_seconds_to_ns(publish_time_s), sequence=self._sequence,
         )  # fmt: skip
         self.messages += 1
@@ -163,13 +189,18 @@ class Recording:
 
 
 def read_recording(
-    path: Path, *, keep: Callable[[str], bool] | None = None, attachments: bool = True
+    path: Path,
+    *,
+    keep: Callable[[str], bool] | None = None,
+    attachments: bool = True,
+    views: bool = False,
 ) -> Recording:
     """Every message and attachment of ``path``, finished or torn (module docstring).
 
-    ``keep(key)`` chooses the channels whose messages are kept (all by default), and
+    ``keep(key)`` chooses the channels whose messages are kept (all the bus's by default),
     ``attachments=False`` skips the attachments: a report of an hour-long run needs a few
-    topics, not the half-million mocap frames.
+    topics, not the half-million mocap frames. ``views=True`` also reads the derived view
+    channels (:func:`is_view_key`), skipped otherwise.
     """
     channels: dict[int, Channel] = {}
     schemas: dict[int, Schema] = {}
@@ -188,6 +219,8 @@ def read_recording(
                 elif isinstance(record, Message):
                     channel = channels[record.channel_id]
                     if keep is not None and not keep(channel.topic):
+                        continue
+                    if not views and is_view_key(channel.topic):
                         continue
                     schema = schemas.get(channel.schema_id)
                     messages.append(

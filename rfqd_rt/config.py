@@ -28,6 +28,7 @@ __all__ = [
     "ControllerConfig",
     "EstimatorConfig",
     "ExperimentConfig",
+    "FoxgloveConfig",
     "ImaginationConfig",
     "LearnerConfig",
     "MocapConfig",
@@ -589,6 +590,11 @@ class RecordingConfig:
         "record the model weights of every N-th version (the checkpoint keeps the latest)",
         ge=1,
     )
+    foxglove: bool = key(
+        True,
+        "also record the Foxglove-schema channels (rfqd/<name>/foxglove/*: transforms, "
+        "scene, log) so Foxglove draws the robot from run.mcap alone",
+    )
 
     def __post_init__(self) -> None:
         self.stream_rates_hz()  # refuse a bad entry at load time, in one line
@@ -610,6 +616,19 @@ class RecordingConfig:
                 )
             out[topic.strip()] = hz
         return out
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class FoxgloveConfig:
+    """The live Foxglove view: a WebSocket server in the daemon (rfqd-rt foxglove: a bridge)."""
+
+    enabled: bool = key(False, "serve the Foxglove WebSocket protocol from the daemon")
+    host: str = key("127.0.0.1", "address the server binds (loopback only by default)")
+    port: int = key(8765, "TCP port of the server (0: any free port, printed)", ge=0, le=65535)
+    trail_executions: int = key(
+        20, "how many past executions the trail in the 3D view shows", ge=0
+    )
+    candidates: bool = key(False, "also draw the BSP's candidates' predicted descriptors")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -636,6 +655,7 @@ class ExperimentConfig:
     tracker: TrackerConfig = dataclasses.field(default_factory=TrackerConfig)
     navigation: NavigationConfig = dataclasses.field(default_factory=NavigationConfig)
     learner: LearnerConfig = dataclasses.field(default_factory=LearnerConfig)
+    foxglove: FoxgloveConfig = dataclasses.field(default_factory=FoxgloveConfig)
 
     def __post_init__(self) -> None:
         ratio = self.robot.control_hz / self.model.step_hz
@@ -823,7 +843,7 @@ RESUME_OVERRIDABLE_KEYS = (
     "model.device", "model.threads",
 )  # fmt: skip
 RESUME_OVERRIDABLE_SECTIONS = (
-    "bus", "watchdog", "recording", "servos", "tracker", "navigation", "learner",
+    "bus", "watchdog", "recording", "servos", "tracker", "navigation", "learner", "foxglove",
 )  # fmt: skip
 
 

@@ -305,6 +305,26 @@ def build_parser() -> argparse.ArgumentParser:
         "--repeats", type=int, default=5, metavar="N", help="runs of each measurement (median)"
     )
 
+    view = commands.add_parser(
+        "foxglove",
+        help="serve a daemon's bus to Foxglove (a bridge process), or write the layout",
+        description="A bridge on its own: subscribe to rfqd/<robot>/** of a daemon (or of "
+        "rfqd-rt replay) found at --connect, on this or another machine, and serve it to "
+        "Foxglove over the Foxglove WebSocket protocol ([foxglove] host and port, default "
+        "ws://127.0.0.1:8765): the robot's URDF moved by its pose and joints, the zones, the "
+        "trail of the last executions, the archive, safety events as a log. The daemon is not "
+        "touched (it can serve the same itself: foxglove.enabled). Runs until Ctrl-C. "
+        "--layout FILE writes the Foxglove layout for --robot instead (import it in Foxglove: "
+        "Layouts -> Import from file).",
+    )
+    _add_config_arguments(view)
+    _add_client_arguments(view)
+    view.add_argument("--host", help="address to serve on (foxglove.host)")
+    view.add_argument("--port", type=int, help="TCP port to serve on, 0 for any (foxglove.port)")
+    view.add_argument(
+        "--layout", type=Path, metavar="FILE", help="write the layout JSON to FILE and exit"
+    )
+
     show = commands.add_parser(
         "config",
         help="print the resolved configuration",
@@ -544,6 +564,30 @@ def _command_calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _command_foxglove(args: argparse.Namespace) -> int:
+    import asyncio
+
+    overrides = list(args.overrides)
+    if args.host is not None:
+        overrides.append(f"foxglove.host={args.host}")
+    if args.port is not None:
+        overrides.append(f"foxglove.port={args.port}")
+    bus, robot = _client(argparse.Namespace(**{**vars(args), "overrides": overrides}))
+    if args.layout is not None:
+        from scheduler.foxglove_layout import layout_json
+
+        try:
+            args.layout.write_text(layout_json(robot), encoding="utf-8")
+        except OSError as err:
+            raise CommandError(f"--layout {args.layout}: {err.strerror}") from None
+        print(f"wrote the Foxglove layout of robot {robot} to {args.layout}")
+        return 0
+    from scheduler.foxglove_live import run_bridge
+
+    config = load_config(args.config, overrides)
+    return asyncio.run(run_bridge(bus, robot, config.foxglove, out=sys.stdout))
+
+
 def _command_config(args: argparse.Namespace) -> int:
     config = load_config(args.config, args.overrides)
     sys.stdout.write(tomli_w.dumps(config_to_mapping(config)))
@@ -566,6 +610,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "config": _command_config,
         "learner": _command_learner,
         "calibrate": _command_calibrate,
+        "foxglove": _command_foxglove,
     }
     try:
         return commands[args.command](args)

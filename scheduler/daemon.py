@@ -19,6 +19,7 @@ from replay.run_directory import RunDirectory
 from rfqd_rt.algorithm import VARIANTS
 from rfqd_rt.config import ExperimentConfig
 from scheduler.bus import open_zenoh, with_concrete_ports
+from scheduler.foxglove_live import FoxgloveServer
 from scheduler.resume import ResumePlan
 from scheduler.session import Session, SessionSummary
 from scheduler.session_wiring import SessionOptions
@@ -70,6 +71,22 @@ def run_daemon(
     recorded in ``run_dir`` (default: a new folder under ``recording.root``), or, with
     ``resume``, as the next segment of that plan's run."""
     signals = SignalStop(out)
+    # First, so that a taken port fails the run before anything is created or recorded.
+    foxglove = (
+        FoxgloveServer.start(config.run.name, config.foxglove) if config.foxglove.enabled else None
+    )
+    try:
+        return _run(config, out=out, log_json=log_json, run_dir=run_dir, resume=resume,
+                    signals=signals, foxglove=foxglove)  # fmt: skip
+    finally:
+        if foxglove is not None:
+            foxglove.close()
+
+
+def _run(
+    config: ExperimentConfig, *, out: TextIO, log_json: bool, run_dir: Path | None,
+    resume: ResumePlan | None, signals: SignalStop, foxglove: FoxgloveServer | None,
+) -> SessionSummary:  # fmt: skip
     if VARIANTS[config.run.variant].uses_model and config.learner.mode == "local":
         config = dataclasses.replace(config, bus=with_concrete_ports(config.bus))
     with open_zenoh(config.bus) as zenoh_session:
@@ -84,7 +101,7 @@ def run_daemon(
         options = SessionOptions(
             out=out, zenoh_session=zenoh_session, on_start=signals.install,
             on_end=signals.uninstall, log_json=log_json, run_dir=directory,
-            resume=resume.checkpoint if resume is not None else None,
+            resume=resume.checkpoint if resume is not None else None, foxglove=foxglove,
         )  # fmt: skip
         if not log_json:
             if resume is not None:
@@ -97,6 +114,9 @@ def run_daemon(
                     print(f"resume: {change}", file=out, flush=True)
             else:
                 print(f"run directory: {directory.path}", file=out, flush=True)
+            if foxglove is not None:
+                print(f"foxglove: live view on {foxglove.url} (Open connection -> Foxglove "
+                      "WebSocket)", file=out, flush=True)  # fmt: skip
         if config.run.robot == "qutee":  # the servo and mocap drivers: only for the robot
             from scheduler.hardware_run import run_hardware_session as run
         else:

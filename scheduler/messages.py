@@ -26,6 +26,7 @@ __all__ = [
     "CandidatesMessage",
     "CommandMessage",
     "ControlMessage",
+    "ElitesMessage",
     "EpisodeMessage",
     "JointsMessage",
     "Message",
@@ -187,6 +188,17 @@ class ArchiveMessage(Message):
     mean_fitness: Finite | None
 
 
+class ElitesMessage(Message):
+    """The real archive's elites after an execution: where each is and how good (for views
+    such as Foxglove's; the checkpoint, not this, is the archive's record)."""
+
+    topic: ClassVar[str] = "archive/elites"
+    evaluations: int = Field(ge=0)
+    ids: list[int]
+    descriptors_m: list[tuple[Finite, Finite]]
+    fitnesses: list[Finite]
+
+
 class SafetyMessage(Message):
     """A safety event: what happened, where, and what the daemon did about it."""
 
@@ -222,6 +234,9 @@ class StatusMessage(Message):
     tip_preemptions: int = Field(default=0, ge=0)
     falls_per_hour: Finite = 0.0
     zone_exits_per_hour: Finite = 0.0
+    # The zones (zones.*), so a view that joins late can draw them (None: not said).
+    exploration_radius_m: Finite | None = None
+    recovery_radius_m: Finite | None = None
 
 
 class ControlMessage(Message):
@@ -512,7 +527,8 @@ class LearnerStatusMessage(Message):
 
 _ALL: tuple[type[Message], ...] = (
     MocapMessage, StateMessage, JointsMessage, CommandMessage, EpisodeMessage,
-    TransitionsMessage, ModelMessage, CandidatesMessage, ArchiveMessage, SafetyMessage,
+    TransitionsMessage, ModelMessage, CandidatesMessage, ArchiveMessage, ElitesMessage,
+    SafetyMessage,
     StatusMessage, ControlMessage, LearnerJobMessage, LearnerResultMessage,
     LearnerProgressMessage, LearnerStatusMessage,
 )  # fmt: skip

@@ -25,6 +25,7 @@ from replay.run_directory import MetricsCsv, RunDirectory, read_metrics
 from rfqd_rt.config import ExperimentConfig, config_to_mapping
 from scheduler import messages as msg
 from scheduler.bus import Bus, Subscription
+from scheduler.foxglove_scene import scene_for
 
 __all__ = ["RunRecorder"]
 
@@ -57,6 +58,11 @@ class RunRecorder:
         self._metrics = MetricsCsv(run_dir.metrics_path)
         self._schemas = {topic: msg.json_schema(cls) for topic, cls in msg.TOPICS.items()}
         self._episode: msg.EpisodeMessage | None = None
+        # Foxglove's schemas beside ours (recording.foxglove), made from what is recorded:
+        # the streams at their recorded rates, so the view costs what the recording does.
+        self._scene = (
+            scene_for(config.run.name, config.foxglove) if config.recording.foxglove else None
+        )
         self._model_version = 0
         self._weights_every = config.recording.weights_every
         self._min_gap_s = {t: 1.0 / hz for t, hz in config.recording.stream_rates_hz().items()}
@@ -84,6 +90,15 @@ class RunRecorder:
                 schema=self._schemas[message.topic], log_time_s=now,
                 publish_time_s=now if published is None else published,
             )  # fmt: skip
+            if self._scene is not None:
+                for view in self._scene.translate(message, now):
+                    json_view = view.schema.encoding == "jsonschema"
+                    self._mcap.record(
+                        view.topic, view.data, schema_name=view.schema.name,
+                        schema=view.schema.data, log_time_s=now, publish_time_s=now,
+                        schema_encoding=view.schema.encoding,
+                        message_encoding="json" if json_view else "protobuf",
+                    )  # fmt: skip
         return now
 
     def _on_message(self, message: msg.Message) -> None:

@@ -463,6 +463,8 @@ class Session:
                 learner=learner.state.value if learner is not None else "none",  # type: ignore[arg-type]
                 learner_activity=learner.activity if learner is not None else "none",  # type: ignore[arg-type]
                 **self.safety_figures(),
+                exploration_radius_m=self.config.zones.exploration_radius_m,
+                recovery_radius_m=self.config.zones.recovery_radius_m,
             )
         )  # fmt: skip
 
@@ -732,6 +734,14 @@ class Session:
             ),
         )  # fmt: skip
 
+    def _elites_message(self) -> msg.ElitesMessage:
+        archive = self.algorithm.archive
+        return msg.ElitesMessage(
+            evaluations=self.algorithm.evaluations, ids=archive.ids.tolist(),
+            descriptors_m=[tuple(d) for d in archive.descriptors.tolist()],
+            fitnesses=archive.fitnesses.tolist(),
+        )  # fmt: skip
+
     async def _checkpoint(self, pose: Pose2D) -> None:
         """Checkpoint now, the robot at ``pose`` (after an execution, and at a clean end so
         that a resume's run time starts where this segment's ended)."""
@@ -814,6 +824,7 @@ class Session:
             await self._checkpoint(report.end)
             for message in messages:
                 self.bus.publish(message)
+            self.bus.publish(self._elites_message())
             self.on_episode(report)
 
     async def run(self) -> SessionSummary:

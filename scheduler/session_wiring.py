@@ -19,6 +19,8 @@ from rfqd_rt.algorithm import RFQD
 from rfqd_rt.config import ExperimentConfig
 from scheduler import messages as msg
 from scheduler.bus import Bus
+from scheduler.foxglove_live import FoxgloveFeed, FoxgloveServer
+from scheduler.foxglove_scene import scene_for
 from scheduler.progress import ProgressPrinter
 from scheduler.recording import RunRecorder
 from scheduler.session import EpisodeReport, Session, SessionSummary
@@ -52,6 +54,7 @@ class SessionOptions:
     log_json: bool = False
     run_dir: RunDirectory | None = None
     resume: Checkpoint | None = None
+    foxglove: FoxgloveServer | None = None  # a live view of everything the session publishes
 
     @property
     def segment(self) -> int:
@@ -128,6 +131,10 @@ def session_main(
                     progress.last_episode_json, progress.last_archive_json,
                     run_time_s=progress.run_time_s,
                 )  # fmt: skip
+        feed = None
+        if o.foxglove is not None:
+            feed = FoxgloveFeed(o.foxglove, scene_for(config.run.name, config.foxglove))
+            feed.attach(bus)
         if printer:
             printer.run_time_of = session.run_time_at
             bus.subscribe(msg.SafetyMessage, printer.safety, remote=False)
@@ -141,6 +148,8 @@ def session_main(
             o.on_end()
             if recorder is not None:
                 recorder.close()
+            if feed is not None:
+                feed.close()
             bus.close()
 
     def cleanup() -> None:

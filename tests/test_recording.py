@@ -9,6 +9,7 @@ import pytest
 from conftest import small_rfqd_config
 from mcap.reader import make_reader
 
+from replay.recorder import is_view_key
 from replay.run_directory import RunDirectory, read_metrics
 from scheduler import messages as msg
 from scheduler.session import Session
@@ -37,11 +38,15 @@ def test_every_published_message_is_recorded_with_a_schema_and_decodes_back(
         summary = reader.get_summary()
         assert summary is not None  # finished properly
         for channel in summary.channels.values():
+            if is_view_key(channel.topic):  # Foxglove's schemas beside ours: test_foxglove
+                continue
             schema = summary.schemas[channel.schema_id]
             assert channel.message_encoding == "json"
             assert schema.encoding == "jsonschema"
             assert json.loads(schema.data)["properties"]
         for _, channel, message in reader.iter_messages(log_time_order=False):
+            if is_view_key(channel.topic):
+                continue
             topic = channel.topic.removeprefix("rfqd/qutee/")
             topics.add(topic)
             decoded.append(msg.TOPICS[topic].model_validate_json(message.data))
