@@ -625,9 +625,7 @@ class FoxgloveConfig:
     enabled: bool = key(False, "serve the Foxglove WebSocket protocol from the daemon")
     host: str = key("127.0.0.1", "address the server binds (loopback only by default)")
     port: int = key(8765, "TCP port of the server (0: any free port, printed)", ge=0, le=65535)
-    trail_executions: int = key(
-        20, "how many past executions the trail in the 3D view shows", ge=0
-    )
+    trail_executions: int = key(20, "how many past executions the trail in the 3D view shows", ge=0)
     candidates: bool = key(False, "also draw the BSP's candidates' predicted descriptors")
 
 
