@@ -43,10 +43,10 @@ import numpy as np
 
 from drivers.sim_mocap import SimulatedMocap
 from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
+from rfqd_rt import messages as msg
 from rfqd_rt.algorithm import RFQD
 from rfqd_rt.config import parse_config
 from rfqd_rt.seeding import rng_for
-from scheduler import messages as msg
 from scheduler.bus import Bus, open_zenoh, with_concrete_ports
 from scheduler.clock import SimulatedTimeEventLoop, run_simulated
 from scheduler.foxglove_live import FoxgloveFeed, FoxgloveServer

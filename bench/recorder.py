@@ -32,10 +32,10 @@ from drivers.sim_mocap import SimulatedMocap
 from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
 from replay.recorder import read_recording
 from replay.run_directory import RunDirectory
+from rfqd_rt import messages as msg
 from rfqd_rt.algorithm import RFQD
 from rfqd_rt.config import parse_config
 from rfqd_rt.seeding import rng_for
-from scheduler import messages as msg
 from scheduler.bus import Bus
 from scheduler.clock import run_simulated
 from scheduler.recording import RunRecorder
@@ -92,13 +92,27 @@ def message_mix(n: int) -> list[msg.Message]:
     return out
 
 
+class TimedRecorder(RunRecorder):
+    """The recorder with the CPU time of its bus callback summed (``busy_s``): the timing
+    lives here, not on the daemon's hot path."""
+
+    busy_s = 0.0
+
+    def _on_message(self, message: msg.Message) -> None:
+        started = time.thread_time()
+        try:
+            super()._on_message(message)
+        finally:
+            self.busy_s += time.thread_time() - started
+
+
 def synthetic(seconds: float, *, paced: bool) -> dict[str, float]:
     config = parse_config("", [])
     messages = message_mix(int(RATE_HZ * seconds))
     with tempfile.TemporaryDirectory() as tmp:
         directory = RunDirectory.at(Path(tmp) / "run")
         bus = Bus("qutee")
-        recorder = RunRecorder(directory, config, bus, clock=time.monotonic)
+        recorder = TimedRecorder(directory, config, bus, clock=time.monotonic)
         start = time.monotonic()
         for i, message in enumerate(messages):
             if paced and i % 20 == 0:  # 20 messages per 10 ms, like a loop turn's burst
@@ -122,13 +136,13 @@ def real_workload(seconds: float) -> dict[str, float]:
         directory = RunDirectory.at(Path(tmp) / "run")
         robot = SimulatedQutee(world, config.robot)
         mocap = SimulatedMocap(world, config.mocap, rng_for(0, "mocap"))
-        holder: dict[str, RunRecorder] = {}
+        holder: dict[str, TimedRecorder] = {}
 
         async def main() -> None:
             bus = Bus("qutee", loop=asyncio.get_running_loop())
             session = Session(config=config, robot=robot, mocap=mocap, algorithm=RFQD(config),
                               bus=bus)  # fmt: skip
-            holder["recorder"] = RunRecorder(directory, config, bus, clock=session.run_time_s)
+            holder["recorder"] = TimedRecorder(directory, config, bus, clock=session.run_time_s)
             try:
                 await session.run()
             finally:
@@ -220,6 +234,7 @@ def main() -> None:
     print(f"(c) rfqd-rt run --speed max --duration {size_s:.0f}: MB of run.mcap per robot-hour")
     for label, extra in (
         ("defaults (recording.rates, weights_every)", ()),
+        ("defaults without the Foxglove channels", ("--set", "recording.foxglove=false")),
         ("every stream and model", ("--set", "recording.rates=[]", "--set",
                                     "recording.weights_every=1")),
     ):  # fmt: skip

@@ -23,9 +23,9 @@ import numpy as np
 from replay.checkpoint import CheckpointError, read_checkpoint
 from replay.recorder import read_recording
 from replay.run_directory import RunDirectory, read_metrics
+from rfqd_rt import messages as msg
 from rfqd_rt.archive import UnstructuredArchive
 from rfqd_rt.config import ConfigError, ExperimentConfig, parse_config
-from scheduler import messages as msg
 
 __all__ = ["RunData", "SafetyEvent", "Trace", "load_run"]
 

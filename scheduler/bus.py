@@ -1,4 +1,4 @@
-"""The typed bus: messages of :mod:`scheduler.messages` over eclipse-zenoh.
+"""The typed bus: messages of :mod:`rfqd_rt.messages` over eclipse-zenoh.
 
 Two kinds of subscriber, one publish call:
 
@@ -35,7 +35,7 @@ import pydantic
 import zenoh
 
 from rfqd_rt.config import BusConfig
-from scheduler.messages import STREAM_TOPICS, TOPICS, Message
+from rfqd_rt.messages import STREAM_TOPICS, TOPICS, Message
 
 __all__ = ["Bus", "BusError", "Subscription", "open_zenoh", "robot_key", "with_concrete_ports"]
 

@@ -26,9 +26,10 @@ from collections.abc import Iterable
 from typing import TextIO
 
 import foxglove
+from foxglove.websocket import ChannelView, Client, ServerListener
 
+from rfqd_rt import messages as msg
 from rfqd_rt.config import BusConfig, FoxgloveConfig
-from scheduler import messages as msg
 from scheduler.bus import Bus, BusError, Subscription, open_zenoh
 from scheduler.foxglove_scene import (
     FoxgloveOutput,
@@ -68,10 +69,11 @@ class FoxgloveServer:
         self._latched: dict[str, tuple[bytes, int]] = {}
         self._lock = threading.Lock()  # the SDK calls the listener on its own threads
         self.published = 0
+        self.listener = _Resender(self)
         try:
             self._server = foxglove.start_server(
                 name=f"{name} {robot}", host=host, port=port, context=self._context,
-                server_listener=_Resender(self),
+                server_listener=self.listener,
             )  # fmt: skip
         except RuntimeError as err:
             why = str(err).removeprefix("FoxgloveError: ")
@@ -116,14 +118,16 @@ class FoxgloveServer:
         self._server.stop()
 
 
-class _Resender:
-    """The SDK's server listener: a client's subscribe gets the latched message at once."""
+class _Resender(ServerListener):
+    """The SDK's server listener: a client's subscribe gets the latched message at once.
+    Subclassing the SDK's protocol gives the other callbacks its no-op defaults (the SDK
+    calls each of them; a missing one fails on every unsubscribe)."""
 
     def __init__(self, server: FoxgloveServer) -> None:
         self._server = server
 
-    def on_subscribe(self, client: object, channel: object) -> None:
-        self._server._resend(channel.topic)  # type: ignore[attr-defined]
+    def on_subscribe(self, client: Client, channel: ChannelView) -> None:
+        self._server._resend(channel.topic)
 
 
 class FoxgloveFeed:

@@ -56,8 +56,8 @@ from foxglove.messages import (
 
 from drivers.qutee_urdf import qutee_urdf
 from replay.recorder import VIEW_SEGMENT
+from rfqd_rt import messages as msg
 from rfqd_rt.config import FoxgloveConfig
-from scheduler import messages as msg
 
 __all__ = [
     "ROBOT_DESCRIPTION_SCHEMA",

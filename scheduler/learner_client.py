@@ -60,13 +60,13 @@ import numpy as np
 import tomli_w
 
 from replay.buffer import TransitionBuffer
+from rfqd_rt import messages as msg
 from rfqd_rt.algorithm import RFQD, Context, LearningSnapshot, Plan
 from rfqd_rt.archive_mirror import ArchiveDelta, ArchiveDeltaTracker
 from rfqd_rt.compute_cost import selection_cost_s, slice_cost_s, training_cost_s, unit_cost_s
 from rfqd_rt.config import ExperimentConfig, config_to_mapping
 from rfqd_rt.imagination import Candidates
 from rfqd_rt.learning import Purpose, Selection, select_candidate
-from scheduler import messages as msg
 from scheduler.bus import Bus, Subscription
 from scheduler.clock import Hold, SimulatedTimeEventLoop
 from scheduler.learner_payloads import (

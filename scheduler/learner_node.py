@@ -67,6 +67,7 @@ from typing import Any
 import numpy as np
 
 from replay.buffer import TransitionBuffer
+from rfqd_rt import messages as msg
 from rfqd_rt.archive_mirror import ArchiveDelta, ArchiveMirror, MirrorError
 from rfqd_rt.compute_cost import selection_cost_s, slice_cost_s, training_cost_s, unit_cost_s
 from rfqd_rt.config import ExperimentConfig, Override, parse_config
@@ -75,7 +76,6 @@ from rfqd_rt.learning import ModelLearner, Selection, TrainingJob, run_training_
 from rfqd_rt.pose import Pose2D
 from rfqd_rt.qd import REAL_EXTRAS, make_archive
 from rfqd_rt.transitions import Transitions
-from scheduler import messages as msg
 from scheduler.bus import Bus, Subscription
 from scheduler.learner_payloads import (
     SyncPayload,

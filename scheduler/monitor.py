@@ -3,7 +3,7 @@
 The monitor subscribes to ``rfqd/<robot>/**`` and either keeps a live view
 (:class:`MonitorView`, redrawn once a second) or prints every message as a JSON line
 (``--json``: ``{"key": ..., "topic": ..., "message": {...}}``; binary payloads as their size).
-``pause``, ``resume`` and ``stop`` publish one :class:`~scheduler.messages.ControlMessage`
+``pause``, ``resume`` and ``stop`` publish one :class:`~rfqd_rt.messages.ControlMessage`
 once a daemon is seen subscribing to ``/control``, and fail with a clear line if none is.
 """
 
@@ -20,8 +20,8 @@ import time
 from collections.abc import Sequence
 from typing import TextIO
 
+from rfqd_rt import messages as msg
 from rfqd_rt.config import BusConfig
-from scheduler import messages as msg
 from scheduler.bus import Bus, open_zenoh, robot_key
 
 __all__ = ["MonitorView", "client_bus_config", "monitor", "send_command"]

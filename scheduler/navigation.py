@@ -39,6 +39,7 @@ from drivers.sim_mocap import SimulatedMocap
 from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
 from replay.checkpoint import read_checkpoint
 from replay.run_directory import RunDirectory
+from rfqd_rt import messages as msg
 from rfqd_rt.archive import UnstructuredArchive
 from rfqd_rt.config import (
     ExperimentConfig,
@@ -54,7 +55,6 @@ from rfqd_rt.pose import Pose2D
 from rfqd_rt.rte import RepertoireGP, choose_action, outcome_vector
 from rfqd_rt.seeding import rng_for
 from rfqd_rt.task import arc_fitness
-from scheduler import messages as msg
 from scheduler.bus import Bus
 from scheduler.clock import LoopClock, run_simulated
 from scheduler.estimator import KalmanPoseEstimator

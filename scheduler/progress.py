@@ -11,8 +11,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import TextIO
 
+from rfqd_rt.messages import SafetyMessage
 from rfqd_rt.transitions import TrainReport
-from scheduler.messages import SafetyMessage
 from scheduler.session import EpisodeReport
 
 __all__ = ["ProgressPrinter", "format_episode", "format_status", "format_training"]
@@ -64,8 +64,13 @@ class ProgressPrinter:
         self._learner: str | None = None  # its state, shown while it is not ready
         # Message times are the loop's clock (the host's on hardware): lines show run time.
         self.run_time_of: Callable[[float], float] = lambda loop_time_s: loop_time_s
+        # Zone exits come in bursts (recovery wandering over the ring crosses it again and
+        # again: 30 of the 62 lines of a 30-execution `make run`); one summary line per
+        # execution instead. Every event stays on the bus and in the recording.
+        self._zone_exits: list[SafetyMessage] = []
 
     def episode(self, report: EpisodeReport) -> None:
+        self._zone_exit_summary()
         status = format_status(report)
         if self._learner not in (None, "ready"):
             status += f"  learner {self._learner}"
@@ -77,11 +82,26 @@ class ProgressPrinter:
         self._out.flush()
 
     def safety(self, message: SafetyMessage) -> None:
-        where = ""
-        if message.pose is not None:
-            where = f" at ({message.pose.x_m:+.3f}, {message.pose.y_m:+.3f}) m"
+        if message.event == "zone_exit":
+            self._zone_exits.append(message)
+            return
+        self._zone_exit_summary()
         t = self.run_time_of(message.time_s)
-        self._line(f"safety {message.event} t={t:.2f} s: {message.cause}{where}")
+        self._line(f"safety {message.event} t={t:.2f} s: {message.cause}{_where(message)}")
+
+    def _zone_exit_summary(self) -> None:
+        """One line for the zone exits since the last line about the run, if any."""
+        exits, self._zone_exits = self._zone_exits, []
+        if not exits:
+            return
+        first, last = (self.run_time_of(e.time_s) for e in (exits[0], exits[-1]))
+        if len(exits) == 1:
+            self._line(f"safety zone_exit t={first:.2f} s: {exits[0].cause}{_where(exits[0])}")
+            return
+        self._line(
+            f"safety zone_exit x{len(exits)} t={first:.2f}-{last:.2f} s, last: "
+            f"{exits[-1].cause}{_where(exits[-1])}"
+        )
 
     def _line(self, text: str) -> None:
         self._out.write(f"{_CLEAR_LINE if self._live else ''}{text}\n")
@@ -98,7 +118,14 @@ class ProgressPrinter:
 
     def close(self) -> None:
         """End the live line so what follows starts on a fresh line."""
+        self._zone_exit_summary()
         if self._live and self._status_shown:
             self._out.write("\n")
             self._out.flush()
             self._status_shown = False
+
+
+def _where(message: SafetyMessage) -> str:
+    if message.pose is None:
+        return ""
+    return f" at ({message.pose.x_m:+.3f}, {message.pose.y_m:+.3f}) m"

@@ -4,7 +4,7 @@ a resumed run: ``run-<k>.mcap`` and ``config-<k>.toml``, the same ``metrics.csv`
 
 :class:`RunRecorder` subscribes to the daemon's own bus (so it sees exactly what the tasks
 publish, in order) and writes with the loop's clock as MCAP log time and the message's
-own time (:func:`scheduler.messages.message_time_s`) as publish time. The streams are
+own time (:func:`rfqd_rt.messages.message_time_s`) as publish time. The streams are
 thinned to ``recording.rates`` (e.g. mocap at 25 of its 100 Hz: the bus is not); model
 weights (without optimiser state) go in as attachments
 ``model/weights/v<version>.safetensors`` for the first and every
@@ -17,13 +17,12 @@ heartbeat guarantees one a second, so a crash loses about a second;
 from __future__ import annotations
 
 import json
-import time
 from collections.abc import Callable
 
 from replay.recorder import McapRecorder, read_recording
 from replay.run_directory import MetricsCsv, RunDirectory, read_metrics
+from rfqd_rt import messages as msg
 from rfqd_rt.config import ExperimentConfig, config_to_mapping
-from scheduler import messages as msg
 from scheduler.bus import Bus, Subscription
 from scheduler.foxglove_scene import scene_for
 
@@ -71,7 +70,6 @@ class RunRecorder:
         self._on_failure = on_failure
         self.failure: str | None = None  # the disk refused a write: recording stopped
         self.recorded = 0  # messages written
-        self.busy_s = 0.0  # CPU time spent recording on the loop (bench/recorder.py)
         # In-process: what the daemon publishes. Remote: only what others send it (operator
         # commands, the learner's answers).
         self._subscriptions: list[Subscription] = [
@@ -114,13 +112,13 @@ class RunRecorder:
             self._next_due_s[message.topic] = due + gap if due + gap > now else now + gap
         if self.failure is not None:
             return
-        started = time.thread_time()
+        # Not timed here: two clock reads per message cost more than some messages' writing
+        # (bench/recorder.py times a subclass instead).
         try:
             self._on_bus_message(message)
         except OSError as err:  # never into the publishing task: the robot comes first
             self._failed(err)
         finally:
-            self.busy_s += time.thread_time() - started
             self.recorded += 1
 
     def _failed(self, err: OSError) -> None:

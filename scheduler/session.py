@@ -50,6 +50,7 @@ import numpy as np
 from drivers.interface import DriverError, JointState, MocapSource, RobotDriver
 from replay.buffer import TransitionBuffer
 from replay.checkpoint import CheckpointWriteError, RunProgress
+from rfqd_rt import messages as msg
 from rfqd_rt.algorithm import RFQD, Context, Outcome, Plan, SelectionRequest, TellReport
 from rfqd_rt.archive import AddResult, ArchiveMetrics
 from rfqd_rt.config import ExperimentConfig
@@ -58,7 +59,6 @@ from rfqd_rt.pose import Pose2D, wrap_angle
 from rfqd_rt.recovery import Mode
 from rfqd_rt.task import arc_fitness, descriptor
 from rfqd_rt.transitions import TrainReport, execution_transitions
-from scheduler import messages as msg
 from scheduler.bus import Bus
 from scheduler.clock import LoopClock
 from scheduler.estimator import KalmanPoseEstimator, PoseEstimate

@@ -15,9 +15,9 @@ import zenoh
 from drivers.interface import MocapSource, RobotDriver
 from replay.checkpoint import Checkpoint, CheckpointWriter
 from replay.run_directory import RunDirectory
+from rfqd_rt import messages as msg
 from rfqd_rt.algorithm import RFQD
 from rfqd_rt.config import ExperimentConfig
-from scheduler import messages as msg
 from scheduler.bus import Bus
 from scheduler.foxglove_live import FoxgloveFeed, FoxgloveServer
 from scheduler.foxglove_scene import scene_for

@@ -10,8 +10,8 @@ import pytest
 import zenoh
 from conftest import free_tcp_endpoint
 
+from rfqd_rt import messages as msg
 from rfqd_rt.config import BusConfig
-from scheduler import messages as msg
 from scheduler.bus import Bus, BusError, open_zenoh
 
 # A safety bound on waiting for zenoh's threads, not a timing under test.

@@ -21,6 +21,7 @@ from pathlib import Path
 import pytest
 import websockets
 from conftest import free_tcp_endpoint, small_rfqd_config
+from foxglove.websocket import ServerListener
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.Log_pb2 import Log
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
@@ -29,8 +30,8 @@ from mcap.reader import make_reader
 from drivers.qutee_urdf import QuteeGeometry, qutee_urdf
 from replay.recorder import is_view_key, read_recording
 from replay.run_directory import RunDirectory
+from rfqd_rt import messages as msg
 from rfqd_rt.config import FoxgloveConfig, parse_config
-from scheduler import messages as msg
 from scheduler.bus import open_zenoh
 from scheduler.cli import main
 from scheduler.foxglove_layout import SHIPPED_LAYOUT, layout_json
@@ -212,6 +213,8 @@ class _Client(threading.Thread):
                 if isinstance(data, bytes) and data[0] == 0x01:  # message data
                     sub, log_time = struct.unpack_from("<IQ", data, 1)
                     self.received.append((by_id[sub], log_time, data[13:]))
+            await ws.send(json.dumps({"op": "unsubscribe", "subscriptionIds": list(by_id)}))
+            await asyncio.sleep(0.2)  # the server has handled it
 
 
 def _body_translations(received: list[tuple[str, int, bytes]]) -> dict[int, tuple]:
@@ -258,6 +261,38 @@ def test_a_live_client_sees_the_robot_move_as_state_says(tmp_path: Path) -> None
         assert abs(nearest - stamp) < 2
         assert translation == pytest.approx(published[nearest], abs=1e-12)
     assert any(topic.endswith("/zones") for topic, _, _ in client.received)
+
+
+def test_a_late_client_gets_the_latched_scene_and_may_leave() -> None:
+    server = FoxgloveServer.start(ROBOT, FoxgloveConfig(port=0))
+    scene = FoxgloveScene(ROBOT, qutee_urdf())
+    status = msg.StatusMessage(
+        time_s=5, heartbeat=0, mode="explore", evaluations=0, preempted=0, uptime_s=0,
+        model_version=0, dropped_messages=0, exploration_radius_m=0.5, recovery_radius_m=0.75,
+    )  # fmt: skip
+    server.publish(scene.translate(status, 5.0), 5.0)  # before anyone is connected
+    zones, description = f"rfqd/{ROBOT}/foxglove/zones", f"rfqd/{ROBOT}/foxglove/robot_description"
+    client = _Client(server.url, {zones, description})
+    client.start()
+    try:
+        assert client.subscribed.wait(10)
+        deadline = time.monotonic() + 5
+        while len({t for t, _, _ in client.received}) < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+    finally:
+        client.stop.set()
+        client.join(5)  # leaving: the server calls its listener's on_unsubscribe
+        time.sleep(0.2)
+        server.close()
+    assert client.error is None, client.error
+    got = {topic: (log_time, data) for topic, log_time, data in client.received}
+    assert got[zones][0] == 5_000_000_000
+    assert json.loads(got[description][1])["data"].startswith("<?xml")
+    # The SDK calls every callback of its listener protocol (a missing one fails, late and
+    # on its own thread, each time a client leaves): ours has them all.
+    callbacks = [name for name in vars(ServerListener) if name.startswith("on_")]
+    assert "on_unsubscribe" in callbacks
+    assert all(callable(getattr(server.listener, name, None)) for name in callbacks)
 
 
 def test_a_taken_port_is_one_line_and_the_run_creates_nothing(tmp_path: Path, capsys) -> None:

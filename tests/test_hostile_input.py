@@ -29,8 +29,8 @@ from hypothesis import strategies as st
 from drivers.zenoh_mocap import TrackedPose
 from replay.recorder import read_recording
 from replay.tensor_tree import dumps_tree
+from rfqd_rt import messages as msg
 from scheduler import learner_payloads as lp
-from scheduler import messages as msg
 
 ROOT = Path(__file__).resolve().parents[1]
 

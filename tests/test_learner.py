@@ -15,10 +15,10 @@ from conftest import small_rfqd_config
 
 from drivers.sim_mocap import SimulatedMocap
 from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
+from rfqd_rt import messages as msg
 from rfqd_rt.algorithm import RFQD
 from rfqd_rt.compute_cost import selection_cost_s, training_cost_s
 from rfqd_rt.recovery import Mode
-from scheduler import messages as msg
 from scheduler.clock import run_simulated
 from scheduler.session import EpisodeReport, Session, StopReason
 from scheduler.simulated_run import run_simulated_session

@@ -10,8 +10,8 @@ from test_runtime import Run
 
 from drivers.interface import MocapFrame
 from drivers.sim_mocap import SimulatedMocap
+from rfqd_rt import messages as msg
 from rfqd_rt.config import parse_config
-from scheduler import messages as msg
 from scheduler.session import StopReason
 
 RANDOM = ["run.variant=random", "run.evaluations=4"]

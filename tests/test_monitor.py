@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from scheduler import messages as msg
+from rfqd_rt import messages as msg
 from scheduler.monitor import MonitorView
 
 

@@ -8,6 +8,7 @@ import numpy as np
 
 from rfqd_rt.algorithm import Plan, TellReport
 from rfqd_rt.archive import AddResult, AddStatus, ArchiveMetrics
+from rfqd_rt.messages import PoseMessage, SafetyMessage
 from rfqd_rt.pose import Pose2D
 from rfqd_rt.recovery import Mode
 from scheduler.execution import ExecutionTrace
@@ -70,3 +71,30 @@ def test_on_a_terminal_the_status_line_is_redrawn() -> None:
     assert not text.endswith("\n")  # the status line waits to be redrawn
     printer.close()
     assert out.getvalue().endswith("m from centre\n")
+
+
+def _zone_exit(t: float, x: float) -> SafetyMessage:
+    return SafetyMessage(
+        time_s=t, event="zone_exit", cause="outside the exploration zone",
+        pose=PoseMessage(x_m=x, y_m=0.0, yaw_rad=0.0), distance_from_centre_m=x,
+    )  # fmt: skip
+
+
+def test_zone_exits_are_one_line_per_execution_other_events_at_once() -> None:
+    out = io.StringIO()
+    printer = ProgressPrinter(out, live=False)
+    for k in range(7):  # recovery wandering over the ring: a burst of crossings
+        printer.safety(_zone_exit(1.0 + k, 0.5 + 0.01 * k))
+    printer.episode(report(0))
+    printer.safety(_zone_exit(9.0, 0.52))
+    printer.safety(SafetyMessage(time_s=10.0, event="stop", cause="fell over"))
+    printer.close()
+    lines = out.getvalue().splitlines()
+    assert lines[0] == (
+        "safety zone_exit x7 t=1.00-7.00 s, last: outside the exploration zone at "
+        "(+0.560, +0.000) m"
+    )
+    assert lines[1].startswith("eval    1 ")
+    assert lines[2].startswith("safety zone_exit t=9.00 s: outside the exploration zone")
+    assert lines[3] == "safety stop t=10.00 s: fell over"
+    assert len(lines) == 4

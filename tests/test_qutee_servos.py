@@ -235,8 +235,8 @@ class StillMocap:
 def run_until_a_fault(sim_bus: SimulatedServoBus, inject):  # type: ignore[no-untyped-def]
     """A random-variant session on the real-robot driver, ``inject()`` called after each
     episode; returns its summary and the ``/safety`` messages."""
+    from rfqd_rt import messages as msg
     from rfqd_rt.algorithm import RFQD
-    from scheduler import messages as msg
     from scheduler.session import Session
 
     config = servo_config(

@@ -9,7 +9,7 @@ import pytest
 from mcap.reader import make_reader
 
 from replay.recorder import McapRecorder, read_recording
-from scheduler import messages as msg
+from rfqd_rt import messages as msg
 
 
 class FakeWall:

@@ -11,7 +11,7 @@ from mcap.reader import make_reader
 
 from replay.recorder import is_view_key
 from replay.run_directory import RunDirectory, read_metrics
-from scheduler import messages as msg
+from rfqd_rt import messages as msg
 from scheduler.session import Session
 from scheduler.simulated_run import run_simulated_session
 

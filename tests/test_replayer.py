@@ -10,8 +10,8 @@ import pytest
 from conftest import free_tcp_endpoint
 
 from replay.recorder import McapRecorder, RecordedMessage
+from rfqd_rt import messages as msg
 from rfqd_rt.config import BusConfig
-from scheduler import messages as msg
 from scheduler.bus import Bus, open_zenoh
 from scheduler.cli import main
 from scheduler.replayer import load_for_replay, republish

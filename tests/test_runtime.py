@@ -11,10 +11,10 @@ import pytest
 from drivers.interface import DriverError
 from drivers.sim_mocap import SimulatedMocap
 from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
+from rfqd_rt import messages as msg
 from rfqd_rt.algorithm import RFQD
 from rfqd_rt.config import ExperimentConfig, parse_config
 from rfqd_rt.recovery import Mode
-from scheduler import messages as msg
 from scheduler.bus import Bus
 from scheduler.clock import LoopClock, run_simulated
 from scheduler.session import EpisodeReport, Session, StopReason
