@@ -34,7 +34,7 @@ from rfqd_rt.task import arc_fitness, descriptor
 from scheduler.clock import LoopClock, run_simulated
 from scheduler.estimator import KalmanPoseEstimator
 from scheduler.execution import execute_controller
-from scheduler.session import RunFrame
+from scheduler.pose_tracking import RunFrame
 from scheduler.taskgroup import owned_tasks
 
 

@@ -49,9 +49,10 @@ from rfqd_rt.config import parse_config
 from rfqd_rt.seeding import rng_for
 from scheduler.bus import Bus, open_zenoh, with_concrete_ports
 from scheduler.clock import SimulatedTimeEventLoop, run_simulated
+from scheduler.episode import EpisodeReport
 from scheduler.foxglove_live import FoxgloveFeed, FoxgloveServer
 from scheduler.foxglove_scene import scene_for
-from scheduler.session import EpisodeReport, Session
+from scheduler.session import Session
 
 
 class FoxgloveClient(threading.Thread):

@@ -34,7 +34,7 @@ def run_one(variant: str, seed: int, evaluations: int, overrides: tuple[str, ...
 
     torch.set_num_threads(1)
     from rfqd_rt.config import parse_config
-    from scheduler.session import StopReason
+    from scheduler.episode import StopReason
     from scheduler.simulated_run import run_simulated_session
 
     config = parse_config(

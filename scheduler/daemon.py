@@ -19,9 +19,10 @@ from replay.run_directory import RunDirectory
 from rfqd_rt.algorithm import VARIANTS
 from rfqd_rt.config import ExperimentConfig
 from scheduler.bus import open_zenoh, with_concrete_ports
+from scheduler.episode import SessionSummary
 from scheduler.foxglove_live import FoxgloveServer
 from scheduler.resume import ResumePlan
-from scheduler.session import Session, SessionSummary
+from scheduler.session import Session
 from scheduler.session_wiring import SessionOptions
 from scheduler.simulated_run import simulate
 

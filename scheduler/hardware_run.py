@@ -22,7 +22,7 @@ from drivers.natnet_mocap import NatNetMocap
 from drivers.qutee_servos import QuteeServos
 from drivers.zenoh_mocap import ZenohMocap
 from rfqd_rt.config import ExperimentConfig
-from scheduler.session import SessionSummary
+from scheduler.episode import SessionSummary
 from scheduler.session_wiring import SessionOptions, session_main
 
 __all__ = ["open_mocap", "open_servos", "run_hardware_session"]

@@ -59,6 +59,7 @@ from scheduler.bus import Bus
 from scheduler.clock import LoopClock, run_simulated
 from scheduler.estimator import KalmanPoseEstimator
 from scheduler.execution import execute_controller
+from scheduler.pose_tracking import PoseTracker
 from scheduler.recording import RunRecorder
 
 __all__ = ["Repertoire", "TrialResult", "load_repertoire", "navigate", "run_trial"]
@@ -163,32 +164,15 @@ def run_trial(
             bus = Bus(config.run.name, loop=loop)
             recorder = RunRecorder(record_in, config, bus, clock=loop.time) if record_in else None
             estimator = KalmanPoseEstimator(config.estimator, config.mocap)
-            ready = asyncio.Event()
+            # The maze's world frame (the identity), and the distance to the goal.
+            poses = PoseTracker(
+                estimator, bus, clock, origin=Pose2D(0.0, 0.0, 0.0),
+                distance_m=lambda pose: math.dist((pose.x_m, pose.y_m), maze.goal),
+                on_pose=lambda pose: result.path_xy.append((pose.x_m, pose.y_m)),
+            )  # fmt: skip
+            ready = poses.ready
 
-            async def track() -> None:
-                async for frame in mocap.frames():
-                    bus.publish(msg.MocapMessage(
-                        capture_time_s=frame.capture_time_s, receive_time_s=frame.receive_time_s,
-                        position_m=frame.position_m, quaternion_xyzw=frame.quaternion_xyzw,
-                        valid=frame.valid,
-                    ))  # fmt: skip
-                    verdict = estimator.update(frame)
-                    if not estimator.initialised:
-                        continue
-                    ready.set()
-                    e = estimator.estimate()
-                    pose = e.pose2d()
-                    result.path_xy.append((pose.x_m, pose.y_m))
-                    bus.publish(msg.StateMessage(
-                        time_s=e.time_s, published_s=clock.now_s(),
-                        pose=msg.PoseMessage(x_m=pose.x_m, y_m=pose.y_m, yaw_rad=pose.yaw_rad),
-                        height_m=e.position_m[2], linear_velocity_m_s=e.linear_velocity_m_s,
-                        yaw_rate_rad_s=e.angular_velocity_rad_s[2], tilt_rad=e.tilt_rad,
-                        distance_from_centre_m=math.dist((pose.x_m, pose.y_m), maze.goal),
-                        position_std_m=e.position_std_m, frame=verdict.reason,  # type: ignore[arg-type]
-                    ))  # fmt: skip
-
-            tracker = asyncio.create_task(track(), name="estimator")
+            tracker = asyncio.create_task(poses.track(mocap), name="estimator")
             try:
                 await robot.set_torque(True)
                 await robot.stand()

@@ -13,7 +13,7 @@ from typing import TextIO
 
 from rfqd_rt.messages import SafetyMessage
 from rfqd_rt.transitions import TrainReport
-from scheduler.session import EpisodeReport
+from scheduler.episode import EpisodeReport
 
 __all__ = ["ProgressPrinter", "format_episode", "format_status", "format_training"]
 

@@ -43,7 +43,6 @@ import asyncio
 import contextlib
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -52,154 +51,41 @@ from replay.buffer import TransitionBuffer
 from replay.checkpoint import CheckpointWriteError, RunProgress
 from rfqd_rt import messages as msg
 from rfqd_rt.algorithm import RFQD, Context, Outcome, Plan, SelectionRequest, TellReport
-from rfqd_rt.archive import AddResult, ArchiveMetrics
 from rfqd_rt.config import ExperimentConfig
 from rfqd_rt.controller import PeriodicGaitController
-from rfqd_rt.pose import Pose2D, wrap_angle
+from rfqd_rt.pose import Pose2D
 from rfqd_rt.recovery import Mode
 from rfqd_rt.task import arc_fitness, descriptor
 from rfqd_rt.transitions import TrainReport, execution_transitions
 from scheduler.bus import Bus
 from scheduler.clock import LoopClock
-from scheduler.estimator import KalmanPoseEstimator, PoseEstimate
-from scheduler.execution import ExecutionTrace, execute_controller, full_state
+from scheduler.episode import (
+    STOP_REASON_OF_CAUSE,
+    EpisodeReport,
+    SessionSummary,
+    StopReason,
+    elites_message,
+    episode_messages,
+)
+from scheduler.estimator import KalmanPoseEstimator
+from scheduler.execution import execute_controller, full_state
 from scheduler.learner_client import LearnerClient, LearnerState
+from scheduler.pose_tracking import PoseTracker, pose_message
+from scheduler.supervisor import Supervision, Supervisor
 from scheduler.taskgroup import owned_tasks
 from scheduler.watchdog import SafetyAction, SafetyCause, SafetyVerdict, Watchdog
 
-__all__ = [
-    "EpisodeReport",
-    "NoMocapError",
-    "RunFrame",
-    "Session",
-    "SessionSummary",
-    "StopReason",
-]
+__all__ = ["NoMocapError", "Session"]
 
 
 class NoMocapError(RuntimeError):
     """The mocap stream gave no usable frame: the robot's pose is unknown."""
 
 
-class StopReason:
-    EVALUATIONS = "evaluation budget reached"
-    DURATION = "time budget reached"
-    FALL = "the robot fell"
-    LEFT_RECOVERY_ZONE = "the robot left the recovery zone"
-    MOCAP_STALE = "motion capture went stale"
-    TRACKING_JUMP = "the motion capture's tracking jumped"
-    DRIVER_FAULT = "the robot's driver failed"
-    OPERATOR = "stopped by the operator"
-    REQUESTED = "stop requested"
-    FAILURE = "the run could not record itself"
-
-
-_STOP_REASON_OF_CAUSE = {
-    SafetyCause.FALL: StopReason.FALL,
-    SafetyCause.LEFT_RECOVERY_ZONE: StopReason.LEFT_RECOVERY_ZONE,
-    SafetyCause.MOCAP_STALE: StopReason.MOCAP_STALE,
-    SafetyCause.TRACKING_JUMP: StopReason.TRACKING_JUMP,
-    SafetyCause.DRIVER_FAULT: StopReason.DRIVER_FAULT,
-}
-
-
-@dataclass(frozen=True, slots=True)
-class EpisodeReport:
-    """One execution: plan, poses in the run frame, measurements and the archive's verdict
-    (``told`` is None for a preempted execution, which the archive does not judge)."""
-
-    index: int
-    plan: Plan
-    start: Pose2D
-    end: Pose2D
-    descriptor: np.ndarray
-    fitness: float
-    trace: ExecutionTrace
-    told: TellReport | None
-    metrics: ArchiveMetrics
-    model_version: int
-    preempt_latency_s: float | None = None  # first outside state -> controller stopped
-
-    @property
-    def genotype(self) -> np.ndarray:
-        return self.plan.genotype
-
-    @property
-    def completed(self) -> bool:
-        return self.trace.completed
-
-    @property
-    def verdict(self) -> AddResult | None:
-        return self.told.verdict if self.told is not None else None
-
-    @property
-    def mode(self) -> Mode:
-        return self.plan.mode
-
-    @property
-    def distance_from_centre_m(self) -> float:
-        return self.end.distance_from_origin_m()
-
-
-@dataclass(frozen=True, slots=True)
-class SessionSummary:
-    evaluations: int  # executions judged by the archive
-    preempted: int  # executions cut short (not judged)
-    stop_reason: str
-    simulated_s: float
-    final_pose: Pose2D
-    metrics: ArchiveMetrics
-    mode_counts: dict[Mode, int]
-    imagined_evaluations: int
-    model_version: int
-    safety_events: int
-    dropped_messages: int
-    failure: str | None = None  # set when the run ended because it could not record itself
-
-
-@dataclass(frozen=True, slots=True)
-class _RunFrameBody:
-    position_m: tuple[float, float, float]
-    attitude_rad: tuple[float, float, float]
-    linear_velocity_m_s: tuple[float, float, float]
-    angular_velocity_rad_s: tuple[float, float, float]
-
-
-class RunFrame:
-    """The frame of the robot's pose at the start of the run (origin, heading +x)."""
-
-    def __init__(self, origin: Pose2D) -> None:
-        self.origin = origin
-        self._c, self._s = math.cos(self.origin.yaw_rad), math.sin(self.origin.yaw_rad)
-
-    def _rotate(self, x: float, y: float) -> tuple[float, float]:
-        return self._c * x + self._s * y, -self._s * x + self._c * y
-
-    def pose(self, estimate: PoseEstimate) -> Pose2D:
-        return estimate.pose2d().relative_to(self.origin)
-
-    def body(self, estimate: PoseEstimate) -> _RunFrameBody:
-        x, y, z = estimate.position_m
-        rx, ry = self._rotate(x - self.origin.x_m, y - self.origin.y_m)
-        vx, vy, vz = estimate.linear_velocity_m_s
-        rvx, rvy = self._rotate(vx, vy)
-        roll, pitch, yaw = estimate.attitude_rad
-        return _RunFrameBody(
-            position_m=(rx, ry, z),  # heights stay absolute: the floor is the floor
-            attitude_rad=(roll, pitch, float(wrap_angle(yaw - self.origin.yaw_rad))),
-            linear_velocity_m_s=(rvx, rvy, vz),
-            angular_velocity_rad_s=estimate.angular_velocity_rad_s,
-        )
-
-
 # How long to wait for the first mocap frame before declaring the stream dead (s).
 _FIRST_FRAME_TIMEOUT_S = 2.0
 # Candidates shown on /candidates (the best few by predicted novelty is all a monitor needs).
 _CANDIDATES_SHOWN = 16
-
-
-def _pose_message(pose: Pose2D) -> msg.PoseMessage:
-    return msg.PoseMessage(x_m=pose.x_m, y_m=pose.y_m, yaw_rad=pose.yaw_rad)
 
 
 def _loop_time_or_zero() -> float:
@@ -250,6 +136,10 @@ class Session:
         self.segment = segment
         self.clock = LoopClock()
         self.estimator = KalmanPoseEstimator(config.estimator, config.mocap)
+        self.tracker = PoseTracker(
+            self.estimator, self.bus, self.clock,
+            origin=resume.frame_origin if resume is not None else None,
+        )  # fmt: skip
         z = config.zones
         self.watchdog = Watchdog(
             exploration_radius_m=z.exploration_radius_m,
@@ -263,26 +153,17 @@ class Session:
             tip_min_tilt_rad=config.watchdog.tip_min_tilt_rad,
             tip_horizon_s=config.watchdog.tip_horizon_s,
         )
-        self.frame: RunFrame | None = None
-        self._frame_origin = resume.frame_origin if resume is not None else None
         # Run time carried over from earlier segments of the run (resume).
         self._run_time_offset_s = resume.run_time_s if resume is not None else 0.0
-        self._frame_ready = asyncio.Event()
-        self._preempt = asyncio.Event()  # abort the running controller
-        self._wake = asyncio.Event()  # resume, stop: wake a paused or halted executor
+        self.supervisor = Supervisor()  # pause, halt, stop, preempt
         self._executing: Plan | None = None
         self._prefetch_at_s: float | None = None  # when to ask for the next shortlist
         # Only *leaving* the zone preempts: an exploring controller that starts outside it
         # (no archive yet to recover with) would otherwise be cut at its first tick, forever.
         self._started_inside = False
         self._outside_exploration_zone = False
-        self._preempted_at_s: float | None = None
-        self._preempted_for = SafetyCause.NONE
         self.safety_counts: dict[SafetyCause, int] = {}  # stops and preemptions, by cause
         self._held_back_at = -1  # the episode of the last "hold" event
-        self._paused = False
-        self._halted: SafetyVerdict | None = None
-        self._stop: str | None = None
         # Set again by run(); from here already so that the run clock (run_time_s, the
         # recorder's log time) is right for anything recorded before the session starts.
         self._started_s = _loop_time_or_zero()
@@ -316,24 +197,15 @@ class Session:
 
     def request_stop(self, reason: str = StopReason.REQUESTED) -> None:
         """Abort the current controller, stand the robot and end the session."""
-        if self._stop is None:
-            self._stop = reason
-        self._preempt.set()
-        self._wake.set()
+        self.supervisor.stop(reason)
 
     def _on_control(self, message: msg.ControlMessage) -> None:
         if message.command == "stop":
             self.request_stop(StopReason.OPERATOR)
         elif message.command == "pause":
-            self._paused = True
-            self._preempt.set()
-        elif message.command == "resume":
-            was_halted = self._halted is not None
-            self._paused = False
-            self._halted = None
-            self._wake.set()
-            if was_halted:
-                self._publish_safety("resume", f"operator resume ({message.sender or 'anonymous'})")
+            self.supervisor.pause()
+        elif message.command == "resume" and self.supervisor.resume():
+            self._publish_safety("resume", f"operator resume ({message.sender or 'anonymous'})")
 
     # -- watchdog ------------------------------------------------------------------------------
 
@@ -342,15 +214,14 @@ class Session:
         self.bus.publish(
             msg.SafetyMessage(
                 time_s=self.clock.now_s(), event=event, cause=cause,  # type: ignore[arg-type]
-                pose=_pose_message(pose) if pose is not None else None,
+                pose=pose_message(pose) if pose is not None else None,
                 distance_from_centre_m=pose.distance_from_origin_m() if pose else None,
             )
         )  # fmt: skip
 
     def _act(self, verdict: SafetyVerdict, pose: Pose2D | None, *, event: str = "stop") -> None:
-        if verdict.action is SafetyAction.STOP and self._halted is None and self._stop is None:
-            self._halted = verdict
-            self._preempt.set()
+        supervisor = self.supervisor
+        if verdict.action is SafetyAction.STOP and supervisor.halt_for(verdict):
             self.safety_counts[verdict.kind] = self.safety_counts.get(verdict.kind, 0) + 1
             self._publish_safety(event, verdict.cause, pose)
         elif (
@@ -359,11 +230,8 @@ class Session:
             # A controller that started outside is not preempted for being outside; one
             # that tips is, wherever it started.
             and (self._started_inside or verdict.kind is SafetyCause.TIPPING)
-            and not self._preempt.is_set()
+            and supervisor.preempt_for(verdict.kind, self.clock.now_s())
         ):
-            self._preempted_at_s = self.clock.now_s()
-            self._preempted_for = verdict.kind
-            self._preempt.set()
             self.safety_counts[verdict.kind] = self.safety_counts.get(verdict.kind, 0) + 1
             self._publish_safety("preemption", verdict.cause, pose)
 
@@ -390,7 +258,7 @@ class Session:
         self._act(verdict, pose)
 
     async def _watch_freshness(self) -> None:
-        await self._frame_ready.wait()
+        await self.tracker.ready.wait()
         async for tick in self.clock.ticks(1.0 / self.config.robot.control_hz):
             last = self.estimator.fresh_since_s()
             verdict = self.watchdog.judge_freshness(
@@ -401,44 +269,9 @@ class Session:
 
     # -- estimator and heartbeat ---------------------------------------------------------------
 
-    async def _track_pose(self) -> None:
-        async for frame in self.mocap.frames():
-            self.bus.publish(
-                msg.MocapMessage(
-                    capture_time_s=frame.capture_time_s, receive_time_s=frame.receive_time_s,
-                    position_m=frame.position_m, quaternion_xyzw=frame.quaternion_xyzw,
-                    valid=frame.valid,
-                )
-            )  # fmt: skip
-            verdict = self.estimator.update(frame)
-            if not self.estimator.initialised:
-                continue
-            estimate = self.estimator.estimate()
-            if self.frame is None:
-                self.frame = RunFrame(self._frame_origin or estimate.pose2d())
-                self._frame_ready.set()
-            body = self.frame.body(estimate)
-            pose = self.frame.pose(estimate)
-            self.bus.publish(
-                msg.StateMessage(
-                    time_s=estimate.time_s, published_s=self.clock.now_s(),
-                    pose=_pose_message(pose), height_m=body.position_m[2],
-                    linear_velocity_m_s=body.linear_velocity_m_s,
-                    yaw_rate_rad_s=estimate.angular_velocity_rad_s[2], tilt_rad=estimate.tilt_rad,
-                    tilt_rate_rad_s=estimate.tilt_rate_rad_s,
-                    distance_from_centre_m=pose.distance_from_origin_m(),
-                    position_std_m=estimate.position_std_m, frame=verdict.reason,  # type: ignore[arg-type]
-                    coasting_s=estimate.coasting_s, jump_m=verdict.jump_m,
-                )
-            )  # fmt: skip
-
     def _mode_now(self) -> str:
-        if self._stop is not None:
-            return "stopping"
-        if self._halted is not None:
-            return "halted"
-        if self._paused:
-            return "paused"
+        if self.supervisor.held:
+            return self.supervisor.state.value  # stopping, halted, paused
         if self._executing is not None:
             return self._executing.mode.value
         return self.status_mode
@@ -496,31 +329,28 @@ class Session:
     async def _first_estimate(self) -> None:
         try:
             async with asyncio.timeout(_FIRST_FRAME_TIMEOUT_S):
-                await self._frame_ready.wait()
+                await self.tracker.ready.wait()
         except TimeoutError:
             raise NoMocapError(
                 f"no motion-capture frame within {_FIRST_FRAME_TIMEOUT_S} s of standing: "
                 "is the mocap stream running and tracking the robot?"
             ) from None
 
-    def _body_now(self) -> _RunFrameBody:
-        assert self.frame is not None
-        return self.frame.body(self.estimator.estimate(self.clock.now_s()))
-
     def _pose_now(self) -> Pose2D:
-        assert self.frame is not None
-        return self.frame.pose(self.estimator.estimate(self.clock.now_s()))
+        return self.tracker.pose_now()
 
     async def _context(self) -> Context:
         joints = await self.robot.read_joint_state()
-        return Context(pose=self._pose_now(), state=full_state(self._body_now(), joints))
+        return Context(pose=self._pose_now(), state=full_state(self.tracker.body_now(), joints))
 
     def _on_tick(self, time_s: float, joints: JointState, targets_rad: np.ndarray) -> None:
         if self._prefetch_at_s is not None and time_s >= self._prefetch_at_s:
             self._prefetch_at_s = None
             assert self.learner is not None
             assert self._executing is not None
-            context = Context(pose=self._pose_now(), state=full_state(self._body_now(), joints))
+            context = Context(
+                pose=self._pose_now(), state=full_state(self.tracker.body_now(), joints)
+            )
             self.learner.prefetch(context, self._executing.genotype)
         self.bus.publish(
             msg.JointsMessage(
@@ -546,10 +376,7 @@ class Session:
     async def _wait_for_operator(self) -> None:
         """Stand still until resume or stop."""
         await self._safe_pose()
-        self._wake.clear()
-        while (self._paused or self._halted is not None) and self._stop is None:
-            await self._wake.wait()
-            self._wake.clear()
+        await self.supervisor.wait_while_held()
 
     def _trained(self, outcome: msg.TrainOutcome) -> None:
         self.on_train(
@@ -603,22 +430,20 @@ class Session:
 
     async def _plan_interruptibly(self, context: Context) -> tuple[Plan, Context] | None:
         """:meth:`_plan`, abandoned (None) if a stop, halt or pause comes meanwhile."""
-        self._preempt.clear()  # set again by any of them from here on
+        preempt = self.supervisor.preempt
+        preempt.clear()  # set again by any of them from here on
         planning = asyncio.ensure_future(self._plan(context))
-        interrupted = asyncio.ensure_future(self._preempt.wait())
+        interrupted = asyncio.ensure_future(preempt.wait())
         try:
             await asyncio.wait([planning, interrupted], return_when=asyncio.FIRST_COMPLETED)
         finally:
             interrupted.cancel()
-        if planning.done() and not self._interrupted():
+        if planning.done() and not self.supervisor.held:
             return planning.result()
         planning.cancel()
         with contextlib.suppress(asyncio.CancelledError):
             await planning
         return None
-
-    def _interrupted(self) -> bool:
-        return self._stop is not None or self._halted is not None or self._paused
 
     def _tell(self, plan: Plan, outcome: Outcome) -> TellReport:
         told = self.algorithm.tell(plan, outcome)
@@ -644,9 +469,8 @@ class Session:
 
     async def _execute(self, plan: Plan, start: Pose2D) -> EpisodeReport:
         config = self.config
-        self._preempt.clear()
-        self._preempted_at_s = None
-        self._preempted_for = SafetyCause.NONE
+        supervisor = self.supervisor
+        supervisor.start_execution()
         self._started_inside = start.distance_from_origin_m() <= self.watchdog.exploration_radius_m
         self._executing = plan
         self._prefetch_at_s = None
@@ -661,11 +485,12 @@ class Session:
             trace = await execute_controller(
                 self.robot, PeriodicGaitController(plan.genotype, config.controller), self.clock,
                 control_hz=config.robot.control_hz, duration_s=config.controller.execution_s,
-                observe_body=self._body_now, stop=self._preempt, on_tick=self._on_tick,
+                observe_body=self.tracker.body_now, stop=supervisor.preempt, on_tick=self._on_tick,
             )  # fmt: skip
         finally:
             self._executing = None
-        if self._preempted_for is SafetyCause.TIPPING and self._halted is None:
+        tipped = supervisor.preempted_for is SafetyCause.TIPPING
+        if tipped and supervisor.state is not Supervision.HALTED:
             await self._safe_pose()  # let the body settle on its feet before the next one
         end = self._pose_now()
         bd = descriptor(start, end)
@@ -689,7 +514,7 @@ class Session:
             )
         else:
             self.preempted += 1
-            if self._preempted_for is SafetyCause.TIPPING:
+            if tipped:
                 # Never again: unjudged, it would stay the BSP's best pick (found by
                 # bench/soak.py: 1,990 preemptions in a row of nearly the same controller).
                 self.algorithm.discard(plan)
@@ -698,59 +523,24 @@ class Session:
             elif self.learner is not None:
                 self.learner.notify()
         latency = None
-        if self._preempted_at_s is not None and not trace.completed:
-            latency = trace.end_s - self._preempted_at_s
+        if supervisor.preempted_at_s is not None and not trace.completed:
+            latency = trace.end_s - supervisor.preempted_at_s
         return EpisodeReport(
             index=self.episodes, plan=plan, start=start, end=end, descriptor=bd, fitness=fitness,
             trace=trace, told=told, metrics=self.algorithm.metrics(),
             model_version=self.algorithm.model_version, preempt_latency_s=latency,
         )  # fmt: skip
 
-    def _episode_messages(
-        self, report: EpisodeReport
-    ) -> tuple[msg.EpisodeMessage, msg.ArchiveMessage]:
-        plan, trace, m = report.plan, report.trace, report.metrics
-        verdict = report.verdict
-        return (
-            msg.EpisodeMessage(
-                index=report.index, mode=plan.mode.value, reason=plan.reason,  # type: ignore[arg-type]
-                outcome="completed" if trace.completed else "preempted",
-                genotype=plan.genotype.tolist(), start=_pose_message(report.start),
-                end=_pose_message(report.end), descriptor_m=tuple(report.descriptor.tolist()),
-                fitness=report.fitness,
-                verdict=verdict.status.value if verdict is not None else "not judged",  # type: ignore[arg-type]
-                predicted_descriptor_m=(
-                    tuple(plan.predicted_descriptor.tolist())
-                    if plan.predicted_descriptor is not None else None
-                ),
-                disagreement_m=plan.disagreement, start_s=trace.start_s, end_s=trace.end_s,
-                missed_ticks=trace.missed_ticks, max_lateness_s=trace.max_lateness_s,
-                model_version=report.model_version, archive_id=plan.archive_id,
-            ),
-            msg.ArchiveMessage(
-                evaluations=self.algorithm.evaluations, size=m.size, coverage=m.coverage,
-                qd_score=m.qd_score, max_fitness=msg.finite_or_none(m.max_fitness),
-                mean_fitness=msg.finite_or_none(m.mean_fitness),
-            ),
-        )  # fmt: skip
-
-    def _elites_message(self) -> msg.ElitesMessage:
-        archive = self.algorithm.archive
-        return msg.ElitesMessage(
-            evaluations=self.algorithm.evaluations, ids=archive.ids.tolist(),
-            descriptors_m=[tuple(d) for d in archive.descriptors.tolist()],
-            fitnesses=archive.fitnesses.tolist(),
-        )  # fmt: skip
-
     async def _checkpoint(self, pose: Pose2D) -> None:
         """Checkpoint now, the robot at ``pose`` (after an execution, and at a clean end so
         that a resume's run time starts where this segment's ended)."""
-        if self.checkpoint is None or self.frame is None:
+        frame = self.tracker.frame
+        if self.checkpoint is None or frame is None:
             return
         last = self._last_messages
         progress = RunProgress(
             episodes=self.episodes, preempted=self.preempted, run_time_s=self.run_time_s(),
-            frame_origin=self.frame.origin, last_pose=pose, segment=self.segment,
+            frame_origin=frame.origin, last_pose=pose, segment=self.segment,
             last_episode_json=last[0].model_dump_json() if last else None,
             last_archive_json=last[1].model_dump_json() if last else None,
         )  # fmt: skip
@@ -778,19 +568,20 @@ class Session:
             else math.inf
         )
         halts = _halts_on_stop(config)
+        supervisor = self.supervisor
         while True:
-            if self._stop is not None:
-                return self._stop
+            if supervisor.stop_reason is not None:
+                return supervisor.stop_reason
             if self.algorithm.evaluations >= budget:
                 return StopReason.EVALUATIONS
             if self.clock.now_s() >= deadline:
                 return StopReason.DURATION
-            if self._halted is not None:
+            if supervisor.halt is not None:
                 if not halts:
-                    return _STOP_REASON_OF_CAUSE.get(self._halted.kind, self._halted.cause)
+                    return STOP_REASON_OF_CAUSE.get(supervisor.halt.kind, supervisor.halt.cause)
                 await self._wait_for_operator()
                 continue
-            if self._paused:
+            if supervisor.state is Supervision.PAUSED:
                 await self._wait_for_operator()
                 continue
             try:
@@ -819,12 +610,12 @@ class Session:
             if report is None:
                 continue
             self.episodes += 1
-            messages = self._episode_messages(report)
+            messages = episode_messages(report, self.algorithm.evaluations)
             self._last_messages = messages
             await self._checkpoint(report.end)
             for message in messages:
                 self.bus.publish(message)
-            self.bus.publish(self._elites_message())
+            self.bus.publish(elites_message(self.algorithm.archive, self.algorithm.evaluations))
             self.on_episode(report)
 
     async def run(self) -> SessionSummary:
@@ -835,7 +626,7 @@ class Session:
         try:
             async with owned_tasks() as tasks:
                 helpers = [
-                    tasks.create_task(self._track_pose(), name="estimator"),
+                    tasks.create_task(self.tracker.track(self.mocap), name="estimator"),
                     tasks.create_task(self._watch_freshness(), name="watchdog"),
                     tasks.create_task(self._heartbeat(), name="heartbeat"),
                 ]

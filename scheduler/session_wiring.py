@@ -19,11 +19,12 @@ from rfqd_rt import messages as msg
 from rfqd_rt.algorithm import RFQD
 from rfqd_rt.config import ExperimentConfig
 from scheduler.bus import Bus
+from scheduler.episode import EpisodeReport, SessionSummary
 from scheduler.foxglove_live import FoxgloveFeed, FoxgloveServer
 from scheduler.foxglove_scene import scene_for
 from scheduler.progress import ProgressPrinter
 from scheduler.recording import RunRecorder
-from scheduler.session import EpisodeReport, Session, SessionSummary
+from scheduler.session import Session
 
 __all__ = ["SessionOptions", "make_algorithm", "session_main"]
 

@@ -11,7 +11,7 @@ from rfqd_rt.config import ExperimentConfig
 from rfqd_rt.pose import Pose2D
 from rfqd_rt.seeding import rng_for
 from scheduler.clock import run_simulated
-from scheduler.session import SessionSummary
+from scheduler.episode import SessionSummary
 from scheduler.session_wiring import SessionOptions, make_algorithm, session_main
 
 __all__ = ["make_algorithm", "run_simulated_session", "simulate"]

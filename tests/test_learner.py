@@ -20,7 +20,8 @@ from rfqd_rt.algorithm import RFQD
 from rfqd_rt.compute_cost import selection_cost_s, training_cost_s
 from rfqd_rt.recovery import Mode
 from scheduler.clock import run_simulated
-from scheduler.session import EpisodeReport, Session, StopReason
+from scheduler.episode import EpisodeReport, StopReason
+from scheduler.session import Session
 from scheduler.simulated_run import run_simulated_session
 
 

@@ -12,7 +12,7 @@ from drivers.interface import MocapFrame
 from drivers.sim_mocap import SimulatedMocap
 from rfqd_rt import messages as msg
 from rfqd_rt.config import parse_config
-from scheduler.session import StopReason
+from scheduler.episode import StopReason
 
 RANDOM = ["run.variant=random", "run.evaluations=4"]
 

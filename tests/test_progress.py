@@ -11,9 +11,9 @@ from rfqd_rt.archive import AddResult, AddStatus, ArchiveMetrics
 from rfqd_rt.messages import PoseMessage, SafetyMessage
 from rfqd_rt.pose import Pose2D
 from rfqd_rt.recovery import Mode
+from scheduler.episode import EpisodeReport
 from scheduler.execution import ExecutionTrace
 from scheduler.progress import ProgressPrinter
-from scheduler.session import EpisodeReport
 
 
 def report(index: int) -> EpisodeReport:

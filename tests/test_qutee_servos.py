@@ -265,7 +265,7 @@ def test_a_servo_failing_mid_run_stops_the_robot_and_ends_cleanly(
     sim_bus: SimulatedServoBus,
 ) -> None:
     """A session on the real-robot driver: the fault surfaces as a stop, torque goes off."""
-    from scheduler.session import StopReason
+    from scheduler.episode import StopReason
 
     summary, events = run_until_a_fault(sim_bus, lambda: sim_bus.inject(23, Fault.NO_ANSWER))
     assert summary.stop_reason == StopReason.DRIVER_FAULT
@@ -284,7 +284,7 @@ def test_a_servo_failing_mid_run_stops_the_robot_and_ends_cleanly(
 def test_a_hardware_error_mid_run_stops_the_robot_naming_servo_and_bit(
     sim_bus: SimulatedServoBus, bits: int, named: str
 ) -> None:
-    from scheduler.session import StopReason
+    from scheduler.episode import StopReason
 
     summary, events = run_until_a_fault(sim_bus, lambda: sim_bus.set_hardware_error(21, bits))
     assert summary.stop_reason == StopReason.DRIVER_FAULT

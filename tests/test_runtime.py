@@ -17,7 +17,8 @@ from rfqd_rt.config import ExperimentConfig, parse_config
 from rfqd_rt.recovery import Mode
 from scheduler.bus import Bus
 from scheduler.clock import LoopClock, run_simulated
-from scheduler.session import EpisodeReport, Session, StopReason
+from scheduler.episode import EpisodeReport, StopReason
+from scheduler.session import Session
 
 CONTROL_PERIOD_S = 1.0 / 50.0
 
