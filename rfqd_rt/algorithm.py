@@ -40,6 +40,7 @@ exploration step).
 from __future__ import annotations
 
 import copy
+import typing
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -47,7 +48,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from rfqd_rt.archive import AddResult, ArchiveMetrics, UnstructuredArchive
-from rfqd_rt.config import ExperimentConfig
+from rfqd_rt.config import ExperimentConfig, Variant
 from rfqd_rt.controller import GENOTYPE_DIM, validate_genotypes
 from rfqd_rt.pose import Pose2D
 from rfqd_rt.qd import MapElites, RandomControllers, make_archive
@@ -86,6 +87,9 @@ VARIANTS: dict[str, VariantSpec] = {
     "map-elites": VariantSpec(uses_model=False, uses_recovery=False),
     "random": VariantSpec(uses_model=False, uses_recovery=False, random_only=True),
 }
+# The names are the config's (rfqd_rt.config_runtime.Variant, where they are declared once).
+if set(VARIANTS) != set(typing.get_args(Variant)):
+    raise ImportError(f"VARIANTS {sorted(VARIANTS)} differ from run.variant's {Variant}")
 
 
 @dataclass(frozen=True, slots=True)

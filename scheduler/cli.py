@@ -31,7 +31,14 @@ from pathlib import Path
 import tomli_w
 
 from drivers.interface import DriverError
-from rfqd_rt.config import ConfigError, ExperimentConfig, config_to_mapping, parse_config
+from rfqd_rt.config import (
+    ConfigError,
+    ExperimentConfig,
+    RunConfig,
+    config_to_mapping,
+    parse_config,
+)
+from rfqd_rt.config_schema import choices_of
 from scheduler.bus import BusError
 
 __all__ = ["main"]
@@ -119,11 +126,17 @@ def build_parser() -> argparse.ArgumentParser:
         "simulation; on hardware a safety stop halts until rfqd-rt resume.",
     )
     _add_config_arguments(run)
+    # Choices come from the config's declarations (named once there); the loader checks them.
     run.add_argument(
-        "--variant", help="algorithm (run.variant): rfqd, no-da, no-recovery, map-elites, random"
+        "--variant",
+        metavar="NAME",
+        help=f"algorithm (run.variant): {', '.join(choices_of(RunConfig, 'variant'))}",
     )
     run.add_argument(
-        "--robot", help="robot (run.robot): sim, or qutee (the real one: [servos], [tracker])"
+        "--robot",
+        metavar="KIND",
+        help=f"which robot (run.robot): {', '.join(choices_of(RunConfig, 'robot'))}; "
+        "qutee is the real one ([servos], [tracker])",
     )
     run.add_argument("--seed", type=int, help="seed of every random generator (run.seed)")
     run.add_argument(
@@ -159,7 +172,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument(
         "--schedule",
-        choices=("concurrent", "sequential"),
+        choices=choices_of(RunConfig, "schedule"),
         help="train while walking, or stand while training as in the paper (run.schedule)",
     )
     run.add_argument(

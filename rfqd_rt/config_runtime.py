@@ -1,0 +1,267 @@
+"""The runtime's configuration: what to run and for how long, the estimator, the bus, the
+watchdog, recording, the learner node and the Foxglove view."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Literal
+
+from rfqd_rt.config_schema import ConfigError, key
+
+__all__ = [
+    "BusConfig",
+    "EstimatorConfig",
+    "FoxgloveConfig",
+    "LearnerConfig",
+    "RecordingConfig",
+    "RobotKind",
+    "RunConfig",
+    "Variant",
+    "WatchdogConfig",
+]
+
+# The variants of the paper's section 4 (and random controllers): named here once; the CLI's
+# --variant choices and rfqd_rt.algorithm.VARIANTS follow this list.
+Variant = Literal["rfqd", "no-da", "no-recovery", "map-elites", "random"]
+RobotKind = Literal["sim", "qutee"]
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class RunConfig:
+    """What to run and for how long."""
+
+    robot: RobotKind = key(
+        "sim",
+        "which robot: 'sim' (the pybullet Qutee) or 'qutee' (the real one: [servos], [tracker])",
+    )
+    name: str = key("qutee", "robot name: the bus keys live under rfqd/<name>/")
+    variant: Variant = key(
+        "rfqd",
+        "algorithm: RF-QD, one of the paper's ablations (no-da, no-recovery, map-elites), "
+        "or random controllers (no learning)",
+    )
+    seed: int = key(0, "seed of every random generator of the run", ge=0)
+    evaluations: int = key(0, "stop after this many real evaluations (0: no limit)", ge=0)
+    duration_s: float = key(0.0, "stop after this much run time in seconds (0: no limit)", ge=0)
+    speed: float = key(1.0, "simulated seconds per wall second (inf: as fast as possible)", gt=0)
+    schedule: Literal["concurrent", "sequential"] = key(
+        "concurrent",
+        "concurrent: train and imagine while the robot walks; sequential: the paper's "
+        "timing, the robot stands while the model trains",
+    )
+
+    def __post_init__(self) -> None:
+        if not self.name or not all(c.isalnum() or c in "-_" for c in self.name):
+            raise ConfigError(
+                f"config: run.name = {self.name!r}: must be non-empty letters, digits, - or _"
+            )
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class EstimatorConfig:
+    """Kalman filter of the mocap pose."""
+
+    # 3 m/s^2 was too stiff for the Qutee's sway: the gate rejected 20 % of valid frames.
+    acceleration_noise_m_s2: float = key(
+        10.0, "std of the unmodelled body acceleration (m/s^2)", gt=0
+    )
+    angular_acceleration_noise_rad_s2: float = key(
+        100.0, "std of the unmodelled angular acceleration (rad/s^2)", gt=0
+    )
+    initial_velocity_std_m_s: float = key(0.3, "initial uncertainty of the velocity (m/s)", gt=0)
+    initial_angular_velocity_std_rad_s: float = key(
+        3.0, "initial uncertainty of the angular velocity (rad/s)", gt=0
+    )
+    gate_chi2: float = key(
+        22.46, "outlier gate: squared Mahalanobis distance (chi2, 6 dof, 99.9 %)", gt=0
+    )
+    max_consecutive_rejections: int = key(
+        10, "rejected frames in a row after which the filter restarts from the measurements", ge=1
+    )
+    reinit_after_s: float = key(
+        0.5, "a gap without accepted frames this long restarts the filter (s)", gt=0
+    )
+    # A frame the gate rejects but that is physically reachable from the last accepted one
+    # is a manoeuvre, not an outlier (a fast wobble reached 500 rad/s^2 and was rejected
+    # for 100 ms while the estimate coasted to a false fall).
+    max_speed_m_s: float = key(
+        1.0,
+        "fastest the body can move: a farther jump between frames is an outlier (m/s)",
+        gt=0,
+    )
+    max_angular_rate_rad_s: float = key(
+        40.0,
+        "fastest the body can turn: a larger change between frames is an outlier (rad/s)",
+        gt=0,
+    )
+    jump_m: float = key(
+        0.25,
+        "a restart that moves the body farther than this is a jump of the tracking (m)",
+        gt=0,
+    )
+    clock_jump_back_s: float = key(
+        0.5, "a frame this much older than the last one: the source clock was reset (s)", gt=0
+    )
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class BusConfig:
+    """zenoh session."""
+
+    mode: Literal["peer", "client"] = key("peer", "zenoh mode: peer or client (of a router)")
+    listen: tuple[str, ...] = key(
+        ("tcp/127.0.0.1:7447",), "zenoh endpoints to listen on (loopback only by default)"
+    )
+    connect: tuple[str, ...] = key((), "zenoh endpoints to connect to (a router or a peer)")
+    multicast_scouting: bool = key(False, "discover peers by UDP multicast (off: no network)")
+    max_message_bytes: int = key(
+        1_000_000,
+        "drop (and count) a JSON message from another session larger than this, unread "
+        "(bytes; the largest real one, an execution's transitions, is about 200 kB)",
+        ge=1000,
+    )
+    max_backlog_bytes: int = key(
+        256_000_000,
+        "drop (and count) payloads from other sessions while this much waits for the loop "
+        "(bytes; a flood must not eat the memory; a resumed run's sync is up to ~150 MB)",
+        ge=1_000_000,
+    )
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class WatchdogConfig:
+    """Safety: preemption on leaving the exploration zone, stops on danger."""
+
+    preempt_on_exploration_exit: bool = key(
+        True, "abort an exploring controller when the robot leaves the exploration zone"
+    )
+    mocap_stale_s: float = key(
+        0.5, "stop when no usable mocap frame arrived for this long (s)", gt=0
+    )
+    on_safety_stop: Literal["auto", "halt", "end"] = key(
+        "auto",
+        "after a stop: halt until an operator resumes, end the run, or auto "
+        "(end in simulation, halt on hardware)",
+    )
+    status_period_s: float = key(1.0, "period of the /status heartbeat (s)", gt=0)
+    max_coast_s: float = key(
+        0.05,
+        "do not act on a state the estimator predicted this long past its last accepted frame (s)",
+        gt=0,
+    )
+    tip_min_tilt_rad: float = key(
+        0.5, "a tilt above this that is rising towards robot.fall_tilt_rad is tipping (rad)", gt=0
+    )
+    tip_horizon_s: float = key(
+        0.0,
+        "preempt (and stand) when the tilt, at its rate, would pass the fall limit within this "
+        "(s; 0: off, the default until tuned: 0.25 catches a flipping controller but also "
+        "preempted 55 % of a soak run's executions)",
+        ge=0,
+    )
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class LearnerConfig:
+    """The learner node: where training and imagination run, and what they cost in simulation."""
+
+    mode: Literal["local", "remote"] = key(
+        "local",
+        "local: the daemon spawns its learner process; remote: use one already on the bus "
+        "(rfqd-rt learner)",
+    )
+    cost: Literal["modelled", "measured", "wall"] = key(
+        "modelled",
+        "simulation: a learner job takes the simulated time the cost model gives it "
+        "(modelled, reproducible) or its own wall duration (measured); wall: results are "
+        "used when they arrive, as on hardware (not reproducible)",
+    )
+    compute_scale: float = key(
+        1.0, "simulated cost = cost x this: > 1 a slower robot computer, < 1 a faster one", gt=0
+    )
+    train_s_per_sample_epoch: float = key(
+        1.0e-4, "modelled training time per transition and epoch (s; rfqd-rt calibrate)", gt=0
+    )
+    rollout_s_per_call: float = key(
+        0.008, "modelled fixed time of one batched rollout (s; rfqd-rt calibrate)", ge=0
+    )
+    rollout_s_per_candidate: float = key(
+        1.1e-3, "modelled rollout time per imagined controller (s; rfqd-rt calibrate)", gt=0
+    )
+    job_overhead_s: float = key(
+        0.002, "modelled fixed time of every learner job: messages, bookkeeping (s)", gt=0
+    )
+    timeout_s: float = key(
+        30.0, "a learner silent this long (wall s) while a job is due is declared lost", gt=0
+    )
+    connect_timeout_s: float = key(
+        60.0,
+        "how long a run waits (wall s) for its learner to come up before going on without",
+        gt=0,
+    )
+    fallback_candidates: int = key(
+        256, "imagined candidates the daemon keeps to select from if the learner is lost", ge=0
+    )
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class RecordingConfig:
+    """Run directories and MCAP recording."""
+
+    root: str = key("runs", "folder that holds one sub-folder per run")
+    mcap: bool = key(True, "record every bus message to run.mcap")
+    flush_interval_s: float = key(1.0, "longest time between two flushes of run.mcap (s)", gt=0)
+    checkpoints: bool = key(True, "checkpoint after every execution (needed by run --resume)")
+    checkpoint_fsync: bool = key(
+        True, "force each checkpoint to disk (survives a host power loss, not only a crash)"
+    )
+    # Measured: an hour of RF-QD recorded every stream at full rate (~170 MB) and every
+    # model (~5 MB each, 70 an hour); these defaults keep an hour under 100 MB.
+    rates: tuple[str, ...] = key(
+        ("mocap=25", "state=25", "joints=10", "command=10"),
+        "most messages per second recorded of a stream, as 'topic=hz' (mocap, state, "
+        "joints, command); the bus itself is not thinned",
+    )
+    weights_every: int = key(
+        20,
+        "record the model weights of every N-th version (the checkpoint keeps the latest)",
+        ge=1,
+    )
+    foxglove: bool = key(
+        True,
+        "also record the Foxglove-schema channels (rfqd/<name>/foxglove/*: transforms, "
+        "scene, log) so Foxglove draws the robot from run.mcap alone",
+    )
+
+    def __post_init__(self) -> None:
+        self.stream_rates_hz()  # refuse a bad entry at load time, in one line
+
+    def stream_rates_hz(self) -> dict[str, float]:
+        """``rates`` as ``{topic: hz}``."""
+        out: dict[str, float] = {}
+        streams = ("mocap", "state", "joints", "command")
+        for entry in self.rates:
+            topic, sep, value = entry.partition("=")
+            try:
+                hz = float(value)
+            except ValueError:
+                hz = math.nan
+            if not sep or topic.strip() not in streams or not hz > 0:
+                raise ConfigError(
+                    f"config: recording.rates entry {entry!r}: must be 'topic=hz' with topic "
+                    f"one of {', '.join(streams)} and hz > 0 (e.g. 'mocap=25')"
+                )
+            out[topic.strip()] = hz
+        return out
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class FoxgloveConfig:
+    """The live Foxglove view: a WebSocket server in the daemon (rfqd-rt foxglove: a bridge)."""
+
+    enabled: bool = key(False, "serve the Foxglove WebSocket protocol from the daemon")
+    host: str = key("127.0.0.1", "address the server binds (loopback only by default)")
+    port: int = key(8765, "TCP port of the server (0: any free port, printed)", ge=0, le=65535)
+    trail_executions: int = key(20, "how many past executions the trail in the 3D view shows", ge=0)
+    candidates: bool = key(False, "also draw the BSP's candidates' predicted descriptors")
