@@ -35,6 +35,9 @@ BSP finds no safe candidate a recovery variant runs one recovery controller,
 explores like MAP-Elites too. When no archive controller brings the robot nearer the
 centre, recovery tries a new one (the imagined candidate ending nearest the centre, else an
 exploration step).
+
+(~470 lines: the five variants' ask/tell over one archive; the model side is
+:mod:`rfqd_rt.learning`.)
 """
 
 from __future__ import annotations

@@ -25,6 +25,8 @@ Positions (``index``) are rows of the array views and change when an entry is re
 changes while it lives, kept across :meth:`update`, and ``extra_dim`` numbers of payload
 (``extras``) that travel with it but take no part in the rules (RF-QD keeps each elite's
 heading change there; the imagined archive its disagreement too).
+
+(~450 lines: the storage and the rules above are one invariant, kept together.)
 """
 
 from __future__ import annotations

@@ -8,6 +8,10 @@ are in the run frame (the robot's pose at the start of the run is the origin, he
 
 Model weights are the one binary payload: raw safetensors bytes on ``model/weights``
 (:data:`WEIGHTS_TOPIC`), never pickle.
+
+Why one module of ~580 lines: it is the bus's schema, one short class per topic and per
+learner job, read as a table; split, the topic registry (:data:`TOPICS`) and the JSON
+Schemas recorded into every MCAP would be assembled from pieces.
 """
 
 from __future__ import annotations

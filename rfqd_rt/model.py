@@ -22,7 +22,7 @@ prediction; the descriptor is the members' mean final position, the disagreement
 spread (RMS distance to that mean) of the members' final positions.
 
 Weights (with normaliser and optimiser state) save to and load from ``safetensors`` bytes:
-no pickle anywhere.
+no pickle anywhere. (~440 lines: network, wrapper and trainer, each small.)
 """
 
 from __future__ import annotations

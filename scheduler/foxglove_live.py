@@ -64,9 +64,9 @@ class FoxgloveServer:
             )
             for topic, schema in foxglove_channels(robot).items()
         }  # fmt: skip
-        # The newest message of each latched channel (zones, trail, archive, URDF), re-sent
-        # when a client subscribes: otherwise a late client sees no robot until the next one.
-        self._latched: dict[str, tuple[bytes, int]] = {}
+        # The newest message of each latch key (zones, each trail segment, archive, URDF) by
+        # topic, re-sent when a client subscribes: else a late client sees no robot for a while.
+        self._latched: dict[str, dict[str, tuple[bytes, int]]] = {}
         self._lock = threading.Lock()  # the SDK calls the listener on its own threads
         self.published = 0
         self.listener = _Resender(self)
@@ -101,17 +101,21 @@ class FoxgloveServer:
         """Queue ``outputs`` for the clients, stamped ``time_s`` (never blocks)."""
         log_time_ns = max(0, int(time_s * 1e9))
         for output in outputs:
-            if output.latched:
+            if output.latch_key is not None or output.unlatch:
                 with self._lock:
-                    self._latched[output.topic] = (output.data, log_time_ns)
+                    kept = self._latched.setdefault(output.topic, {})
+                    for gone in output.unlatch:
+                        kept.pop(gone, None)
+                    if output.latch_key is not None:
+                        kept[output.latch_key] = (output.data, log_time_ns)
             self._channels[output.topic].log(output.data, log_time=log_time_ns)
             self.published += 1
 
     def _resend(self, topic: str) -> None:
         with self._lock:
-            latched = self._latched.get(topic)
-        if latched is not None:
-            self._channels[topic].log(latched[0], log_time=latched[1])
+            latched = list(self._latched.get(topic, {}).values())
+        for data, log_time_ns in latched:
+            self._channels[topic].log(data, log_time=log_time_ns)
 
     def close(self) -> None:
         """Stop serving (idempotent)."""

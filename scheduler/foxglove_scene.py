@@ -18,11 +18,12 @@ Frames (``foxglove.FrameTransforms`` on ``<prefix>/tf``):
 
 Scene entities (``foxglove.SceneUpdate``), all in ``run``: ``zones`` (the exploration disc
 and the recovery ring as circles, the run-frame origin as an arrow along +x), ``trail``
-(the body's path over the last ``trail_executions`` executions, blue when exploring, orange
-when recovering, grey while running), ``archive`` (each real elite at its descriptor,
-coloured by fitness from red, the worst, to green, the best), ``candidates`` (the BSP's
-candidates' predicted descriptors, optional). Episodes and safety events go to
-``<prefix>/log`` as ``foxglove.Log``.
+(the body's path over the last ``trail_executions`` executions, one entity ``trail/<k>``
+per execution, blue when exploring, orange when recovering, grey while running),
+``archive`` (each real elite at its descriptor, coloured by fitness from red, the worst, to
+green, the best), ``candidates`` (the BSP's candidates' predicted descriptors, optional).
+Episodes and safety events go to ``<prefix>/log`` as ``foxglove.Log``. (~460 lines, most of
+them the keyword arguments of Foxglove's message constructors.)
 """
 
 from __future__ import annotations
@@ -48,6 +49,8 @@ from foxglove.messages import (
     Pose,
     Quaternion,
     SceneEntity,
+    SceneEntityDeletion,
+    SceneEntityDeletionType,
     SceneUpdate,
     SpherePrimitive,
     Timestamp,
@@ -94,8 +97,6 @@ _CHANNEL_SCHEMAS: dict[str, Callable[[], foxglove.Schema]] = {
     "robot_description": lambda: ROBOT_DESCRIPTION_SCHEMA,
 }
 
-# What a client joining late needs at once (the live server re-sends the newest of each).
-LATCHED = frozenset({"zones", "trail", "archive", "candidates", "robot_description"})
 
 _EXPLORE = Color(r=0.20, g=0.45, b=0.95, a=1.0)
 _RECOVER = Color(r=0.95, g=0.55, b=0.10, a=1.0)
@@ -127,15 +128,18 @@ def foxglove_channels(robot: str) -> dict[str, foxglove.Schema]:
 
 @dataclass(frozen=True)
 class FoxgloveOutput:
-    """One encoded Foxglove message: the channel's topic, its schema, the bytes."""
+    """One encoded Foxglove message: the channel's topic, its schema, the bytes.
+
+    ``latch_key`` names what a client joining late needs of it (the zones, the archive, one
+    execution's trail...): the live server keeps the newest message of each key and re-sends
+    them when a client subscribes; ``unlatch`` names keys this message ends (a trail segment
+    deleted). Transforms and logs are not latched."""
 
     topic: str
     schema: foxglove.Schema
     data: bytes
-
-    @property
-    def latched(self) -> bool:
-        return self.topic.rsplit("/", 1)[-1] in LATCHED
+    latch_key: str | None = None
+    unlatch: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -264,8 +268,9 @@ def _points_entity(
 
 @dataclass
 class _Segment:
-    """The body's path during one execution (run frame, m)."""
+    """The body's path during one execution (run frame, m): entity ``trail/<index>``."""
 
+    index: int
     mode: str | None
     points: list[tuple[float, float]]
 
@@ -295,19 +300,25 @@ class FoxgloveScene:
         self._moving = [j for j in self._joints if j.kind in ("revolute", "continuous")]
         self._origins = {j.name: _from_rpy(*j.rpy_rad) for j in self._joints}
         self._tilt: Quat = (0.0, 0.0, 0.0, 1.0)
-        self._trail: deque[_Segment] = deque(maxlen=trail_executions + 1)
-        self._trail.append(_Segment(None, []))
+        # One entity per execution, sent when it ends (the running one: as it grows), so a
+        # recording holds each point about once; the oldest is deleted past the limit.
+        self._trail: deque[_Segment] = deque()
+        self._trail.append(_Segment(0, None, []))
+        self._trail_executions = trail_executions
         self._zones: tuple[float, float] | None = None
         self._draw_candidates = candidates
         self._description_sent = False
 
-    def _out(self, name: str, data: bytes) -> FoxgloveOutput:
+    def _out(
+        self, name: str, data: bytes, latch_key: str | None = None, unlatch: tuple[str, ...] = ()
+    ) -> FoxgloveOutput:
         topic = f"{self._prefix}/{name}"
-        return FoxgloveOutput(topic, self._channels[topic], data)
+        return FoxgloveOutput(topic, self._channels[topic], data, latch_key, unlatch)
 
     def robot_description(self) -> FoxgloveOutput:
         """The URDF on ``<prefix>/robot_description`` (the 3D panel's URDF layer)."""
-        return self._out("robot_description", json.dumps({"data": self._urdf}).encode())
+        data = json.dumps({"data": self._urdf}).encode()
+        return self._out("robot_description", data, latch_key="robot_description")
 
     def translate(self, message: msg.Message, time_s: float) -> list[FoxgloveOutput]:
         """The Foxglove messages ``message`` (received at ``time_s``, the log time) makes.
@@ -323,16 +334,14 @@ class FoxgloveScene:
         if isinstance(message, msg.StateMessage):
             out.append(self._body(message, time_s))
             if self._extend_trail(message):
-                out.append(self._trail_update(time_s))
+                out.append(self._segment_update(self._trail[-1], time_s))
         elif isinstance(message, msg.MocapMessage):
             if message.valid:
                 self._tilt = _tilt_of(tuple(message.quaternion_xyzw))  # type: ignore[arg-type]
         elif isinstance(message, msg.JointsMessage):
             out.append(self._joint_transforms(message.positions_rad, time_s))
         elif isinstance(message, msg.EpisodeMessage):
-            self._trail[-1].mode = message.mode
-            self._trail.append(_Segment(None, self._trail[-1].points[-1:]))
-            out.append(self._trail_update(time_s))
+            out += self._end_segment(message.mode, time_s)
             out.append(self._log(time_s, LogLevel.Info, _episode_line(message), "episode"))
         elif isinstance(message, msg.ElitesMessage):
             out.append(self._archive(message, time_s))
@@ -341,7 +350,8 @@ class FoxgloveScene:
                 time_s, "candidates", list(message.descriptors_m),
                 [_CANDIDATE] * len(message.descriptors_m), 0.012,
             )  # fmt: skip
-            out.append(self._out("candidates", SceneUpdate(entities=[entity]).encode()))
+            data = SceneUpdate(entities=[entity]).encode()
+            out.append(self._out("candidates", data, latch_key="candidates"))
         elif isinstance(message, msg.SafetyMessage):
             level = _LOG_LEVELS.get(message.event, LogLevel.Warning)
             out.append(self._log(time_s, level, f"{message.event}: {message.cause}", "safety"))
@@ -378,22 +388,39 @@ class FoxgloveScene:
         # A redraw per 10 points: the view stays live without an update per 50 Hz state.
         return len(points) % 10 == 0
 
-    def _trail_update(self, time_s: float) -> FoxgloveOutput:
+    def _segment_update(self, segment: _Segment, time_s: float) -> FoxgloveOutput:
+        color = {"explore": _EXPLORE, "recover": _RECOVER}.get(segment.mode or "", _RUNNING)
         lines = []
-        for segment in self._trail:
-            if len(segment.points) < 2:
-                continue
-            color = {"explore": _EXPLORE, "recover": _RECOVER}.get(segment.mode or "", _RUNNING)
+        if len(segment.points) >= 2:
             lines.append(
                 LinePrimitive(
                     type=LinePrimitiveLineType.LineStrip, thickness=0.004, color=color,
                     points=[Point3(x=x, y=y, z=0.002) for x, y in segment.points],
                 )
             )  # fmt: skip
+        entity_id = f"trail/{segment.index}"
         entity = SceneEntity(
-            timestamp=_timestamp(time_s), frame_id=ROOT_FRAME, id="trail", lines=lines
+            timestamp=_timestamp(time_s), frame_id=ROOT_FRAME, id=entity_id, lines=lines
         )
-        return self._out("trail", SceneUpdate(entities=[entity]).encode())
+        return self._out("trail", SceneUpdate(entities=[entity]).encode(), latch_key=entity_id)
+
+    def _end_segment(self, mode: str, time_s: float) -> list[FoxgloveOutput]:
+        """The running execution ended in ``mode``: draw it in its colour, start the next
+        where it ended, and delete what falls out of the last ``trail_executions``."""
+        ended = self._trail[-1]
+        ended.mode = mode
+        out = [self._segment_update(ended, time_s)]
+        self._trail.append(_Segment(ended.index + 1, None, ended.points[-1:]))
+        while len(self._trail) > self._trail_executions + 1:
+            gone = self._trail.popleft()
+            entity_id = f"trail/{gone.index}"
+            deletion = SceneEntityDeletion(
+                timestamp=_timestamp(time_s), type=SceneEntityDeletionType.MatchingId,
+                id=entity_id,
+            )  # fmt: skip
+            data = SceneUpdate(deletions=[deletion]).encode()
+            out.append(self._out("trail", data, unlatch=(entity_id,)))
+        return out
 
     def _zones_update(self, time_s: float) -> FoxgloveOutput:
         assert self._zones is not None
@@ -408,7 +435,7 @@ class FoxgloveScene:
             lines=[_circle(exploration_m, _EXPLORATION_ZONE), _circle(recovery_m, _RECOVERY_ZONE)],
             arrows=[origin],
         )  # fmt: skip
-        return self._out("zones", SceneUpdate(entities=[entity]).encode())
+        return self._out("zones", SceneUpdate(entities=[entity]).encode(), latch_key="zones")
 
     def _archive(self, elites: msg.ElitesMessage, time_s: float) -> FoxgloveOutput:
         fitness = elites.fitnesses
@@ -416,7 +443,7 @@ class FoxgloveScene:
         span = high - low
         colours = [_fitness_colour((f - low) / span if span > 0 else 1.0) for f in fitness]
         entity = _points_entity(time_s, "archive", list(elites.descriptors_m), colours, 0.02)
-        return self._out("archive", SceneUpdate(entities=[entity]).encode())
+        return self._out("archive", SceneUpdate(entities=[entity]).encode(), latch_key="archive")
 
     def _log(self, time_s: float, level: LogLevel, text: str, name: str) -> FoxgloveOutput:
         log = Log(timestamp=_timestamp(time_s), level=level, message=text, name=f"rfqd-rt/{name}")

@@ -38,6 +38,12 @@ is then synced again at once), the learner is *lost*: jobs in flight are dropped
 robot goes on with the last model, selecting from the last candidates the learner sent
 (then as no-DA does, from Iso+LineDD offspring), and a learner that comes back is synced
 from the daemon's archive, buffer and last model and adopted at its next retraining.
+
+Why ~950 lines, the largest module: it is the daemon's side of one protocol with one
+ordering invariant (jobs numbered and served in order, results held until their simulated
+cost has passed), and the schedules, the cost holds and the loss handling all read and move
+the same job sequence. The next split, when it is needed: the loss handling (watchdog
+thread, respawn, resync) into a module of its own behind a small interface.
 """
 
 from __future__ import annotations

@@ -48,6 +48,10 @@ results, progress, status    published on the loop thread   ``call_soon_threadsa
 The node runs as ``rfqd-rt learner`` (on any machine of the bus), spawned by the daemon
 (``learner.mode = "local"``), or on threads beside a daemon whose bus has no zenoh session
 (tests and benches: the same code, an in-process transport).
+
+Why ~680 lines: the node is one protocol's server side, and its job handlers, the two
+workers and the liveliness/heartbeat form one state (the contract above) that splitting
+would spread over modules sharing private fields.
 """
 
 from __future__ import annotations

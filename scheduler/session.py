@@ -35,6 +35,12 @@ called with the algorithm, the buffer and the run's :class:`~replay.checkpoint.R
 (the learner's imagination fetched first, so the state is of one moment). A session
 resumed from a checkpoint (``resume``) continues its episode numbering, run time and run
 frame, and its learner is synced from the checkpoint's model and imagination.
+
+What it delegates: the supervision state (:mod:`scheduler.supervisor`), pose tracking
+(:mod:`scheduler.pose_tracking`), the episode report and its messages
+(:mod:`scheduler.episode`), streaming a controller (:mod:`scheduler.execution`), the
+learner (:mod:`scheduler.learner_client`). What stays (~680 lines) is the wiring of the
+tasks and the executor's loop, which reads the state of all of them.
 """
 
 from __future__ import annotations

@@ -144,6 +144,18 @@ def test_zones_trail_archive_and_safety_in_foxglove_schemas() -> None:
     log.ParseFromString(outputs["log"].data)
     assert "recover" in log.message
     assert log.name == "rfqd-rt/episode"
+    assert trail.entities[0].id == "trail/0"
+    assert outputs["trail"].latch_key == "trail/0"
+    # Past trail_executions (2) ended executions, the oldest is deleted, and unlatched.
+    deleted = []
+    for _ in range(3):
+        for out in scene.translate(episode, 4.0):
+            if out.topic.endswith("/trail") and out.unlatch:
+                update = SceneUpdate()
+                update.ParseFromString(out.data)
+                deleted += [d.id for d in update.deletions]
+                assert out.unlatch == tuple(d.id for d in update.deletions)
+    assert deleted == ["trail/0", "trail/1"]
 
     elites = msg.ElitesMessage(
         evaluations=3, ids=[0, 1, 2], descriptors_m=[(0.1, 0.0), (0.0, 0.2), (-0.1, 0.0)],
