@@ -14,13 +14,9 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from drivers.errors import DriverError  # defined apart so the CLI imports no driver
+
 __all__ = ["DriverError", "JointState", "MocapFrame", "MocapSource", "RobotDriver"]
-
-
-class DriverError(RuntimeError):
-    """The driver could not command or read the robot after its own retries (a servo that
-    stopped answering, a hardware error bit, a lost serial port). The runtime stops the
-    robot and halts learning; the message names what failed."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -36,6 +36,7 @@ import zenoh
 
 from rfqd_rt.config import BusConfig
 from rfqd_rt.messages import STREAM_TOPICS, TOPICS, Message
+from scheduler.errors import BusError  # defined apart so the CLI imports no zenoh
 
 __all__ = ["Bus", "BusError", "Subscription", "open_zenoh", "robot_key", "with_concrete_ports"]
 
@@ -43,10 +44,6 @@ M = TypeVar("M", bound=Message)
 
 _JSON = zenoh.Encoding.APPLICATION_JSON
 _BINARY = zenoh.Encoding.APPLICATION_OCTET_STREAM
-
-
-class BusError(RuntimeError):
-    """The bus could not be opened as configured (one line, naming the setting)."""
 
 
 def robot_key(robot: str, topic: str = "**") -> str:

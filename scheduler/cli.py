@@ -34,7 +34,7 @@ from pathlib import Path
 
 import tomli_w
 
-from drivers.interface import DriverError
+from drivers.errors import DriverError
 from rfqd_rt.config import (
     ConfigError,
     ExperimentConfig,
@@ -43,7 +43,7 @@ from rfqd_rt.config import (
     parse_config,
 )
 from rfqd_rt.config_schema import choices_of
-from scheduler.bus import BusError
+from scheduler.errors import BusError
 
 __all__ = ["main"]
 

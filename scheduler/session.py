@@ -228,18 +228,18 @@ class Session:
     def _act(self, verdict: SafetyVerdict, pose: Pose2D | None, *, event: str = "stop") -> None:
         supervisor = self.supervisor
         if verdict.action is SafetyAction.STOP and supervisor.halt_for(verdict):
-            self.safety_counts[verdict.kind] = self.safety_counts.get(verdict.kind, 0) + 1
-            self._publish_safety(event, verdict.cause, pose)
+            self.safety_counts[verdict.cause] = self.safety_counts.get(verdict.cause, 0) + 1
+            self._publish_safety(event, verdict.detail, pose)
         elif (
             verdict.action is SafetyAction.PREEMPT
             and self._executing is not None
             # A controller that started outside is not preempted for being outside; one
             # that tips is, wherever it started.
-            and (self._started_inside or verdict.kind is SafetyCause.TIPPING)
-            and supervisor.preempt_for(verdict.kind, self.clock.now_s())
+            and (self._started_inside or verdict.cause is SafetyCause.TIPPING)
+            and supervisor.preempt_for(verdict.cause, self.clock.now_s())
         ):
-            self.safety_counts[verdict.kind] = self.safety_counts.get(verdict.kind, 0) + 1
-            self._publish_safety("preemption", verdict.cause, pose)
+            self.safety_counts[verdict.cause] = self.safety_counts.get(verdict.cause, 0) + 1
+            self._publish_safety("preemption", verdict.detail, pose)
 
     def _on_state(self, state: msg.StateMessage) -> None:
         outside = state.distance_from_centre_m > self.watchdog.exploration_radius_m
@@ -259,7 +259,7 @@ class Session:
             # Said once per execution (and between two), kept on the bus and in the record.
             if self._held_back_at != self.episodes:
                 self._held_back_at = self.episodes
-                self._publish_safety("hold", verdict.cause, pose)
+                self._publish_safety("hold", verdict.detail, pose)
             return
         self._act(verdict, pose)
 
@@ -584,7 +584,7 @@ class Session:
                 return StopReason.DURATION
             if supervisor.halt is not None:
                 if not halts:
-                    return STOP_REASON_OF_CAUSE.get(supervisor.halt.kind, supervisor.halt.cause)
+                    return STOP_REASON_OF_CAUSE.get(supervisor.halt.cause, supervisor.halt.detail)
                 await self._wait_for_operator()
                 continue
             if supervisor.state is Supervision.PAUSED:

@@ -59,8 +59,8 @@ class SafetyCause(enum.Enum):
 @dataclass(frozen=True, slots=True)
 class SafetyVerdict:
     action: SafetyAction
-    kind: SafetyCause = SafetyCause.NONE
-    cause: str = ""
+    cause: SafetyCause = SafetyCause.NONE  # why, as a value to act on
+    detail: str = ""  # why, in words (what /safety says)
 
 
 _FINE = SafetyVerdict(SafetyAction.NONE)

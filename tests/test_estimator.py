@@ -170,7 +170,7 @@ def test_the_false_fall_fixture_gives_no_stop_and_an_honest_tilt() -> None:
             tilt_rate_rad_s=estimate.tilt_rate_rad_s,
         )  # fmt: skip
         # No stop, and no preemption for tipping either: a wobble is not a fall coming.
-        assert judged.action is SafetyAction.NONE, (f.capture_time_s, judged.cause)
+        assert judged.action is SafetyAction.NONE, (f.capture_time_s, judged.detail)
     assert worst <= 0.1
     assert max(tilt_of(f) for f in frames) < 0.5
 

@@ -51,3 +51,26 @@ def test_importing_the_algorithm_pulls_in_neither_zenoh_nor_pybullet() -> None:
     ).stdout
     modules = set(ast.literal_eval(loaded))
     assert not {"zenoh", "pybullet", "foxglove", "torch"} & modules
+
+
+def test_the_readme_map_names_every_module_and_only_those() -> None:
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    block = text.split("## Layout", 1)[1].split("```", 2)[1]
+    listed: set[str] = set()
+    package = None
+    for line in block.splitlines():
+        if not line.strip():
+            continue
+        if not line.startswith(" "):
+            name = line.split()[0].rstrip("/")
+            package = name if name in MAY_IMPORT else None
+        elif package is not None and line.split()[0].endswith(".py"):
+            listed.add(f"{package}/{line.split()[0]}")
+    actual = {
+        f"{p}/{path.name}"
+        for p in MAY_IMPORT
+        for path in (ROOT / p).glob("*.py")
+        if path.name != "__init__.py"
+    }
+    assert sorted(actual - listed) == []  # modules the map does not show
+    assert sorted(listed - actual) == []  # the map shows modules that are gone

@@ -41,20 +41,20 @@ def test_leaving_the_recovery_zone_stops_in_any_mode() -> None:
     for exploring in (True, False):
         verdict = dog().judge_state(distance_from_centre_m=0.76, tilt_rad=0.0, exploring=exploring)
         assert verdict.action is SafetyAction.STOP
-        assert verdict.cause.startswith("left the recovery zone: 0.76 m > 0.75 m")
+        assert verdict.detail.startswith("left the recovery zone: 0.76 m > 0.75 m")
 
 
 def test_a_fall_stops_and_comes_first() -> None:
     verdict = dog().judge_state(distance_from_centre_m=0.9, tilt_rad=1.2, exploring=True)
     assert verdict.action is SafetyAction.STOP
-    assert verdict.cause.startswith("fall: tilt 1.20 rad")
+    assert verdict.detail.startswith("fall: tilt 1.20 rad")
 
 
 def test_stale_mocap_stops_past_the_limit() -> None:
     assert dog().judge_freshness(now_s=10.4, last_frame_s=10.0).action is SafetyAction.NONE
     verdict = dog().judge_freshness(now_s=10.6, last_frame_s=10.0)
     assert verdict.action is SafetyAction.STOP
-    assert verdict.cause.startswith("mocap stale: no usable frame for 0.60 s")
+    assert verdict.detail.startswith("mocap stale: no usable frame for 0.60 s")
 
 
 def test_radii_are_checked() -> None:
