@@ -86,8 +86,9 @@ def main() -> None:
     for variant in args.variants:
         runs = [one_run(variant, args.evaluations, seed) for seed in range(args.repeats)]
         med = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
-        print(f"| {variant} | {med['speed']:.1f} | {med['wall_s']:.1f} | "
-              f"{med['simulated_s']:.0f} | {med['first_execution_s']:.2f} |", flush=True)  # fmt: skip
+        row = (f"| {variant} | {med['speed']:.1f} | {med['wall_s']:.1f} | "
+               f"{med['simulated_s']:.0f} | {med['first_execution_s']:.2f} |")  # fmt: skip
+        print(row, flush=True)
 
 
 if __name__ == "__main__":
