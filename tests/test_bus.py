@@ -163,6 +163,9 @@ def test_too_big_a_message_and_a_flood_are_dropped_unread_and_counted() -> None:
             daemon.subscribe(msg.ControlMessage, lambda m: commands.append(m.sender))
             daemon.subscribe_bytes("learner/sync", lambda p: blobs.append(len(p)), local=False)
             await until(lambda: client.has_subscriber("control"), "the daemon's /control")
+            # Both subscriptions known on the client's side, or zenoh drops a put it has no
+            # route for (1 run in 12 lost the blob so).
+            await until(lambda: client.has_subscriber("learner/sync"), "the daemon's /sync")
             client.publish(msg.ControlMessage(command="pause", sender="x" * 20_000))  # too big
             client.publish_bytes("learner/sync", b"\x00" * 20_000)  # binary: no size limit
             await until(lambda: daemon.dropped == 1 and blobs, "the big ones")
