@@ -46,6 +46,7 @@ from rfqd_rt.config_runtime import (
     LearnerConfig,
     RecordingConfig,
     RobotKind,
+    RouterConfig,
     RunConfig,
     Variant,
     WatchdogConfig,
@@ -81,6 +82,7 @@ __all__ = [
     "RecoveryConfig",
     "RobotConfig",
     "RobotKind",
+    "RouterConfig",
     "RunConfig",
     "ServosConfig",
     "SimConfig",
@@ -125,6 +127,7 @@ class ExperimentConfig:
     navigation: NavigationConfig = dataclasses.field(default_factory=NavigationConfig)
     learner: LearnerConfig = dataclasses.field(default_factory=LearnerConfig)
     foxglove: FoxgloveConfig = dataclasses.field(default_factory=FoxgloveConfig)
+    router: RouterConfig = dataclasses.field(default_factory=RouterConfig)
 
     def __post_init__(self) -> None:
         ratio = self.robot.control_hz / self.model.step_hz
@@ -168,6 +171,7 @@ RESUME_OVERRIDABLE_KEYS = (
 )  # fmt: skip
 RESUME_OVERRIDABLE_SECTIONS = (
     "bus", "watchdog", "recording", "servos", "tracker", "navigation", "learner", "foxglove",
+    "router",
 )  # fmt: skip
 
 

@@ -16,6 +16,7 @@ __all__ = [
     "LearnerConfig",
     "RecordingConfig",
     "RobotKind",
+    "RouterConfig",
     "RunConfig",
     "Variant",
     "WatchdogConfig",
@@ -126,6 +127,59 @@ class BusConfig:
         "drop (and count) payloads from other sessions while this much waits for the loop "
         "(bytes; a flood must not eat the memory; a resumed run's sync is up to ~150 MB)",
         ge=1_000_000,
+    )
+    tls_root_ca_certificate: str = key(
+        "",
+        "TLS: the CA certificate (PEM path) every peer's certificate must chain to; set it to "
+        "use tls/ endpoints ('': no TLS, loopback tcp/ only)",
+    )
+    tls_certificate: str = key(
+        "", "TLS: this process's certificate (PEM path; its CN is its access-control identity)"
+    )
+    tls_private_key: str = key("", "TLS: this process's private key (PEM path, PKCS#8)")
+    tls_mutual: bool = key(
+        True, "TLS: both sides present a certificate (a router refuses clients without one)"
+    )
+
+    def __post_init__(self) -> None:
+        if self.mode == "client" and self.listen:
+            raise ConfigError(
+                f"config: bus.listen = {list(self.listen)}: a client listens nowhere; set "
+                "bus.listen = [] and bus.connect to the router's endpoints"
+            )
+        if self.mode == "client" and not self.connect:
+            raise ConfigError(
+                "config: bus.connect = []: a client needs the router's endpoints "
+                "(e.g. bus.connect = ['tcp/127.0.0.1:7447'])"
+            )
+        if bool(self.tls_certificate) != bool(self.tls_private_key):
+            raise ConfigError(
+                "config: bus.tls_certificate and bus.tls_private_key: give both or neither"
+            )
+        if self.tls_certificate and not self.tls_root_ca_certificate:
+            raise ConfigError(
+                "config: bus.tls_root_ca_certificate = '': a certificate needs the CA that "
+                "signed the others (set bus.tls_root_ca_certificate)"
+            )
+        uses_tls = any(e.startswith("tls/") for e in (*self.listen, *self.connect))
+        if uses_tls and not self.tls_root_ca_certificate:
+            raise ConfigError(
+                "config: bus: a tls/ endpoint needs bus.tls_root_ca_certificate (and, for "
+                "mutual TLS, bus.tls_certificate and bus.tls_private_key)"
+            )
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class RouterConfig:
+    """``rfqd-rt router``: zenoh's own router, for daemons, learners and monitors as clients."""
+
+    listen: tuple[str, ...] = key(
+        ("tcp/127.0.0.1:7447",), "endpoints the router listens on (tls/HOST:PORT with [bus] TLS)"
+    )
+    access_control: str = key(
+        "",
+        "path of a JSON5 file holding zenoh's access_control object (rules, subjects by "
+        "certificate CN, policies), applied by the router ('': everyone may do everything)",
     )
 
 

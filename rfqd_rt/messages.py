@@ -23,6 +23,7 @@ from typing import Annotated, ClassVar, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 __all__ = [
+    "DAEMON_PRESENCE_TOPIC",
     "STREAM_TOPICS",
     "TOPICS",
     "WEIGHTS_TOPIC",
@@ -538,6 +539,8 @@ _ALL: tuple[type[Message], ...] = (
 )  # fmt: skip
 TOPICS: dict[str, type[Message]] = {cls.topic: cls for cls in _ALL}
 WEIGHTS_TOPIC = "model/weights"
+# A running daemon's zenoh liveliness token (`rfqd-rt monitor --list` finds the robots by it).
+DAEMON_PRESENCE_TOPIC = "daemon/alive"
 # Binary payloads of the learner protocol (safetensors; their metadata names session and seq).
 SYNC_TOPIC = "learner/sync"  # daemon -> learner: the state to start from
 LEARNER_WEIGHTS_TOPIC = "learner/weights"  # learner -> daemon: a trained model, optimiser included

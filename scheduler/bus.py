@@ -29,12 +29,13 @@ import json
 import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, TypeVar
 
 import pydantic
 import zenoh
 
-from rfqd_rt.config import BusConfig
+from rfqd_rt.config import BusConfig, RouterConfig
 from rfqd_rt.messages import STREAM_TOPICS, TOPICS, Message
 from scheduler.errors import BusError  # defined apart so the CLI imports no zenoh
 
@@ -85,6 +86,56 @@ def zenoh_config(config: BusConfig) -> zenoh.Config:
     z.insert_json5(
         "connect/retry", "{period_init_ms: 100, period_max_ms: 250, period_increase_factor: 1.5}"
     )
+    _insert_tls(z, config, listens=bool(config.listen), connects=bool(config.connect))
+    return z
+
+
+def _insert_tls(z: zenoh.Config, config: BusConfig, *, listens: bool, connects: bool) -> None:
+    """zenoh's own TLS transport (``transport/link/tls``) from ``[bus]``'s ``tls_*`` keys:
+    this process's certificate on both the side it listens on and the side it connects
+    from, the CA everyone's chains to, and mutual authentication."""
+    if not config.tls_root_ca_certificate:
+        return
+    tls: dict[str, object] = {
+        "root_ca_certificate": config.tls_root_ca_certificate,
+        "enable_mtls": config.tls_mutual,
+    }
+    if config.tls_certificate:
+        if listens:
+            tls["listen_certificate"] = config.tls_certificate
+            tls["listen_private_key"] = config.tls_private_key
+        if connects:
+            tls["connect_certificate"] = config.tls_certificate
+            tls["connect_private_key"] = config.tls_private_key
+    for path in (config.tls_root_ca_certificate, config.tls_certificate, config.tls_private_key):
+        if path and not Path(path).is_file():
+            raise BusError(f"bus: TLS file {path} does not exist (bus.tls_* keys)")
+    z.insert_json5("transport/link/tls", json.dumps(tls))
+
+
+def router_zenoh_config(bus: BusConfig, router: RouterConfig) -> zenoh.Config:
+    """zenoh's router mode on ``router.listen``, with ``[bus]``'s TLS and, if given, the
+    access control file (zenoh's own ``access_control`` object, JSON5)."""
+    z = zenoh.Config()
+    z.insert_json5("mode", '"router"')
+    z.insert_json5("listen/endpoints", json.dumps(list(router.listen)))
+    z.insert_json5("scouting/multicast/enabled", json.dumps(bus.multicast_scouting))
+    z.insert_json5("scouting/gossip/enabled", "false")
+    _insert_tls(z, bus, listens=True, connects=False)
+    if router.access_control:
+        try:
+            text = Path(router.access_control).read_text(encoding="utf-8")
+        except OSError as err:
+            raise BusError(
+                f"router: cannot read router.access_control {router.access_control}: {err.strerror}"
+            ) from None
+        try:
+            z.insert_json5("access_control", text)
+        except zenoh.ZError as err:
+            raise BusError(
+                f"router: {router.access_control} is not zenoh's access_control object: "
+                f"{str(err).split(' at /', 1)[0]}"
+            ) from None
     return z
 
 

@@ -196,6 +196,12 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_arguments(watch)
     _add_client_arguments(watch)
     watch.add_argument("--json", action="store_true", help="print messages as JSON lines")
+    watch.add_argument(
+        "--list", action="store_true", help="print the robots whose daemons are on the bus, exit"
+    )
+    watch.add_argument(
+        "--all", action="store_true", help="follow every robot on the bus, one line each"
+    )
 
     for command, text in (
         ("pause", "abort the current controller, stand the robot and wait"),
@@ -342,6 +348,22 @@ def build_parser() -> argparse.ArgumentParser:
         "--layout", type=Path, metavar="FILE", help="write the layout JSON to FILE and exit"
     )
 
+    route = commands.add_parser(
+        "router",
+        help="run a zenoh router for daemons, learners and monitors on several machines",
+        description="zenoh's own router (router mode) on [router] listen (default "
+        "tcp/127.0.0.1:7447), with [bus]'s TLS keys and [router] access_control when set. "
+        "Daemons, learners, monitors and bridges then connect to it as clients: --set "
+        "bus.mode=client --set 'bus.listen=[]' --set 'bus.connect=[\"tcp/HOST:7447\"]'. "
+        "Runs until Ctrl-C.",
+    )
+    _add_config_arguments(route)
+    route.add_argument(
+        "--listen", action="append", default=[], metavar="ENDPOINT",
+        help="endpoint to listen on (repeatable; router.listen), e.g. tls/0.0.0.0:7447",
+    )  # fmt: skip
+    route.add_argument("--acl", metavar="FILE", help="zenoh access_control JSON5 file")
+
     show = commands.add_parser(
         "config",
         help="print the resolved configuration",
@@ -433,9 +455,15 @@ def _client(args: argparse.Namespace):  # type: ignore[no-untyped-def]
 def _command_monitor(args: argparse.Namespace) -> int:
     import asyncio
 
-    from scheduler.monitor import monitor
+    from scheduler.monitor import list_robots, monitor, monitor_all
 
     bus, robot = _client(args)
+    if args.list:
+        robots = list_robots(bus)
+        print("\n".join(robots) if robots else f"no daemon on the bus at {', '.join(bus.connect)}")
+        return 0
+    if args.all:
+        return asyncio.run(monitor_all(bus, out=sys.stdout))
     return asyncio.run(monitor(bus, robot, json_lines=args.json, out=sys.stdout))
 
 
@@ -605,6 +633,21 @@ def _command_foxglove(args: argparse.Namespace) -> int:
     return asyncio.run(run_bridge(bus, robot, config.foxglove, out=sys.stdout))
 
 
+def _command_router(args: argparse.Namespace) -> int:
+    import asyncio
+    import json
+
+    from scheduler.router import run_router
+
+    overrides = list(args.overrides)
+    if args.listen:
+        overrides.append(f"router.listen={json.dumps(args.listen)}")
+    if args.acl is not None:
+        overrides.append(f"router.access_control={json.dumps(args.acl)}")
+    config = load_config(args.config, overrides)
+    return asyncio.run(run_router(config.bus, config.router, out=sys.stdout))
+
+
 def _command_config(args: argparse.Namespace) -> int:
     config = load_config(args.config, args.overrides)
     sys.stdout.write(tomli_w.dumps(config_to_mapping(config)))
@@ -628,6 +671,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "learner": _command_learner,
         "calibrate": _command_calibrate,
         "foxglove": _command_foxglove,
+        "router": _command_router,
     }
     try:
         return commands[args.command](args)

@@ -957,4 +957,7 @@ def _local_overrides(config: ExperimentConfig) -> list[tuple[str, object]]:
 def _client_bus(config: ExperimentConfig, endpoints: tuple[str, ...]) -> Any:
     import dataclasses
 
-    return dataclasses.replace(config.bus, mode="peer", listen=(), connect=endpoints)
+    # Beside a daemon that is a router's client, the learner is one too (peers connected to
+    # one peer do not relay to each other); else a peer of its daemon.
+    mode = "client" if config.bus.mode == "client" else "peer"
+    return dataclasses.replace(config.bus, mode=mode, listen=(), connect=endpoints)

@@ -24,7 +24,15 @@ from rfqd_rt import messages as msg
 from rfqd_rt.config import BusConfig
 from scheduler.bus import Bus, open_zenoh, robot_key
 
-__all__ = ["MonitorView", "client_bus_config", "monitor", "send_command"]
+__all__ = [
+    "FleetView",
+    "MonitorView",
+    "client_bus_config",
+    "list_robots",
+    "monitor",
+    "monitor_all",
+    "send_command",
+]
 
 # How long a one-shot command waits for a daemon to be seen on /control (s, wall clock).
 _COMMAND_WAIT_S = 3.0
@@ -168,6 +176,86 @@ async def monitor(
             finally:
                 subscription.close()
                 bus.close()
+    finally:
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(signum)
+    return 0
+
+
+def list_robots(bus_config: BusConfig, *, wait_s: float = 1.0) -> list[str]:
+    """The robots whose daemons are on the bus now (their liveliness tokens), by name."""
+    with open_zenoh(bus_config) as session:
+        replies = session.liveliness().get(
+            robot_key("*", msg.DAEMON_PRESENCE_TOPIC), timeout=wait_s
+        )
+        return sorted({str(r.ok.key_expr).split("/")[1] for r in replies if r.ok is not None})
+
+
+class FleetView:
+    """One line per robot on the bus: its latest ``/status`` and ``/archive``."""
+
+    def __init__(self, endpoints: Sequence[str]) -> None:
+        self.endpoints = tuple(endpoints)
+        self.status: dict[str, msg.StatusMessage] = {}
+        self.archive: dict[str, msg.ArchiveMessage] = {}
+        self.dropped = 0
+
+    def update(self, key: str, payload: bytes) -> None:
+        robot, topic = key.split("/")[1], key.split("/", 2)[2]
+        cls = {"status": msg.StatusMessage, "archive": msg.ArchiveMessage}.get(topic)
+        if cls is None:
+            return
+        try:
+            message = cls.model_validate_json(payload)
+        except ValueError:
+            self.dropped += 1
+            return
+        (self.status if topic == "status" else self.archive)[robot] = message  # type: ignore[index]
+
+    def render(self) -> str:
+        lines = [f"rfqd-rt monitor --all: {len(self.status)} robots at {', '.join(self.endpoints)}"]
+        for robot in sorted(set(self.status) | set(self.archive)):
+            s, a = self.status.get(robot), self.archive.get(robot)
+            line = f"{robot:16s}"
+            if s is not None:
+                line += f" {s.mode:9s} {s.evaluations:5d} evaluations  uptime {_hms(s.uptime_s)}"
+            if a is not None:
+                line += f"  archive {a.size}  coverage {100 * a.coverage:.1f}%  QD {a.qd_score:.1f}"
+            lines.append(line)
+        if len(lines) == 1:
+            lines.append("waiting for daemons (nothing received yet)")
+        return "\n".join(lines)
+
+
+async def monitor_all(bus_config: BusConfig, *, out: TextIO, refresh_s: float = 1.0) -> int:
+    """One line per robot on the bus, redrawn until SIGINT or SIGTERM."""
+    loop = asyncio.get_running_loop()
+    done = asyncio.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(signum, done.set)
+    view = FleetView(bus_config.connect)
+    live = out.isatty()
+    try:
+        with open_zenoh(bus_config) as session:
+            subscribers = [
+                session.declare_subscriber(
+                    robot_key("*", topic),
+                    lambda sample: loop.call_soon_threadsafe(
+                        view.update, str(sample.key_expr), sample.payload.to_bytes()
+                    ),
+                )
+                for topic in ("status", "archive")
+            ]
+            try:
+                while not done.is_set():
+                    text = view.render()
+                    out.write(("\x1b[H\x1b[J" + text + "\n") if live else text + "\n\n")
+                    out.flush()
+                    with contextlib.suppress(TimeoutError):
+                        await asyncio.wait_for(done.wait(), refresh_s)
+            finally:
+                for subscriber in subscribers:
+                    subscriber.undeclare()
     finally:
         for signum in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(signum)

@@ -132,6 +132,8 @@ def session_main(
                     progress.last_episode_json, progress.last_archive_json,
                     run_time_s=progress.run_time_s,
                 )  # fmt: skip
+        # Announced on the bus while it runs: `rfqd-rt monitor --list` finds the robots there.
+        presence = bus.declare_presence(msg.DAEMON_PRESENCE_TOPIC)
         feed = None
         if o.foxglove is not None:
             feed = FoxgloveFeed(o.foxglove, scene_for(config.run.name, config.foxglove))
@@ -151,6 +153,7 @@ def session_main(
                 recorder.close()
             if feed is not None:
                 feed.close()
+            presence.close()
             bus.close()
 
     def cleanup() -> None:
