@@ -271,7 +271,8 @@ class RecordingConfig:
         True, "force each checkpoint to disk (survives a host power loss, not only a crash)"
     )
     # Measured: an hour of RF-QD recorded every stream at full rate (~170 MB) and every
-    # model (~5 MB each, 70 an hour); these defaults keep an hour under 100 MB.
+    # model (~5 MB each, 70 an hour); these defaults keep an hour at 91 MB, 111 MB with the
+    # Foxglove channels (bench/recorder.py).
     rates: tuple[str, ...] = key(
         ("mocap=25", "state=25", "joints=10", "command=10"),
         "most messages per second recorded of a stream, as 'topic=hz' (mocap, state, "

@@ -35,3 +35,29 @@ def test_a_variant_without_a_model_shows_no_learner() -> None:
     view = MonitorView("qutee", ["tcp/127.0.0.1:7447"])
     view.update("status", status(model_version=0))
     assert "learner" not in view.render()
+
+
+def test_the_fleet_view_has_one_line_per_robot_and_counts_what_it_cannot_read() -> None:
+    from scheduler.monitor import FleetView
+
+    view = FleetView(["tcp/127.0.0.1:7447"])
+    assert "waiting for daemons" in view.render()
+    for robot, evaluations in (("arena-b", 7), ("arena-a", 3)):
+        status = msg.StatusMessage(
+            time_s=1.0, heartbeat=1, mode="explore", evaluations=evaluations, preempted=0,
+            uptime_s=61.0, model_version=0, dropped_messages=0,
+        )  # fmt: skip
+        view.update(f"rfqd/{robot}/status", status.model_dump_json().encode())
+    archive = msg.ArchiveMessage(
+        evaluations=3, size=2, coverage=0.05, qd_score=4.5, max_fitness=-0.1, mean_fitness=-0.2
+    )
+    view.update("rfqd/arena-a/archive", archive.model_dump_json().encode())
+    view.update("rfqd/arena-a/status", b"{not json")
+    lines = view.render().splitlines()
+    assert lines[0].startswith("rfqd-rt monitor --all: 2 robots")
+    assert lines[1].startswith("arena-a")
+    assert "3 evaluations" in lines[1]
+    assert "QD 4.5" in lines[1]
+    assert lines[2].startswith("arena-b")
+    assert "7 evaluations" in lines[2]
+    assert view.dropped == 1
