@@ -8,7 +8,7 @@ import re
 
 import pytest
 
-from rfqd_rt.maze import Box, Maze, MazeError, load_maze, parse_maze
+from rfqd_rt.maze import Box, Maze, MazeError, default_maze_path, load_maze, parse_maze
 from rfqd_rt.planning import NoPathError, OccupancyGrid, astar, waypoint_along
 from rfqd_rt.pose import Pose2D
 
@@ -108,3 +108,12 @@ def test_the_default_maze_is_solvable_for_the_qutee() -> None:
 def test_bad_maze_files_say_what_is_wrong(text: str, message: str) -> None:
     with pytest.raises(MazeError, match=re.escape(message)):
         parse_maze(text.replace("\\n", "\n"))
+
+
+@pytest.mark.parametrize(("name", "detour_m"), [("u-turn.toml", 3.2), ("zigzag.toml", 3.6)])
+def test_the_other_shipped_mazes_are_solvable_for_the_qutee(name: str, detour_m: float) -> None:
+    m = load_maze(default_maze_path().with_name(name))
+    grid = OccupancyGrid.from_maze(m, resolution_m=0.02, inflate_m=0.18)
+    path = astar(grid, (m.start.x_m, m.start.y_m), m.goal)
+    assert length(path) > detour_m  # round the walls, not through them
+    assert not grid.segment_free((m.start.x_m, m.start.y_m), m.goal)  # no straight line
