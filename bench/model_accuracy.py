@@ -12,6 +12,12 @@ The baseline is the constant predictor: the mean displacement of the training ex
 Prints the median and mean error (cm) of both, and the training report.
 
     .venv/bin/python bench/model_accuracy.py [--evaluations 300] [--test 50] [--seed 0]
+
+With ``--run RUN_DIR`` it reads a recorded run instead and reports, per ``--block`` of
+executions, the error of the model on the controllers the BSP actually chose and its ratio to
+the ensemble's disagreement (:mod:`replay.prediction_accuracy`).
+
+    .venv/bin/python bench/model_accuracy.py --run runs/<id> [--block 30]
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ import numpy as np
 from drivers.sim_mocap import SimulatedMocap
 from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
 from replay.buffer import TransitionBuffer
+from replay.prediction_accuracy import prediction_blocks, recorded_episodes
 from rfqd_rt.config import ExperimentConfig, parse_config
 from rfqd_rt.controller import PeriodicGaitController
 from rfqd_rt.model import ProbabilisticEnsemble, Transitions, execution_transitions
@@ -154,6 +161,20 @@ def evaluate(config: ExperimentConfig, records: list[dict], test: int, seed: int
     }
 
 
+def print_run_blocks(run: Path, block: int) -> None:
+    """Per block of a recorded run: the model's error on the controllers it chose."""
+    blocks = prediction_blocks(recorded_episodes(run), block=block)
+    print(f"{run}: the model's picks (BSP and imagined homing), per block of {block} executions")
+    print("| executions | picks | median error (cm) | median disagreement (cm) | "
+          "median error / disagreement |")  # fmt: skip
+    print("|---|---|---|---|---|")
+    for b in blocks:
+        print(f"| {b.first + 1}-{b.last + 1} | {b.picks} | {100 * b.median_error_m:.1f} | "
+              f"{100 * b.median_disagreement_m:.1f} | {b.median_ratio:.2f} |")  # fmt: skip
+    if not blocks:
+        print("(no execution chosen by the model in this run)")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--evaluations", type=int, default=300)
@@ -167,7 +188,15 @@ def main() -> None:
     parser.add_argument(
         "--data", type=Path, help="npz of collected executions: read if it exists, else written"
     )
+    parser.add_argument(
+        "--run", type=Path, metavar="RUN_DIR",
+        help="instead: the error on a recorded run's own picks (the BSP's), per block",
+    )  # fmt: skip
+    parser.add_argument("--block", type=int, default=30, help="executions per block (--run)")
     args = parser.parse_args()
+    if args.run is not None:
+        print_run_blocks(args.run, args.block)
+        return
     config = parse_config("", args.overrides)
     t0 = time.perf_counter()
     if args.data and args.data.exists():
