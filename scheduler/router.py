@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import signal
 from typing import TextIO
 
@@ -55,7 +56,7 @@ async def run_router(bus: BusConfig, router: RouterConfig, *, out: TextIO) -> in
             f"router: zenoh router {session.zid()} listening on {', '.join(router.listen)}"
             f"{' (' + ', '.join(secured) + ')' if secured else ''}; clients: "
             f"--set bus.mode=client --set 'bus.listen=[]' --set "
-            f"'bus.connect={list(router.listen)}'",
+            f"'bus.connect={json.dumps(list(router.listen))}'",
             file=out, flush=True,
         )  # fmt: skip
         await done.wait()
