@@ -152,6 +152,13 @@ class ImaginationConfig:
     disagreement_penalty: float = key(
         1.0, "novelty is discounted by this times the model disagreement (m per m)", ge=0
     )
+    tip_margin_rad: float = key(
+        0.4,
+        "an imagined controller whose predicted tilt comes within this of robot.fall_tilt_rad "
+        "never becomes a candidate, nor a shortlisted one re-predicted from the robot's state "
+        "(rad)",
+        ge=0,
+    )
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import math
 from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -70,6 +71,13 @@ class Candidates:
         return self.take(np.flatnonzero(keep))
 
 
+def predicted_tipping(rollout: Rollout, max_tilt_rad: float) -> np.ndarray:
+    """(n,) bool: the rollout predicts a tilt past ``max_tilt_rad`` (a fall in the making)."""
+    if rollout.max_tilt_rad is None or math.isinf(max_tilt_rad):
+        return np.zeros(len(rollout.fitness), dtype=bool)
+    return np.asarray(rollout.max_tilt_rad) > max_tilt_rad
+
+
 class ImaginedQD:
     """The imagined archive and its bounded-work evolution (see the module docstring)."""
 
@@ -82,6 +90,7 @@ class ImaginedQD:
         batch_size: int = 256,
         sigma_iso: float = 0.01,
         sigma_line: float = 0.2,
+        max_tilt_rad: float = math.inf,
     ) -> None:
         if batch_size < 1:
             raise ValueError(f"batch_size = {batch_size!r}: must be >= 1")
@@ -99,6 +108,9 @@ class ImaginedQD:
         self.reference_state: np.ndarray | None = None
         self.model_version = -1
         self.imagined_evaluations = 0
+        # Offspring the model predicts will tilt past this (rad) never become candidates.
+        self.max_tilt_rad = max_tilt_rad
+        self.predicted_tipping = 0  # offspring rejected so
 
     # -- syncing -------------------------------------------------------------------------------
 
@@ -168,7 +180,11 @@ class ImaginedQD:
         kept = 0
         executed = self._executed_lookup()
         extras = np.stack([rollout.heading_change, rollout.disagreement], axis=1)
+        tipping = predicted_tipping(rollout, self.max_tilt_rad)
+        self.predicted_tipping += int(tipping.sum())
         for i, genotype in enumerate(genotypes):
+            if tipping[i]:
+                continue
             result = self.archive.add(
                 genotype, float(rollout.fitness[i]), rollout.descriptors[i], extras[i]
             )

@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any, Literal, Protocol
 import numpy as np
 
 from rfqd_rt.config import ExperimentConfig
-from rfqd_rt.imagination import Candidates, ImaginedQD
+from rfqd_rt.imagination import Candidates, ImaginedQD, predicted_tipping
 from rfqd_rt.pose import Pose2D
 from rfqd_rt.qd import IMAGINED_EXTRAS, make_archive
 from rfqd_rt.seeding import rng_for
@@ -197,6 +197,8 @@ def select_candidate(
         ranked = np.argsort(-np.where(first.safe, score, -np.inf), kind="stable")
         short = ranked[: min(cfg.shortlist, int(first.safe.sum()))]
         pool = repredict(short)
+        if len(pool) == 0:  # every shortlisted one now predicted to tip the robot
+            return Selection(offered=offered, safe=0)
         choice = choose(pool)
     if choice.index is None:
         return _selected(pool, int(np.argmax(choice.exploration)), choice, offered, is_safe=False)
@@ -223,6 +225,7 @@ class ModelLearner:
             archive=make_archive(config, IMAGINED_EXTRAS), model=self.model,
             rng=rng_for(seed, "imagination"), batch_size=config.imagination.batch_size,
             sigma_iso=config.variation.sigma_iso, sigma_line=config.variation.sigma_line,
+            max_tilt_rad=config.robot.fall_tilt_rad - config.imagination.tip_margin_rad,
         )  # fmt: skip
 
     @property
@@ -279,12 +282,7 @@ class ModelLearner:
         candidates = self.imagination.candidates() if self.ready else _no_candidates()
 
         def repredict(positions: np.ndarray) -> Candidates:
-            rollout = self.model.rollout(state, candidates.genotypes[positions])
-            return Candidates(
-                ids=candidates.ids[positions], genotypes=candidates.genotypes[positions],
-                descriptors=rollout.descriptors, fitness=rollout.fitness,
-                heading_change=rollout.heading_change, disagreement=rollout.disagreement,
-            )  # fmt: skip
+            return self._repredicted(candidates, positions, state)
 
         return select_candidate(
             self.config, pose, candidates, novelty=self._archive().novelty, purpose=purpose,
@@ -319,11 +317,19 @@ class ModelLearner:
         short = ranked[: min(size, int(choice.safe.sum()))]
         if cfg.shortlist == 0:
             return candidates.take(short)
-        rollout = self.model.rollout(state, candidates.genotypes[short])
+        return self._repredicted(candidates, short, state)
+
+    def _repredicted(
+        self, candidates: Candidates, positions: np.ndarray, state: np.ndarray
+    ) -> Candidates:
+        """``candidates[positions]`` predicted again from ``state`` (37,), less those the
+        model now predicts will tip the robot from there."""
+        rollout = self.model.rollout(state, candidates.genotypes[positions])
+        keep = ~predicted_tipping(rollout, self.imagination.max_tilt_rad)
         return Candidates(
-            ids=candidates.ids[short], genotypes=candidates.genotypes[short],
-            descriptors=rollout.descriptors, fitness=rollout.fitness,
-            heading_change=rollout.heading_change, disagreement=rollout.disagreement,
+            ids=candidates.ids[positions][keep], genotypes=candidates.genotypes[positions][keep],
+            descriptors=rollout.descriptors[keep], fitness=rollout.fitness[keep],
+            heading_change=rollout.heading_change[keep], disagreement=rollout.disagreement[keep],
         )  # fmt: skip
 
     def fallback_candidates(self, limit: int) -> Candidates:

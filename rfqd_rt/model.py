@@ -73,6 +73,15 @@ class Rollout:
     disagreement: np.ndarray  # (n,): RMS distance of members' final (x, y) to their mean (m)
     member_descriptors: np.ndarray  # (members, n, 2)
     trajectories: np.ndarray | None  # (members, n, steps + 1, 3): x, y, yaw; None if not asked
+    # (n,): the largest tilt from upright (rad) of the members' mean roll and pitch along the
+    # imagined execution, start included: what the BSP holds against robot.fall_tilt_rad.
+    max_tilt_rad: np.ndarray | None = None
+
+
+def _tilt(invariant: torch.Tensor) -> torch.Tensor:
+    """Tilt from upright (rad) of invariant states (..., 33): roll and pitch at 1 and 2."""
+    cos_tilt = torch.cos(invariant[..., 1]) * torch.cos(invariant[..., 2])
+    return torch.arccos(torch.clamp(cos_tilt, -1.0, 1.0))
 
 
 def model_targets(states: np.ndarray, next_states: np.ndarray) -> np.ndarray:
@@ -334,6 +343,7 @@ class ProbabilisticEnsemble:
             yaw = torch.zeros(E, n, device=self.device)
             trajectory = [torch.stack([x, y, yaw], dim=-1)] if keep_trajectories else None
             in_mean, in_std = self._in_mean, self._in_std
+            max_tilt = _tilt(inv.mean(dim=0))
             for k in range(self.steps):
                 features = torch.cat([inv, act[:, k].expand(E, -1, -1)], dim=-1)
                 delta = self.denormalize_outputs(self.net.mean_only((features - in_mean) / in_std))
@@ -342,6 +352,7 @@ class ProbabilisticEnsemble:
                 y = y + s * delta[..., 0] + c * delta[..., 1]
                 yaw = yaw + delta[..., 2]
                 inv = inv + delta[..., 3:]
+                max_tilt = torch.maximum(max_tilt, _tilt(inv.mean(dim=0)))
                 if trajectory is not None:
                     trajectory.append(torch.stack([x, y, yaw], dim=-1))
             members_xy = torch.stack([x, y], dim=-1).double()  # (E, n, 2)
@@ -359,6 +370,7 @@ class ProbabilisticEnsemble:
             trajectories=(
                 torch.stack(trajectory, dim=2).double().cpu().numpy() if trajectory else None
             ),
+            max_tilt_rad=max_tilt.double().cpu().numpy(),
         )
 
     # -- persistence ---------------------------------------------------------------------------

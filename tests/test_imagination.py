@@ -92,3 +92,27 @@ def test_executed_controllers_are_not_offered_again(model, robot_transitions) ->
     assert np.any(
         np.all(imagined.archive.genotypes == first.genotypes[0], axis=1)
     )  # still a parent
+
+
+def test_offspring_predicted_to_tip_the_robot_never_become_candidates(
+    model, robot_transitions
+) -> None:
+    start = robot_transitions.states[0]
+    genotypes = np.random.default_rng(7).random((64, 24))
+    tilts = model.rollout(start, genotypes).max_tilt_rad
+    limit = float(np.median(tilts))  # half of them predicted past it
+    guarded = imagination(model, batch_size=64)
+    guarded.max_tilt_rad = limit
+    guarded.reference_state = start
+    guarded.model_version = 0
+    rollout = model.rollout(start, genotypes)
+    guarded.insert(genotypes, rollout)
+    assert guarded.predicted_tipping == int((tilts > limit).sum()) > 0
+    kept = guarded.archive.genotypes
+    kept_tilts = model.rollout(start, kept).max_tilt_rad
+    assert len(kept) > 0
+    assert np.all(kept_tilts <= limit + 1e-6)
+    unguarded = imagination(model, batch_size=64)  # no limit: the same batch keeps more
+    unguarded.insert(genotypes, rollout)
+    assert unguarded.predicted_tipping == 0
+    assert len(unguarded.archive) > len(kept)

@@ -103,6 +103,14 @@ def test_the_shortlist_is_re_predicted_before_the_choice() -> None:
     assert s.candidate_id == 2
 
 
+def test_when_every_shortlisted_candidate_is_now_predicted_to_tip_none_is_chosen() -> None:
+    config = parse_config("", ["imagination.shortlist=2"])
+    pool = candidates([[0.05, 0.0], [0.1, 0.0], [0.15, 0.0]])
+    s = select_candidate(config, Pose2D(0.0, 0.0, 0.0), pool, novelty=lambda d: d[:, 0],
+                         repredict=lambda positions: pool.take(positions[:0]))  # fmt: skip
+    assert (s.chosen, s.offered, s.safe) == (False, 3, 0)
+
+
 def test_the_real_side_asks_for_the_bsp_once_a_model_is_live() -> None:
     config = parse_config("", SMALL)
     algorithm = RFQD(config)

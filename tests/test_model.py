@@ -133,6 +133,19 @@ def test_rollout_is_batched_over_candidates_and_members(robot_transitions) -> No
     np.testing.assert_allclose(one.descriptors[0], rollout.descriptors[3], atol=1e-6)
 
 
+def test_rollout_reports_the_largest_predicted_tilt_start_included(robot_transitions) -> None:
+    model = ensemble()
+    model.train(robot_transitions, np.random.default_rng(0))
+    genotypes = np.random.default_rng(4).random((5, 24))
+    start = robot_transitions.states[0].copy()
+    upright = model.rollout(start, genotypes).max_tilt_rad
+    assert upright.shape == (5,)
+    assert np.all(upright >= 0.0)
+    start[6] = 0.7  # pitched 0.7 rad at the start (state layout: 5 roll, 6 pitch)
+    pitched = model.rollout(start, genotypes).max_tilt_rad
+    assert np.all(pitched >= 0.7 - 1e-6)
+
+
 def test_execution_transitions_take_every_fifth_tick() -> None:
     rng = np.random.default_rng(6)
     ticks = rng.normal(size=(251, 37))
