@@ -136,11 +136,6 @@ class ExperimentConfig:
                 f"config: model.step_hz = {self.model.step_hz}: must divide robot.control_hz "
                 f"({self.robot.control_hz}) into whole control ticks"
             )
-        if self.imagination.tip_margin_rad >= self.robot.fall_tilt_rad:
-            raise ConfigError(
-                f"config: imagination.tip_margin_rad = {self.imagination.tip_margin_rad}: must be "
-                f"< robot.fall_tilt_rad ({self.robot.fall_tilt_rad})"
-            )
         if self.robot.control_hz > self.sim.physics_hz:
             raise ConfigError(
                 f"config: robot.control_hz = {self.robot.control_hz}: must be <= "

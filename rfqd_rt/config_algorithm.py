@@ -156,7 +156,7 @@ class ImaginationConfig:
         0.4,
         "an imagined controller whose predicted tilt comes within this of robot.fall_tilt_rad "
         "never becomes a candidate, nor a shortlisted one re-predicted from the robot's state "
-        "(rad)",
+        "(rad; as large as robot.fall_tilt_rad: no candidate at all)",
         ge=0,
     )
 
