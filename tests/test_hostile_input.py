@@ -239,6 +239,8 @@ def test_a_run_sprayed_with_hostile_payloads_records_the_same_numbers(tmp_path: 
 def test_the_mocap_bridge_key_drops_and_counts_hostile_payloads_between_real_frames() -> None:
     import asyncio
 
+    import zenoh
+
     from drivers.zenoh_mocap import ZenohMocap
     from rfqd_rt.config import BusConfig
     from scheduler.bus import open_zenoh
@@ -258,7 +260,12 @@ def test_the_mocap_bridge_key_drops_and_counts_hostile_payloads_between_real_fra
         ):
             mocap = ZenohMocap(daemon_side, "rfqd/qutee/mocap/pose", asyncio.get_running_loop())
             await mocap.start()
-            publisher = bridge.declare_publisher("rfqd/qutee/mocap/pose")
+            # BLOCK: the 10 MB payload must not make zenoh drop the real frame queued behind it
+            # (its default, DROP, did under a loaded machine: 2 full runs of 3); what is tested
+            # is the daemon's side.
+            publisher = bridge.declare_publisher(
+                "rfqd/qutee/mocap/pose", congestion_control=zenoh.CongestionControl.BLOCK
+            )
             for _ in range(500):  # until the two sessions have met
                 publisher.put(frame(0))
                 await asyncio.sleep(0.02)
