@@ -36,6 +36,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import foxglove
+import numpy as np
 from foxglove.messages import (
     ArrowPrimitive,
     Color,
@@ -61,6 +62,7 @@ from drivers.qutee_urdf import qutee_urdf
 from replay.recorder import VIEW_SEGMENT
 from rfqd_rt import messages as msg
 from rfqd_rt.config import FoxgloveConfig
+from rfqd_rt.pose import quaternion_from_rotation_vector, quaternion_multiply, yaw_from_quaternion
 
 __all__ = [
     "ROBOT_DESCRIPTION_SCHEMA",
@@ -185,41 +187,21 @@ def viewable_urdf(urdf: str) -> str:
     return urdf.replace("<capsule ", "<cylinder ")
 
 
-# Quaternions as (x, y, z, w) tuples: a handful per message, numpy would cost more than it saves.
-Quat = tuple[float, float, float, float]
+def _about(axis: tuple[float, float, float], angle_rad: float) -> np.ndarray:
+    """The quaternion (x, y, z, w) of a rotation by ``angle_rad`` about ``axis``."""
+    unit = np.asarray(axis, dtype=float) / (np.linalg.norm(axis) or 1.0)
+    return quaternion_from_rotation_vector(unit * angle_rad)
 
 
-def _multiply(a: Quat, b: Quat) -> Quat:
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return (
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-        aw * bw - ax * bx - ay * by - az * bz,
-    )
-
-
-def _about(axis: tuple[float, float, float], angle_rad: float) -> Quat:
-    norm = math.sqrt(sum(a * a for a in axis)) or 1.0
-    s = math.sin(angle_rad / 2) / norm
-    return (axis[0] * s, axis[1] * s, axis[2] * s, math.cos(angle_rad / 2))
-
-
-def _from_rpy(roll: float, pitch: float, yaw: float) -> Quat:
+def _from_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """URDF's fixed-axis roll, pitch, yaw: R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    q = _multiply(_about((0, 0, 1), yaw), _about((0, 1, 0), pitch))
-    return _multiply(q, _about((1, 0, 0), roll))
+    q = quaternion_multiply(_about((0, 0, 1), yaw), _about((0, 1, 0), pitch))
+    return quaternion_multiply(q, _about((1, 0, 0), roll))
 
 
-def _yaw_of(q: Quat) -> float:
-    x, y, z, w = q
-    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-
-
-def _tilt_of(q: Quat) -> Quat:
+def _tilt_of(q: np.ndarray) -> np.ndarray:
     """The roll-and-pitch part of an orientation: ``q`` with its heading taken off."""
-    return _multiply(_about((0, 0, 1), -_yaw_of(q)), q)
+    return quaternion_multiply(_about((0, 0, 1), -yaw_from_quaternion(q)), q)
 
 
 def _timestamp(time_s: float) -> Timestamp:
@@ -228,11 +210,11 @@ def _timestamp(time_s: float) -> Timestamp:
 
 
 def _transform(time_s: float, parent: str, child: str, xyz: tuple[float, float, float],
-               q: Quat) -> FrameTransform:  # fmt: skip
+               q: np.ndarray) -> FrameTransform:  # fmt: skip
     return FrameTransform(
         timestamp=_timestamp(time_s), parent_frame_id=parent, child_frame_id=child,
         translation=Vector3(x=xyz[0], y=xyz[1], z=xyz[2]),
-        rotation=Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]),
+        rotation=Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])),
     )  # fmt: skip
 
 
@@ -299,7 +281,7 @@ class FoxgloveScene:
         self._joints = urdf_joints(urdf)
         self._moving = [j for j in self._joints if j.kind in ("revolute", "continuous")]
         self._origins = {j.name: _from_rpy(*j.rpy_rad) for j in self._joints}
-        self._tilt: Quat = (0.0, 0.0, 0.0, 1.0)
+        self._tilt = np.array([0.0, 0.0, 0.0, 1.0])
         # One entity per execution, sent when it ends (the running one: as it grows), so a
         # recording holds each point about once; the oldest is deleted past the limit.
         self._trail: deque[_Segment] = deque()
@@ -337,7 +319,7 @@ class FoxgloveScene:
                 out.append(self._segment_update(self._trail[-1], time_s))
         elif isinstance(message, msg.MocapMessage):
             if message.valid:
-                self._tilt = _tilt_of(tuple(message.quaternion_xyzw))  # type: ignore[arg-type]
+                self._tilt = _tilt_of(np.asarray(message.quaternion_xyzw))
         elif isinstance(message, msg.JointsMessage):
             out.append(self._joint_transforms(message.positions_rad, time_s))
         elif isinstance(message, msg.EpisodeMessage):
@@ -363,7 +345,7 @@ class FoxgloveScene:
         return out
 
     def _body(self, state: msg.StateMessage, time_s: float) -> FoxgloveOutput:
-        q = _multiply(_about((0, 0, 1), state.pose.yaw_rad), self._tilt)
+        q = quaternion_multiply(_about((0, 0, 1), state.pose.yaw_rad), self._tilt)
         xyz = (state.pose.x_m, state.pose.y_m, state.height_m)
         tf = _transform(time_s, ROOT_FRAME, BODY_FRAME, xyz, q)
         return self._out("tf", FrameTransforms(transforms=[tf]).encode())
@@ -374,7 +356,7 @@ class FoxgloveScene:
         for joint in self._joints:
             q = self._origins[joint.name]
             if joint.name in angles:
-                q = _multiply(q, _about(joint.axis, angles[joint.name]))
+                q = quaternion_multiply(q, _about(joint.axis, angles[joint.name]))
             transforms.append(_transform(time_s, joint.parent, joint.child, joint.xyz_m, q))
         return self._out("tf", FrameTransforms(transforms=transforms).encode())
 
