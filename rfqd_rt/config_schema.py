@@ -23,7 +23,6 @@ __all__ = [
     "choices_of",
     "config_from_mapping",
     "config_to_mapping",
-    "doc_of",
     "dotted_keys",
     "field_docs",
     "key",
@@ -72,11 +71,6 @@ def choices_of(cls: type, name: str) -> tuple[str, ...]:
     if typing.get_origin(tp) is not Literal:
         raise TypeError(f"{cls.__name__}.{name} is not a Literal")
     return tuple(typing.get_args(tp))
-
-
-def doc_of(cls: type, name: str) -> str:
-    """The one-line description of field ``name`` of ``cls`` (the CLI's help)."""
-    return {f.name: f for f in dataclasses.fields(cls)}[name].metadata.get("doc", "")
 
 
 def _type_name(tp: Any) -> str:

@@ -36,7 +36,7 @@ from rfqd_rt.variation import iso_line_dd
 if TYPE_CHECKING:  # torch: only where a model runs (Candidates need none)
     from rfqd_rt.model import ProbabilisticEnsemble, Rollout
 
-__all__ = ["Candidates", "ImaginedQD"]
+__all__ = ["Candidates", "ImaginedQD", "predicted_tipping"]
 
 # Added to the ids of the candidates offered from before a resync (see ImaginedQD.candidates).
 _PREVIOUS_IDS = 1 << 40
@@ -110,7 +110,7 @@ class ImaginedQD:
         self.imagined_evaluations = 0
         # Offspring the model predicts will tilt past this (rad) never become candidates.
         self.max_tilt_rad = max_tilt_rad
-        self.predicted_tipping = 0  # offspring rejected so
+        self.rejected_for_tipping = 0  # offspring rejected so
 
     # -- syncing -------------------------------------------------------------------------------
 
@@ -181,7 +181,7 @@ class ImaginedQD:
         executed = self._executed_lookup()
         extras = np.stack([rollout.heading_change, rollout.disagreement], axis=1)
         tipping = predicted_tipping(rollout, self.max_tilt_rad)
-        self.predicted_tipping += int(tipping.sum())
+        self.rejected_for_tipping += int(tipping.sum())
         for i, genotype in enumerate(genotypes):
             if tipping[i]:
                 continue

@@ -32,6 +32,7 @@ from replay.recorder import is_view_key, read_recording
 from replay.run_directory import RunDirectory
 from rfqd_rt import messages as msg
 from rfqd_rt.config import FoxgloveConfig, parse_config
+from rfqd_rt.pose import quaternion_multiply
 from scheduler.bus import open_zenoh
 from scheduler.cli import main
 from scheduler.foxglove_layout import SHIPPED_LAYOUT, layout_json
@@ -66,7 +67,7 @@ def _decode_tf(data: bytes) -> FrameTransforms:
 def test_the_body_transform_is_the_state_pose_and_the_mocap_tilt() -> None:
     scene = FoxgloveScene(ROBOT, qutee_urdf())
     roll = 0.3  # a mocap frame rolled 0.3 rad about x, heading 2.0 rad in the mocap's world
-    q_world = _quat_multiply(_quat_z(2.0), (math.sin(roll / 2), 0.0, 0.0, math.cos(roll / 2)))
+    q_world = quaternion_multiply(_quat_z(2.0), (math.sin(roll / 2), 0.0, 0.0, math.cos(roll / 2)))
     scene.translate(
         msg.MocapMessage(capture_time_s=1, receive_time_s=1, position_m=(0, 0, 0.1),
                          quaternion_xyzw=q_world, valid=True), 1.0,
@@ -79,7 +80,7 @@ def test_the_body_transform_is_the_state_pose_and_the_mocap_tilt() -> None:
     assert (t.x, t.y, t.z) == pytest.approx((0.12, -0.05, 0.09))
     r = body.rotation
     # The run-frame heading (0.5) with the mocap's roll kept and its own heading dropped.
-    expected = _quat_multiply(_quat_z(0.5), (math.sin(roll / 2), 0.0, 0.0, math.cos(roll / 2)))
+    expected = quaternion_multiply(_quat_z(0.5), (math.sin(roll / 2), 0.0, 0.0, math.cos(roll / 2)))
     assert (r.x, r.y, r.z, r.w) == pytest.approx(expected, abs=1e-9)
     assert body.timestamp.seconds == 2
     assert body.timestamp.nanos == pytest.approx(5e8, abs=2)
@@ -444,21 +445,10 @@ def _quat_z(angle: float) -> tuple[float, float, float, float]:
     return (0.0, 0.0, math.sin(angle / 2), math.cos(angle / 2))
 
 
-def _quat_multiply(a, b):  # type: ignore[no-untyped-def]
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return (
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-        aw * bw - ax * bx - ay * by - az * bz,
-    )
-
-
 def _apply(transform, point):  # type: ignore[no-untyped-def]
     """``point`` (child frame) in the parent frame of a decoded FrameTransform."""
     r = transform.rotation
     q = (r.x, r.y, r.z, r.w)
-    p = _quat_multiply(_quat_multiply(q, (*point, 0.0)), (-q[0], -q[1], -q[2], q[3]))
+    p = quaternion_multiply(quaternion_multiply(q, (*point, 0.0)), (-q[0], -q[1], -q[2], q[3]))
     t = transform.translation
     return (p[0] + t.x, p[1] + t.y, p[2] + t.z)

@@ -107,12 +107,12 @@ def test_offspring_predicted_to_tip_the_robot_never_become_candidates(
     guarded.model_version = 0
     rollout = model.rollout(start, genotypes)
     guarded.insert(genotypes, rollout)
-    assert guarded.predicted_tipping == int((tilts > limit).sum()) > 0
+    assert guarded.rejected_for_tipping == int((tilts > limit).sum()) > 0
     kept = guarded.archive.genotypes
     kept_tilts = model.rollout(start, kept).max_tilt_rad
     assert len(kept) > 0
     assert np.all(kept_tilts <= limit + 1e-6)
     unguarded = imagination(model, batch_size=64)  # no limit: the same batch keeps more
     unguarded.insert(genotypes, rollout)
-    assert unguarded.predicted_tipping == 0
+    assert unguarded.rejected_for_tipping == 0
     assert len(unguarded.archive) > len(kept)

@@ -9,7 +9,6 @@ as processes.
 from __future__ import annotations
 
 import asyncio
-import json
 import shutil
 import signal
 import subprocess
@@ -23,7 +22,7 @@ from conftest import SMALL_RUN_FLAGS
 
 from rfqd_rt import messages as msg
 from rfqd_rt.config import BusConfig, ConfigError, RouterConfig, parse_config
-from scheduler.bus import Bus, BusError, open_zenoh
+from scheduler.bus import Bus, BusError, open_zenoh, zenoh_config
 from scheduler.monitor import list_robots
 from scheduler.router import open_router
 
@@ -205,13 +204,8 @@ class _Heartbeats:
     """Every robot's /status heartbeats a zenoh client sees, with wall arrival times."""
 
     def __init__(self, endpoint: str) -> None:
-        z = zenoh.Config()
-        z.insert_json5("mode", '"client"')
-        z.insert_json5("connect/endpoints", json.dumps([endpoint]))
-        z.insert_json5("scouting/multicast/enabled", "false")
-        z.insert_json5("connect/retry", "{period_init_ms: 100, period_max_ms: 250}")
         self.seen: list[tuple[str, float, msg.StatusMessage]] = []
-        self._session = zenoh.open(z)
+        self._session = zenoh.open(zenoh_config(_client(endpoint)))
         self._sub = self._session.declare_subscriber("rfqd/*/status", self._on)
 
     def _on(self, sample: zenoh.Sample) -> None:
