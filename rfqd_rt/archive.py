@@ -57,9 +57,10 @@ def knn_novelty(elites: np.ndarray, descriptors: np.ndarray, k: int) -> np.ndarr
 
 
 class AddStatus(enum.Enum):
-    ADDED = "added"
-    REPLACED = "replaced"
-    REJECTED = "rejected"
+    ADDED = "added"  # a new entry, at a new position
+    KEPT = "kept"  # an updated entry that stays (at the end of the archive: positions move)
+    REPLACED = "replaced"  # the candidate took a dominated neighbour's place
+    REJECTED = "rejected"  # the candidate (or the updated entry) is not in the archive
 
 
 @dataclass(frozen=True, slots=True)
@@ -352,7 +353,7 @@ class UnstructuredArchive:
         """Give entry ``index`` new measurements and re-judge it against the other elites.
 
         It keeps its genotype, its id (and its extras unless new ones are given); it may
-        stay (``ADDED``, at a new position), take the place of a neighbour it dominates
+        stay (``KEPT``, at a new position), take the place of a neighbour it dominates
         (``REPLACED``), or be dropped (``REJECTED``).
         """
         i = self._check_index(index)
@@ -362,7 +363,10 @@ class UnstructuredArchive:
         if extra is not None:
             row["extras"] = self._extra(extra)
         self.remove(i)
-        return self._judge(row)
+        result = self._judge(row)
+        if result.status is AddStatus.ADDED:  # appended again under its own id: it stayed
+            return AddResult(AddStatus.KEPT, result.index, result.id)
+        return result
 
     # -- queries -------------------------------------------------------------------------------
 

@@ -133,7 +133,7 @@ class EpisodeMessage(Message):
     end: PoseMessage
     descriptor_m: tuple[Finite, Finite]
     fitness: Finite
-    verdict: Literal["added", "replaced", "rejected", "not judged"]
+    verdict: Literal["added", "kept", "replaced", "rejected", "not judged"]
     predicted_descriptor_m: tuple[Finite, Finite] | None = None
     disagreement_m: Finite | None = None
     start_s: Finite

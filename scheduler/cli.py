@@ -4,7 +4,7 @@ Commands:
     rfqd-rt run      the daemon: learn on the robot (simulated by default), on the bus
     rfqd-rt monitor  live view of a running daemon (or --json lines of its messages)
     rfqd-rt pause    pause a running daemon after standing the robot
-    rfqd-rt resume   resume a paused or halted daemon
+    rfqd-rt continue  go on after a pause or a safety halt (was ``resume``, still accepted)
     rfqd-rt stop     stop a running daemon (as SIGINT does)
     rfqd-rt replay   republish a recorded run onto the bus, or print it as JSON lines
     rfqd-rt report   PNG figures and a summary of a run (--compare: several runs overlaid)
@@ -101,7 +101,14 @@ def _add_config_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _add_client_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--robot", help="robot name (run.name) whose rfqd/<name>/ keys to use")
+    parser.add_argument(
+        "--name",
+        metavar="NAME",
+        help="the daemon's run.name: whose rfqd/<name>/ keys to use (default: run.name)",
+    )
+    # The old spelling, kept working: `run --robot` is the robot's kind (sim, qutee), so a
+    # client's `--robot NAME` read as the same key and was not.
+    parser.add_argument("--robot", dest="old_robot_name", help=argparse.SUPPRESS)
     parser.add_argument(
         "--connect",
         action="append",
@@ -127,7 +134,7 @@ def build_parser() -> argparse.ArgumentParser:
         "everything on the zenoh bus (rfqd-rt monitor shows it). Stops at the evaluation or "
         "time budget, on an operator stop or SIGINT/SIGTERM (a second signal exits at once), "
         "and after a safety stop (fall, leaving the recovery zone, stale mocap) in "
-        "simulation; on hardware a safety stop halts until rfqd-rt resume.",
+        "simulation; on hardware a safety stop halts until rfqd-rt continue.",
     )
     _add_config_arguments(run)
     # Choices come from the config's declarations (named once there); the loader checks them.
@@ -141,6 +148,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="KIND",
         help=f"which robot (run.robot): {', '.join(choices_of(RunConfig, 'robot'))}; "
         "qutee is the real one ([servos], [tracker])",
+    )
+    run.add_argument(
+        "--name",
+        metavar="NAME",
+        help="the daemon's name on the bus, rfqd/<name>/ (run.name): what monitor, pause, "
+        "continue, stop, learner and foxglove take as --name",
     )
     run.add_argument("--seed", type=int, help="seed of every random generator (run.seed)")
     run.add_argument(
@@ -205,12 +218,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     for command, text in (
         ("pause", "abort the current controller, stand the robot and wait"),
-        ("resume", "go on after a pause or a safety halt"),
+        ("continue", "go on after a pause or a safety halt"),
         ("stop", "abort the current controller, stand the robot and end the run"),
     ):
         sender = commands.add_parser(command, help=text, description=f"Operator command: {text}.")
         _add_config_arguments(sender)
         _add_client_arguments(sender)
+    # `continue` was `resume`, a word `run --resume` (a crashed run) also used: the old
+    # command still works, unlisted.
+    old_resume = commands.add_parser("resume", description="Operator command: as continue.")
+    _add_config_arguments(old_resume)
+    _add_client_arguments(old_resume)
 
     replay = commands.add_parser(
         "replay",
@@ -304,7 +322,7 @@ def build_parser() -> argparse.ArgumentParser:
         "learner",
         help="run the learner node (training and imagination) for a daemon on the bus",
         description="The learner node on its own: trains the ensemble and runs QD in "
-        "imagination for the daemon of robot --robot, found on the bus (--connect: where the "
+        "imagination for the daemon named --name, found on the bus (--connect: where the "
         'daemon listens, or a zenoh router). Start the daemon with learner.mode = "remote" '
         "(--set learner.mode=remote) so that it uses this one instead of spawning its own. "
         "The daemon's sync brings the experiment's configuration; --set may only change "
@@ -337,7 +355,7 @@ def build_parser() -> argparse.ArgumentParser:
         "ws://127.0.0.1:8765): the robot's URDF moved by its pose and joints, the zones, the "
         "trail of the last executions, the archive, safety events as a log. The daemon is not "
         "touched (it can serve the same itself: foxglove.enabled). Runs until Ctrl-C. "
-        "--layout FILE writes the Foxglove layout for --robot instead (import it in Foxglove: "
+        "--layout FILE writes the Foxglove layout for --name instead (import it in Foxglove: "
         "Layouts -> Import from file).",
     )
     _add_config_arguments(view)
@@ -392,6 +410,7 @@ def _run_overrides(args: argparse.Namespace) -> list[tuple[str, object]]:
     flags = {
         "variant": "run.variant",
         "robot": "run.robot",
+        "name": "run.name",
         "seed": "run.seed",
         "evaluations": "run.evaluations",
         "duration": "run.duration_s",
@@ -444,11 +463,19 @@ def _command_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _daemon_name(args: argparse.Namespace) -> str | None:
+    """``--name``, or the old ``--robot NAME`` with a note to stderr."""
+    if args.old_robot_name is not None and args.name is None:
+        print(f"rfqd-rt: note: --robot NAME is now --name NAME ({args.command})", file=sys.stderr)
+        return args.old_robot_name
+    return args.name
+
+
 def _client(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     from scheduler.monitor import client_bus_config
 
     config = load_config(args.config, args.overrides)
-    robot = args.robot or config.run.name
+    robot = _daemon_name(args) or config.run.name
     return client_bus_config(config.bus, args.connect), robot
 
 
@@ -471,8 +498,10 @@ def _command_send(args: argparse.Namespace) -> int:
     from scheduler.monitor import send_command
 
     bus, robot = _client(args)
+    # On the bus (and in recordings) the un-pause is still called "resume".
+    wire = {"continue": "resume"}.get(args.command, args.command)
     try:
-        send_command(bus, robot, args.command)
+        send_command(bus, robot, wire)  # type: ignore[arg-type]
     except LookupError as err:
         raise CommandError(str(err)) from None
     print(f"sent {args.command} to robot {robot}")
@@ -661,6 +690,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "run": _command_run,
         "monitor": _command_monitor,
         "pause": _command_send,
+        "continue": _command_send,
         "resume": _command_send,
         "stop": _command_send,
         "replay": _command_replay,

@@ -6,7 +6,7 @@ candidates from their ``SceneUpdate`` channels; fixed frame ``run``, following t
 plots of each execution's tick lateness, the QD score and the coverage, the log
 (``<prefix>/log``) and the raw fields of the last ``/episode``.
 ``scheduler/foxglove/rfqd-rt.layout.json`` is :func:`layout_json` of the default robot
-name (a test keeps the two equal); ``rfqd-rt foxglove --layout FILE --robot NAME`` writes
+name (a test keeps the two equal); ``rfqd-rt foxglove --layout FILE --name NAME`` writes
 one for any other name.
 """
 

@@ -274,7 +274,7 @@ def send_command(bus_config: BusConfig, robot: str, command: str) -> None:
                     raise LookupError(
                         f"no rfqd-rt daemon for robot {robot!r} at "
                         f"{', '.join(bus_config.connect) or '(no endpoint)'}: is it running? "
-                        "(--connect ENDPOINT, --robot NAME)"
+                        "(--connect ENDPOINT, --name NAME)"
                     )
                 time.sleep(0.02)
             bus.publish(msg.ControlMessage(command=command, sender=socket.gethostname()))

@@ -107,7 +107,7 @@ def test_update_moves_an_entry_and_keeps_its_id() -> None:
     first = a.add(np.full(3, 0.7), -1.0, [0.0, 0.0])
     a.add(G, -1.0, [0.5, 0.5])
     result = a.update(first.index, -0.2, [-0.4, 0.3])
-    assert result.status is AddStatus.ADDED
+    assert result.status is AddStatus.KEPT
     assert result.id == first.id
     i = a.index_of(first.id)
     np.testing.assert_array_equal(a.descriptors[i], [-0.4, 0.3])

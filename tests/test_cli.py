@@ -74,6 +74,29 @@ def test_run_help_documents_every_flag(capsys) -> None:
         assert flag in help_text
 
 
+def test_one_flag_names_the_daemon_everywhere_and_the_old_spellings_still_work(
+    capsys, monkeypatch
+) -> None:
+    import scheduler.monitor as monitor_module
+
+    sent: list[tuple[str, str]] = []
+    monkeypatch.setattr(
+        monitor_module, "send_command", lambda bus, robot, command: sent.append((robot, command))
+    )
+    assert main(["continue", "--name", "arena-a"]) == 0
+    # The old `resume` and `--robot NAME` work, with a note; on the bus it is still "resume".
+    assert main(["resume", "--robot", "arena-b"]) == 0
+    assert sent == [("arena-a", "resume"), ("arena-b", "resume")]
+    assert "--robot NAME is now --name NAME" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    listed = capsys.readouterr().out
+    assert "continue" in listed and " resume " not in listed
+    with pytest.raises(SystemExit):
+        main(["run", "--help"])
+    assert "(run.name)" in capsys.readouterr().out
+
+
 def test_config_command_prints_the_resolved_config(capsys) -> None:
     assert main(["config", "--set", "zones.beta_m=0.25"]) == 0
     printed = config_from_mapping(tomllib.loads(capsys.readouterr().out))

@@ -44,12 +44,12 @@ def isolated(endpoint: str, tmp_path: Path) -> list[str]:
 
 
 def wait_until_daemon_listens(endpoint: str, daemon: subprocess.Popen) -> None:
-    """Until ``rfqd-rt resume`` (harmless on a running daemon) finds it."""
+    """Until ``rfqd-rt continue`` (harmless on a running daemon) finds it."""
     deadline = time.monotonic() + PROCESS_TIMEOUT_S
     while time.monotonic() < deadline:
         assert daemon.poll() is None, daemon.communicate()
         probe = subprocess.run(
-            [sys.executable, "-m", "scheduler.cli", "resume", "--connect", endpoint],
+            [sys.executable, "-m", "scheduler.cli", "continue", "--connect", endpoint],
             cwd=ROOT, capture_output=True, text=True, timeout=PROCESS_TIMEOUT_S,
         )  # fmt: skip
         if probe.returncode == 0:
@@ -153,7 +153,7 @@ def test_a_command_without_a_daemon_is_a_clear_error() -> None:
     assert sent.returncode == 2
     assert sent.stderr.strip() == (
         f"rfqd-rt: error: no rfqd-rt daemon for robot 'qutee' at {endpoint}: is it running? "
-        "(--connect ENDPOINT, --robot NAME)"
+        "(--connect ENDPOINT, --name NAME)"
     )
 
 

@@ -434,7 +434,7 @@ def test_the_shipped_layout_is_the_built_one_and_names_our_channels(tmp_path: Pa
                    "qd_score", "coverage", "max_lateness_s"):  # fmt: skip
         assert needed in text
     out = tmp_path / "layout.json"
-    assert main(["foxglove", "--robot", "arena-2", "--layout", str(out)]) == 0
+    assert main(["foxglove", "--name", "arena-2", "--layout", str(out)]) == 0
     assert json.loads(out.read_text()) == layout
 
 

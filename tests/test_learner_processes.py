@@ -72,7 +72,7 @@ class Process:
 def test_a_daemon_survives_its_learner_and_adopts_the_next_one(tmp_path: Path) -> None:
     endpoint = free_tcp_endpoint()
     robot = "lab1"
-    learner = Process("learner", "--robot", robot, "--connect", endpoint)
+    learner = Process("learner", "--name", robot, "--connect", endpoint)
     daemon = Process(
         "run", "--speed", "4", "--evaluations", "26", "--seed", "2",
         "--run-dir", str(tmp_path / "run"), "--set", f'bus.listen=["{endpoint}"]',
@@ -92,7 +92,7 @@ def test_a_daemon_survives_its_learner_and_adopts_the_next_one(tmp_path: Path) -
         assert "left the bus" in lost
         # The daemon goes on without it: executions continue, the status line says so.
         daemon.wait_for("learner lost", timeout_s=60.0)
-        second = Process("learner", "--robot", robot, "--connect", endpoint)
+        second = Process("learner", "--name", robot, "--connect", endpoint)
         back = daemon.wait_for("learner ready")
         assert str(second.popen.pid) in back
         daemon.wait_for("model trained")

@@ -101,7 +101,7 @@ def test_update_blends_and_re_judges() -> None:
     archive = archive_of([(0.2, 0.0), (-0.3, 0.3)], fitness=-1.0, turns=[3.0, 0.0])
     entry = int(archive.ids[0])
     result = update_controller(archive, 0, -0.5, np.array([0.1, 0.1]), -3.0, alpha=0.8)
-    assert result.status is AddStatus.ADDED  # moved to where it now walks
+    assert result.status is AddStatus.KEPT  # moved to where it now walks
     assert result.id == entry
     i = archive.index_of(entry)
     assert archive.fitnesses[i] == pytest.approx(0.2 * -1.0 + 0.8 * -0.5)
