@@ -91,7 +91,8 @@ def test_one_flag_names_the_daemon_everywhere_and_the_old_spellings_still_work(
     with pytest.raises(SystemExit):
         main(["--help"])
     listed = capsys.readouterr().out
-    assert "continue" in listed and " resume " not in listed
+    assert "continue" in listed
+    assert " resume " not in listed
     with pytest.raises(SystemExit):
         main(["run", "--help"])
     assert "(run.name)" in capsys.readouterr().out
