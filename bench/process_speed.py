@@ -12,7 +12,11 @@ Prints, as medians over the repeats:
   >= 20x for random and rfqd);
 - startup to the first execution: when the first execution's line arrived, less one
   execution's wall time (the spacing of the first two lines) (target: <= 1.5 s for random);
-- ``rfqd-rt --help`` (target: <= 0.3 s).
+- ``rfqd-rt --help`` (target: <= 0.3 s);
+- the baseline, measured in the same call between the runs: the physics alone (one 5 s
+  execution stepped in a plain loop, ``bench/sim_speed.py``'s), and each variant's speed as
+  a fraction of it. This host's speed varies between days by 2.5x (physics alone: 57x on
+  2026-12-16, 22x on 2026-12-17), so a speed only means something next to its baseline.
 
     .venv/bin/python bench/process_speed.py [--repeats 3] [--evaluations 40]
 """
@@ -30,6 +34,11 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 CLI = [sys.executable, "-m", "scheduler.cli"]
+sys.path.insert(0, str(ROOT / "bench"))
+
+from sim_speed import physics_only  # noqa: E402  (a sibling bench script)
+
+from rfqd_rt.config import ExperimentConfig  # noqa: E402
 
 
 def one_run(variant: str, evaluations: int, seed: int) -> dict[str, float]:
@@ -83,12 +92,24 @@ def main() -> None:
     print("| variant | whole-process speed (x real time) | wall (s) | simulated (s) | startup to "
           "the first execution (s) |")  # fmt: skip
     print("|---|---|---|---|---|")
+    physics: list[float] = []
+    rows = []
     for variant in args.variants:
-        runs = [one_run(variant, args.evaluations, seed) for seed in range(args.repeats)]
+        runs = []
+        for seed in range(args.repeats):
+            runs.append(one_run(variant, args.evaluations, seed))
+            config = ExperimentConfig()  # the baseline, alongside: x real time
+            physics.append(config.controller.execution_s / physics_only(config, seed))
         med = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
+        rows.append((variant, med))
         row = (f"| {variant} | {med['speed']:.1f} | {med['wall_s']:.1f} | "
                f"{med['simulated_s']:.0f} | {med['first_execution_s']:.2f} |")  # fmt: skip
         print(row, flush=True)
+    baseline = statistics.median(physics)
+    print(f"physics alone (one 5 s execution, median of {len(physics)}, between the runs): "
+          f"{baseline:.1f}x real time")  # fmt: skip
+    for variant, med in rows:
+        print(f"  {variant}: whole process = {med['speed'] / baseline:.2f} x the physics alone")
 
 
 if __name__ == "__main__":

@@ -16,9 +16,11 @@ Schemas recorded into every MCAP would be assembled from pieces.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
-from typing import Annotated, ClassVar, Literal
+from collections.abc import Mapping
+from typing import Annotated, Any, ClassVar, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -59,6 +61,16 @@ class Message(BaseModel):
     # Who publishes it: the daemon, an operator, or the learner node. A daemon records what
     # it publishes itself and what the others send it.
     origin: ClassVar[str] = "daemon"
+
+    @functools.cached_property
+    def wire(self) -> bytes:
+        """The message as JSON bytes, serialised once (the bus and the recorder share it)."""
+        return self.model_dump_json().encode()
+
+    def model_copy(self, *, update: Mapping[str, Any] | None = None, deep: bool = False) -> Self:
+        copy = super().model_copy(update=update, deep=deep)
+        copy.__dict__.pop("wire", None)  # the copy's fields differ: serialise it afresh
+        return copy
 
 
 class PoseMessage(BaseModel):

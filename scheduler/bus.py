@@ -210,7 +210,7 @@ class Bus:
         for callback in tuple(self._local.get(message.topic, ())):
             callback(message)
         if self._session is not None:
-            self._publisher(message.topic).put(message.model_dump_json(), encoding=_JSON)
+            self._publisher(message.topic).put(message.wire, encoding=_JSON)
 
     def publish_bytes(self, topic: str, payload: bytes, *, local: bool = True) -> None:
         """A binary payload (safetensors) on ``topic``; ``local=False`` sends it to other

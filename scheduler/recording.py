@@ -83,7 +83,7 @@ class RunRecorder:
         if self._mcap is not None:
             published = msg.message_time_s(message)
             self._mcap.record(
-                self._bus.key(message.topic), message.model_dump_json().encode(),
+                self._bus.key(message.topic), message.wire,
                 schema_name=f"rfqd_rt.{type(message).__name__}",
                 schema=self._schemas[message.topic], log_time_s=now,
                 publish_time_s=now if published is None else published,
