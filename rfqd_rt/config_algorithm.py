@@ -182,6 +182,12 @@ class NavigationConfig:
     max_actions: int = key(100, "a trial fails after this many actions", ge=1)
     stop_on_collision: bool = key(False, "end a trial (failed) at its first touch of a wall")
     learning: bool = key(True, "update the repertoire's GP with each action's outcome (RTE)")
+    uncertainty_weight: float = key(
+        1.0,
+        "pick the controller minimising sqrt(d^2 + this x the GP's end-point variance), d its "
+        "predicted distance to the waypoint (0: the mean alone, as the RTE paper)",
+        ge=0,
+    )
     gp_length_scale_m: float = key(0.1, "GP kernel length scale in descriptor space (m)", gt=0)
     gp_signal_var_m2: float = key(0.01, "GP prior variance of the displacement outputs (m^2)", gt=0)
     gp_heading_signal_var: float = key(0.1, "GP prior variance of the heading outputs", gt=0)

@@ -15,7 +15,13 @@ kernel stays fixed (``[navigation]`` gives length scale, signal and noise varian
 than refitted, as in the RTE paper. scikit-learn would be a new dependency for a 3-line solve.
 
 :func:`choose_action` picks the controller whose predicted end point, applied from the
-robot's pose, lands nearest the next waypoint without its straight move crossing a wall.
+robot's pose, lands nearest the next waypoint without its straight move crossing a wall,
+the distance counted with the GP's uncertainty about that end point: the root of the
+expected squared distance, ``sqrt(d^2 + w (var_dx + var_dy))``. With ``w = 0`` (the RTE
+paper) a larger repertoire offers more controllers whose *recorded* outcome happens to land
+on the waypoint, and the best-looking one is the most likely to be wrong; with ``w = 1`` a
+controller the robot has just been seen to do (posterior variance near the noise) beats an
+untried one whose record lands a few centimetres closer.
 """
 
 from __future__ import annotations
@@ -63,6 +69,7 @@ class RepertoireGP:
         self._observed: list[int] = []
         self._values: list[np.ndarray] = []
         self._mean = o.copy()
+        self._displacement_var = np.full(len(d), 2.0 * signal_var_m2)
 
     def _kernel(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """Unit-variance squared-exponential kernel between descriptor sets."""
@@ -92,35 +99,71 @@ class RepertoireGP:
             s = self.signal_var[out]
             factor = cho_factor(s * k + self.noise_var * np.eye(len(x)))
             mean[:, out] += s * k_star @ cho_solve(factor, residual[:, out])
+            if out == 0:
+                # dx and dy share the kernel and the signal variance: one posterior variance,
+                # s - s^2 k_*^T (s K + noise I)^-1 k_*, for each of them.
+                explained = s * s * np.einsum("nm,mn->n", k_star, cho_solve(factor, k_star.T))
+                self._displacement_var = 2.0 * np.maximum(s - explained, 0.0)
         self._mean = mean
 
     def mean(self) -> np.ndarray:
         """Posterior mean outcome of every controller, (n, 4)."""
         return self._mean.copy()
 
+    def displacement_var_m2(self) -> np.ndarray:
+        """Posterior variance of every controller's end point, var_dx + var_dy: (n,) (m^2).
+
+        ``2 x gp_signal_var_m2`` for a controller far from every observation, down to about
+        twice the noise variance for one just observed.
+        """
+        return self._displacement_var.copy()
+
 
 @dataclass(frozen=True, slots=True)
 class ActionChoice:
     index: int  # the controller
     predicted_end: Pose2D  # world frame
-    distance_to_waypoint_m: float
+    distance_to_waypoint_m: float  # of the predicted (mean) end point
     free_candidates: int  # controllers whose straight move stays clear of the walls
+    end_std_m: float = 0.0  # the GP's standard deviation of that end point (sqrt(var_dx + var_dy))
 
 
 def choose_action(
-    pose: Pose2D, predicted: np.ndarray, waypoint: tuple[float, float], grid: OccupancyGrid
+    pose: Pose2D,
+    predicted: np.ndarray,
+    waypoint: tuple[float, float],
+    grid: OccupancyGrid,
+    *,
+    displacement_var_m2: np.ndarray | None = None,
+    uncertainty_weight: float = 0.0,
 ) -> ActionChoice | None:
-    """The controller whose predicted end point (``predicted``: (n, 4) outcomes in the
-    robot's frame) lands nearest ``waypoint`` from ``pose`` without the straight move
-    crossing a blocked cell; None if every move would."""
+    """The controller expected to land nearest ``waypoint`` without crossing a wall.
+
+    Args:
+        pose: the robot's pose (world frame).
+        predicted: (n, 4) outcomes (dx, dy, cos, sin) in the robot's frame.
+        waypoint: (x, y) to aim at (m).
+        grid: the straight move from ``pose`` to the predicted end must stay on free cells.
+        displacement_var_m2: (n,) var_dx + var_dy of each end point (the GP's); None: zero.
+        uncertainty_weight: ``w`` of the score ``sqrt(d^2 + w var)`` (module docstring).
+
+    Returns:
+        The choice, or None if every move would cross a blocked cell.
+    """
+    if uncertainty_weight < 0.0:
+        raise ValueError(f"uncertainty_weight = {uncertainty_weight!r}: must be >= 0")
     c, s = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
     dx, dy = predicted[:, 0], predicted[:, 1]
     ex, ey = pose.x_m + c * dx - s * dy, pose.y_m + s * dx + c * dy
     distance = np.hypot(ex - waypoint[0], ey - waypoint[1])
+    var = np.zeros(len(predicted)) if displacement_var_m2 is None else displacement_var_m2
+    if var.shape != distance.shape:
+        raise ValueError(f"displacement_var_m2: shape {var.shape}, need {distance.shape}")
+    score = np.sqrt(distance**2 + uncertainty_weight * var)
     here = (pose.x_m, pose.y_m)
     free = 0
     best = None
-    for i in np.argsort(distance, kind="stable"):
+    for i in np.argsort(score, kind="stable"):
         if not grid.segment_free(here, (float(ex[i]), float(ey[i]))):
             continue
         free += 1
@@ -130,4 +173,4 @@ def choose_action(
         return None
     turn = math.atan2(predicted[best, 3], predicted[best, 2])
     end = Pose2D(float(ex[best]), float(ey[best]), float(wrap_angle(pose.yaw_rad + turn)))
-    return ActionChoice(best, end, float(distance[best]), free)
+    return ActionChoice(best, end, float(distance[best]), free, float(math.sqrt(var[best])))

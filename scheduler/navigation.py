@@ -225,7 +225,10 @@ async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator,
             return
         waypoint = waypoint_along(path, nav.waypoint_distance_m)
         predicted = gp.mean()
-        choice = choose_action(pose, predicted, waypoint, moves)
+        choice = choose_action(
+            pose, predicted, waypoint, moves, displacement_var_m2=gp.displacement_var_m2(),
+            uncertainty_weight=nav.uncertainty_weight,
+        )  # fmt: skip
         if choice is None:
             result.stop_reason = "no controller moves without crossing a wall"
             return

@@ -81,3 +81,37 @@ def test_bad_inputs_are_refused() -> None:
                      heading_signal_var=0.1, noise_var=1e-3)  # fmt: skip
     with pytest.raises(IndexError, match="the repertoire has 5"):
         gp().observe(7, OUTCOMES[0])
+
+
+def test_the_end_point_variance_is_the_prior_far_from_observations_and_small_at_one() -> None:
+    model = gp()
+    np.testing.assert_allclose(model.displacement_var_m2(), 2 * 0.01)
+    model.observe(0, outcome_vector(0.2, 0.0, 0.0))
+    var = model.displacement_var_m2()
+    # At the observed controller: about twice the noise; 0.2 m away (2 length scales): the
+    # prior, barely touched; the short step 0.15 m away is in between.
+    assert var[0] == pytest.approx(2 * 1e-4, rel=0.05)
+    assert var[1] == pytest.approx(2 * 0.01, rel=1e-3)
+    assert var[0] < var[4] < var[1]
+
+
+def test_uncertainty_makes_a_seen_controller_beat_an_untried_one_that_looks_closer() -> None:
+    descriptors = np.array([[0.30, 0.0], [0.25, 0.2]])  # both far from each other
+    outcomes = np.stack([outcome_vector(*d, 0.0) for d in descriptors])
+    model = RepertoireGP(descriptors, outcomes, length_scale_m=0.05, signal_var_m2=0.01,
+                         heading_signal_var=0.1, noise_var=1e-4)  # fmt: skip
+    model.observe(0, outcome_vector(0.30, 0.0, 0.0))  # the robot did what the record says
+    pose, waypoint = Pose2D(0.0, 0.0, 0.0), (0.27, 0.12)  # 0.12 m from 0, 0.08 m from 1
+    var = model.displacement_var_m2()
+    by_mean = choose_action(pose, model.mean(), waypoint, open_grid(), displacement_var_m2=var)
+    assert by_mean is not None
+    assert by_mean.index == 1  # weight 0: the record nearest the waypoint, as RTE
+    careful = choose_action(pose, model.mean(), waypoint, open_grid(),
+                            displacement_var_m2=var, uncertainty_weight=1.0)  # fmt: skip
+    assert careful is not None
+    assert careful.index == 0
+    assert careful.end_std_m == pytest.approx(math.sqrt(2e-4), rel=0.05)
+    with pytest.raises(ValueError, match="uncertainty_weight"):
+        choose_action(pose, model.mean(), waypoint, open_grid(), uncertainty_weight=-1.0)
+    with pytest.raises(ValueError, match="displacement_var_m2"):
+        choose_action(pose, model.mean(), waypoint, open_grid(), displacement_var_m2=var[:1])
