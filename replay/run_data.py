@@ -83,7 +83,7 @@ class RunData:
 _NUMERIC = (
     "episode", "evaluations", "fitness", "descriptor_x_m", "descriptor_y_m", "end_x_m",
     "end_y_m", "run_time_s", "archive_size", "coverage", "qd_score", "max_fitness",
-    "mean_fitness", "model_version",
+    "mean_fitness", "model_version", "start_s", "end_s",
 )  # fmt: skip
 
 

@@ -1,0 +1,436 @@
+"""The paper's experiment (its section 4) in simulation: variants x seeds, 2 h each, then mazes.
+
+Each *cell* is one variant and one seed, run as a user runs it::
+
+    rfqd-rt run --variant V [--schedule S] --duration 2h --speed max --seed K
+                --run-dir OUT/runs/<cell> --set learner.compute_scale=X
+
+until the time budget, or until the robot leaves the recovery zone or falls (a simulated
+run stops at a safety stop). The learner's compute is charged on the simulated clock, so a
+cell is the same at any speed and any load. Then every final repertoire walks each maze
+(``--mazes``, default the three shipped ones) ``--trials`` times (success within
+``navigation.goal_tolerance_m``, failure after ``navigation.max_actions`` actions), and the
+RF-QD repertoires once more on the default maze with leg ``--damage`` without force, RTE on.
+
+Cells run ``--jobs`` at a time (default: one per two cores, as an RF-QD cell is a daemon and
+a learner); each start, each finish and, every ``--progress-s`` seconds, every running
+cell's last execution are printed. The state is ``OUT/cells.json``: run again with the same
+``--out`` and finished cells are kept, a cell cut short (Ctrl-C, a crash) continues from its
+last checkpoint (``run --resume``), navigation already done is not redone. At the end it
+prints the table (also ``OUT/paper.md``) with the paper's numbers where the paper gives
+them, and writes the figures into ``OUT/``: ``progress.png`` (QD score, coverage and max
+fitness against evaluations and against time, every cell overlaid), ``navigation.png``
+(success and actions per maze) and each cell's own report (``OUT/runs/<cell>/report/``,
+``archive.png`` among them).
+
+    .venv/bin/python bench/paper.py [--out runs/paper] [--seeds 4] [--hours 2] [--jobs N]
+        [--variants rfqd-sequential rfqd-concurrent no-da no-recovery map-elites]
+        [--compute-scale 1.0] [--trials 5] [--table-only]
+
+``learner.compute_scale`` should make sequential RF-QD stand for its training as the
+paper's robot did (duty cycle about 0.42): the table prints each variant's duty cycle (the
+share of run time spent executing); scale up if sequential RF-QD's is above 0.42.
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures
+import csv
+import json
+import os
+import re
+import statistics
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+CLI = [sys.executable, "-m", "scheduler.cli"]
+MAZES = ROOT / "rfqd_rt" / "mazes"
+
+# name -> run flags. The paper's variants, both schedules of RF-QD, and random controllers.
+VARIANTS: dict[str, list[str]] = {
+    "rfqd-sequential": ["--variant", "rfqd", "--schedule", "sequential"],
+    "rfqd-concurrent": ["--variant", "rfqd", "--schedule", "concurrent"],
+    "no-da": ["--variant", "no-da"],
+    "no-recovery": ["--variant", "no-recovery"],
+    "map-elites": ["--variant", "map-elites"],
+    "random": ["--variant", "random"],
+}
+DEFAULT_VARIANTS = ["rfqd-sequential", "rfqd-concurrent", "no-da", "no-recovery", "map-elites"]
+RFQD = ("rfqd-sequential", "rfqd-concurrent")
+QD_AT = (50, 100, 200, 400, 600, 1000, 1400)  # real evaluations at which the QD score is read
+# What the paper reports (DESIGN.md section 1, the issue): evaluations in 2 h, and that its
+# recovery variants never left the zone. Empty where it gives no number.
+PAPER = {
+    "rfqd-sequential": {"executions": "~600", "zone exits": "0"},
+    "no-da": {"executions": "~1400", "zone exits": "0"},
+}
+# A run that ended for one of these was interrupted, not finished: it is continued next time.
+_INTERRUPTED = ("stop requested", "stopped by the operator")
+_STOPPED = re.compile(r"^stopped after (\d+) evaluations(?: \(\+(\d+) preempted\))?: (.*) \(")
+_EVAL = re.compile(r"^eval\s+(\d+)")
+
+
+@dataclass(frozen=True)
+class Cell:
+    variant: str
+    seed: int
+
+    @property
+    def name(self) -> str:
+        return f"{self.variant}-s{self.seed}"
+
+
+class State:
+    """``OUT/cells.json``: what is done, read and written by one thread at a time."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._lock = threading.Lock()
+        self.data: dict[str, dict] = json.loads(path.read_text()) if path.exists() else {}
+
+    def get(self, name: str) -> dict:
+        with self._lock:
+            return dict(self.data.get(name, {}))
+
+    def update(self, name: str, **values: object) -> None:
+        with self._lock:
+            self.data.setdefault(name, {}).update(values)
+            tmp = self.path.with_suffix(".tmp")
+            tmp.write_text(json.dumps(self.data, indent=1, sort_keys=True))
+            tmp.replace(self.path)  # a Ctrl-C never leaves half a file
+
+
+class Progress:
+    """The last execution line of every running cell, printed every ``period_s``."""
+
+    def __init__(self, period_s: float, total: int) -> None:
+        self.period_s, self.total = period_s, total
+        self.done = 0
+        self.running: dict[str, str] = {}
+        self._lock = threading.Lock()
+        self._last = time.monotonic()
+
+    def say(self, text: str) -> None:
+        with self._lock:
+            print(f"[{self.done}/{self.total}] {text}", flush=True)
+
+    def seen(self, name: str, line: str) -> None:
+        with self._lock:
+            self.running[name] = line
+            if time.monotonic() - self._last < self.period_s:
+                return
+            self._last = time.monotonic()
+            for cell, last in sorted(self.running.items()):
+                print(f"[{self.done}/{self.total}]   {cell}: {last[:110]}", flush=True)
+
+    def finished(self, name: str, text: str) -> None:
+        with self._lock:
+            self.running.pop(name, None)
+            self.done += 1
+            print(f"[{self.done}/{self.total}] {name}: {text}", flush=True)
+
+
+def _stream(argv: list[str], log: Path, on_line) -> tuple[int, list[str]]:  # type: ignore[no-untyped-def]
+    """Run ``argv``, its output appended to ``log``; returns its exit code and last lines."""
+    tail: list[str] = []
+    with log.open("a", encoding="utf-8") as sink:
+        process = subprocess.Popen(
+            argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            bufsize=1, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )  # fmt: skip
+        assert process.stdout is not None
+        for line in process.stdout:
+            sink.write(line)
+            tail = [*tail[-20:], line.rstrip("\n")]
+            on_line(line.rstrip("\n"))
+        return process.wait(), tail
+
+
+def run_cell(cell: Cell, args: argparse.Namespace, state: State, progress: Progress) -> None:
+    """The cell's run (or what is left of it), then its navigation trials."""
+    run_dir = args.out / "runs" / cell.name
+    log = args.out / "logs" / f"{cell.name}.log"
+    if not state.get(cell.name).get("run"):
+        common = ["--duration", f"{args.hours}h", "--speed", "max",
+                  "--set", 'bus.listen=["tcp/127.0.0.1:0"]']  # fmt: skip
+        if (run_dir / "checkpoint").exists():
+            progress.say(f"{cell.name}: continuing from its checkpoint")
+            argv = [*CLI, "run", "--resume", str(run_dir), *common]
+        else:
+            if run_dir.exists():  # started but never checkpointed: nothing worth keeping
+                for path in sorted(run_dir.rglob("*"), reverse=True):
+                    path.unlink() if path.is_file() else path.rmdir()
+                run_dir.rmdir()
+            progress.say(f"{cell.name}: starting")
+            argv = [*CLI, "run", *VARIANTS[cell.variant], "--seed", str(cell.seed),
+                    "--run-dir", str(run_dir), *common,
+                    "--set", f"learner.compute_scale={args.compute_scale}"]  # fmt: skip
+        started = time.monotonic()
+        code, tail = _stream(argv, log, lambda line: progress.seen(cell.name, line)
+                             if _EVAL.match(line) else None)  # fmt: skip
+        stopped = next((m for m in map(_STOPPED.match, reversed(tail)) if m), None)
+        if stopped is not None and stopped.group(3) in _INTERRUPTED:
+            progress.finished(cell.name, f"interrupted ({stopped.group(3)}): run again to go on")
+            return
+        if code != 0 or stopped is None:
+            progress.finished(cell.name, f"FAILED (exit {code}); see {log}")
+            state.update(cell.name, failed=f"exit {code}: {tail[-1] if tail else ''}")
+            return
+        finished = {"stop_reason": stopped.group(3), "wall_s": time.monotonic() - started}
+        state.update(cell.name, run=finished, failed=None)
+    navigation = state.get(cell.name).get("navigation", {})
+    for case, flags in navigation_cases(cell, args):
+        if case in navigation:
+            continue
+        lines: list[str] = []
+        code, tail = _stream([*CLI, "navigate", str(run_dir), *flags], log, lines.append)
+        folder = re.search(r"recordings in (.+)$", tail[-1]) if tail else None
+        if code != 0 or folder is None:
+            navigation[case] = {"error": tail[-1] if tail else f"exit {code}"}
+        else:
+            navigation[case] = read_navigation(Path(folder.group(1)) / "results.csv")
+        state.update(cell.name, navigation=navigation)
+    progress.finished(cell.name, state.get(cell.name)["run"]["stop_reason"])
+
+
+def navigation_cases(cell: Cell, args: argparse.Namespace) -> list[tuple[str, list[str]]]:
+    trials = [
+        "--trials",
+        str(args.trials),
+        *(f for kv in args.navigation_set for f in ("--set", kv)),
+    ]
+    cases = [(maze.stem, ["--maze", str(maze), *trials]) for maze in args.mazes]
+    if cell.variant in RFQD and args.damage:
+        cases.append((f"damaged leg {args.damage}", ["--damage", str(args.damage), *trials]))
+    return cases
+
+
+def read_navigation(path: Path) -> dict:
+    with path.open(encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+    return {
+        "trials": len(rows),
+        "successes": sum(r["success"] in ("1", "True", "true") for r in rows),
+        "actions": [int(r["actions"]) for r in rows],
+    }
+
+
+# -- the table --------------------------------------------------------------------------------
+
+
+def _median_range(values: list[float], fmt: str = "{:.0f}") -> str:
+    if not values:
+        return "-"
+    med = fmt.format(statistics.median(values))
+    return (
+        med if len(values) == 1 else f"{med} ({fmt.format(min(values))}-{fmt.format(max(values))})"
+    )
+
+
+def cell_figures(run_dir: Path) -> dict:
+    """What the table reads off one finished run (its metrics, recording and checkpoint)."""
+    import numpy as np
+
+    from replay.report import safety_rates
+    from replay.run_data import load_run
+
+    run = load_run(run_dir)
+    m = run.metrics
+    evaluations, qd = m["evaluations"], m["qd_score"]
+    end_s = float(np.nanmax(m["run_time_s"])) if len(evaluations) else 0.0
+    executing = float(np.nansum(m["end_s"] - m["start_s"]))
+
+    def qd_at(k: int) -> float | None:
+        reached = np.flatnonzero(evaluations >= k)
+        return float(qd[reached[0]]) if len(reached) else None
+
+    rates = safety_rates(run)
+    return {
+        "executions": len(evaluations),
+        "run_time_s": end_s,
+        "duty_cycle": executing / end_s if end_s > 0 else float("nan"),
+        "qd_at": {str(k): qd_at(k) for k in QD_AT},
+        "final_qd_score": float(qd[-1]) if len(qd) else 0.0,
+        "final_coverage": float(m["coverage"][-1]) if len(qd) else 0.0,
+        "falls": rates["falls"],
+        "zone_exits": rates["zone exits"],
+    }
+
+
+def table(cells: list[Cell], args: argparse.Namespace, state: State) -> str:
+    variants = list(dict.fromkeys(c.variant for c in cells))
+    figures: dict[str, list[dict]] = {v: [] for v in variants}
+    reasons: dict[str, list[str]] = {v: [] for v in variants}
+    navigation: dict[str, dict[str, list[dict]]] = {v: {} for v in variants}
+    for cell in cells:
+        done = state.get(cell.name)
+        if not done.get("run"):
+            continue
+        figures[cell.variant].append(cell_figures(args.out / "runs" / cell.name))
+        reasons[cell.variant].append(done["run"]["stop_reason"])
+        for case, result in done.get("navigation", {}).items():
+            navigation[cell.variant].setdefault(case, []).append(result)
+    seeds = sorted({c.seed for c in cells})
+    lines = [f"Simulated, {args.hours} h per cell, seeds {seeds}, learner.compute_scale "
+             f"{args.compute_scale}; median over seeds (min-max); paper's number in [brackets].",
+             "", "| variant | cells | executions | ended by | falls | zone exits | duty cycle | "
+             + " | ".join(f"QD@{k}" for k in QD_AT) + " | final coverage |",
+             "|---" * (8 + len(QD_AT)) + "|"]  # fmt: skip
+    for v in variants:
+        fs, paper = figures[v], PAPER.get(v, {})
+        ended: dict[str, int] = {}
+        for reason in reasons[v]:
+            ended[reason] = ended.get(reason, 0) + 1
+        qd_cells = []
+        for k in QD_AT:
+            values = [f["qd_at"][str(k)] for f in fs if f["qd_at"][str(k)] is not None]
+            qd_cells.append(_median_range(values, "{:.1f}") if values else "-")
+        executions = _median_range([f["executions"] for f in fs])
+        exits = f"{sum(f['zone_exits'] for f in fs):.0f}"
+        lines.append(
+            f"| {v} | {len(fs)} | {executions}"
+            + (f" [{paper['executions']}]" if "executions" in paper else "")
+            + f" | {'; '.join(f'{n}x {r}' for r, n in ended.items()) or '-'} | "
+            + f"{sum(f['falls'] for f in fs):.0f} | {exits}"
+            + (f" [{paper['zone exits']}]" if "zone exits" in paper else "")
+            + f" | {_median_range([f['duty_cycle'] for f in fs], '{:.2f}')} | "
+            + " | ".join(qd_cells)
+            + f" | {_median_range([100 * f['final_coverage'] for f in fs], '{:.1f}')} % |"
+        )
+    cases = list(dict.fromkeys(c for v in variants for c in navigation[v]))
+    if cases:
+        lines += [
+            "",
+            "Navigation: goals reached / trials over all seeds, median actions (failures count "
+            "their actions).",
+            "",
+            "| variant | " + " | ".join(cases) + " |",
+            "|---" * (1 + len(cases)) + "|",
+        ]
+        for v in variants:
+            row = []
+            for case in cases:
+                results = [r for r in navigation[v].get(case, []) if "error" not in r]
+                if not results:
+                    row.append("-")
+                    continue
+                hits = sum(r["successes"] for r in results)
+                trials = sum(r["trials"] for r in results)
+                actions = [a for r in results for a in r["actions"]]
+                row.append(f"{hits}/{trials}, {statistics.median(actions):g} actions")
+            lines.append(f"| {v} | " + " | ".join(row) + " |")
+    failed = [c.name for c in cells if state.get(c.name).get("failed")]
+    if failed:
+        lines += ["", f"failed cells (see {args.out}/logs/): {', '.join(failed)}"]
+    return "\n".join(lines) + "\n"
+
+
+def figures(cells: list[Cell], args: argparse.Namespace, state: State) -> list[Path]:
+    """progress.png (every finished cell overlaid), navigation.png, each cell's report."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    from replay.report import write_comparison, write_report
+    from replay.run_data import load_run
+
+    runs = [load_run(args.out / "runs" / c.name) for c in cells if state.get(c.name).get("run")]
+    written = [p for run in runs for p in write_report(run)]
+    if len(runs) >= 2:
+        written.append(write_comparison(runs, args.out / "progress.png"))
+    bars: dict[str, dict[str, float]] = {}
+    for c in cells:
+        for case, r in state.get(c.name).get("navigation", {}).items():
+            if "error" not in r:
+                hit = bars.setdefault(c.variant, {})
+                hit[case] = hit.get(case, 0.0) + r["successes"] / max(1, r["trials"])
+    if bars:
+        figure = Figure(figsize=(10, 4), layout="constrained")
+        ax = figure.subplots()
+        cases = sorted({case for b in bars.values() for case in b})
+        width = 0.8 / len(bars)
+        seeds = {v: sum(1 for c in cells if c.variant == v) for v in bars}
+        for i, (v, hit) in enumerate(bars.items()):
+            xs = [j + i * width for j in range(len(cases))]
+            ax.bar(xs, [100 * hit.get(case, 0.0) / seeds[v] for case in cases], width, label=v)
+        ax.set_xticks([j + 0.4 - width / 2 for j in range(len(cases))], cases)
+        ax.set_ylabel("goals reached (% of trials)")
+        ax.legend()
+        path = args.out / "navigation.png"
+        figure.savefig(path, dpi=110)
+        written.append(path)
+    return written
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=ROOT / "runs" / "paper")
+    parser.add_argument("--seeds", type=int, default=4, help="seeds 0..N-1 (default 4)")
+    parser.add_argument("--hours", type=float, default=2.0, help="simulated time per cell")
+    parser.add_argument("--variants", nargs="+", default=DEFAULT_VARIANTS, choices=VARIANTS)
+    parser.add_argument("--jobs", type=int, default=max(1, (os.cpu_count() or 2) // 2))
+    parser.add_argument("--compute-scale", type=float, default=1.0)
+    parser.add_argument("--trials", type=int, default=5, help="navigation trials per maze")
+    parser.add_argument(
+        "--mazes", type=Path, nargs="*", default=sorted(MAZES.glob("*.toml")),
+        help="maze files (default: the shipped ones; none: no navigation)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--damage", type=int, default=1, help="leg for RF-QD's damaged case (0: none)"
+    )
+    parser.add_argument(
+        "--navigation-set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+        help="override a key for the navigation trials, e.g. navigation.max_actions=50",
+    )  # fmt: skip
+    parser.add_argument("--progress-s", type=float, default=60.0)
+    parser.add_argument("--table-only", action="store_true", help="print the table of what is done")
+    args = parser.parse_args(argv)
+    for name, value, low in (("--seeds", args.seeds, 1), ("--jobs", args.jobs, 1),
+                             ("--trials", args.trials, 1)):  # fmt: skip
+        if value < low:
+            parser.error(f"{name} {value}: must be at least {low}")
+    if not args.hours > 0 or not args.compute_scale > 0:
+        parser.error("--hours and --compute-scale must be > 0")
+    if not 0 <= args.damage <= 4:
+        parser.error(f"--damage {args.damage}: must be a leg 1-4, or 0 for none")
+    return args
+
+
+def finished(cell: Cell, args: argparse.Namespace, state: State) -> bool:
+    """Run and every navigation case done."""
+    done = state.get(cell.name)
+    cases = {case for case, _ in navigation_cases(cell, args)}
+    return bool(done.get("run")) and cases <= set(done.get("navigation", {}))
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    (args.out / "logs").mkdir(parents=True, exist_ok=True)
+    state = State(args.out / "cells.json")
+    cells = [Cell(v, s) for v in args.variants for s in range(args.seeds)]
+    if not args.table_only:
+        todo = [c for c in cells if not finished(c, args, state)]
+        progress = Progress(args.progress_s, len(todo))
+        progress.say(f"{len(cells)} cells, {len(cells) - len(todo)} done already; "
+                     f"{args.jobs} at a time; state in {state.path}")  # fmt: skip
+        with concurrent.futures.ThreadPoolExecutor(args.jobs) as pool:
+            for future in [pool.submit(run_cell, c, args, state, progress) for c in todo]:
+                future.result()
+        for path in figures(cells, args, state):
+            if path.parent == args.out:
+                print(f"wrote {path}")
+    text = table(cells, args, state)
+    (args.out / "paper.md").write_text(text, encoding="utf-8")
+    print(text, end="")
+    return 1 if any(state.get(c.name).get("failed") for c in cells) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

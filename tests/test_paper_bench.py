@@ -1,0 +1,77 @@
+"""bench/paper.py: cells run as processes, resume, the table and the figures (tiny budgets)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def paper_module():  # type: ignore[no-untyped-def]
+    spec = importlib.util.spec_from_file_location("paper_bench", ROOT / "bench" / "paper.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclasses look themselves up there
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.slow
+def test_cells_run_resume_and_fill_the_table(tmp_path: Path, capsys) -> None:
+    paper = paper_module()
+    out = tmp_path / "paper"
+    argv = [
+        "--out", str(out), "--seeds", "1", "--variants", "random", "map-elites",
+        "--trials", "1", "--mazes", str(ROOT / "rfqd_rt" / "mazes" / "default.toml"),
+        "--damage", "0", "--navigation-set", "navigation.max_actions=2", "--progress-s", "0",
+    ]  # fmt: skip
+    assert paper.main([*argv, "--hours", "0.004"]) == 0
+    state = json.loads((out / "cells.json").read_text())
+    assert set(state) == {"random-s0", "map-elites-s0"}
+    for cell in state.values():
+        assert cell["run"]["stop_reason"] == "time budget reached"
+        assert cell["navigation"]["default"]["trials"] == 1
+        assert cell["navigation"]["default"]["actions"] == [2]
+    first = paper.cell_figures(out / "runs" / "random-s0")
+    assert 0 < first["run_time_s"] <= 0.004 * 3600 + 6  # the budget, and the execution at its end
+    assert 0.5 < first["duty_cycle"] <= 1.0
+
+    # Run again: nothing is redone.
+    capsys.readouterr()
+    assert paper.main([*argv, "--hours", "0.004"]) == 0
+    assert "2 cells, 2 done already" in capsys.readouterr().out
+
+    # A cell cut short (its run not marked done) continues from its checkpoint, to the new budget.
+    state["random-s0"].pop("run")
+    (out / "cells.json").write_text(json.dumps(state))
+    assert paper.main([*argv, "--hours", "0.008"]) == 0
+    printed = capsys.readouterr().out
+    assert "random-s0: continuing from its checkpoint" in printed
+    assert "map-elites-s0: starting" not in printed
+    resumed = paper.cell_figures(out / "runs" / "random-s0")
+    assert resumed["run_time_s"] > 0.004 * 3600 + 6
+    assert resumed["executions"] > first["executions"]
+
+    # The table: a row per variant with its numbers, the navigation row, the figures.
+    table = (out / "paper.md").read_text()
+    rows = {line.split("|")[1].strip(): line for line in table.splitlines() if line.count("|") > 3}
+    assert "time budget reached" in rows["random"]
+    assert "0/1, 2 actions" in table
+    assert (out / "progress.png").stat().st_size > 0
+    assert (out / "navigation.png").stat().st_size > 0
+    assert (out / "runs" / "random-s0" / "report" / "archive.png").exists()
+
+
+def test_bad_arguments_are_one_line_errors(capsys) -> None:
+    paper = paper_module()
+    with pytest.raises(SystemExit):
+        paper.parse_args(["--seeds", "0"])
+    assert "--seeds 0: must be at least 1" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        paper.parse_args(["--damage", "7"])
+    assert "--damage 7: must be a leg 1-4" in capsys.readouterr().err
