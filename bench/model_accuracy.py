@@ -166,11 +166,14 @@ def print_run_blocks(run: Path, block: int) -> None:
     blocks = prediction_blocks(recorded_episodes(run), block=block)
     print(f"{run}: the model's picks (BSP and imagined homing), per block of {block} executions")
     print("| executions | picks | median error (cm) | median disagreement (cm) | "
-          "median error / disagreement |")  # fmt: skip
-    print("|---|---|---|---|---|")
+          "median error / disagreement | median predictive spread (cm) | median error / "
+          "predictive spread |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|")
     for b in blocks:
+        std, ratio = 100 * b.median_predicted_std_m, b.median_predictive_ratio
         print(f"| {b.first + 1}-{b.last + 1} | {b.picks} | {100 * b.median_error_m:.1f} | "
-              f"{100 * b.median_disagreement_m:.1f} | {b.median_ratio:.2f} |")  # fmt: skip
+              f"{100 * b.median_disagreement_m:.1f} | {b.median_ratio:.2f} | {std:.1f} | "
+              f"{ratio:.2f} |")  # fmt: skip
     if not blocks:
         print("(no execution chosen by the model in this run)")
 

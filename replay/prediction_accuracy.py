@@ -6,7 +6,9 @@ model predicted and the ensemble's disagreement; the recording also holds what t
 really did. :func:`prediction_blocks` groups those executions in blocks of consecutive
 executions and gives, per block, the median error of the prediction, the median
 disagreement and the median of their ratio: a calibrated model has errors about as large as
-its disagreement (ratio near 1); an over-confident one, a ratio well above 1.
+its disagreement (ratio near 1); an over-confident one, a ratio well above 1. The BSP's picks
+also carry the *predictive* spread (``predicted_std_m``: the disagreement and the noise the
+model predicts, :mod:`rfqd_rt.model`), and the blocks give the error's ratio to it too.
 """
 
 from __future__ import annotations
@@ -35,6 +37,9 @@ class PredictionBlock:
     median_error_m: float
     median_disagreement_m: float
     median_ratio: float  # of error to disagreement, pick by pick
+    # Of the picks that carry the predictive spread (recordings before it have none): NaN if none.
+    median_predicted_std_m: float = float("nan")
+    median_predictive_ratio: float = float("nan")  # of error to predictive spread
 
 
 def model_picks(episodes: Iterable[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
@@ -62,22 +67,31 @@ def prediction_blocks(
     """
     if block < 1:
         raise ValueError(f"block = {block}: must be at least 1")
-    by_block: dict[int, list[tuple[float, float]]] = {}
+    by_block: dict[int, list[tuple[float, float, float]]] = {}
     for e in model_picks(episodes):
         error = float(np.linalg.norm(np.subtract(e["descriptor_m"], e["predicted_descriptor_m"])))
+        std = e.get("predicted_std_m")
         by_block.setdefault(int(e["index"]) // block, []).append(
-            (error, float(e["disagreement_m"]))
+            (error, float(e["disagreement_m"]), float("nan") if std is None else float(std))
         )
     blocks = []
     for k in sorted(by_block):
-        errors, spreads = (np.array(v) for v in zip(*by_block[k], strict=True))
+        errors, spreads, stds = (np.array(v) for v in zip(*by_block[k], strict=True))
         ratios = errors / np.maximum(spreads, 1e-9)
+        has_std = np.isfinite(stds)
+        predictive = errors[has_std] / np.maximum(stds[has_std], 1e-9)
         blocks.append(
             PredictionBlock(
                 first=k * block, last=(k + 1) * block - 1, picks=len(errors),
                 median_error_m=float(np.median(errors)),
                 median_disagreement_m=float(np.median(spreads)),
                 median_ratio=float(np.median(ratios)),
+                median_predicted_std_m=(
+                    float(np.median(stds[has_std])) if has_std.any() else float("nan")
+                ),
+                median_predictive_ratio=(
+                    float(np.median(predictive)) if has_std.any() else float("nan")
+                ),
             )
         )  # fmt: skip
     return blocks

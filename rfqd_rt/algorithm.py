@@ -115,6 +115,7 @@ class Plan:
     predicted_descriptor: np.ndarray | None = None
     predicted_fitness: float | None = None
     disagreement: float | None = None
+    predicted_std: float | None = None  # the predictive spread of the end point (m)
     exploration: float | None = None  # eps at the predicted end
     safe_candidates: int | None = None
 
@@ -338,7 +339,8 @@ class RFQD:
                 genotype=np.asarray(s.genotype).copy(), mode=Mode.RECOVER,
                 reason="recovery: imagined", candidate_id=s.candidate_id,
                 predicted_descriptor=s.predicted_descriptor, predicted_fitness=s.predicted_fitness,
-                disagreement=s.disagreement, exploration=s.exploration,
+                disagreement=s.disagreement, predicted_std=s.predicted_std,
+                exploration=s.exploration,
             )  # fmt: skip
         if s is None or not s.chosen:
             # Nothing imagined yet (a model just adopted, or none at hand): exploring like
@@ -353,7 +355,7 @@ class RFQD:
             genotype=np.asarray(s.genotype).copy(), mode=Mode.EXPLORE, reason=reason,
             candidate_id=s.candidate_id, predicted_descriptor=s.predicted_descriptor,
             predicted_fitness=s.predicted_fitness, disagreement=s.disagreement,
-            exploration=s.exploration, safe_candidates=s.safe,
+            predicted_std=s.predicted_std, exploration=s.exploration, safe_candidates=s.safe,
         )  # fmt: skip
 
     def ask(self, context: Context) -> Plan:

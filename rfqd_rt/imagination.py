@@ -52,17 +52,22 @@ class Candidates:
     fitness: np.ndarray  # (n,)
     heading_change: np.ndarray  # (n,) predicted (rad)
     disagreement: np.ndarray  # (n,) (m)
+    # (n,) the predictive spread of the end point (m): the shortlist re-predicted from the
+    # robot's state has it (rfqd_rt.model's module docstring), imagined candidates do not.
+    predicted_std: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.ids)
 
     def take(self, positions: np.ndarray) -> Candidates:
         """The candidates at ``positions`` (copies)."""
+        std = self.predicted_std
         return Candidates(
             ids=self.ids[positions].copy(), genotypes=self.genotypes[positions].copy(),
             descriptors=self.descriptors[positions].copy(), fitness=self.fitness[positions].copy(),
             heading_change=self.heading_change[positions].copy(),
             disagreement=self.disagreement[positions].copy(),
+            predicted_std=None if std is None else std[positions].copy(),
         )  # fmt: skip
 
     def without(self, genotype: np.ndarray) -> Candidates:

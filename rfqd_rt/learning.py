@@ -119,6 +119,7 @@ class Selection:
     predicted_descriptor: np.ndarray | None = None  # (2,) m
     predicted_fitness: float | None = None
     disagreement: float | None = None  # m
+    predicted_std: float | None = None  # m: the predictive spread, when re-predicted
     exploration: float | None = None  # eps at the predicted end
     is_safe: bool = False
     stale: bool = False  # picked by the daemon from old candidates (its learner is lost)
@@ -137,6 +138,9 @@ def _selected(
         predicted_descriptor=candidates.descriptors[index].copy(),
         predicted_fitness=float(candidates.fitness[index]),
         disagreement=float(candidates.disagreement[index]),
+        predicted_std=(
+            None if candidates.predicted_std is None else float(candidates.predicted_std[index])
+        ),
         exploration=float(choice.exploration[index]), is_safe=is_safe,
     )  # fmt: skip
 
@@ -324,12 +328,14 @@ class ModelLearner:
     ) -> Candidates:
         """``candidates[positions]`` predicted again from ``state`` (37,), less those the
         model now predicts will tip the robot from there."""
-        rollout = self.model.rollout(state, candidates.genotypes[positions])
+        rollout = self.model.rollout(state, candidates.genotypes[positions], predictive=True)
         keep = ~predicted_tipping(rollout, self.imagination.max_tilt_rad)
+        assert rollout.end_std_m is not None
         return Candidates(
             ids=candidates.ids[positions][keep], genotypes=candidates.genotypes[positions][keep],
             descriptors=rollout.descriptors[keep], fitness=rollout.fitness[keep],
             heading_change=rollout.heading_change[keep], disagreement=rollout.disagreement[keep],
+            predicted_std=rollout.end_std_m[keep],
         )  # fmt: skip
 
     def fallback_candidates(self, limit: int) -> Candidates:

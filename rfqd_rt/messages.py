@@ -148,6 +148,8 @@ class EpisodeMessage(Message):
     verdict: Literal["added", "kept", "replaced", "rejected", "not judged"]
     predicted_descriptor_m: tuple[Finite, Finite] | None = None
     disagreement_m: Finite | None = None
+    # The predictive spread of the end point: disagreement and the model's own noise (m).
+    predicted_std_m: Finite | None = None
     start_s: Finite
     end_s: Finite
     missed_ticks: int = Field(ge=0)
@@ -424,6 +426,7 @@ class ChosenCandidate(BaseModel):
     predicted_descriptor_m: tuple[Finite, Finite]
     predicted_fitness: Finite
     disagreement_m: Finite
+    predicted_std_m: Finite | None = None
     exploration: Finite
     is_safe: bool
 

@@ -19,7 +19,17 @@ best weights are kept; retraining starts from the current weights (warm start).
 
 Rollouts run all candidates and all members at once, each member propagating its own mean
 prediction; the descriptor is the members' mean final position, the disagreement the
-spread (RMS distance to that mean) of the members' final positions.
+spread (RMS distance to that mean) of the members' final positions. Asked for
+(``predictive=True``: the BSP's shortlist), a rollout also gives the *predictive* spread of
+the end point, ``sqrt(disagreement^2 + a^2)`` with ``a^2`` the members' mean of the
+per-step variances they predict for (dx, dy), summed over the steps (moment matching, the
+steps' noise taken as independent). Why: the disagreement alone leaves out the noise the
+model knows it cannot predict. Measured offline (two sets of 300 executions of MAP-Elites
+offspring on the simulated Qutee, the last 60 held out; ``bench/model_accuracy.py
+--diagnose``): median error / disagreement 1.90 and 1.81, error / predictive spread 1.40
+and 1.30 (on the 15 most novel predictions: 2.11 and 2.13 against 1.75 and 1.73). PETS's
+sampling propagation (8 particles per member) calibrates as well (1.30) at 8 times the
+cost, and its mean is no more accurate.
 
 Weights (with normaliser and optimiser state) save to and load from ``safetensors`` bytes:
 no pickle anywhere. (~440 lines: network, wrapper and trainer, each small.)
@@ -76,6 +86,8 @@ class Rollout:
     # (n,): the largest tilt from upright (rad) of the members' mean roll and pitch along the
     # imagined execution, start included: what the BSP holds against robot.fall_tilt_rad.
     max_tilt_rad: np.ndarray | None = None
+    # (n,): the predictive spread of the final (x, y) (module docstring), m; None if not asked.
+    end_std_m: np.ndarray | None = None
 
 
 def _tilt(invariant: torch.Tensor) -> torch.Tensor:
@@ -321,11 +333,14 @@ class ProbabilisticEnsemble:
         genotypes: np.ndarray,
         *,
         keep_trajectories: bool = False,
+        predictive: bool = False,
     ) -> Rollout:
         """Imagine one execution of each genotype from its start state (or a shared one).
 
         ``start_states``: (37,) shared by all, or (n, 37); ``genotypes``: (n, 24). Positions
         are in the frame of the start pose, so the descriptor is directly the final (x, y).
+        ``predictive``: also the predictive spread of the end point (``end_std_m``), at the
+        cost of the variance head (about 6 % more arithmetic).
         """
         actions = step_actions(
             genotypes, self.controller, control_hz=self.control_hz,
@@ -344,9 +359,18 @@ class ProbabilisticEnsemble:
             trajectory = [torch.stack([x, y, yaw], dim=-1)] if keep_trajectories else None
             in_mean, in_std = self._in_mean, self._in_std
             max_tilt = _tilt(inv.mean(dim=0))
+            noise_var = torch.zeros(E, n, device=self.device) if predictive else None
+            out_var = self._out_std[:2] ** 2
             for k in range(self.steps):
                 features = torch.cat([inv, act[:, k].expand(E, -1, -1)], dim=-1)
-                delta = self.denormalize_outputs(self.net.mean_only((features - in_mean) / in_std))
+                x_in = (features - in_mean) / in_std
+                if noise_var is None:
+                    delta = self.denormalize_outputs(self.net.mean_only(x_in))
+                else:
+                    mean, logvar = self.net(x_in)
+                    delta = self.denormalize_outputs(mean)
+                    # var(dx) + var(dy) in metres: rotation-invariant, so no heading needed.
+                    noise_var = noise_var + (torch.exp(logvar[..., :2]) * out_var).sum(dim=-1)
                 c, s = torch.cos(yaw), torch.sin(yaw)
                 x = x + c * delta[..., 0] - s * delta[..., 1]
                 y = y + s * delta[..., 0] + c * delta[..., 1]
@@ -359,6 +383,9 @@ class ProbabilisticEnsemble:
             mean_xy = members_xy.mean(dim=0)
             spread = ((members_xy - mean_xy) ** 2).sum(dim=-1).mean(dim=0).sqrt()
             mean_yaw = torch.atan2(torch.sin(yaw.double()).mean(0), torch.cos(yaw.double()).mean(0))
+            end_std = None
+            if noise_var is not None:
+                end_std = (spread**2 + noise_var.double().mean(dim=0)).sqrt().cpu().numpy()
         descriptors = mean_xy.cpu().numpy()
         fitness = arc_fitness_batch(descriptors[:, 0], descriptors[:, 1], mean_yaw.cpu().numpy())
         return Rollout(
@@ -371,6 +398,7 @@ class ProbabilisticEnsemble:
                 torch.stack(trajectory, dim=2).double().cpu().numpy() if trajectory else None
             ),
             max_tilt_rad=max_tilt.double().cpu().numpy(),
+            end_std_m=end_std,
         )
 
     # -- persistence ---------------------------------------------------------------------------

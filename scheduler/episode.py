@@ -122,7 +122,8 @@ def episode_messages(
                 tuple(plan.predicted_descriptor.tolist())
                 if plan.predicted_descriptor is not None else None
             ),
-            disagreement_m=plan.disagreement, start_s=trace.start_s, end_s=trace.end_s,
+            disagreement_m=plan.disagreement, predicted_std_m=plan.predicted_std,
+            start_s=trace.start_s, end_s=trace.end_s,
             missed_ticks=trace.missed_ticks, max_lateness_s=trace.max_lateness_s,
             model_version=report.model_version, archive_id=plan.archive_id,
         ),

@@ -913,7 +913,7 @@ def _selection(outcome: Any) -> Selection | None:
         offered=outcome.offered, safe=outcome.safe, candidate_id=c.candidate_id,
         genotype=np.array(c.genotype), predicted_descriptor=np.array(c.predicted_descriptor_m),
         predicted_fitness=c.predicted_fitness, disagreement=c.disagreement_m,
-        exploration=c.exploration, is_safe=c.is_safe,
+        predicted_std=c.predicted_std_m, exploration=c.exploration, is_safe=c.is_safe,
     )  # fmt: skip
 
 

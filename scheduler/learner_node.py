@@ -625,6 +625,7 @@ def _select_outcome(selection: Selection) -> msg.SelectOutcome:
             predicted_descriptor_m=tuple(selection.predicted_descriptor.tolist()),
             predicted_fitness=float(selection.predicted_fitness or 0.0),
             disagreement_m=float(selection.disagreement or 0.0),
+            predicted_std_m=selection.predicted_std,
             exploration=float(selection.exploration or 0.0), is_safe=selection.is_safe,
         )  # fmt: skip
     return msg.SelectOutcome(offered=selection.offered, safe=selection.safe, chosen=chosen)

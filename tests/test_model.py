@@ -172,3 +172,35 @@ def test_targets_are_in_the_heading_frame() -> None:
 def test_transitions_validate_shapes() -> None:
     with pytest.raises(ValueError, match="transitions: shapes"):
         Transitions(np.zeros((3, 37)), np.zeros((3, 12)), np.zeros((3, 37)))
+
+
+def test_the_predictive_spread_adds_the_noise_the_model_predicts_to_its_disagreement() -> None:
+    # Every step moves the body 2 cm forward, with 1 cm of noise in x and in y, whatever the
+    # state or the action: after `steps` independent steps the end point's spread is
+    # sqrt(steps x 2 x 1e-4) m, which the members agree on (little disagreement).
+    from rfqd_rt.controller import step_actions
+
+    rng = np.random.default_rng(5)
+    model = ensemble()
+    genotypes = rng.random((200, 24))
+    actions = step_actions(
+        genotypes, model.controller, control_hz=50.0, step_hz=model.config.step_hz,
+        steps=model.steps,
+    ).reshape(-1, 24)  # fmt: skip
+    n = len(actions)
+    inv = np.zeros((n, INVARIANT_DIM))
+    noise = rng.normal(0.0, 0.01, (n, 2))
+    after = np.column_stack([0.02 + noise[:, 0], noise[:, 1], np.zeros(n)])
+    model.train(
+        Transitions(join_state(np.zeros((n, 3)), inv), actions, join_state(after, inv)), rng
+    )
+    start = join_state(np.zeros(3), np.zeros(INVARIANT_DIM))
+    plain = model.rollout(start, genotypes[:20])
+    assert plain.end_std_m is None
+    rollout = model.rollout(start, genotypes[:20], predictive=True)
+    np.testing.assert_allclose(rollout.descriptors, plain.descriptors, atol=1e-6)  # same means
+    assert rollout.end_std_m is not None
+    expected = np.sqrt(model.steps * 2 * 1e-4)
+    assert np.median(rollout.end_std_m) == pytest.approx(expected, rel=0.3)
+    assert np.all(rollout.end_std_m >= rollout.disagreement)
+    assert np.median(rollout.disagreement) < 0.5 * expected

@@ -37,3 +37,17 @@ def test_blocks_give_median_error_disagreement_and_their_ratio() -> None:
     assert (second.first, second.picks, second.median_ratio) == (5, 1, pytest.approx(3.0))
     with pytest.raises(ValueError, match="block = 0"):
         prediction_blocks(episodes, block=0)
+
+
+def test_blocks_give_the_ratio_to_the_predictive_spread_where_picks_carry_it() -> None:
+    with_std = [
+        {**_episode(i, "bsp", (0.1 * (i + 1), 0.0), (0.0, 0.0), 0.05), "predicted_std_m": 0.1}
+        for i in range(3)
+    ]
+    older = _episode(3, "bsp", (0.4, 0.0), (0.0, 0.0), 0.1)  # recorded before the field
+    (block,) = prediction_blocks([*with_std, older], block=10)
+    assert block.picks == 4
+    assert block.median_predicted_std_m == pytest.approx(0.1)
+    assert block.median_predictive_ratio == pytest.approx(2.0)  # 0.1, 0.2, 0.3 over 0.1
+    (none,) = prediction_blocks([older], block=10)
+    assert none.median_predictive_ratio != none.median_predictive_ratio  # NaN: nothing to say
