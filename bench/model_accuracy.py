@@ -13,11 +13,34 @@ Prints the median and mean error (cm) of both, and the training report.
 
     .venv/bin/python bench/model_accuracy.py [--evaluations 300] [--test 50] [--seed 0]
 
+With ``--diagnose`` it also says where the error comes from (what the issue on the model's
+over-confidence asked to measure), on the same held-out controllers:
+
+- *teacher-forced*: each step predicted from the **measured** state, the predicted
+  displacements summed: if this is as large as the free rollout's error, the error is in
+  the one-step displacement, not in the rollout compounding drift of the state;
+- the same two on the last ``--test`` **training** executions (what the model fits of what
+  it has seen, against the floor set by the robot's repeatability);
+- the error on the ``--test // 4`` held-out controllers predicted most novel against the
+  training executions (the BSP's selection, which picks where the model is most wrong);
+- calibration: median error / disagreement, and / the predictive spread
+  (``Rollout.end_std_m``).
+
 With ``--run RUN_DIR`` it reads a recorded run instead and reports, per ``--block`` of
 executions, the error of the model on the controllers the BSP actually chose and its ratio to
 the ensemble's disagreement (:mod:`replay.prediction_accuracy`).
 
     .venv/bin/python bench/model_accuracy.py --run runs/<id> [--block 30]
+
+Measured 2026-12-17 (``--evaluations 300 --test 60 --diagnose``, data seeds 0 and 1):
+free rollout 10.1 / 6.5 cm, teacher-forced 9.7 / 7.8 cm (the one-step displacement, not
+compounding); on training executions 6.7 / 5.4 cm; the 15 most novel 14.8 / 9.3 cm; error /
+disagreement 1.90 / 1.81, error / predictive spread 1.40 / 1.30. The same controller run 5
+times reset-free lands within a median 2.1 cm of its mean (10 controllers): the floor.
+Tried and not kept (same data): 300 epochs with patience 30 (10.8 cm), 200 hidden units
+(11.9), a holdout of whole executions for early stopping (11.2), the pose-change outputs
+weighted 10 or 30 times in the loss (9.5 / 6.3 and 9.6: within the training-seed spread of
+about 1.5 cm, and it fits the other 33 outputs worse).
 """
 
 from __future__ import annotations
@@ -34,7 +57,7 @@ from replay.buffer import TransitionBuffer
 from replay.prediction_accuracy import prediction_blocks, recorded_episodes
 from rfqd_rt.config import ExperimentConfig, parse_config
 from rfqd_rt.controller import PeriodicGaitController
-from rfqd_rt.model import ProbabilisticEnsemble, Transitions, execution_transitions
+from rfqd_rt.model import ProbabilisticEnsemble, TrainReport, Transitions, execution_transitions
 from rfqd_rt.qd import MapElites
 from rfqd_rt.seeding import rng_for
 from rfqd_rt.task import arc_fitness, descriptor
@@ -137,15 +160,22 @@ def load_records(path: Path) -> list[dict]:
     ]
 
 
-def evaluate(config: ExperimentConfig, records: list[dict], test: int, seed: int) -> dict:
-    train, held_out = records[:-test], records[-test:]
+def trained_model(
+    config: ExperimentConfig, train: list[dict], seed: int
+) -> tuple[ProbabilisticEnsemble, TrainReport]:
+    """The ensemble trained on the executions ``train``, and its training report."""
     buffer = TransitionBuffer(config.model.buffer_capacity)
     for i, r in enumerate(train):
         buffer.add(r["transitions"], i)
     model = ProbabilisticEnsemble(
         config.model, config.controller, control_hz=config.robot.control_hz, seed=seed
     )
-    report = model.train(buffer.transitions(), rng_for(seed, "training"))
+    return model, model.train(buffer.transitions(), rng_for(seed, "training"))
+
+
+def evaluate(config: ExperimentConfig, records: list[dict], test: int, seed: int) -> dict:
+    train, held_out = records[:-test], records[-test:]
+    model, report = trained_model(config, train, seed)
     starts = np.stack([r["start_state"] for r in held_out])
     genotypes = np.stack([r["genotype"] for r in held_out])
     truth = np.stack([r["descriptor"] for r in held_out])
@@ -158,7 +188,62 @@ def evaluate(config: ExperimentConfig, records: list[dict], test: int, seed: int
         "model_cm": model_error * 100,
         "constant_cm": constant_error * 100,
         "disagreement_cm": rollout.disagreement * 100,
+        "model": model,
     }
+
+
+def _integrated(displacements: np.ndarray, headings: np.ndarray) -> np.ndarray:
+    """Sum per-step (dx, dy) given in each step's heading frame, headings (steps,): (2,)."""
+    c, s = np.cos(headings), np.sin(headings)
+    return np.array([(c * displacements[:, 0] - s * displacements[:, 1]).sum(),
+                     (s * displacements[:, 0] + c * displacements[:, 1]).sum()])  # fmt: skip
+
+
+def diagnose(
+    config: ExperimentConfig, model: ProbabilisticEnsemble, records: list[dict], test: int
+) -> None:
+    """Where the error of ``model`` (trained on all but the last ``test`` records) comes
+    from (module docstring), printed."""
+    from rfqd_rt.archive import knn_novelty
+    from rfqd_rt.model import model_targets
+
+    train, held_out = records[:-test], records[-test:]
+
+    def errors(group: list[dict]) -> dict[str, np.ndarray]:
+        truth = np.stack([r["descriptor"] for r in group])
+        starts = np.stack([r["start_state"] for r in group])
+        genotypes = np.stack([r["genotype"] for r in group])
+        rollout = model.rollout(starts, genotypes, predictive=True)
+        forced = []
+        for r in group:
+            t = r["transitions"]
+            predicted = model.predict(t.states, t.actions)[0].mean(axis=0)
+            measured = model_targets(t.states, t.next_states)
+            headings = np.concatenate([[0.0], np.cumsum(measured[:-1, 2])])  # measured headings
+            forced.append(_integrated(predicted[:, :2], headings))
+        assert rollout.end_std_m is not None
+        return {
+            "free": np.linalg.norm(rollout.descriptors - truth, axis=1),
+            "forced": np.linalg.norm(np.stack(forced) - truth, axis=1),
+            "disagreement": rollout.disagreement, "std": rollout.end_std_m,
+            "descriptors": rollout.descriptors,
+        }  # fmt: skip
+
+    held, fitted = errors(held_out), errors(train[-test:])
+    seen = np.stack([r["descriptor"] for r in train])
+    novel = np.argsort(-knn_novelty(seen, held["descriptors"], config.archive.k))[: test // 4]
+    cm = 100.0
+    print(f"diagnosis ({test} held-out controllers, median):")
+    print(f"  free rollout {cm * np.median(held['free']):.1f} cm, teacher-forced "
+          f"{cm * np.median(held['forced']):.1f} cm")  # fmt: skip
+    print(f"  on {test} training executions: free {cm * np.median(fitted['free']):.1f} cm, "
+          f"teacher-forced {cm * np.median(fitted['forced']):.1f} cm")  # fmt: skip
+    print(f"  the {len(novel)} predicted most novel: {cm * np.median(held['free'][novel]):.1f} cm")
+    for name, key in (("disagreement", "disagreement"), ("predictive spread", "std")):
+        ratio = held["free"] / np.maximum(held[key], 1e-9)
+        spread = cm * np.median(held[key])
+        print(f"  error / {name}: {np.median(ratio):.2f} (the most novel: "
+              f"{np.median(ratio[novel]):.2f}), {name} {spread:.1f} cm")  # fmt: skip
 
 
 def print_run_blocks(run: Path, block: int) -> None:
@@ -196,6 +281,9 @@ def main() -> None:
         help="instead: the error on a recorded run's own picks (the BSP's), per block",
     )  # fmt: skip
     parser.add_argument("--block", type=int, default=30, help="executions per block (--run)")
+    parser.add_argument(
+        "--diagnose", action="store_true", help="also where the error comes from (above)"
+    )
     args = parser.parse_args()
     if args.run is not None:
         print_run_blocks(args.run, args.block)
@@ -227,6 +315,8 @@ def main() -> None:
     corr = np.corrcoef(result["disagreement_cm"], m)[0, 1]
     print(f"  disagreement median {np.median(result['disagreement_cm']):.1f} cm, "
           f"correlation with error {corr:+.2f}")  # fmt: skip
+    if args.diagnose:
+        diagnose(config, result["model"], records, args.test)
 
 
 if __name__ == "__main__":
