@@ -449,6 +449,7 @@ class CandidatesBlock(BaseModel):
     fitness: list[Finite]
     heading_change_rad: list[Finite]
     disagreement_m: list[Finite]
+    predicted_std_m: list[Finite] | None = None  # re-predicted from the robot's state only
 
 
 class ShortlistOutcome(BaseModel):

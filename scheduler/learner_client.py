@@ -930,7 +930,11 @@ def _candidates(block: msg.CandidatesBlock) -> Candidates:
         fitness=np.array(block.fitness, dtype=np.float64),
         heading_change=np.array(block.heading_change_rad, dtype=np.float64),
         disagreement=np.array(block.disagreement_m, dtype=np.float64),
-    )
+        predicted_std=(
+            None if block.predicted_std_m is None
+            else np.array(block.predicted_std_m, dtype=np.float64)
+        ),
+    )  # fmt: skip
 
 
 def _delta_message(delta: ArchiveDelta) -> msg.ArchiveDeltaMessage:

@@ -611,6 +611,9 @@ def _block(candidates: Candidates) -> msg.CandidatesBlock:
         descriptors_m=[tuple(d) for d in candidates.descriptors.tolist()],
         fitness=candidates.fitness.tolist(), heading_change_rad=candidates.heading_change.tolist(),
         disagreement_m=candidates.disagreement.tolist(),
+        predicted_std_m=(
+            None if candidates.predicted_std is None else candidates.predicted_std.tolist()
+        ),
     )  # fmt: skip
 
 

@@ -152,6 +152,8 @@ def pack_candidates(candidates: Candidates, *, session: str, model_version: int)
         "descriptors": candidates.descriptors, "fitness": candidates.fitness,
         "heading_change": candidates.heading_change, "disagreement": candidates.disagreement,
     }  # fmt: skip
+    if candidates.predicted_std is not None:
+        tree["predicted_std"] = candidates.predicted_std
     return pack_tagged("candidates", session=session, seq=0, model_version=model_version, tree=tree)
 
 
@@ -168,6 +170,9 @@ def unpack_candidates(payload: bytes) -> tuple[Candidates, Tagged]:
             fitness=np.asarray(t["fitness"], dtype=np.float64),
             heading_change=np.asarray(t["heading_change"], dtype=np.float64),
             disagreement=np.asarray(t["disagreement"], dtype=np.float64),
+            predicted_std=(
+                np.asarray(t["predicted_std"], dtype=np.float64) if "predicted_std" in t else None
+            ),
         )
     except (KeyError, TypeError, ValueError) as err:
         raise ValueError(f"candidates payload damaged ({err})") from None
