@@ -30,6 +30,9 @@ fitness against evaluations and against time, every cell overlaid), ``navigation
 ``learner.compute_scale`` should make sequential RF-QD stand for its training as the
 paper's robot did (duty cycle about 0.42): the table prints each variant's duty cycle (the
 share of run time spent executing); scale up if sequential RF-QD's is above 0.42.
+
+(~440 lines, one script: the cells and their runner, the resumable state, the table and
+the figures, each a few functions; nothing here is imported by the packages.)
 """
 
 from __future__ import annotations

@@ -32,7 +32,7 @@ sampling propagation (8 particles per member) calibrates as well (1.30) at 8 tim
 cost, and its mean is no more accurate.
 
 Weights (with normaliser and optimiser state) save to and load from ``safetensors`` bytes:
-no pickle anywhere. (~440 lines: network, wrapper and trainer, each small.)
+no pickle anywhere. (~480 lines: network, wrapper and trainer, each small.)
 """
 
 from __future__ import annotations

@@ -17,7 +17,7 @@ Commands:
 Every command takes ``--config PATH`` (default ``./config.toml``) and ``--set section.key=value``
 (repeatable) to override single keys; ``run`` also has shortcuts for the keys changed most.
 
-Why ~630 lines: most of it is the argparse declaration of every command with its help text
+Why ~720 lines: most of it is the argparse declaration of every command with its help text
 (what ``--help`` prints); each command's body is a few lines that import its module lazily
 (so ``rfqd-rt --help`` imports no torch, zenoh or pybullet).
 """

@@ -39,7 +39,7 @@ robot goes on with the last model, selecting from the last candidates the learne
 (then as no-DA does, from Iso+LineDD offspring), and a learner that comes back is synced
 from the daemon's archive, buffer and last model and adopted at its next retraining.
 
-Why ~950 lines, the largest module: it is the daemon's side of one protocol with one
+Why ~970 lines, the largest module: it is the daemon's side of one protocol with one
 ordering invariant (jobs numbered and served in order, results held until their simulated
 cost has passed), and the schedules, the cost holds and the loss handling all read and move
 the same job sequence. The next split, when it is needed: the loss handling (watchdog
