@@ -183,9 +183,10 @@ class NavigationConfig:
     stop_on_collision: bool = key(False, "end a trial (failed) at its first touch of a wall")
     learning: bool = key(True, "update the repertoire's GP with each action's outcome (RTE)")
     uncertainty_weight: float = key(
-        1.0,
+        0.0,
         "pick the controller minimising sqrt(d^2 + this x the GP's end-point variance), d its "
-        "predicted distance to the waypoint (0: the mean alone, as the RTE paper)",
+        "predicted distance to the waypoint (0: the mean alone, as the RTE paper; 1 measured "
+        "worse)",
         ge=0,
     )
     gp_length_scale_m: float = key(0.1, "GP kernel length scale in descriptor space (m)", gt=0)

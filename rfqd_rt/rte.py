@@ -16,12 +16,17 @@ than refitted, as in the RTE paper. scikit-learn would be a new dependency for a
 
 :func:`choose_action` picks the controller whose predicted end point, applied from the
 robot's pose, lands nearest the next waypoint without its straight move crossing a wall,
-the distance counted with the GP's uncertainty about that end point: the root of the
-expected squared distance, ``sqrt(d^2 + w (var_dx + var_dy))``. With ``w = 0`` (the RTE
-paper) a larger repertoire offers more controllers whose *recorded* outcome happens to land
-on the waypoint, and the best-looking one is the most likely to be wrong; with ``w = 1`` a
-controller the robot has just been seen to do (posterior variance near the noise) beats an
-untried one whose record lands a few centimetres closer.
+the distance optionally counted with the GP's uncertainty about that end point: the root
+of the expected squared distance, ``sqrt(d^2 + w (var_dx + var_dy))``. The idea: with
+``w = 0`` (the RTE paper) a larger repertoire offers more controllers whose *recorded*
+outcome happens to land on the waypoint, and the best-looking one is the most likely to be
+wrong; with ``w = 1`` a controller the robot has just been seen to do (posterior variance
+near the noise) beats an untried one whose record lands a few centimetres closer. Measured
+(``bench/navigation.py --weights 0 1 --sizes 30``, a 200-evaluation RF-QD archive of 88
+controllers, the default maze, 5 trials): ``w = 0`` reached the goal 5/5 with 30 and with
+88 controllers (median 13 and 15 actions), ``w = 1`` 3/5 and 4/5 (15 and 25 actions),
+repeating seen controllers into the walls (35 collisions per trial against 8). So the
+default stays 0 (``navigation.uncertainty_weight``).
 """
 
 from __future__ import annotations
