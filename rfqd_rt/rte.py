@@ -23,10 +23,11 @@ outcome happens to land on the waypoint, and the best-looking one is the most li
 wrong; with ``w = 1`` a controller the robot has just been seen to do (posterior variance
 near the noise) beats an untried one whose record lands a few centimetres closer. Measured
 (``bench/navigation.py --weights 0 1 --sizes 30``, a 200-evaluation RF-QD archive of 88
-controllers, the default maze, 5 trials): ``w = 0`` reached the goal 5/5 with 30 and with
-88 controllers (median 13 and 15 actions), ``w = 1`` 3/5 and 4/5 (15 and 25 actions),
-repeating seen controllers into the walls (35 collisions per trial against 8). So the
-default stays 0 (``navigation.uncertainty_weight``).
+controllers, the three shipped mazes, 5 trials): ``w = 1`` was never better; on the default
+maze ``w = 0`` reached the goal 5/5 with 30 and with 88 controllers (median 13 and 15
+actions), ``w = 1`` 3/5 and 4/5 (15 and 25 actions), repeating seen controllers into the
+walls (35 collisions per trial against 8). So the default stays 0
+(``navigation.uncertainty_weight``); the README has the three mazes.
 """
 
 from __future__ import annotations
