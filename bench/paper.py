@@ -43,6 +43,7 @@ import csv
 import json
 import os
 import re
+import shutil
 import statistics
 import subprocess
 import sys
@@ -167,9 +168,7 @@ def run_cell(cell: Cell, args: argparse.Namespace, state: State, progress: Progr
             argv = [*CLI, "run", "--resume", str(run_dir), *common]
         else:
             if run_dir.exists():  # started but never checkpointed: nothing worth keeping
-                for path in sorted(run_dir.rglob("*"), reverse=True):
-                    path.unlink() if path.is_file() else path.rmdir()
-                run_dir.rmdir()
+                shutil.rmtree(run_dir)
             progress.say(f"{cell.name}: starting")
             argv = [*CLI, "run", *VARIANTS[cell.variant], "--seed", str(cell.seed),
                     "--run-dir", str(run_dir), *common,

@@ -13,6 +13,7 @@ import numpy as np
 __all__ = [
     "Pose2D",
     "euler_from_quaternion",
+    "quaternion_about_axis",
     "quaternion_from_rotation_vector",
     "quaternion_multiply",
     "tilt_from_quaternion",
@@ -48,6 +49,16 @@ def quaternion_from_rotation_vector(r: np.ndarray) -> np.ndarray:
         return np.array([0.0, 0.0, 0.0, 1.0])
     axis = np.asarray(r, dtype=float) / angle
     return np.concatenate([axis * math.sin(angle / 2.0), [math.cos(angle / 2.0)]])
+
+
+def quaternion_about_axis(axis: tuple[float, float, float], angle_rad: float) -> np.ndarray:
+    """Unit quaternion (x, y, z, w) of a rotation by ``angle_rad`` about ``axis`` (any length;
+    a zero axis gives a zero vector part). In plain ``math``: the Foxglove scene calls it 12
+    times per joint message, where the numpy version was 4 % of a profiled run's loop."""
+    norm = math.sqrt(axis[0] * axis[0] + axis[1] * axis[1] + axis[2] * axis[2]) or 1.0
+    half = 0.5 * angle_rad
+    s = math.sin(half) / norm
+    return np.array((axis[0] * s, axis[1] * s, axis[2] * s, math.cos(half)))
 
 
 def quaternion_multiply(a_xyzw: np.ndarray, b_xyzw: np.ndarray) -> np.ndarray:

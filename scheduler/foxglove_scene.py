@@ -62,6 +62,7 @@ from drivers.qutee_urdf import qutee_urdf
 from replay.recorder import VIEW_SEGMENT
 from rfqd_rt import messages as msg
 from rfqd_rt.config import FoxgloveConfig
+from rfqd_rt.pose import quaternion_about_axis as _about
 from rfqd_rt.pose import quaternion_multiply, yaw_from_quaternion
 
 __all__ = [
@@ -185,16 +186,6 @@ def viewable_urdf(urdf: str) -> str:
     """``urdf`` as the 3D panel can draw it: capsules (which URDF viewers do not know)
     become cylinders of the same radius and length; joints and frames are untouched."""
     return urdf.replace("<capsule ", "<cylinder ")
-
-
-def _about(axis: tuple[float, float, float], angle_rad: float) -> np.ndarray:
-    """The quaternion (x, y, z, w) of a rotation by ``angle_rad`` about ``axis``."""
-    # Closed form with math, not quaternion_from_rotation_vector: 12 joints x 50 Hz of
-    # numpy calls were 4 % of a profiled run's loop.
-    norm = math.sqrt(axis[0] * axis[0] + axis[1] * axis[1] + axis[2] * axis[2]) or 1.0
-    half = 0.5 * angle_rad
-    s = math.sin(half) / norm
-    return np.array((axis[0] * s, axis[1] * s, axis[2] * s, math.cos(half)))
 
 
 def _from_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
