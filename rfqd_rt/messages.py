@@ -356,6 +356,7 @@ class TellJob(BaseModel):
     genotype: Genotype
     candidate_id: int | None = None
     archive: ArchiveDeltaMessage
+    time_s: Finite | None = None  # the daemon's clock when it told (a fleet's progress)
 
 
 class SnapshotJob(BaseModel):
@@ -458,6 +459,8 @@ class ShortlistOutcome(BaseModel):
     offered: int = Field(ge=0)
     model_version: int = Field(ge=0)
     shortlist: CandidatesBlock
+    # A fleet's learner: the shared archive's descriptors, for the final choice's novelty.
+    archive_descriptors_m: list[tuple[Finite, Finite]] | None = None
 
 
 class TellOutcome(BaseModel):
@@ -546,12 +549,29 @@ class LearnerStatusMessage(Message):
     dropped_messages: int = Field(ge=0)
 
 
+class FleetArchiveMessage(Message):
+    """A fleet's shared archive after one robot's execution was judged into it (published by
+    the fleet's learner on ``rfqd/<fleet>/fleet/archive``)."""
+
+    topic: ClassVar[str] = "fleet/archive"
+    origin: ClassVar[str] = "learner"
+    robot: str = Field(min_length=1, max_length=128)  # whose execution it was
+    episode: int = Field(ge=0)  # its index on that robot
+    robot_time_s: Finite | None = None  # that robot's clock when it was judged
+    evaluations: int = Field(ge=0)  # judged into the shared archive, all robots
+    robots: dict[str, int]  # of which each robot's
+    size: int = Field(ge=0)
+    coverage: Finite
+    qd_score: Finite
+    max_fitness: Finite | None
+
+
 _ALL: tuple[type[Message], ...] = (
     MocapMessage, StateMessage, JointsMessage, CommandMessage, EpisodeMessage,
     TransitionsMessage, ModelMessage, CandidatesMessage, ArchiveMessage, ElitesMessage,
     SafetyMessage,
     StatusMessage, ControlMessage, LearnerJobMessage, LearnerResultMessage,
-    LearnerProgressMessage, LearnerStatusMessage,
+    LearnerProgressMessage, LearnerStatusMessage, FleetArchiveMessage,
 )  # fmt: skip
 TOPICS: dict[str, type[Message]] = {cls.topic: cls for cls in _ALL}
 WEIGHTS_TOPIC = "model/weights"

@@ -13,6 +13,8 @@ Commands:
     rfqd-rt calibrate  measure the learner's cost model on this machine, printed as TOML
     rfqd-rt check-hardware  what is on the servo bus and the mocap stream ([servos], [tracker])
     rfqd-rt navigate a run's repertoire through a maze (A* + Reset-free Trial-and-Error)
+    rfqd-rt router   zenoh's router, for daemons, learners and monitors on several machines
+    rfqd-rt fleet    several simulated robots, one learner, one shared repertoire
 
 Every command takes ``--config PATH`` (default ``./config.toml``) and ``--set section.key=value``
 (repeatable) to override single keys; ``run`` also has shortcuts for the keys changed most.
@@ -331,6 +333,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_config_arguments(learner)
     _add_client_arguments(learner)
+    learner.add_argument(
+        "--fleet",
+        metavar="NAME",
+        help="serve a fleet: every robot of --robots with one model and one shared archive "
+        "(published on rfqd/<NAME>/fleet/archive); each daemon runs with learner.mode=remote",
+    )
+    learner.add_argument(
+        "--robots", nargs="+", default=[], metavar="NAME", help="the fleet's robots' run.name"
+    )
 
     calibrate = commands.add_parser(
         "calibrate",
@@ -381,6 +392,52 @@ def build_parser() -> argparse.ArgumentParser:
         help="endpoint to listen on (repeatable; router.listen), e.g. tls/0.0.0.0:7447",
     )  # fmt: skip
     route.add_argument("--acl", metavar="FILE", help="zenoh access_control JSON5 file")
+
+    fleet = commands.add_parser(
+        "fleet",
+        help="several simulated robots learning one repertoire (router, learner, N daemons)",
+        description="Start a zenoh router on --listen, one fleet learner (one model of every "
+        "robot's transitions, one shared archive it judges every execution into) and N "
+        "simulated daemons <name>-1 .. <name>-N (seeds --seed, --seed + 1, ...), each "
+        "reset-free in its own arena with its own zones, watchdog and run folder under "
+        "RUN_DIR. Prints one line per robot and one for the shared archive every --every "
+        "seconds, writes the shared archive's progress to RUN_DIR/fleet.csv, and stops them "
+        "all on Ctrl-C (the robots stand and checkpoint first). A robot that stops does not "
+        "stop the others; a learner or router that dies is started again.",
+    )
+    _add_config_arguments(fleet)
+    fleet.add_argument("--robots", type=int, default=2, metavar="N", help="how many (default 2)")
+    fleet.add_argument(
+        "--name", default="fleet", metavar="NAME",
+        help="the fleet's name: robots <NAME>-1..N, shared archive on rfqd/<NAME>/fleet/archive",
+    )  # fmt: skip
+    fleet.add_argument(
+        "--listen", metavar="ENDPOINT",
+        help="the router's endpoint (default: router.listen, tcp/127.0.0.1:7447)",
+    )  # fmt: skip
+    fleet.add_argument("--seed", type=int, default=None, help="robot i's seed is SEED + i - 1")
+    fleet.add_argument("--evaluations", type=int, metavar="N", help="per robot (run.evaluations)")
+    fleet.add_argument(
+        "--duration", type=parse_duration_s, metavar="D",
+        help="per robot, e.g. 10m (run.duration_s)",
+    )  # fmt: skip
+    fleet.add_argument("--speed", type=parse_speed, metavar="X", help="simulation pace (run.speed)")
+    fleet.add_argument("--variant", metavar="NAME", help="run.variant (default rfqd)")
+    fleet.add_argument(
+        "--schedule", choices=choices_of(RunConfig, "schedule"), help="run.schedule"
+    )  # fmt: skip
+    fleet.add_argument(
+        "--run-dir", type=Path, metavar="PATH",
+        help="the fleet's folder (default: <recording.root>/<utc time>-fleet<N>)",
+    )  # fmt: skip
+    fleet.add_argument(
+        "--resume", type=Path, metavar="RUN_DIR",
+        help="continue that fleet: every robot from its checkpoint (budgets may be raised)",
+    )  # fmt: skip
+    fleet.add_argument(
+        "--every", type=float, default=10.0, metavar="S",
+        help="print the progress lines every S wall-clock seconds (default 10)",
+    )  # fmt: skip
 
     show = commands.add_parser(
         "config",
@@ -623,8 +680,24 @@ def _command_learner(args: argparse.Namespace) -> int:
                 f"--set {name}: a learner takes the experiment's keys from its daemon; it may "
                 f"set only {', '.join(LOCAL_KEYS)}"
             )
+    if (args.fleet is None) != (not args.robots):
+        raise CommandError("--fleet NAME and --robots NAME... go together (a fleet's learner)")
+    if args.fleet is not None:
+        _check_fleet_names(args.fleet, args.robots)
     bus, robot = _client(argparse.Namespace(**{**vars(args), "overrides": []}))
-    return run_learner_process(robot, bus, args.overrides)
+    return run_learner_process(
+        robot, bus, args.overrides, fleet=args.fleet, fleet_robots=args.robots
+    )
+
+
+def _check_fleet_names(fleet: str, robots: list[str]) -> None:
+    if len(set(robots)) != len(robots):
+        raise CommandError(f"--robots {' '.join(robots)}: a robot is named twice")
+    if fleet in robots:
+        raise CommandError(f"--fleet {fleet}: also a robot's name; the fleet's keys need their own")
+    for name in [fleet, *robots]:
+        if not name or not all(c.isalnum() or c in "-_" for c in name):
+            raise CommandError(f"{name!r}: a name on the bus must be letters, digits, - or _")
 
 
 def _command_calibrate(args: argparse.Namespace) -> int:
@@ -660,6 +733,64 @@ def _command_foxglove(args: argparse.Namespace) -> int:
 
     config = load_config(args.config, overrides)
     return asyncio.run(run_bridge(bus, robot, config.foxglove, out=sys.stdout))
+
+
+def _command_fleet(args: argparse.Namespace) -> int:
+    import asyncio
+    import datetime
+
+    from scheduler.fleet import FleetError, FleetPlan, run_fleet
+
+    config = load_config(args.config, args.overrides)  # checked here, once, in one line
+    if args.every <= 0:
+        raise CommandError(f"--every {args.every}: must be > 0")
+    run_args: list[str] = []
+    if args.config is not None:
+        run_args += ["--config", str(args.config)]
+    for override in args.overrides:
+        run_args += ["--set", override]
+    for flag, value in (("--evaluations", args.evaluations), ("--variant", args.variant),
+                        ("--schedule", args.schedule)):  # fmt: skip
+        if value is not None:
+            run_args += [flag, str(value)]
+    if args.duration is not None:
+        run_args += ["--duration", repr(args.duration)]
+    if args.speed is not None:
+        run_args += ["--speed", "max" if math.isinf(args.speed) else repr(args.speed)]
+    try:
+        if args.resume is not None:
+            saved = FleetPlan.load(args.resume)
+            # The budgets and pacing given now come after the saved ones: they win.
+            plan = FleetPlan(
+                robots=saved.robots, name=saved.name, listen=saved.listen, run_dir=saved.run_dir,
+                seed=saved.seed, run_args=tuple(_resumable(saved.run_args)) + tuple(run_args),
+            )  # fmt: skip
+        else:
+            stamp = datetime.datetime.now(datetime.UTC).strftime("%Y%m%dT%H%M%SZ")
+            folder = args.run_dir or Path(config.recording.root) / f"{stamp}-fleet{args.robots}"
+            listen = args.listen or config.router.listen[0]
+            seed = config.run.seed if args.seed is None else args.seed
+            plan = FleetPlan(robots=args.robots, name=args.name, listen=listen,
+                             run_dir=folder, seed=seed, run_args=tuple(run_args))  # fmt: skip
+        return asyncio.run(
+            run_fleet(plan, resume=args.resume is not None, every_s=args.every, out=sys.stdout)
+        )
+    except FleetError as err:
+        raise CommandError(str(err)) from None
+
+
+def _resumable(run_args: Sequence[str]) -> list[str]:
+    """A fleet's saved daemon arguments that ``run --resume`` takes: budgets and pacing, not
+    ``--variant``, ``--schedule``, ``--config`` or ``--set`` (the recorded config fixes them)."""
+    kept, skip = [], False
+    for arg in run_args:
+        if skip:
+            skip = False
+        elif arg in ("--variant", "--config", "--schedule", "--set"):
+            skip = True
+        else:
+            kept.append(arg)
+    return kept
 
 
 def _command_router(args: argparse.Namespace) -> int:
@@ -702,6 +833,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "calibrate": _command_calibrate,
         "foxglove": _command_foxglove,
         "router": _command_router,
+        "fleet": _command_fleet,
     }
     try:
         return commands[args.command](args)

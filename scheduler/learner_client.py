@@ -68,6 +68,7 @@ import tomli_w
 from replay.buffer import TransitionBuffer
 from rfqd_rt import messages as msg
 from rfqd_rt.algorithm import RFQD, Context, LearningSnapshot, Plan
+from rfqd_rt.archive import knn_novelty
 from rfqd_rt.archive_mirror import ArchiveDelta, ArchiveDeltaTracker
 from rfqd_rt.compute_cost import selection_cost_s, slice_cost_s, training_cost_s, unit_cost_s
 from rfqd_rt.config import ExperimentConfig, config_to_mapping
@@ -693,9 +694,12 @@ class LearnerClient:
         if len(pool) == 0:
             return None
         self.stats.selections += 1
-        selection = select_candidate(
-            self.config, context.pose, pool, novelty=self.algorithm.archive.novelty
-        )
+        novelty = self.algorithm.archive.novelty
+        if outcome.archive_descriptors_m is not None:  # a fleet's: the shared archive's
+            elites = np.array(outcome.archive_descriptors_m).reshape(-1, 2)
+            k = self.config.archive.k
+            novelty = lambda descriptors: knn_novelty(elites, descriptors, k)  # noqa: E731
+        selection = select_candidate(self.config, context.pose, pool, novelty=novelty)
         return dataclasses.replace(selection, offered=outcome.offered)
 
     async def select(self, context: Context, purpose: Purpose) -> Selection | None:
@@ -736,6 +740,7 @@ class LearnerClient:
         job = msg.TellJob(
             episode=episode, genotype=np.asarray(plan.genotype).tolist(),
             candidate_id=plan.candidate_id, archive=_delta_message(delta),
+            time_s=self._loop.time() if self._loop is not None else None,
         )  # fmt: skip
         self._issue(job, _NONE, None, timed=False)
 

@@ -72,6 +72,7 @@ import numpy as np
 
 from replay.buffer import TransitionBuffer
 from rfqd_rt import messages as msg
+from rfqd_rt.archive import UnstructuredArchive
 from rfqd_rt.archive_mirror import ArchiveDelta, ArchiveMirror, MirrorError
 from rfqd_rt.compute_cost import selection_cost_s, slice_cost_s, training_cost_s, unit_cost_s
 from rfqd_rt.config import ExperimentConfig, Override, parse_config
@@ -112,26 +113,157 @@ class _Slice:
     model_version: int
 
 
-class _SessionState:
-    """What the node holds for the run segment it serves (replaced by every sync)."""
+class _Core:
+    """The model side sessions are served from: the ensemble, the imagined archive and the
+    real archive novelty is judged against (touched on the imagination worker only).
 
-    def __init__(self, config: ExperimentConfig, sync: SyncPayload) -> None:
+    A single robot's learner makes a new core at every sync, from the daemon's state, with a
+    :class:`~rfqd_rt.archive_mirror.ArchiveMirror` of the daemon's archive. A fleet's
+    learner keeps one core for all its robots (:class:`FleetShare`): the first sync makes
+    it, later ones (other robots, re-syncs) are merged into it, and its real archive is the
+    fleet's *shared* archive, which the learner owns and judges every robot's tells into.
+    """
+
+    def __init__(self, config: ExperimentConfig, sync: SyncPayload, *, shared: bool) -> None:
         self.config = config
-        self.session = sync.session
-        self.mirror = ArchiveMirror.like(make_archive(config, REAL_EXTRAS))
-        self.mirror.apply(sync.archive)
+        self.shared = shared
+        self.mirror: ArchiveMirror | UnstructuredArchive
+        if shared:
+            self.mirror = make_archive(config, REAL_EXTRAS)
+            judge_into(self.mirror, sync.archive)
+        else:
+            self.mirror = ArchiveMirror.like(make_archive(config, REAL_EXTRAS))
+            self.mirror.apply(sync.archive)
         self.learner = ModelLearner(config, lambda: self.mirror)
         self.learner.load(sync.weights, sync.imagination)
-        # The complete list of judged genotypes wins over a snapshot's (which may predate a
-        # few): marking by genotype also marks entries already imagined.
-        known = len(self.learner.imagination._executed_genotypes)
-        for genotype in sync.executed[known:]:
-            self.learner.mark_executed(genotype, None)
+        self.mark_executed(sync.executed)
         self.weights = sync.weights
         self.model_version = sync.model_version
         self.trained: dict[int, bytes] = {}
-        self.slices: dict[int, _Slice] = {}
         self.commits = 0
+
+    def mark_executed(self, executed: np.ndarray) -> None:
+        """Never offer these genotypes again (a sync's complete list of judged ones)."""
+        # The complete list wins over a snapshot's (which may predate a few): marking by
+        # genotype also marks entries already imagined.
+        known = len(self.learner.imagination._executed_genotypes) if not self.shared else 0
+        for genotype in executed[known:]:
+            self.learner.mark_executed(genotype, None)
+
+    def merge(self, config: ExperimentConfig, sync: SyncPayload) -> None:
+        """A further robot's (or a re-synced robot's) state into the shared core: its
+        archive judged into the shared one, its judged genotypes marked; the core's model
+        stays (the robot's own is at most as new: every robot adopts the shared model)."""
+        differing = [
+            name for name in _SHARED_SECTIONS
+            if getattr(config, name) != getattr(self.config, name)
+        ]  # fmt: skip
+        if differing:
+            raise ValueError(
+                f"this robot's [{'], ['.join(differing)}] differ from the fleet's: a fleet "
+                "learns one repertoire with one model, so these must be the same everywhere"
+            )
+        assert isinstance(self.mirror, UnstructuredArchive)
+        judge_into(self.mirror, sync.archive)
+        self.mark_executed(sync.executed)
+        if self.weights is None and sync.weights is not None:  # the first with a model
+            self.learner.load(sync.weights, sync.imagination)
+            self.weights, self.model_version = sync.weights, sync.model_version
+
+
+# What the robots of a fleet must agree on: the model, what it imagines, the archive's rules.
+_SHARED_SECTIONS = ("model", "imagination", "archive", "controller", "variation")
+
+
+def judge_into(archive: UnstructuredArchive, delta: ArchiveDelta) -> int:
+    """Judge ``delta``'s new or changed entries into ``archive`` (a fleet's shared archive,
+    in the order the tells arrive); returns how many were kept. Its removals are the
+    sending robot's own archive's business: the shared archive decides its own."""
+    kept = 0
+    for i in range(len(delta.ids)):
+        result = archive.add(
+            delta.genotypes[i], float(delta.fitnesses[i]), delta.descriptors[i], delta.extras[i]
+        )
+        kept += int(result.kept)
+    return kept
+
+
+class _SessionState:
+    """One run segment of one robot the node serves (replaced by every sync): its session,
+    its slices of imagination in flight (numbered by its own jobs) and the core it uses."""
+
+    def __init__(self, session: str, core: _Core) -> None:
+        self.session = session
+        self.core = core
+        self.slices: dict[int, _Slice] = {}
+
+
+class FleetShare:
+    """What the nodes of one fleet learner share: one core (:class:`_Core`: one model, one
+    imagined archive, the shared real archive), one worker per track, every robot's buffer.
+
+    One node per robot serves that robot's protocol on its own ``rfqd/<robot>/`` keys
+    (sessions, job numbers, syncs, results are per robot, as for a single robot); their jobs
+    all go to the one imagination worker, in the order they arrive, so the shared archive
+    and imagination see one sequence of changes. Every tell is judged into the shared archive
+    in that order, and its state after it goes out on ``rfqd/<fleet>/fleet/archive``.
+
+    Args:
+        bus: the fleet's own bus (``rfqd/<fleet>/``), where the shared archive is published;
+            None publishes nothing.
+    """
+
+    def __init__(self, bus: Bus | None = None) -> None:
+        self.bus = bus
+        self.imagine_pool = concurrent.futures.ThreadPoolExecutor(
+            1, thread_name_prefix="imagination"
+        )
+        self.train_pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="training")
+        self.core: _Core | None = None  # the imagination worker's
+        self.nodes: list[LearnerNode] = []
+        self._evaluations: dict[str, int] = {}  # the imagination worker's
+        self._loop: asyncio.AbstractEventLoop | None = None
+
+    def start(self) -> None:
+        """On the running loop, before the nodes start."""
+        self._loop = asyncio.get_running_loop()
+
+    def close(self) -> None:
+        for node in self.nodes:
+            node.close()
+        self.imagine_pool.shutdown(wait=False, cancel_futures=True)
+        self.train_pool.shutdown(wait=False, cancel_futures=True)
+
+    def with_other_robots(self, node: LearnerNode, own: Transitions) -> Transitions:
+        """``own`` (the rows a robot's retraining names) and every other robot's buffer:
+        one model is trained on the whole fleet's experience (on the loop thread)."""
+        parts = [own]
+        for other in self.nodes:
+            buffer = other._buffer
+            if other is node or buffer is None or len(buffer) == 0:
+                continue
+            parts.append(buffer.rows(buffer.first_row, len(buffer))[0])
+        if len(parts) == 1:
+            return own
+        return Transitions(
+            np.concatenate([p.states for p in parts]), np.concatenate([p.actions for p in parts]),
+            np.concatenate([p.next_states for p in parts]),
+        )  # fmt: skip
+
+    def told(self, robot: str, job: msg.TellJob, archive: UnstructuredArchive) -> None:
+        """A robot's execution was judged into the shared archive (imagination worker)."""
+        self._evaluations[robot] = self._evaluations.get(robot, 0) + 1
+        if self.bus is None or self._loop is None:
+            return
+        m = archive.metrics()
+        message = msg.FleetArchiveMessage(
+            robot=robot, episode=job.episode, robot_time_s=job.time_s,
+            evaluations=sum(self._evaluations.values()), robots=dict(self._evaluations),
+            size=m.size, coverage=m.coverage, qd_score=m.qd_score,
+            max_fitness=msg.finite_or_none(m.max_fitness),
+        )  # fmt: skip
+        with contextlib.suppress(RuntimeError):  # the loop has closed: nobody to tell
+            self._loop.call_soon_threadsafe(self.bus.publish, message)
 
 
 class LearnerNode:
@@ -151,16 +283,24 @@ class LearnerNode:
         local_overrides: Sequence[Override] = (),
         name: str | None = None,
         out: Any = None,
+        fleet: FleetShare | None = None,
     ) -> None:
         self.bus = bus
         self.name = name or learner_id()
         self._overrides = list(local_overrides)
         self._out = out
         self._loop: asyncio.AbstractEventLoop | None = None
-        self._imagine_pool = concurrent.futures.ThreadPoolExecutor(
-            1, thread_name_prefix="imagination"
-        )
-        self._train_pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="training")
+        self._fleet = fleet
+        if fleet is not None:  # one worker per track for the whole fleet: jobs in one order
+            fleet.nodes.append(self)
+            self._imagine_pool, self._train_pool = fleet.imagine_pool, fleet.train_pool
+        else:
+            self._imagine_pool = concurrent.futures.ThreadPoolExecutor(
+                1, thread_name_prefix="imagination"
+            )
+            self._train_pool = concurrent.futures.ThreadPoolExecutor(
+                1, thread_name_prefix="training"
+            )
         self._state: _SessionState | None = None  # touched on the imagination worker only
         self._session: str | None = None  # the loop thread's view of it
         self._next_seq = 1
@@ -207,8 +347,9 @@ class LearnerNode:
         for subscription in self._subscriptions:
             subscription.close()
         self._subscriptions.clear()
-        self._imagine_pool.shutdown(wait=False, cancel_futures=True)
-        self._train_pool.shutdown(wait=False, cancel_futures=True)
+        if self._fleet is None:  # a fleet's workers are the fleet's to stop
+            self._imagine_pool.shutdown(wait=False, cancel_futures=True)
+            self._train_pool.shutdown(wait=False, cancel_futures=True)
 
     def wait_idle(self, timeout_s: float = 60.0) -> None:
         """Block until the workers have finished what they were given (tests, shutdown)."""
@@ -250,7 +391,7 @@ class LearnerNode:
 
     def _cost_measured(self) -> bool:
         state = self._state
-        return state is not None and state.config.learner.cost == "measured"
+        return state is not None and state.core.config.learner.cost == "measured"
 
     def _publish_status(self) -> None:
         if self._busy["training"] and self._busy["imagining"]:
@@ -327,7 +468,7 @@ class LearnerNode:
             # One torch thread per worker unless configured: deterministic arithmetic, and
             # the other core stays with the robot's loop when the learner runs beside it.
             torch.set_num_threads(config.model.threads or 1)
-            state = _SessionState(config, sync)
+            state = self._session_state(config, sync)
         except Exception as err:  # on a worker thread: unanswered, the daemon would wait
             why = str(err) if isinstance(err, ValueError | MirrorError) else repr(err)
             self._post(self._result, sync.session, 0, msg.ErrorOutcome(message=why), 0.0, 0.0)
@@ -335,19 +476,31 @@ class LearnerNode:
         self._state = state
         self._summarise(state)
         outcome = msg.SyncOutcome(
-            model_version=state.model_version, archive_size=len(state.mirror),
+            model_version=state.core.model_version, archive_size=len(state.core.mirror),
             buffer_rows=len(sync.buffer["executions"]),
         )  # fmt: skip
         wall = time.perf_counter() - started
         self._post(self._result, sync.session, 0, outcome, unit_cost_s(config), wall)
         self._post(self._say, f"learner {self.name}: serving session {sync.session} "
-                   f"(model v{state.model_version}, {len(state.mirror)} elites, "
+                   f"(model v{state.core.model_version}, {len(state.core.mirror)} elites, "
                    f"{len(sync.buffer['executions'])} transitions)")  # fmt: skip
 
+    def _session_state(self, config: ExperimentConfig, sync: SyncPayload) -> _SessionState:
+        """On the imagination worker: a new core (one robot), or the fleet's, made by its
+        first sync and merged into by the others."""
+        fleet = self._fleet
+        if fleet is None:
+            return _SessionState(sync.session, _Core(config, sync, shared=False))
+        if fleet.core is None:
+            fleet.core = _Core(config, sync, shared=True)
+        else:
+            fleet.core.merge(config, sync)
+        return _SessionState(sync.session, fleet.core)
+
     def _summarise(self, state: _SessionState) -> None:
-        imagination = state.learner.imagination
+        imagination = state.core.learner.imagination
         self._summary = {
-            "model_version": state.model_version, "archive_size": len(state.mirror),
+            "model_version": state.core.model_version, "archive_size": len(state.core.mirror),
             "candidates": len(imagination.archive),
         }  # fmt: skip
 
@@ -409,6 +562,8 @@ class LearnerNode:
                 transitions, executions = self._buffer.rows(job.first_row, job.rows)
                 if len(executions) and executions.max() >= job.episodes:
                     raise ValueError(f"rows from episode {executions.max()} >= {job.episodes}")
+                if self._fleet is not None:  # one model of every robot's transitions
+                    transitions = self._fleet.with_other_robots(self, transitions)
             except ValueError as err:
                 outcome = msg.ErrorOutcome(message=f"training data: {err}", resync=True)
                 self._result(message.session, message.seq, outcome, 0.0, 0.0)
@@ -419,10 +574,10 @@ class LearnerNode:
     def _launch_training(self, message: msg.LearnerJobMessage, transitions: Transitions) -> None:
         """On the imagination worker (which owns the weights): hand the job to training."""
         state = self._state
-        if state is None or state.session != message.session or state.weights is None:
-            weights = state.learner.weights() if state is not None else None
+        if state is None or state.session != message.session or state.core.weights is None:
+            weights = state.core.learner.weights() if state is not None else None
         else:
-            weights = state.weights
+            weights = state.core.weights
         if state is None or weights is None:
             self._post(self._busy_done, "training")
             return
@@ -440,7 +595,7 @@ class LearnerNode:
         self, state: _SessionState, message: msg.LearnerJobMessage, job: TrainingJob
     ) -> None:
         started = time.perf_counter()
-        session, seq, config = message.session, message.seq, state.config
+        session, seq, config = message.session, message.seq, state.core.config
         n = len(job.transitions)
 
         def on_epoch(epochs: int, holdout_nll: float) -> None:
@@ -480,7 +635,7 @@ class LearnerNode:
         self._post(self._busy_done, "training")
 
     def _keep_trained(self, state: _SessionState, version: int, weights: bytes) -> None:
-        state.trained[version] = weights
+        state.core.trained[version] = weights
 
     # -- the imagination worker ------------------------------------------------------------
 
@@ -504,18 +659,32 @@ class LearnerNode:
 
     def _serve(self, state: _SessionState, seq: int, job: Any) -> tuple[Any, float]:
         """One job on the imagination worker: its outcome and modelled cost."""
-        config, learner = state.config, state.learner
+        config, learner = state.core.config, state.core.learner
         if isinstance(job, msg.TellJob):
-            state.mirror.apply(_delta(job.archive))
+            core = state.core
+            if isinstance(core.mirror, UnstructuredArchive):  # the fleet's shared archive
+                judge_into(core.mirror, _delta(job.archive))
+                assert self._fleet is not None
+                self._fleet.told(self.bus.robot, job, core.mirror)
+            else:
+                core.mirror.apply(_delta(job.archive))
             learner.mark_executed(np.array(job.genotype), job.candidate_id)
-            return msg.TellOutcome(archive_size=len(state.mirror)), 0.0
+            return msg.TellOutcome(archive_size=len(core.mirror)), 0.0
         if isinstance(job, msg.AdoptJob):
-            weights = state.trained.pop(job.version, None)
+            if state.core.shared and job.version <= state.core.model_version:
+                # Another robot of the fleet adopted this version (or a newer) already: two
+                # retrainings from the same model get the same number; the first one wins.
+                state.core.trained.pop(job.version, None)
+                outcome = msg.AdoptOutcome(
+                    version=state.core.model_version, pending=learner.imagination.pending
+                )
+                return outcome, unit_cost_s(config)
+            weights = state.core.trained.pop(job.version, None)
             if weights is None:
                 raise ValueError(f"adopt: model v{job.version} was never trained here")
-            state.trained = {v: w for v, w in state.trained.items() if v > job.version}
+            state.core.trained = {v: w for v, w in state.core.trained.items() if v > job.version}
             learner.adopt(weights, np.array(job.reference_state))
-            state.weights, state.model_version = weights, job.version
+            state.core.weights, state.core.model_version = weights, job.version
             state.slices.clear()  # rolled out on the previous model: void
             return (
                 msg.AdoptOutcome(version=job.version, pending=learner.imagination.pending),
@@ -526,7 +695,7 @@ class LearnerNode:
             rolled = 0
             if genotypes is not None:
                 state.slices[seq] = _Slice(genotypes, learner.rollout(genotypes),
-                                           state.model_version)  # fmt: skip
+                                           state.core.model_version)  # fmt: skip
                 rolled = len(genotypes)
             return msg.ImagineOutcome(rolled_out=rolled), slice_cost_s(config)
         if isinstance(job, msg.CommitJob):
@@ -539,8 +708,16 @@ class LearnerNode:
             pose = Pose2D(job.pose.x_m, job.pose.y_m, job.pose.yaw_rad)
             pool = learner.shortlist(pose, np.array(job.state))
             offered = len(learner.imagination.candidates()) if learner.ready else 0
+            shared = state.core.mirror if state.core.shared else None
             outcome = msg.ShortlistOutcome(
-                offered=offered, model_version=state.model_version, shortlist=_block(pool)
+                offered=offered,
+                model_version=state.core.model_version,
+                shortlist=_block(pool),
+                # The daemon's final choice ranks novelty against the fleet's archive, which
+                # it does not hold: its elites' descriptors come with the shortlist.
+                archive_descriptors_m=(
+                    None if shared is None else [tuple(d) for d in shared.descriptors.tolist()]
+                ),
             )
             return outcome, selection_cost_s(config)
         if isinstance(job, msg.SnapshotJob):
@@ -549,43 +726,44 @@ class LearnerNode:
             if uncommitted:  # proposed but not judged yet: to be re-predicted on resume
                 imagination["pending"] = np.concatenate([*uncommitted, imagination["pending"]])
             payload = pack_tagged(
-                "state", session=state.session, seq=seq, model_version=state.model_version,
+                "state", session=state.session, seq=seq, model_version=state.core.model_version,
                 tree=imagination,
             )  # fmt: skip
             self._post(self._publish_bytes, msg.LEARNER_STATE_TOPIC, payload)
+            version = state.core.model_version
             return (
-                msg.SnapshotOutcome(model_version=state.model_version, state_bytes=len(payload)),
+                msg.SnapshotOutcome(model_version=version, state_bytes=len(payload)),
                 unit_cost_s(config),
             )
         raise ValueError(f"unknown job {job!r}")
 
     def _commit(self, state: _SessionState, slice_seq: int) -> msg.CommitOutcome:
-        learner = state.learner
+        learner = state.core.learner
         chunk = state.slices.pop(slice_seq, None)
         kept = 0
-        if chunk is not None and chunk.model_version == state.model_version:
+        if chunk is not None and chunk.model_version == state.core.model_version:
             kept = learner.insert(chunk.genotypes, chunk.rollout)
-        state.commits += 1
+        state.core.commits += 1
         candidates = learner.imagination.candidates() if learner.ready else None
         count = len(candidates) if candidates is not None else 0
         best = np.empty(0, dtype=np.int64)
         if candidates is not None and count:
             best = np.argsort(candidates.disagreement, kind="stable")[:_CANDIDATES_SHOWN]
-        limit = state.config.learner.fallback_candidates
+        limit = state.core.config.learner.fallback_candidates
         if (
             limit
             and count
-            and (state.commits % _FALLBACK_EVERY == 0 or learner.imagination.pending == 0)
+            and (state.core.commits % _FALLBACK_EVERY == 0 or learner.imagination.pending == 0)
         ):
             fallback = learner.fallback_candidates(limit)
             payload = pack_candidates(
-                fallback, session=state.session, model_version=state.model_version
+                fallback, session=state.session, model_version=state.core.model_version
             )
             self._post(self._publish_bytes, msg.FALLBACK_TOPIC, payload)
         return msg.CommitOutcome(
             kept=kept, candidates=count,
             imagined_evaluations=learner.imagination.imagined_evaluations,
-            model_version=state.model_version,
+            model_version=state.core.model_version,
             descriptors_m=[tuple(d) for d in candidates.descriptors[best].tolist()]
             if candidates is not None else [],
             disagreement_m=candidates.disagreement[best].tolist() if candidates is not None else [],
@@ -641,15 +819,19 @@ def run_learner_process(
     *,
     parent_pid: int | None = None,
     quiet: bool = False,
+    fleet: str | None = None,
+    fleet_robots: Sequence[str] = (),
 ) -> int:
-    """``rfqd-rt learner`` and the daemon's spawned learner: serve ``robot`` until SIGINT,
-    SIGTERM, or (spawned) until the parent process is gone."""
+    """``rfqd-rt learner`` and the daemon's spawned learner: serve ``robot`` (or, with
+    ``fleet``, every robot of ``fleet_robots`` with one shared model and archive, published
+    under ``rfqd/<fleet>/``) until SIGINT, SIGTERM, or (spawned) until the parent is gone."""
     import signal
 
     from scheduler.bus import open_zenoh
 
     if parent_pid is not None:  # spawned: Ctrl-C to the group is the daemon's to handle
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+    robots = list(fleet_robots) if fleet is not None else [robot]
 
     async def main() -> int:
         loop = asyncio.get_running_loop()
@@ -657,19 +839,36 @@ def run_learner_process(
         for signum in (signal.SIGTERM,) + (() if parent_pid is not None else (signal.SIGINT,)):
             loop.add_signal_handler(signum, stop.set)
         with open_zenoh(bus_config) as session:
-            bus = Bus(robot, session=session, loop=loop, limits=bus_config)
-            node = LearnerNode(bus, local_overrides=local_overrides,
-                               out=None if quiet else sys.stdout)  # fmt: skip
-            node.start()
+            out = None if quiet else sys.stdout
+            buses = [Bus(r, session=session, loop=loop, limits=bus_config) for r in robots]
+            share = None
+            if fleet is not None:
+                buses.append(Bus(fleet, session=session, loop=loop, limits=bus_config))
+                share = FleetShare(buses[-1])
+                share.start()
+                if out is not None:
+                    print(f"fleet learner {learner_id()}: one model and archive for "
+                          f"{', '.join(robots)} (shared archive on rfqd/{fleet}/fleet/archive)",
+                          file=out, flush=True)  # fmt: skip
+            nodes = [
+                LearnerNode(bus, local_overrides=local_overrides, out=out, fleet=share)
+                for bus in buses[: len(robots)]
+            ]
+            for node in nodes:
+                node.start()
             if parent_pid is not None:
                 threading.Thread(
                     target=_watch_parent, args=(parent_pid, loop, stop), daemon=True
                 ).start()
             try:
-                await node.run(stop)
+                await asyncio.gather(*(node.run(stop) for node in nodes))
             finally:
-                node.close()
-                bus.close()
+                for node in nodes:
+                    node.close()
+                if share is not None:
+                    share.close()
+                for bus in buses:
+                    bus.close()
         return 0
 
     return asyncio.run(main())
