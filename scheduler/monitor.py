@@ -192,25 +192,30 @@ def list_robots(bus_config: BusConfig, *, wait_s: float = 1.0) -> list[str]:
 
 
 class FleetView:
-    """One line per robot on the bus: its latest ``/status`` and ``/archive``."""
+    """One line per robot on the bus: its latest ``/status`` and ``/archive``; and one per
+    fleet (``rfqd-rt fleet``, a fleet learner): its shared archive's ``fleet/archive``."""
 
     def __init__(self, endpoints: Sequence[str]) -> None:
         self.endpoints = tuple(endpoints)
         self.status: dict[str, msg.StatusMessage] = {}
         self.archive: dict[str, msg.ArchiveMessage] = {}
+        self.shared: dict[str, msg.FleetArchiveMessage] = {}
         self.dropped = 0
 
     def update(self, key: str, payload: bytes) -> None:
         robot, topic = key.split("/")[1], key.split("/", 2)[2]
-        cls = {"status": msg.StatusMessage, "archive": msg.ArchiveMessage}.get(topic)
-        if cls is None:
+        tables: dict[str, tuple[type[msg.Message], dict]] = {
+            "status": (msg.StatusMessage, self.status),
+            "archive": (msg.ArchiveMessage, self.archive),
+            msg.FleetArchiveMessage.topic: (msg.FleetArchiveMessage, self.shared),
+        }
+        if topic not in tables:
             return
+        cls, table = tables[topic]
         try:
-            message = cls.model_validate_json(payload)
+            table[robot] = cls.model_validate_json(payload)
         except ValueError:
             self.dropped += 1
-            return
-        (self.status if topic == "status" else self.archive)[robot] = message  # type: ignore[index]
 
     def render(self) -> str:
         lines = [f"rfqd-rt monitor --all: {len(self.status)} robots at {', '.join(self.endpoints)}"]
@@ -222,6 +227,12 @@ class FleetView:
             if a is not None:
                 line += f"  archive {a.size}  coverage {100 * a.coverage:.1f}%  QD {a.qd_score:.1f}"
             lines.append(line)
+        for fleet, m in sorted(self.shared.items()):
+            lines.append(
+                f"{fleet:16s} shared archive of {len(m.robots)} robots: {m.evaluations} "
+                f"evaluations  archive {m.size}  coverage {100 * m.coverage:.1f}%  "
+                f"QD {m.qd_score:.1f}"
+            )
         if len(lines) == 1:
             lines.append("waiting for daemons (nothing received yet)")
         return "\n".join(lines)
@@ -244,7 +255,7 @@ async def monitor_all(bus_config: BusConfig, *, out: TextIO, refresh_s: float = 
                         view.update, str(sample.key_expr), sample.payload.to_bytes()
                     ),
                 )
-                for topic in ("status", "archive")
+                for topic in ("status", "archive", msg.FleetArchiveMessage.topic)
             ]
             try:
                 while not done.is_set():

@@ -241,6 +241,21 @@ def test_a_fleet_survives_a_dead_robot_a_learner_restart_and_a_router_restart(
         # The router dies: the fleet starts it again, everybody reconnects.
         [router] = pids(f"router --listen {endpoint}")
         subprocess.run(["kill", "-9", str(router)])
+        from rfqd_rt.config import BusConfig
+        from scheduler.errors import BusError
+        from scheduler.monitor import list_robots
+
+        client = BusConfig(mode="client", listen=(), connect=(endpoint,))
+
+        def listed() -> list[str] | None:
+            try:
+                return list_robots(client, wait_s=0.5)
+            except BusError:  # no router there (yet)
+                return None
+
+        _wait(lambda: listed() is not None, "the router started again", 30)
+        # Everybody reconnects to the new router within 5 s, as a monitor sees it.
+        _wait(lambda: listed() == ["lab-1", "lab-2"], "the surviving robots back", 5)
         output, _ = fleet.communicate(timeout=300)
     finally:
         if fleet.poll() is None:

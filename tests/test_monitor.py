@@ -53,7 +53,14 @@ def test_the_fleet_view_has_one_line_per_robot_and_counts_what_it_cannot_read() 
     )
     view.update("rfqd/arena-a/archive", archive.model_dump_json().encode())
     view.update("rfqd/arena-a/status", b"{not json")
+    shared = msg.FleetArchiveMessage(
+        robot="arena-a", episode=2, evaluations=10, robots={"arena-a": 3, "arena-b": 7},
+        size=6, coverage=0.1, qd_score=9.5, max_fitness=None,
+    )  # fmt: skip
+    view.update("rfqd/lab/fleet/archive", shared.wire)
     lines = view.render().splitlines()
+    assert lines[-1].startswith("lab")
+    assert "shared archive of 2 robots: 10 evaluations  archive 6" in lines[-1]
     assert lines[0].startswith("rfqd-rt monitor --all: 2 robots")
     assert lines[1].startswith("arena-a")
     assert "3 evaluations" in lines[1]
