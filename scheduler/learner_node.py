@@ -49,7 +49,7 @@ The node runs as ``rfqd-rt learner`` (on any machine of the bus), spawned by the
 (``learner.mode = "local"``), or on threads beside a daemon whose bus has no zenoh session
 (tests and benches: the same code, an in-process transport).
 
-Why ~680 lines: the node is one protocol's server side, and its job handlers, the two
+Why ~750 lines: the node is one protocol's server side, and its job handlers, the two
 workers and the liveliness/heartbeat form one state (the contract above) that splitting
 would spread over modules sharing private fields.
 """
@@ -73,15 +73,16 @@ import numpy as np
 from replay.buffer import TransitionBuffer
 from rfqd_rt import messages as msg
 from rfqd_rt.archive import UnstructuredArchive
-from rfqd_rt.archive_mirror import ArchiveDelta, ArchiveMirror, MirrorError
+from rfqd_rt.archive_mirror import ArchiveDelta, MirrorError
 from rfqd_rt.compute_cost import selection_cost_s, slice_cost_s, training_cost_s, unit_cost_s
 from rfqd_rt.config import ExperimentConfig, Override, parse_config
 from rfqd_rt.imagination import Candidates
-from rfqd_rt.learning import ModelLearner, Selection, TrainingJob, run_training_job
+from rfqd_rt.learning import Selection, TrainingJob, run_training_job
 from rfqd_rt.pose import Pose2D
-from rfqd_rt.qd import REAL_EXTRAS, make_archive
+from rfqd_rt.qd import REAL_EXTRAS
 from rfqd_rt.transitions import Transitions
 from scheduler.bus import Bus, Subscription
+from scheduler.learner_core import FleetShare, LearnerCore, judge_into
 from scheduler.learner_payloads import (
     SyncPayload,
     pack_candidates,
@@ -89,7 +90,7 @@ from scheduler.learner_payloads import (
     unpack_sync,
 )
 
-__all__ = ["LOCAL_KEYS", "LearnerNode", "learner_id"]
+__all__ = ["LOCAL_KEYS", "FleetShare", "LearnerNode", "learner_id"]
 
 # Keys a learner may set for itself over what its daemon's sync says: where and how it
 # computes, never what it computes.
@@ -113,157 +114,14 @@ class _Slice:
     model_version: int
 
 
-class _Core:
-    """The model side sessions are served from: the ensemble, the imagined archive and the
-    real archive novelty is judged against (touched on the imagination worker only).
-
-    A single robot's learner makes a new core at every sync, from the daemon's state, with a
-    :class:`~rfqd_rt.archive_mirror.ArchiveMirror` of the daemon's archive. A fleet's
-    learner keeps one core for all its robots (:class:`FleetShare`): the first sync makes
-    it, later ones (other robots, re-syncs) are merged into it, and its real archive is the
-    fleet's *shared* archive, which the learner owns and judges every robot's tells into.
-    """
-
-    def __init__(self, config: ExperimentConfig, sync: SyncPayload, *, shared: bool) -> None:
-        self.config = config
-        self.shared = shared
-        self.mirror: ArchiveMirror | UnstructuredArchive
-        if shared:
-            self.mirror = make_archive(config, REAL_EXTRAS)
-            judge_into(self.mirror, sync.archive)
-        else:
-            self.mirror = ArchiveMirror.like(make_archive(config, REAL_EXTRAS))
-            self.mirror.apply(sync.archive)
-        self.learner = ModelLearner(config, lambda: self.mirror)
-        self.learner.load(sync.weights, sync.imagination)
-        self.mark_executed(sync.executed)
-        self.weights = sync.weights
-        self.model_version = sync.model_version
-        self.trained: dict[int, bytes] = {}
-        self.commits = 0
-
-    def mark_executed(self, executed: np.ndarray) -> None:
-        """Never offer these genotypes again (a sync's complete list of judged ones)."""
-        # The complete list wins over a snapshot's (which may predate a few): marking by
-        # genotype also marks entries already imagined.
-        known = len(self.learner.imagination._executed_genotypes) if not self.shared else 0
-        for genotype in executed[known:]:
-            self.learner.mark_executed(genotype, None)
-
-    def merge(self, config: ExperimentConfig, sync: SyncPayload) -> None:
-        """A further robot's (or a re-synced robot's) state into the shared core: its
-        archive judged into the shared one, its judged genotypes marked; the core's model
-        stays (the robot's own is at most as new: every robot adopts the shared model)."""
-        differing = [
-            name for name in _SHARED_SECTIONS
-            if getattr(config, name) != getattr(self.config, name)
-        ]  # fmt: skip
-        if differing:
-            raise ValueError(
-                f"this robot's [{'], ['.join(differing)}] differ from the fleet's: a fleet "
-                "learns one repertoire with one model, so these must be the same everywhere"
-            )
-        assert isinstance(self.mirror, UnstructuredArchive)
-        judge_into(self.mirror, sync.archive)
-        self.mark_executed(sync.executed)
-        if self.weights is None and sync.weights is not None:  # the first with a model
-            self.learner.load(sync.weights, sync.imagination)
-            self.weights, self.model_version = sync.weights, sync.model_version
-
-
-# What the robots of a fleet must agree on: the model, what it imagines, the archive's rules.
-_SHARED_SECTIONS = ("model", "imagination", "archive", "controller", "variation")
-
-
-def judge_into(archive: UnstructuredArchive, delta: ArchiveDelta) -> int:
-    """Judge ``delta``'s new or changed entries into ``archive`` (a fleet's shared archive,
-    in the order the tells arrive); returns how many were kept. Its removals are the
-    sending robot's own archive's business: the shared archive decides its own."""
-    kept = 0
-    for i in range(len(delta.ids)):
-        result = archive.add(
-            delta.genotypes[i], float(delta.fitnesses[i]), delta.descriptors[i], delta.extras[i]
-        )
-        kept += int(result.kept)
-    return kept
-
-
 class _SessionState:
     """One run segment of one robot the node serves (replaced by every sync): its session,
     its slices of imagination in flight (numbered by its own jobs) and the core it uses."""
 
-    def __init__(self, session: str, core: _Core) -> None:
+    def __init__(self, session: str, core: LearnerCore) -> None:
         self.session = session
         self.core = core
         self.slices: dict[int, _Slice] = {}
-
-
-class FleetShare:
-    """What the nodes of one fleet learner share: one core (:class:`_Core`: one model, one
-    imagined archive, the shared real archive), one worker per track, every robot's buffer.
-
-    One node per robot serves that robot's protocol on its own ``rfqd/<robot>/`` keys
-    (sessions, job numbers, syncs, results are per robot, as for a single robot); their jobs
-    all go to the one imagination worker, in the order they arrive, so the shared archive
-    and imagination see one sequence of changes. Every tell is judged into the shared archive
-    in that order, and its state after it goes out on ``rfqd/<fleet>/fleet/archive``.
-
-    Args:
-        bus: the fleet's own bus (``rfqd/<fleet>/``), where the shared archive is published;
-            None publishes nothing.
-    """
-
-    def __init__(self, bus: Bus | None = None) -> None:
-        self.bus = bus
-        self.imagine_pool = concurrent.futures.ThreadPoolExecutor(
-            1, thread_name_prefix="imagination"
-        )
-        self.train_pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="training")
-        self.core: _Core | None = None  # the imagination worker's
-        self.nodes: list[LearnerNode] = []
-        self._evaluations: dict[str, int] = {}  # the imagination worker's
-        self._loop: asyncio.AbstractEventLoop | None = None
-
-    def start(self) -> None:
-        """On the running loop, before the nodes start."""
-        self._loop = asyncio.get_running_loop()
-
-    def close(self) -> None:
-        for node in self.nodes:
-            node.close()
-        self.imagine_pool.shutdown(wait=False, cancel_futures=True)
-        self.train_pool.shutdown(wait=False, cancel_futures=True)
-
-    def with_other_robots(self, node: LearnerNode, own: Transitions) -> Transitions:
-        """``own`` (the rows a robot's retraining names) and every other robot's buffer:
-        one model is trained on the whole fleet's experience (on the loop thread)."""
-        parts = [own]
-        for other in self.nodes:
-            buffer = other._buffer
-            if other is node or buffer is None or len(buffer) == 0:
-                continue
-            parts.append(buffer.rows(buffer.first_row, len(buffer))[0])
-        if len(parts) == 1:
-            return own
-        return Transitions(
-            np.concatenate([p.states for p in parts]), np.concatenate([p.actions for p in parts]),
-            np.concatenate([p.next_states for p in parts]),
-        )  # fmt: skip
-
-    def told(self, robot: str, job: msg.TellJob, archive: UnstructuredArchive) -> None:
-        """A robot's execution was judged into the shared archive (imagination worker)."""
-        self._evaluations[robot] = self._evaluations.get(robot, 0) + 1
-        if self.bus is None or self._loop is None:
-            return
-        m = archive.metrics()
-        message = msg.FleetArchiveMessage(
-            robot=robot, episode=job.episode, robot_time_s=job.time_s,
-            evaluations=sum(self._evaluations.values()), robots=dict(self._evaluations),
-            size=m.size, coverage=m.coverage, qd_score=m.qd_score,
-            max_fitness=msg.finite_or_none(m.max_fitness),
-        )  # fmt: skip
-        with contextlib.suppress(RuntimeError):  # the loop has closed: nobody to tell
-            self._loop.call_soon_threadsafe(self.bus.publish, message)
 
 
 class LearnerNode:
@@ -274,6 +132,7 @@ class LearnerNode:
         bus: its bus (a zenoh session of its own, or the daemon's in-process bus).
         local_overrides: its own settings of :data:`LOCAL_KEYS` (e.g. ``model.device=cuda``).
         name: how it names itself (default :func:`learner_id`).
+        fleet: the fleet it is one robot's node of (its core and workers are the fleet's).
     """
 
     def __init__(
@@ -315,6 +174,11 @@ class LearnerNode:
         self._subscriptions: list[Subscription] = []
         self._closed = asyncio.Event()
         self._summary = {"model_version": 0, "archive_size": 0, "candidates": 0}
+
+    @property
+    def buffer(self) -> TransitionBuffer | None:
+        """Its robot's transitions (None before the first sync); the loop thread's."""
+        return self._buffer
 
     # -- lifecycle -------------------------------------------------------------------------
 
@@ -490,9 +354,9 @@ class LearnerNode:
         first sync and merged into by the others."""
         fleet = self._fleet
         if fleet is None:
-            return _SessionState(sync.session, _Core(config, sync, shared=False))
+            return _SessionState(sync.session, LearnerCore(config, sync, shared=False))
         if fleet.core is None:
-            fleet.core = _Core(config, sync, shared=True)
+            fleet.core = LearnerCore(config, sync, shared=True)
         else:
             fleet.core.merge(config, sync)
         return _SessionState(sync.session, fleet.core)

@@ -278,3 +278,45 @@ def test_a_fleet_survives_a_dead_robot_a_learner_restart_and_a_router_restart(
         assert "learner lost" in log, log
         assert "stopped after 14 evaluations" in log, log
         assert check_run(folder / robot).problems == []
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_the_whole_fleet_and_resume_continues_every_robot(tmp_path: Path) -> None:
+    from tests.conftest import free_tcp_endpoint
+
+    endpoint = free_tcp_endpoint()
+    folder = tmp_path / "fleet"
+    argv = [*CLI, "fleet", "--robots", "2", "--name", "pair", "--listen", endpoint,
+            "--speed", "4", "--every", "1", *SMALL_RUN_FLAGS]  # fmt: skip
+    fleet = subprocess.Popen(
+        [*argv, "--run-dir", str(folder), "--evaluations", "40"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    try:
+        _wait(lambda: (folder / "fleet.csv").exists()
+              and len((folder / "fleet.csv").read_text().splitlines()) > 6,
+              "a few executions judged", 120)  # fmt: skip
+        fleet.send_signal(signal.SIGINT)
+        output, _ = fleet.communicate(timeout=120)
+    finally:
+        if fleet.poll() is None:
+            fleet.kill()
+    assert fleet.returncode == 0, output
+    assert "fleet: stopping the robots" in output
+    left = subprocess.run(["pgrep", "-f", "--", endpoint], capture_output=True, text=True)
+    assert left.stdout.strip() == ""  # router, learner and daemons: all gone
+    judged = len((folder / "fleet.csv").read_text().splitlines()) - 1
+    for robot in ("pair-1", "pair-2"):
+        assert (folder / robot / "checkpoint").is_dir()
+    # Continue the same fleet, every robot from its checkpoint, to a budget of 10 each.
+    resumed = subprocess.run(
+        [*CLI, "fleet", "--resume", str(folder), "--evaluations", "10", "--every", "30"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert resumed.returncode == 0, resumed.stdout + resumed.stderr
+    rows = list(csv.DictReader((folder / "fleet.csv").open()))
+    assert len(rows) > judged  # appended, nothing before it lost
+    for robot in ("pair-1", "pair-2"):
+        metrics = list(csv.DictReader((folder / robot / "metrics.csv").open()))
+        assert len(metrics) == 10
+        assert "resum" in (folder / "logs" / f"{robot}.log").read_text()
