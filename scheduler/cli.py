@@ -739,11 +739,21 @@ def _command_fleet(args: argparse.Namespace) -> int:
     import asyncio
     import datetime
 
+    from rfqd_rt.algorithm import VARIANTS
     from scheduler.fleet import FleetError, FleetPlan, run_fleet
 
     config = load_config(args.config, args.overrides)  # checked here, once, in one line
     if args.every <= 0:
         raise CommandError(f"--every {args.every}: must be > 0")
+    variant = args.variant or config.run.variant
+    if variant not in VARIANTS:
+        raise CommandError(f"--variant {variant}: must be one of {', '.join(VARIANTS)}")
+    if args.resume is None and not VARIANTS[variant].uses_model:
+        with_model = ", ".join(n for n, v in VARIANTS.items() if v.uses_model)
+        raise CommandError(
+            f"--variant {variant}: a fleet shares its model and archive through its learner; "
+            f"the variants with one are {with_model}"
+        )
     run_args: list[str] = []
     if args.config is not None:
         run_args += ["--config", str(args.config)]

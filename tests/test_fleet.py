@@ -177,6 +177,8 @@ def test_the_progress_writes_the_shared_archive_and_a_line_per_robot(tmp_path: P
         (["fleet", "--robots", "0"], "--robots 0: must be 1 to 16"),
         (["fleet", "--name", "a/b"], "must be letters, digits, - or _"),
         (["fleet", "--listen", "udp/1.2.3.4:5"], "must be a tcp/<host>:<port> endpoint"),
+        (["fleet", "--variant", "no-da"], "a fleet shares its model and archive through"),
+        (["fleet", "--variant", "best"], "--variant best: must be one of rfqd"),
         (["learner", "--fleet", "lab"], "--fleet NAME and --robots NAME... go together"),
         (["learner", "--fleet", "lab", "--robots", "x", "x"], "a robot is named twice"),
         (["learner", "--fleet", "lab", "--robots", "lab"], "also a robot's name"),
