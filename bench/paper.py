@@ -29,7 +29,9 @@ fitness against evaluations and against time, every cell overlaid), ``navigation
 
 ``learner.compute_scale`` should make sequential RF-QD stand for its training as the
 paper's robot did (duty cycle about 0.42): the table prints each variant's duty cycle (the
-share of run time spent executing); scale up if sequential RF-QD's is above 0.42.
+share of run time spent executing); scale up if sequential RF-QD's is above 0.42. It prints
+the share of run time spent executing recovery controllers too (the issue's target for
+RF-QD: at most 20 % over the 2 h).
 
 (~440 lines, one script: the cells and their runner, the resumable state, the table and
 the figures, each a few functions; nothing here is imported by the packages.)
@@ -246,7 +248,9 @@ def cell_figures(run_dir: Path) -> dict:
     m = run.metrics
     evaluations, qd = m["evaluations"], m["qd_score"]
     end_s = float(np.nanmax(m["run_time_s"])) if len(evaluations) else 0.0
-    executing = float(np.nansum(m["end_s"] - m["start_s"]))
+    durations = m["end_s"] - m["start_s"]
+    executing = float(np.nansum(durations))
+    recovering = float(np.nansum(durations[np.array(run.modes) == "recover"]))
 
     def qd_at(k: int) -> float | None:
         reached = np.flatnonzero(evaluations >= k)
@@ -257,6 +261,8 @@ def cell_figures(run_dir: Path) -> dict:
         "executions": len(evaluations),
         "run_time_s": end_s,
         "duty_cycle": executing / end_s if end_s > 0 else float("nan"),
+        # The share of the run's time the robot spent executing recovery controllers.
+        "recovering": recovering / end_s if end_s > 0 else float("nan"),
         "qd_at": {str(k): qd_at(k) for k in QD_AT},
         "final_qd_score": float(qd[-1]) if len(qd) else 0.0,
         "final_coverage": float(m["coverage"][-1]) if len(qd) else 0.0,
@@ -282,8 +288,8 @@ def table(cells: list[Cell], args: argparse.Namespace, state: State) -> str:
     lines = [f"Simulated, {args.hours} h per cell, seeds {seeds}, learner.compute_scale "
              f"{args.compute_scale}; median over seeds (min-max); paper's number in [brackets].",
              "", "| variant | cells | executions | ended by | falls | zone exits | duty cycle | "
-             + " | ".join(f"QD@{k}" for k in QD_AT) + " | final coverage |",
-             "|---" * (8 + len(QD_AT)) + "|"]  # fmt: skip
+             "time recovering | " + " | ".join(f"QD@{k}" for k in QD_AT) + " | final coverage |",
+             "|---" * (9 + len(QD_AT)) + "|"]  # fmt: skip
     for v in variants:
         fs, paper = figures[v], PAPER.get(v, {})
         ended: dict[str, int] = {}
@@ -302,6 +308,7 @@ def table(cells: list[Cell], args: argparse.Namespace, state: State) -> str:
             + f"{sum(f['falls'] for f in fs):.0f} | {exits}"
             + (f" [{paper['zone exits']}]" if "zone exits" in paper else "")
             + f" | {_median_range([f['duty_cycle'] for f in fs], '{:.2f}')} | "
+            + f"{_median_range([100 * f['recovering'] for f in fs], '{:.0f}')} % | "
             + " | ".join(qd_cells)
             + f" | {_median_range([100 * f['final_coverage'] for f in fs], '{:.1f}')} % |"
         )

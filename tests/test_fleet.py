@@ -184,21 +184,25 @@ def test_the_progress_writes_the_shared_archive_and_a_line_per_robot(tmp_path: P
         (["learner", "--fleet", "lab", "--robots", "lab"], "also a robot's name"),
     ],
 )
-def test_fleet_arguments_that_cannot_work_are_one_line(argv: list[str], message: str) -> None:
-    result = subprocess.run([*CLI, *argv], capture_output=True, text=True, timeout=60)
-    assert result.returncode != 0
-    assert message in result.stderr, result.stderr
-    assert len(result.stderr.strip().splitlines()[-1]) < 200
+def test_fleet_arguments_that_cannot_work_are_one_line(
+    argv: list[str], message: str, capsys
+) -> None:
+    from scheduler.cli import main
+
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert message in err
+    assert len(err) < 200
 
 
-def test_resume_needs_a_fleets_folder_and_a_new_fleet_a_fresh_one(tmp_path: Path) -> None:
-    result = subprocess.run([*CLI, "fleet", "--resume", str(tmp_path)], capture_output=True,
-                            text=True, timeout=60)  # fmt: skip
-    assert "no fleet.json there (not a fleet's folder)" in result.stderr
+def test_resume_needs_a_fleets_folder_and_a_new_fleet_a_fresh_one(tmp_path: Path, capsys) -> None:
+    from scheduler.cli import main
+
+    assert main(["fleet", "--resume", str(tmp_path)]) == 2
+    assert "no fleet.json there (not a fleet's folder)" in capsys.readouterr().err
     FleetPlan(robots=1, name="f", listen="tcp/127.0.0.1:7500", run_dir=tmp_path).save()
-    result = subprocess.run([*CLI, "fleet", "--run-dir", str(tmp_path)], capture_output=True,
-                            text=True, timeout=60)  # fmt: skip
-    assert "already a fleet's folder" in result.stderr
+    assert main(["fleet", "--run-dir", str(tmp_path)]) == 2
+    assert "already a fleet's folder" in capsys.readouterr().err
     assert json.loads((tmp_path / "fleet.json").read_text())["robots"] == 1  # left alone
 
 

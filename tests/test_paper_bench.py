@@ -41,6 +41,7 @@ def test_cells_run_resume_and_fill_the_table(tmp_path: Path, capsys) -> None:
     first = paper.cell_figures(out / "runs" / "random-s0")
     assert 0 < first["run_time_s"] <= 0.004 * 3600 + 6  # the budget, and the execution at its end
     assert 0.5 < first["duty_cycle"] <= 1.0
+    assert first["recovering"] == 0.0  # random controllers never recover
 
     # Run again: nothing is redone.
     capsys.readouterr()
@@ -62,6 +63,9 @@ def test_cells_run_resume_and_fill_the_table(tmp_path: Path, capsys) -> None:
     table = (out / "paper.md").read_text()
     rows = {line.split("|")[1].strip(): line for line in table.splitlines() if line.count("|") > 3}
     assert "time budget reached" in rows["random"]
+    header = rows["variant"].split("|")
+    assert header[8].strip() == "time recovering"
+    assert rows["random"].split("|")[8].strip() == "0 %"
     assert "0/1, 2 actions" in table
     assert (out / "progress.png").stat().st_size > 0
     assert (out / "navigation.png").stat().st_size > 0
