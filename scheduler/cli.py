@@ -650,6 +650,7 @@ def _command_navigate(args: argparse.Namespace) -> int:
     from replay.checkpoint import CheckpointError
     from rfqd_rt.maze import MazeError, load_maze
     from rfqd_rt.planning import NoPathError
+    from scheduler.fleet import FleetError
     from scheduler.navigation import navigate
 
     if args.trials < 1:
@@ -662,7 +663,8 @@ def _command_navigate(args: argparse.Namespace) -> int:
             learning=False if args.no_learning else None, overrides=overrides,
             controllers=args.controllers, out=sys.stdout,
         )  # fmt: skip
-    except (FileNotFoundError, CheckpointError, MazeError, NoPathError, ValueError) as err:
+    except (FileNotFoundError, CheckpointError, MazeError, NoPathError, ValueError,
+            FleetError) as err:  # fmt: skip
         raise CommandError(str(err)) from None
     reached = sum(r.success for r in results)
     print(f"{reached} of {len(results)} trials reached the goal; results, paths.png and "

@@ -761,7 +761,15 @@ class LearnerClient:
             return
         tagged = delivered.blob
         snapshot = a.snapshot
-        if tagged is None or snapshot is None or tagged.model_version != snapshot.model_version:
+        if tagged is None or snapshot is None:
+            return
+        if tagged.model_version != snapshot.model_version:
+            if tagged.data is None:  # imagination of a model that is not ours: keep ours
+                return
+            # A fleet's learner: another robot adopted a newer shared model since ours; it
+            # is live for us too, and its weights came with the state.
+            a.model_adopted(tagged.model_version, a.trained_at)
+            a.snapshot = LearningSnapshot(tagged.model_version, tagged.data, tagged.tree)
             return
         a.snapshot = LearningSnapshot(snapshot.model_version, snapshot.weights, tagged.tree)
 

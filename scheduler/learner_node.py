@@ -589,9 +589,11 @@ class LearnerNode:
             uncommitted = [s.genotypes for _, s in sorted(state.slices.items())]
             if uncommitted:  # proposed but not judged yet: to be re-predicted on resume
                 imagination["pending"] = np.concatenate([*uncommitted, imagination["pending"]])
+            # A fleet's model may be newer than the one this robot adopted (another robot
+            # adopted since): its weights come along, so the checkpoint's pair matches.
             payload = pack_tagged(
                 "state", session=state.session, seq=seq, model_version=state.core.model_version,
-                tree=imagination,
+                tree=imagination, data=state.core.weights if state.core.shared else None,
             )  # fmt: skip
             self._post(self._publish_bytes, msg.LEARNER_STATE_TOPIC, payload)
             version = state.core.model_version

@@ -101,12 +101,47 @@ class Repertoire:
 
 
 def load_repertoire(path: Path) -> tuple[Repertoire, ExperimentConfig]:
-    """The archive of the run at ``path`` (from its checkpoint) and the run's config."""
+    """The archive of the run at ``path`` (from its checkpoint) and the run's config; for a
+    fleet's folder (``rfqd-rt fleet``), the fleet's repertoire (:func:`fleet_archive`)."""
+    if (Path(path) / "fleet.json").is_file():
+        archive, config, name = fleet_archive(Path(path))
+        return Repertoire.from_archive(archive, f"fleet {name}"), config
+    archive, config, run_id = _run_archive(Path(path))
+    return Repertoire.from_archive(archive, run_id), config
+
+
+def _run_archive(path: Path) -> tuple[UnstructuredArchive, ExperimentConfig, str]:
     directory = RunDirectory.existing(path)
     config_path = directory.latest_config_path()
     config = parse_config(config_path.read_text(encoding="utf-8"), source=str(config_path))
     checkpoint = read_checkpoint(directory.checkpoint_path, config)
-    return Repertoire.from_archive(checkpoint.algorithm.archive, directory.run_id), config
+    return checkpoint.algorithm.archive, config, directory.run_id
+
+
+def fleet_archive(path: Path) -> tuple[UnstructuredArchive, ExperimentConfig, str]:
+    """A fleet's repertoire: every robot's archive (its last checkpoint) judged into one,
+    robot after robot, oldest entry first, by the archive's own rules, as the fleet's
+    learner rebuilds its shared archive when it restarts; with the first robot's config.
+
+    Raises:
+        FileNotFoundError: a robot of the fleet has no run folder or checkpoint.
+    """
+    from rfqd_rt.qd import REAL_EXTRAS, make_archive
+    from scheduler.fleet import FleetPlan
+
+    plan = FleetPlan.load(path)
+    merged: UnstructuredArchive | None = None
+    config: ExperimentConfig | None = None
+    for robot in plan.robot_names:
+        archive, robot_config, _ = _run_archive(path / robot)
+        if merged is None:
+            merged, config = make_archive(robot_config, REAL_EXTRAS), robot_config
+        for i in np.argsort(archive.ids, kind="stable"):
+            merged.add(archive.genotypes[i], float(archive.fitnesses[i]),
+                       archive.descriptors[i], archive.extras[i])  # fmt: skip
+    assert merged is not None
+    assert config is not None
+    return merged, config, plan.name
 
 
 @dataclass

@@ -286,8 +286,8 @@ def test_a_concurrent_run_resumes_with_its_model_and_predicts_the_same(tmp_path:
     assert summary.evaluations == 8
     node = sessions[0].learner_node
     assert node is not None
-    live = node._state  # the node's own model side, as the sync left it (no retraining)
-    assert live is not None
+    assert node._state is not None
+    live = node._state.core  # the node's own model side, as the sync left it (no retraining)
     assert live.model_version == version
     states = checkpoint.buffer.transitions().states[:8]
     genotypes = checkpoint.algorithm.archive.genotypes[:4]

@@ -96,6 +96,8 @@ def test_one_model_of_every_robots_transitions_and_one_archive_of_every_robots_e
         selection = await client_a.select(robots[0][2], "explore")
         await asyncio.get_running_loop().run_in_executor(None, nodes[1].wait_idle)
         await asyncio.sleep(0)  # the fleet's archive message is posted to the loop
+        for client in clients:  # before a checkpoint: the model and imagination, a pair
+            await client.snapshot()
         for client in clients:
             await client.close()
         share.close()
@@ -118,6 +120,14 @@ def test_one_model_of_every_robots_transitions_and_one_archive_of_every_robots_e
     assert fleet_messages[-1].evaluations == 2
     assert fleet_messages[-1].robots == {"a": 1, "b": 1}
     assert selection is not None
+    # b retrained from a's model and adopted after a: both checkpoint the shared model (a's
+    # came with its snapshot) with its imagination, so both checkpoints restore.
+    assert share.core.model_version == 2
+    for _cfg, algorithm, *_ in robots:
+        assert algorithm.model_version == 2
+        assert algorithm.snapshot is not None
+        assert algorithm.snapshot.model_version == 2
+        assert algorithm.snapshot.imagination is not None
 
 
 def test_a_robot_with_another_model_is_refused_by_the_fleet(robot_transitions) -> None:
@@ -324,5 +334,16 @@ def test_ctrl_c_stops_the_whole_fleet_and_resume_continues_every_robot(tmp_path:
     assert len(rows) > judged  # appended, nothing before it lost
     for robot in ("pair-1", "pair-2"):
         metrics = list(csv.DictReader((folder / robot / "metrics.csv").open()))
-        assert len(metrics) == 10
+        assert metrics[-1]["evaluations"] == "10"  # (an execution cut by the stop: a row too)
         assert "resum" in (folder / "logs" / f"{robot}.log").read_text()
+    # The fleet's repertoire (what `rfqd-rt navigate FLEET_DIR` walks with): every robot's
+    # checkpointed archive, judged into one.
+    from scheduler.navigation import _run_archive, fleet_archive, load_repertoire
+
+    merged, _config, name = fleet_archive(folder)
+    own = [len(_run_archive(folder / robot)[0]) for robot in ("pair-1", "pair-2")]
+    assert name == "pair"
+    assert own[0] <= len(merged) <= sum(own)  # the first robot's all kept, then judged
+    repertoire, _ = load_repertoire(folder)
+    assert len(repertoire) == len(merged)
+    assert repertoire.source == "fleet pair"
