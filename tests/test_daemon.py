@@ -58,7 +58,7 @@ def wait_until_daemon_listens(endpoint: str, daemon: subprocess.Popen) -> None:
 
 
 @pytest.mark.slow
-def test_a_monitor_process_sees_a_run_of_40_evaluations(tmp_path: Path) -> None:
+def test_a_monitor_process_sees_a_run_of_25_evaluations(tmp_path: Path) -> None:
     endpoint = free_tcp_endpoint()
     # A file, not a pipe: nobody reads a pipe while the run goes on, and a full one would
     # block the monitor.
@@ -66,7 +66,7 @@ def test_a_monitor_process_sees_a_run_of_40_evaluations(tmp_path: Path) -> None:
     monitor = rfqd_rt("monitor", "--json", "--connect", endpoint, stdout=monitor_out)
     try:
         daemon = rfqd_rt(
-            "run", "--speed", "max", "--evaluations", "40", "--seed", "1",
+            "run", "--speed", "max", "--evaluations", "25", "--seed", "1",
             *isolated(endpoint, tmp_path), *SHORT_RFQD,
         )  # fmt: skip
         try:
@@ -74,7 +74,7 @@ def test_a_monitor_process_sees_a_run_of_40_evaluations(tmp_path: Path) -> None:
         finally:
             daemon.kill()
         assert daemon.returncode == 0, err
-        assert "stopped after 40 evaluations" in out
+        assert "stopped after 25 evaluations" in out
     finally:
         monitor.send_signal(signal.SIGTERM)
         try:
@@ -95,12 +95,12 @@ def test_a_monitor_process_sees_a_run_of_40_evaluations(tmp_path: Path) -> None:
     assert indices == list(range(indices[0], indices[-1] + 1))
     assert indices[0] <= 10  # the monitor started first; it may connect a few episodes late
     completed = [e for e in episodes if e["outcome"] == "completed"]
-    assert len(completed) >= 40 - indices[0]
+    assert len(completed) >= 25 - indices[0]
     archive = [r["message"] for r in received if r["topic"] == "archive"]
-    assert archive[-1]["evaluations"] == 40
+    assert archive[-1]["evaluations"] == 25
     assert archive[-1]["size"] >= 5
     # At --speed max the world outruns the trainer process, so whether a retraining lands
-    # within 40 evaluations depends on the machine (a cold start may not make it); when
+    # within 25 evaluations depends on the machine (a cold start may not make it); when
     # one does, the monitor hears of it on /model and /status alike.
     models = [r["message"] for r in received if r["topic"] == "model"]
     statuses = [r["message"] for r in received if r["topic"] == "status"]

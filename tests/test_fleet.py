@@ -225,16 +225,22 @@ def _wait(condition, what: str, timeout_s: float) -> None:  # type: ignore[no-un
 
 
 @pytest.mark.slow
-def test_a_fleet_survives_a_dead_robot_a_learner_restart_and_a_router_restart(
+def test_a_fleet_survives_its_robot_learner_and_router_dying_stops_on_ctrl_c_and_resumes(
     tmp_path: Path,
 ) -> None:
+    from replay.integrity import check_run
+    from rfqd_rt.config import BusConfig
+    from scheduler.errors import BusError
+    from scheduler.monitor import list_robots
+    from scheduler.navigation import _run_archive, fleet_archive, load_repertoire
     from tests.conftest import free_tcp_endpoint
 
     endpoint = free_tcp_endpoint()
     folder = tmp_path / "fleet"
+    robots = ("lab-1", "lab-2")
     fleet = subprocess.Popen(
-        [*CLI, "fleet", "--robots", "3", "--name", "lab", "--listen", endpoint, "--run-dir",
-         str(folder), "--evaluations", "14", "--speed", "4", "--every", "1", *SMALL_RUN_FLAGS],
+        [*CLI, "fleet", "--robots", "2", "--name", "lab", "--listen", endpoint, "--run-dir",
+         str(folder), "--evaluations", "60", "--speed", "max", "--every", "1", *SMALL_RUN_FLAGS],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )  # fmt: skip
 
@@ -243,107 +249,65 @@ def test_a_fleet_survives_a_dead_robot_a_learner_restart_and_a_router_restart(
         return list(csv.DictReader(path.open())) if path.exists() else []
 
     def pids(role: str) -> list[int]:
-        found = subprocess.run(["pgrep", "-f", "--", role], capture_output=True, text=True).stdout
-        return [int(p) for p in found.split()]
+        found = subprocess.run(["pgrep", "-f", "--", role], capture_output=True, text=True)
+        return [int(p) for p in found.stdout.split()]
+
+    client = BusConfig(mode="client", listen=(), connect=(endpoint,))
+
+    def listed() -> list[str] | None:
+        try:
+            return list_robots(client, wait_s=0.5)
+        except BusError:  # no router there (yet)
+            return None
 
     try:
-        _wait(lambda: len({r["robot"] for r in rows()}) == 3, "all three robots judged", 120)
-        # One robot dies: the others go on.
-        [victim] = pids(f"--name lab-3 .*{folder}")
-        subprocess.run(["kill", "-9", str(victim)])
-        # The learner dies: the fleet starts another, every robot syncs it.
-        [learner] = pids(f"learner --connect {endpoint}")
-        subprocess.run(["kill", "-9", str(learner)])
-        # The router dies: the fleet starts it again, everybody reconnects.
-        [router] = pids(f"router --listen {endpoint}")
-        subprocess.run(["kill", "-9", str(router)])
-        from rfqd_rt.config import BusConfig
-        from scheduler.errors import BusError
-        from scheduler.monitor import list_robots
-
-        client = BusConfig(mode="client", listen=(), connect=(endpoint,))
-
-        def listed() -> list[str] | None:
-            try:
-                return list_robots(client, wait_s=0.5)
-            except BusError:  # no router there (yet)
-                return None
-
+        _wait(lambda: len({r["robot"] for r in rows()}) == 2, "both robots judged", 120)
+        # One robot dies: the others go on. The learner dies: the fleet starts another,
+        # every robot syncs it. The router dies: the fleet starts it again.
+        for role in (f"--name lab-2 .*{folder}", f"learner --connect {endpoint}",
+                     f"router --listen {endpoint}"):  # fmt: skip
+            [pid] = pids(role)
+            subprocess.run(["kill", "-9", str(pid)])
         _wait(lambda: listed() is not None, "the router started again", 30)
         # Everybody reconnects to the new router within 5 s, as a monitor sees it.
-        _wait(lambda: listed() == ["lab-1", "lab-2"], "the surviving robots back", 5)
-        output, _ = fleet.communicate(timeout=300)
-    finally:
-        if fleet.poll() is None:
-            fleet.send_signal(signal.SIGINT)
-            fleet.wait(90)
-    assert "lab-3 ended (exit -9); the others go on" in output, output
-    assert "the learner exited -9: starting it again" in output
-    assert "the router exited -9: starting it again" in output
-    assert fleet.returncode == 1  # one robot did not end well
-    judged = rows()
-    last = {r["robot"]: int(r["episode"]) for r in judged}
-    assert last["lab-1"] == 13
-    assert last["lab-2"] == 13
-    assert int(judged[-1]["evaluations"]) <= len(judged)
-    # The survivors synced the new learner and their recordings are whole.
-    from replay.integrity import check_run
-
-    for robot in ("lab-1", "lab-2"):
-        log = (folder / "logs" / f"{robot}.log").read_text()
-        assert "learner lost" in log, log
-        assert "stopped after 14 evaluations" in log, log
-        assert check_run(folder / robot).problems == []
-
-
-@pytest.mark.slow
-def test_ctrl_c_stops_the_whole_fleet_and_resume_continues_every_robot(tmp_path: Path) -> None:
-    from tests.conftest import free_tcp_endpoint
-
-    endpoint = free_tcp_endpoint()
-    folder = tmp_path / "fleet"
-    argv = [*CLI, "fleet", "--robots", "2", "--name", "pair", "--listen", endpoint,
-            "--speed", "4", "--every", "1", *SMALL_RUN_FLAGS]  # fmt: skip
-    fleet = subprocess.Popen(
-        [*argv, "--run-dir", str(folder), "--evaluations", "40"],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-    )  # fmt: skip
-    try:
-        _wait(lambda: (folder / "fleet.csv").exists()
-              and len((folder / "fleet.csv").read_text().splitlines()) > 6,
-              "a few executions judged", 120)  # fmt: skip
-        fleet.send_signal(signal.SIGINT)
+        _wait(lambda: listed() == ["lab-1"], "the surviving robot back", 5)
+        before = len(rows())
+        _wait(lambda: len(rows()) >= before + 2, "the survivor judged by the new learner", 60)
+        fleet.send_signal(signal.SIGINT)  # Ctrl-C: robots first, then learner and router
         output, _ = fleet.communicate(timeout=120)
     finally:
         if fleet.poll() is None:
             fleet.kill()
-    assert fleet.returncode == 0, output
+    assert "lab-2 ended (exit -9); the others go on" in output, output
+    assert "the learner exited -9: starting it again" in output
+    assert "the router exited -9: starting it again" in output
     assert "fleet: stopping the robots" in output
-    left = subprocess.run(["pgrep", "-f", "--", endpoint], capture_output=True, text=True)
-    assert left.stdout.strip() == ""  # router, learner and daemons: all gone
-    judged = len((folder / "fleet.csv").read_text().splitlines()) - 1
-    for robot in ("pair-1", "pair-2"):
-        assert (folder / robot / "checkpoint").is_dir()
-    # Continue the same fleet, every robot from its checkpoint, to a budget of 10 each.
+    assert fleet.returncode == 1  # one robot did not end well
+    assert pids(endpoint) == []  # router, learner and daemons: all gone
+    for robot in robots:
+        assert check_run(folder / robot).problems == []  # each recorded locally: whole
+    assert "learner lost" in (folder / "logs" / "lab-1.log").read_text()
+
+    # Continue the same fleet, both robots (the killed one too) from their checkpoints.
+    done = {r: int(list(csv.DictReader((folder / r / "metrics.csv").open()))[-1]["evaluations"])
+            for r in robots}  # fmt: skip
+    budget = max(done.values()) + 2
+    judged = len(rows())
     resumed = subprocess.run(
-        [*CLI, "fleet", "--resume", str(folder), "--evaluations", "10", "--every", "30"],
+        [*CLI, "fleet", "--resume", str(folder), "--evaluations", str(budget), "--every", "30"],
         capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert resumed.returncode == 0, resumed.stdout + resumed.stderr
-    rows = list(csv.DictReader((folder / "fleet.csv").open()))
-    assert len(rows) > judged  # appended, nothing before it lost
-    for robot in ("pair-1", "pair-2"):
+    assert len(rows()) >= judged + 2 * len(robots)  # appended, nothing before it lost
+    for robot in robots:
         metrics = list(csv.DictReader((folder / robot / "metrics.csv").open()))
-        assert metrics[-1]["evaluations"] == "10"  # (an execution cut by the stop: a row too)
-        assert "resum" in (folder / "logs" / f"{robot}.log").read_text()
+        assert metrics[-1]["evaluations"] == str(budget)
     # The fleet's repertoire (what `rfqd-rt navigate FLEET_DIR` walks with): every robot's
-    # checkpointed archive, judged into one.
-    from scheduler.navigation import _run_archive, fleet_archive, load_repertoire
-
+    # checkpointed archive judged into one; every robot's checkpoint restores.
     merged, _config, name = fleet_archive(folder)
-    own = [len(_run_archive(folder / robot)[0]) for robot in ("pair-1", "pair-2")]
-    assert name == "pair"
+    own = [len(_run_archive(folder / robot)[0]) for robot in robots]
+    assert name == "lab"
     assert own[0] <= len(merged) <= sum(own)  # the first robot's all kept, then judged
     repertoire, _ = load_repertoire(folder)
     assert len(repertoire) == len(merged)
-    assert repertoire.source == "fleet pair"
+    assert repertoire.source == "fleet lab"

@@ -58,7 +58,9 @@ hostile_bytes = st.one_of(
     st.binary(max_size=2000),
     json_values.map(lambda v: json.dumps(v, allow_nan=True).encode()),
     st.integers(1, 200_000).map(lambda n: b"[" * n + b"]" * n),  # deep nesting
-    st.integers(1, 100_000).map(lambda n: json.dumps({"states": [[0.0] * 37] * n}).encode()),
+    # Huge arrays: up to 20,000 rows (about 3 MB, three times bus.max_message_bytes; larger
+    # ones took most of the suite's decoding time and test nothing more).
+    st.integers(1, 20_000).map(lambda n: json.dumps({"states": [[0.0] * 37] * n}).encode()),
     st.sampled_from([b"NaN", b'{"time_s": NaN}', b'{"command": "stop", "extra": 1}', b"\xff"]),
 )
 
