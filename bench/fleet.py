@@ -16,7 +16,10 @@ same call:
   judged as many executions as the 1-robot fleet did in all of D, as a ratio of the
   baseline's final one (target: >= 0.9, sharing costs no sample efficiency).
 
-Medians over ``--seeds`` (min-max beside them). The learner's compute is charged on each
+Medians over ``--seeds`` (min-max beside them), in ``OUT/fleet.md``; ``OUT/fleet.png``
+plots the shared archive's QD score and coverage against total real evaluations and
+against robot time, every cell overlaid. Finished cells are kept: run it again with the
+same ``--out`` and only what is missing runs. The learner's compute is charged on each
 robot's simulated clock (as for one robot); the fleet's learner serves every robot, so all
 N robots share its compute, as they would share one learner on the lab's machine. Fleet
 runs are not reproducible byte for byte: which robot's job the shared learner runs first
@@ -34,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import itertools
 import socket
 import statistics
 import subprocess
@@ -109,6 +113,37 @@ def _summary(values: list[float], digits: int = 2) -> str:
     return text
 
 
+def plot(cells: dict[int, list[dict]], path: Path) -> None:
+    """The shared archive's QD score and coverage against total real evaluations and
+    against robot time, every cell overlaid (one colour per fleet size)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(11, 7), layout="constrained")
+    axes = figure.subplots(2, 2)
+    colours = {1: "tab:blue", 2: "tab:orange", 4: "tab:green"}
+    for robots, runs in sorted(cells.items()):
+        for k, cell in enumerate(runs):
+            rows = cell["rows"]
+            evaluations = [int(r["evaluations"]) for r in rows]
+            # The fleet's time: the latest any robot has reached (their clocks drift apart
+            # by a few seconds; each row carries the judging robot's own).
+            times = list(itertools.accumulate((float(r["robot_time_s"]) / 60 for r in rows), max))
+            label = f"{robots} robot{'s' if robots > 1 else ''}" if k == 0 else None
+            colour = colours.get(robots)
+            for row, column in ((0, "qd_score"), (1, "coverage")):
+                values = [float(r[column]) * (100 if column == "coverage" else 1) for r in rows]
+                axes[row][0].plot(evaluations, values, color=colour, label=label, lw=1)
+                axes[row][1].plot(times, values, color=colour, label=label, lw=1)
+    for row, name in ((0, "shared archive's QD score"), (1, "shared archive's coverage (%)")):
+        axes[row][0].set(xlabel="real evaluations, all robots", ylabel=name)
+        axes[row][1].set(xlabel="simulated time, latest of the robots (min)", ylabel=name)
+    axes[0][0].legend()
+    figure.savefig(path, dpi=110)
+
+
 def main() -> None:
     from scheduler.cli import parse_duration_s
 
@@ -125,6 +160,7 @@ def main() -> None:
     duration_s = parse_duration_s(args.duration)
     args.out.mkdir(parents=True, exist_ok=True)
     measured: dict[int, list[dict[str, float]]] = {n: [] for n in args.robots}
+    every: dict[int, list[dict]] = {n: [] for n in args.robots}
     for seed in range(args.seeds):
         cells = {}
         for robots in sorted(args.robots):
@@ -135,6 +171,7 @@ def main() -> None:
                   f"{cells[robots]['wall_s']:.0f} s wall", flush=True)  # fmt: skip
         for robots, cell in cells.items():
             measured[robots].append(_measure(cell, cells[1], duration_s))
+            every[robots].append(cell)
     lines = [
         f"{args.duration} of simulated time per robot, --speed {args.speed}, seeds "
         f"0-{args.seeds - 1}; median (min-max); the 1-robot fleet of the same seed is the "
@@ -156,7 +193,9 @@ def main() -> None:
         )
     table = "\n".join(lines)
     (args.out / "fleet.md").write_text(table + "\n")
+    plot(every, args.out / "fleet.png")
     print(table)
+    print(f"wrote {args.out / 'fleet.md'} and {args.out / 'fleet.png'}")
 
 
 if __name__ == "__main__":
