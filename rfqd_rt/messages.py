@@ -359,6 +359,15 @@ class TellJob(BaseModel):
     time_s: Finite | None = None  # the daemon's clock when it told (a fleet's progress)
 
 
+class PickJob(BaseModel):
+    """A fleet robot's final choice among its shortlist, as it starts it: the fleet's
+    learner counts it as an elite for the other robots' novelty until its tell."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    kind: Literal["pick"] = "pick"
+    predicted_descriptor_m: tuple[Finite, Finite]
+
+
 class SnapshotJob(BaseModel):
     """The imagination's state now, for the daemon's checkpoint (bytes on learner/state)."""
 
@@ -367,7 +376,15 @@ class SnapshotJob(BaseModel):
 
 
 LearnerJob = Annotated[
-    TrainJob | AdoptJob | ImagineJob | CommitJob | SelectJob | ShortlistJob | TellJob | SnapshotJob,
+    TrainJob
+    | AdoptJob
+    | ImagineJob
+    | CommitJob
+    | SelectJob
+    | ShortlistJob
+    | TellJob
+    | SnapshotJob
+    | PickJob,
     Field(discriminator="kind"),
 ]
 
@@ -469,6 +486,12 @@ class TellOutcome(BaseModel):
     archive_size: int = Field(ge=0)
 
 
+class PickOutcome(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    kind: Literal["pick"] = "pick"
+    in_flight: int = Field(ge=0)  # picks of the fleet's robots not yet told
+
+
 class SnapshotOutcome(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
     kind: Literal["snapshot"] = "snapshot"
@@ -501,6 +524,7 @@ LearnerOutcome = Annotated[
     | SelectOutcome
     | ShortlistOutcome
     | TellOutcome
+    | PickOutcome
     | SnapshotOutcome
     | SyncOutcome
     | ErrorOutcome,

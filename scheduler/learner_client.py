@@ -700,6 +700,11 @@ class LearnerClient:
             k = self.config.archive.k
             novelty = lambda descriptors: knn_novelty(elites, descriptors, k)  # noqa: E731
         selection = select_candidate(self.config, context.pose, pool, novelty=novelty)
+        predicted = selection.predicted_descriptor
+        if outcome.archive_descriptors_m is not None and predicted is not None:
+            # A fleet's learner: the other robots' choices count this pick until its tell.
+            pick = msg.PickJob(predicted_descriptor_m=tuple(predicted.tolist()))
+            self._issue(pick, _NONE, None, timed=False)
         return dataclasses.replace(selection, offered=outcome.offered)
 
     async def select(self, context: Context, purpose: Purpose) -> Selection | None:

@@ -133,6 +133,7 @@ class FleetShare:
         self.core: LearnerCore | None = None  # the imagination worker's
         self.nodes: list[LearnerNode] = []
         self._evaluations: dict[str, int] = {}  # the imagination worker's
+        self._in_flight: dict[str, np.ndarray] = {}  # robot -> its pick's predicted (2,)
         self._loop: asyncio.AbstractEventLoop | None = None
 
     def start(self) -> None:
@@ -161,8 +162,25 @@ class FleetShare:
             np.concatenate([p.next_states for p in parts]),
         )  # fmt: skip
 
+    def picked(self, robot: str, predicted_descriptor: np.ndarray) -> int:
+        """``robot`` started a controller predicted to end at ``predicted_descriptor``
+        (imagination worker); returns how many picks are in flight."""
+        self._in_flight[robot] = np.asarray(predicted_descriptor, dtype=np.float64).reshape(2)
+        return len(self._in_flight)
+
+    def novelty_elites(self, robot: str, archive: UnstructuredArchive) -> np.ndarray:
+        """(m, 2): what ``robot``'s final choice ranks novelty against: the shared archive
+        and the other robots' picks in flight (imagination worker).
+
+        Robots choosing at the same time from one imagined archive would otherwise pick
+        overlapping controllers: in ``bench/fleet.py`` four robots without this had 0.66-0.90
+        of two robots' QD score at equal evaluations."""
+        others = [d for r, d in sorted(self._in_flight.items()) if r != robot]
+        return np.concatenate([archive.descriptors, np.array(others).reshape(-1, 2)])
+
     def told(self, robot: str, job: msg.TellJob, archive: UnstructuredArchive) -> None:
         """A robot's execution was judged into the shared archive (imagination worker)."""
+        self._in_flight.pop(robot, None)
         self._evaluations[robot] = self._evaluations.get(robot, 0) + 1
         if self.bus is None or self._loop is None:
             return

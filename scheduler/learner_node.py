@@ -567,20 +567,30 @@ class LearnerNode:
         if isinstance(job, msg.SelectJob):
             pose = Pose2D(job.pose.x_m, job.pose.y_m, job.pose.yaw_rad)
             selection = learner.select(pose, np.array(job.state), job.purpose)
+            if self._fleet is not None and selection.predicted_descriptor is not None:
+                self._fleet.picked(self.bus.robot, selection.predicted_descriptor)
             return _select_outcome(selection), selection_cost_s(config)
+        if isinstance(job, msg.PickJob):
+            if self._fleet is None:  # a single robot's learner has no one to tell
+                return msg.PickOutcome(in_flight=0), 0.0
+            count = self._fleet.picked(self.bus.robot, np.array(job.predicted_descriptor_m))
+            return msg.PickOutcome(in_flight=count), 0.0
         if isinstance(job, msg.ShortlistJob):
             pose = Pose2D(job.pose.x_m, job.pose.y_m, job.pose.yaw_rad)
             pool = learner.shortlist(pose, np.array(job.state))
             offered = len(learner.imagination.candidates()) if learner.ready else 0
-            shared = state.core.mirror if state.core.shared else None
+            elites = None
+            if self._fleet is not None and isinstance(state.core.mirror, UnstructuredArchive):
+                # The daemon's final choice ranks novelty against the fleet's archive (and
+                # the other robots' picks in flight), which it does not hold: they come
+                # with the shortlist.
+                elites = self._fleet.novelty_elites(self.bus.robot, state.core.mirror)
             outcome = msg.ShortlistOutcome(
                 offered=offered,
                 model_version=state.core.model_version,
                 shortlist=_block(pool),
-                # The daemon's final choice ranks novelty against the fleet's archive, which
-                # it does not hold: its elites' descriptors come with the shortlist.
                 archive_descriptors_m=(
-                    None if shared is None else [tuple(d) for d in shared.descriptors.tolist()]
+                    None if elites is None else [tuple(d) for d in elites.tolist()]
                 ),
             )
             return outcome, selection_cost_s(config)

@@ -92,6 +92,7 @@ def test_one_model_of_every_robots_transitions_and_one_archive_of_every_robots_e
             algorithm.tell(request, outcome)  # type: ignore[arg-type]
             client.told(request, 1)  # type: ignore[arg-type]
         client_a = clients[0]
+        await client_a.between_executions()  # more imagined candidates to choose from
         client_a.prefetch(robots[0][2], np.zeros(24))
         selection = await client_a.select(robots[0][2], "explore")
         await asyncio.get_running_loop().run_in_executor(None, nodes[1].wait_idle)
@@ -120,6 +121,11 @@ def test_one_model_of_every_robots_transitions_and_one_archive_of_every_robots_e
     assert fleet_messages[-1].evaluations == 2
     assert fleet_messages[-1].robots == {"a": 1, "b": 1}
     assert selection is not None
+    assert selection.chosen
+    # a's final choice was told to the learner as it started: it counts for b's novelty.
+    shared = share.core.mirror
+    assert len(share.novelty_elites("b", shared)) == len(shared) + 1
+    assert len(share.novelty_elites("a", shared)) == len(shared)
     # b retrained from a's model and adopted after a: both checkpoint the shared model (a's
     # came with its snapshot) with its imagination, so both checkpoints restore.
     assert share.core.model_version == 2
@@ -128,6 +134,22 @@ def test_one_model_of_every_robots_transitions_and_one_archive_of_every_robots_e
         assert algorithm.snapshot is not None
         assert algorithm.snapshot.model_version == 2
         assert algorithm.snapshot.imagination is not None
+
+
+def test_a_robots_pick_counts_for_the_others_novelty_until_its_tell() -> None:
+    from rfqd_rt.qd import make_archive
+
+    share = FleetShare()
+    archive = make_archive(small_rfqd_config())
+    archive.add(np.zeros(24), -1.0, np.array([0.1, 0.0]), np.zeros(1))
+    assert share.picked("a", np.array([0.3, 0.3])) == 1
+    assert share.novelty_elites("b", archive).tolist() == [[0.1, 0.0], [0.3, 0.3]]
+    assert share.novelty_elites("a", archive).tolist() == [[0.1, 0.0]]  # not its own
+    nothing = msg.ArchiveDeltaMessage(removed_ids=[], ids=[], genotypes=[], fitnesses=[],
+                                      descriptors_m=[], extras=[], size=1)  # fmt: skip
+    share.told("a", msg.TellJob(episode=3, genotype=[0.0] * 24, archive=nothing), archive)
+    assert share.novelty_elites("b", archive).tolist() == [[0.1, 0.0]]  # told: an elite or not
+    share.close()
 
 
 def test_a_robot_with_another_model_is_refused_by_the_fleet(robot_transitions) -> None:
