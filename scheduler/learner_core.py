@@ -173,8 +173,9 @@ class FleetShare:
         and the other robots' picks in flight (imagination worker).
 
         Robots choosing at the same time from one imagined archive would otherwise pick
-        overlapping controllers: in ``bench/fleet.py`` four robots without this had 0.66-0.90
-        of two robots' QD score at equal evaluations."""
+        overlapping controllers: in ``bench/fleet.py`` (3 seeds), at two robots' 143
+        evaluations four robots had 0.66-0.90 of their QD score without this, 0.90-1.07
+        with it, and a final QD score of 205 against 242."""
         others = [d for r, d in sorted(self._in_flight.items()) if r != robot]
         return np.concatenate([archive.descriptors, np.array(others).reshape(-1, 2)])
 

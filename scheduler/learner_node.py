@@ -13,7 +13,7 @@ key                      direction what
 ``learner/sync``         in        the state to start a run segment from (binary)
 ``transitions``          in        every execution's transitions (the daemon's own topic)
 ``learner/job``          in        jobs, numbered: train, adopt, imagine, commit, select,
-                                   tell, snapshot
+                                   shortlist, tell, pick (a fleet's), snapshot
 ``learner/result``       out       one result per job, with its cost
 ``learner/progress``     out       a retraining's epochs so far
 ``learner/weights``      out       a trained model (binary, optimiser included)
