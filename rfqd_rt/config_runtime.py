@@ -20,7 +20,15 @@ __all__ = [
     "RunConfig",
     "Variant",
     "WatchdogConfig",
+    "is_bus_name",
 ]
+
+
+def is_bus_name(name: str) -> bool:
+    """True for a name that may stand in a bus key, ``rfqd/<name>/``: non-empty letters,
+    digits, - or _ (a robot's ``run.name``, a fleet's name)."""
+    return bool(name) and all(c.isalnum() or c in "-_" for c in name)
+
 
 # The variants of the paper's section 4 (and random controllers): named here once; the CLI's
 # --variant choices and rfqd_rt.algorithm.VARIANTS follow this list.
@@ -53,7 +61,7 @@ class RunConfig:
     )
 
     def __post_init__(self) -> None:
-        if not self.name or not all(c.isalnum() or c in "-_" for c in self.name):
+        if not is_bus_name(self.name):
             raise ConfigError(
                 f"config: run.name = {self.name!r}: must be non-empty letters, digits, - or _"
             )

@@ -693,12 +693,14 @@ def _command_learner(args: argparse.Namespace) -> int:
 
 
 def _check_fleet_names(fleet: str, robots: list[str]) -> None:
+    from rfqd_rt.config_runtime import is_bus_name
+
     if len(set(robots)) != len(robots):
         raise CommandError(f"--robots {' '.join(robots)}: a robot is named twice")
     if fleet in robots:
         raise CommandError(f"--fleet {fleet}: also a robot's name; the fleet's keys need their own")
     for name in [fleet, *robots]:
-        if not name or not all(c.isalnum() or c in "-_" for c in name):
+        if not is_bus_name(name):
             raise CommandError(f"{name!r}: a name on the bus must be letters, digits, - or _")
 
 

@@ -41,6 +41,8 @@ from typing import TextIO
 
 from rfqd_rt import messages as msg
 from rfqd_rt.config import BusConfig
+from rfqd_rt.config_runtime import is_bus_name
+from scheduler.monitor import FleetView, following_every_robot
 
 __all__ = ["FleetError", "FleetPlan", "run_fleet"]
 
@@ -84,7 +86,7 @@ class FleetPlan:
     def __post_init__(self) -> None:
         if not 1 <= self.robots <= 16:
             raise FleetError(f"--robots {self.robots}: must be 1 to 16")
-        if not self.name or not all(c.isalnum() or c in "-_" for c in self.name):
+        if not is_bus_name(self.name):
             raise FleetError(f"--name {self.name!r}: must be letters, digits, - or _")
         if not self.listen.startswith("tcp/") or self.listen.endswith(":0"):
             raise FleetError(f"--listen {self.listen}: must be a tcp/<host>:<port> endpoint")
@@ -182,28 +184,23 @@ class FleetProgress:
 
     def __init__(self, plan: FleetPlan, csv_out: TextIO | None = None) -> None:
         self.plan = plan
-        self.status: dict[str, msg.StatusMessage] = {}
-        self.archive: dict[str, msg.ArchiveMessage] = {}
-        self.shared: msg.FleetArchiveMessage | None = None
+        self.view = FleetView((plan.listen,))  # what it has heard, as the monitor reads it
         self.ended: dict[str, str] = {}
         self.started_wall = time.monotonic()
         self._csv = csv.writer(csv_out) if csv_out is not None else None
         self._csv_file = csv_out
 
-    def update(self, key: str, payload: bytes) -> None:
-        robot, topic = key.split("/", 2)[1:]
-        try:
-            if topic == "status":
-                self.status[robot] = msg.StatusMessage.model_validate_json(payload)
-            elif topic == "archive":
-                self.archive[robot] = msg.ArchiveMessage.model_validate_json(payload)
-            elif topic == msg.FleetArchiveMessage.topic and robot == self.plan.name:
-                self._shared(msg.FleetArchiveMessage.model_validate_json(payload))
-        except ValueError:
-            return  # not ours to judge: the daemons count what they drop
+    @property
+    def shared(self) -> msg.FleetArchiveMessage | None:
+        return self.view.shared.get(self.plan.name)
 
-    def _shared(self, m: msg.FleetArchiveMessage) -> None:
-        self.shared = m
+    def update(self, key: str, payload: bytes) -> None:
+        before = self.shared
+        self.view.update(key, payload)  # unreadable payloads are counted there, not raised
+        if self.shared is not before and self.shared is not None:
+            self._write_row(self.shared)
+
+    def _write_row(self, m: msg.FleetArchiveMessage) -> None:
         if self._csv is not None:
             self._csv.writerow([
                 f"{time.monotonic() - self.started_wall:.3f}", m.robot, m.episode,
@@ -218,7 +215,7 @@ class FleetProgress:
         wall = time.monotonic() - self.started_wall
         lines = [f"fleet {self.plan.name}: {self.plan.robots} robots, {wall:.0f} s"]
         for robot in self.plan.robot_names:
-            s, a = self.status.get(robot), self.archive.get(robot)
+            s, a = self.view.status.get(robot), self.view.archive.get(robot)
             line = f"  {robot:12s}"
             if s is None:
                 line += " starting"
@@ -259,7 +256,7 @@ async def run_fleet(
     Raises:
         FleetError: the folder is another fleet's (without ``resume``) or not one (with it).
     """
-    from scheduler.bus import open_zenoh, robot_key
+    from scheduler.bus import open_zenoh
 
     if resume:
         missing = [r for r in plan.robot_names if not (plan.run_dir / r).is_dir()]
@@ -295,21 +292,8 @@ async def run_fleet(
             learner.start()
             for daemon in daemons:
                 daemon.start()
-            with open_zenoh(bus) as session:
-                subscribers = [
-                    session.declare_subscriber(
-                        robot_key("*", topic),
-                        lambda sample: loop.call_soon_threadsafe(
-                            progress.update, str(sample.key_expr), sample.payload.to_bytes()
-                        ),
-                    )
-                    for topic in ("status", "archive", msg.FleetArchiveMessage.topic)
-                ]
-                try:
-                    await _supervise(progress, router, learner, daemons, stopping, every_s, out)
-                finally:
-                    for subscriber in subscribers:
-                        subscriber.undeclare()
+            with open_zenoh(bus) as session, following_every_robot(session, progress.update):
+                await _supervise(progress, router, learner, daemons, stopping, every_s, out)
         finally:
             await loop.run_in_executor(None, _stop_all, daemons, learner, router)
             for signum in (signal.SIGINT, signal.SIGTERM):

@@ -96,17 +96,14 @@ class LearnerCore:
 SHARED_SECTIONS = ("model", "imagination", "archive", "controller", "variation")
 
 
-def judge_into(archive: UnstructuredArchive, delta: ArchiveDelta) -> int:
-    """Judge ``delta``'s new or changed entries into ``archive`` (a fleet's shared archive,
-    in the order the tells arrive); returns how many were kept. Its removals are the
-    sending robot's own archive's business: the shared archive decides its own."""
-    kept = 0
+def judge_into(archive: UnstructuredArchive, delta: ArchiveDelta) -> None:
+    """Judge ``delta``'s new or changed entries into ``archive`` (a fleet's shared archive),
+    in their order, by the archive's own rules. Its removals are the sending robot's own
+    archive's business: the shared archive decides its own."""
     for i in range(len(delta.ids)):
-        result = archive.add(
+        archive.add(
             delta.genotypes[i], float(delta.fitnesses[i]), delta.descriptors[i], delta.extras[i]
         )
-        kept += int(result.kept)
-    return kept
 
 
 class FleetShare:

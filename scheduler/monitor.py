@@ -17,12 +17,15 @@ import math
 import signal
 import socket
 import time
-from collections.abc import Sequence
-from typing import TextIO
+from collections.abc import Callable, Iterator, Sequence
+from typing import TYPE_CHECKING, TextIO
 
 from rfqd_rt import messages as msg
 from rfqd_rt.config import BusConfig
 from scheduler.bus import Bus, open_zenoh, robot_key
+
+if TYPE_CHECKING:
+    import zenoh
 
 __all__ = [
     "FleetView",
@@ -199,8 +202,10 @@ class FleetView:
         self.endpoints = tuple(endpoints)
         self.status: dict[str, msg.StatusMessage] = {}
         self.archive: dict[str, msg.ArchiveMessage] = {}
-        self.shared: dict[str, msg.FleetArchiveMessage] = {}
+        self.shared: dict[str, msg.FleetArchiveMessage] = {}  # by fleet name
         self.dropped = 0
+
+    TOPICS = ("status", "archive", msg.FleetArchiveMessage.topic)
 
     def update(self, key: str, payload: bytes) -> None:
         robot, topic = key.split("/")[1], key.split("/", 2)[2]
@@ -238,6 +243,30 @@ class FleetView:
         return "\n".join(lines)
 
 
+@contextlib.contextmanager
+def following_every_robot(
+    session: zenoh.Session, on_sample: Callable[[str, bytes], None]
+) -> Iterator[None]:
+    """While open, every robot's ``status`` and ``archive`` and every fleet's
+    ``fleet/archive`` go to ``on_sample(key, payload)`` on the running loop (what a
+    :class:`FleetView` reads)."""
+    loop = asyncio.get_running_loop()
+    subscribers = [
+        session.declare_subscriber(
+            robot_key("*", topic),
+            lambda sample: loop.call_soon_threadsafe(
+                on_sample, str(sample.key_expr), sample.payload.to_bytes()
+            ),
+        )
+        for topic in FleetView.TOPICS
+    ]
+    try:
+        yield
+    finally:
+        for subscriber in subscribers:
+            subscriber.undeclare()
+
+
 async def monitor_all(bus_config: BusConfig, *, out: TextIO, refresh_s: float = 1.0) -> int:
     """One line per robot on the bus, redrawn until SIGINT or SIGTERM."""
     loop = asyncio.get_running_loop()
@@ -247,26 +276,13 @@ async def monitor_all(bus_config: BusConfig, *, out: TextIO, refresh_s: float = 
     view = FleetView(bus_config.connect)
     live = out.isatty()
     try:
-        with open_zenoh(bus_config) as session:
-            subscribers = [
-                session.declare_subscriber(
-                    robot_key("*", topic),
-                    lambda sample: loop.call_soon_threadsafe(
-                        view.update, str(sample.key_expr), sample.payload.to_bytes()
-                    ),
-                )
-                for topic in ("status", "archive", msg.FleetArchiveMessage.topic)
-            ]
-            try:
-                while not done.is_set():
-                    text = view.render()
-                    out.write(("\x1b[H\x1b[J" + text + "\n") if live else text + "\n\n")
-                    out.flush()
-                    with contextlib.suppress(TimeoutError):
-                        await asyncio.wait_for(done.wait(), refresh_s)
-            finally:
-                for subscriber in subscribers:
-                    subscriber.undeclare()
+        with open_zenoh(bus_config) as session, following_every_robot(session, view.update):
+            while not done.is_set():
+                text = view.render()
+                out.write(("\x1b[H\x1b[J" + text + "\n") if live else text + "\n\n")
+                out.flush()
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(done.wait(), refresh_s)
     finally:
         for signum in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(signum)

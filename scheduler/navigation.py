@@ -126,8 +126,10 @@ def fleet_archive(path: Path) -> tuple[UnstructuredArchive, ExperimentConfig, st
     Raises:
         FileNotFoundError: a robot of the fleet has no run folder or checkpoint.
     """
+    from rfqd_rt.archive_mirror import ArchiveDelta
     from rfqd_rt.qd import REAL_EXTRAS, make_archive
     from scheduler.fleet import FleetPlan
+    from scheduler.learner_core import judge_into
 
     plan = FleetPlan.load(path)
     merged: UnstructuredArchive | None = None
@@ -136,9 +138,8 @@ def fleet_archive(path: Path) -> tuple[UnstructuredArchive, ExperimentConfig, st
         archive, robot_config, _ = _run_archive(path / robot)
         if merged is None:
             merged, config = make_archive(robot_config, REAL_EXTRAS), robot_config
-        for i in np.argsort(archive.ids, kind="stable"):
-            merged.add(archive.genotypes[i], float(archive.fitnesses[i]),
-                       archive.descriptors[i], archive.extras[i])  # fmt: skip
+        oldest_first = np.argsort(archive.ids, kind="stable")
+        judge_into(merged, ArchiveDelta.of_entries(archive, oldest_first))
     assert merged is not None
     assert config is not None
     return merged, config, plan.name

@@ -86,3 +86,15 @@ SMALL_RUN_FLAGS = [
 def small_rfqd_config(*extra: str):  # type: ignore[no-untyped-def]
     """:data:`SMALL_RFQD` with ``extra`` overrides."""
     return parse_config("", [*SMALL_RFQD, *extra])
+
+
+def wait_until(condition, what: str, timeout_s: float, *, poll_s: float = 0.05) -> None:  # type: ignore[no-untyped-def]
+    """Until ``condition()`` holds, failing the test after ``timeout_s`` naming ``what``:
+    for tests of real processes on real sockets, the one place they wait on the wall clock."""
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            pytest.fail(f"not within {timeout_s} s: {what}")
+        time.sleep(poll_s)

@@ -9,7 +9,6 @@ import json
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +22,7 @@ from scheduler.bus import Bus
 from scheduler.fleet import FleetPlan, FleetProgress
 from scheduler.learner_client import LearnerClient, LearnerState
 from scheduler.learner_node import FleetShare, LearnerNode
-from tests.conftest import SMALL_RUN_FLAGS, small_rfqd_config
+from tests.conftest import SMALL_RUN_FLAGS, small_rfqd_config, wait_until
 
 CLI = [sys.executable, "-m", "scheduler.cli"]
 
@@ -238,14 +237,6 @@ def test_resume_needs_a_fleets_folder_and_a_new_fleet_a_fresh_one(tmp_path: Path
     assert json.loads((tmp_path / "fleet.json").read_text())["robots"] == 1  # left alone
 
 
-def _wait(condition, what: str, timeout_s: float) -> None:  # type: ignore[no-untyped-def]
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            pytest.fail(f"not within {timeout_s} s: {what}")
-        time.sleep(0.1)  # real processes on real sockets: wall-clock waits, bounded
-
-
 @pytest.mark.slow
 def test_a_fleet_survives_its_robot_learner_and_router_dying_stops_on_ctrl_c_and_resumes(
     tmp_path: Path,
@@ -283,18 +274,18 @@ def test_a_fleet_survives_its_robot_learner_and_router_dying_stops_on_ctrl_c_and
             return None
 
     try:
-        _wait(lambda: len({r["robot"] for r in rows()}) == 2, "both robots judged", 120)
+        wait_until(lambda: len({r["robot"] for r in rows()}) == 2, "both robots judged", 120)
         # One robot dies: the others go on. The learner dies: the fleet starts another,
         # every robot syncs it. The router dies: the fleet starts it again.
         for role in (f"--name lab-2 .*{folder}", f"learner --connect {endpoint}",
                      f"router --listen {endpoint}"):  # fmt: skip
             [pid] = pids(role)
             subprocess.run(["kill", "-9", str(pid)])
-        _wait(lambda: listed() is not None, "the router started again", 30)
+        wait_until(lambda: listed() is not None, "the router started again", 30)
         # Everybody reconnects to the new router within 5 s, as a monitor sees it.
-        _wait(lambda: listed() == ["lab-1"], "the surviving robot back", 5)
+        wait_until(lambda: listed() == ["lab-1"], "the surviving robot back", 5)
         before = len(rows())
-        _wait(lambda: len(rows()) >= before + 2, "the survivor judged by the new learner", 60)
+        wait_until(lambda: len(rows()) >= before + 2, "the survivor judged by the new learner", 60)
         fleet.send_signal(signal.SIGINT)  # Ctrl-C: robots first, then learner and router
         output, _ = fleet.communicate(timeout=120)
     finally:

@@ -25,9 +25,11 @@ from rfqd_rt.config import BusConfig, ConfigError, RouterConfig, parse_config
 from scheduler.bus import Bus, BusError, open_zenoh, zenoh_config
 from scheduler.monitor import list_robots
 from scheduler.router import open_router
+from tests.conftest import wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED_ACL = ROOT / "scheduler" / "deploy" / "access_control.json5"
+
 CLI = [sys.executable, "-m", "scheduler.cli"]
 
 
@@ -220,14 +222,6 @@ class _Heartbeats:
         self._session.close()
 
 
-def _wait(condition, what: str, timeout_s: float) -> None:  # type: ignore[no-untyped-def]
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            pytest.fail(f"not within {timeout_s} s: {what}")
-        time.sleep(0.05)  # real processes on real sockets: wall-clock waits, bounded
-
-
 @pytest.mark.slow
 def test_two_daemons_one_router_one_dies_the_router_restarts(tmp_path: Path) -> None:
     port = _free_port()
@@ -238,25 +232,25 @@ def test_two_daemons_one_router_one_dies_the_router_restarts(tmp_path: Path) -> 
     b = _daemon("arena-b", endpoint, tmp_path, "--variant", "no-da")
     heartbeats = _Heartbeats(endpoint)
     try:
-        _wait(lambda: heartbeats.of("arena-a") and heartbeats.of("arena-b"),
+        wait_until(lambda: heartbeats.of("arena-a") and heartbeats.of("arena-b"),
               "both daemons' /status through the router", 60)  # fmt: skip
         client = BusConfig(mode="client", listen=(), connect=(endpoint,))
         assert list_robots(client) == ["arena-a", "arena-b"]
-        _wait(lambda: any(s.learner == "ready" for s in heartbeats.of("arena-a")),
+        wait_until(lambda: any(s.learner == "ready" for s in heartbeats.of("arena-a")),
               "arena-a's learner up through the router", 60)  # fmt: skip
         a.send_signal(signal.SIGKILL)  # one robot stops: the other goes on
         a.wait(10)
         killed_at = time.monotonic()
-        _wait(lambda: len(heartbeats.of("arena-b", since=killed_at)) >= 2,
+        wait_until(lambda: len(heartbeats.of("arena-b", since=killed_at)) >= 2,
               "arena-b going on after arena-a died", 10)  # fmt: skip
         router.terminate()  # the router restarts: everyone reconnects
         router.wait(10)
         router = _router(port)
         restarted_at = time.monotonic()
-        _wait(lambda: heartbeats.of("arena-b", since=restarted_at),
+        wait_until(lambda: heartbeats.of("arena-b", since=restarted_at),
               "arena-b heard again after the router restarted", 5)  # fmt: skip
         before = heartbeats.of("arena-b", since=restarted_at)[0].heartbeat
-        _wait(lambda: heartbeats.of("arena-b")[-1].heartbeat > before + 1,
+        wait_until(lambda: heartbeats.of("arena-b")[-1].heartbeat > before + 1,
               "arena-b's run continuing", 10)  # fmt: skip
         assert list_robots(client) == ["arena-b"]
     finally:
