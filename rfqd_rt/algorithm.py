@@ -8,6 +8,9 @@ variant         dynamics model  recovery  what it executes while exploring
 ``no-recovery`` yes             no        the BSP's pick; the run ends outside the ring
 ``map-elites``  no              no        Iso+LineDD offspring of the real archive
 ``random``      no              no        uniform random controllers (no learning)
+``random-       no              yes       uniform random controllers, walked back by the
+recovery``                                archive's: the baseline archive of what chance
+                                          finds in as many real evaluations
 =============== =============== ========= ==================================================
 
 All share the meta-parameters: ``qd.initial_random`` random controllers first, retraining
@@ -36,7 +39,7 @@ explores like MAP-Elites too. When no archive controller brings the robot nearer
 centre, recovery tries a new one (the imagined candidate ending nearest the centre, else an
 exploration step).
 
-(~470 lines: the five variants' ask/tell over one archive; the model side is
+(~470 lines: the six variants' ask/tell over one archive; the model side is
 :mod:`rfqd_rt.learning`.)
 """
 
@@ -89,6 +92,9 @@ VARIANTS: dict[str, VariantSpec] = {
     "no-recovery": VariantSpec(uses_model=True, uses_recovery=False),
     "map-elites": VariantSpec(uses_model=False, uses_recovery=False),
     "random": VariantSpec(uses_model=False, uses_recovery=False, random_only=True),
+    # The navigation baseline (issue: "a random-controller archive built from the same number
+    # of real evaluations"): plain random leaves the zone within ~10 executions.
+    "random-recovery": VariantSpec(uses_model=False, uses_recovery=True, random_only=True),
 }
 # The names are the config's (rfqd_rt.config_runtime.Variant, where they are declared once).
 if set(VARIANTS) != set(typing.get_args(Variant)):

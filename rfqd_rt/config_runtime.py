@@ -32,7 +32,7 @@ def is_bus_name(name: str) -> bool:
 
 # The variants of the paper's section 4 (and random controllers): named here once; the CLI's
 # --variant choices and rfqd_rt.algorithm.VARIANTS follow this list.
-Variant = Literal["rfqd", "no-da", "no-recovery", "map-elites", "random"]
+Variant = Literal["rfqd", "no-da", "no-recovery", "map-elites", "random", "random-recovery"]
 RobotKind = Literal["sim", "qutee"]
 
 
@@ -48,7 +48,7 @@ class RunConfig:
     variant: Variant = key(
         "rfqd",
         "algorithm: RF-QD, one of the paper's ablations (no-da, no-recovery, map-elites), "
-        "or random controllers (no learning)",
+        "or random controllers (no learning; random-recovery: walked back by the archive's)",
     )
     seed: int = key(0, "seed of every random generator of the run", ge=0)
     evaluations: int = key(0, "stop after this many real evaluations (0: no limit)", ge=0)

@@ -1,4 +1,4 @@
-"""rfqd_rt.algorithm: the four variants' decisions, training and the controller update."""
+"""rfqd_rt.algorithm: the variants' decisions, training and the controller update."""
 
 from __future__ import annotations
 
@@ -38,12 +38,16 @@ def run_random_start(alg: RFQD, robot_transitions) -> None:
 
 
 def test_variant_table() -> None:
-    assert set(VARIANTS) == {"rfqd", "no-da", "no-recovery", "map-elites", "random"}
+    assert set(VARIANTS) == {
+        "rfqd", "no-da", "no-recovery", "map-elites", "random", "random-recovery"
+    }  # fmt: skip
     table = {name: (v.uses_model, v.uses_recovery) for name, v in VARIANTS.items()}
     assert table["rfqd"] == (True, True)
     assert table["no-da"] == (False, True)
     assert table["no-recovery"] == (True, False)
     assert table["map-elites"] == (False, False)
+    assert table["random"] == (False, False)
+    assert table["random-recovery"] == (False, True)
     with pytest.raises(ValueError, match="variant 'best'"):
         RFQD(parse_config("", SMALL), variant="best")
 
@@ -110,7 +114,16 @@ def test_retraining_comes_every_ten_evaluations(robot_transitions) -> None:
     assert alg.training_due()
 
 
-@pytest.mark.parametrize("variant", ["rfqd", "no-da"])
+def test_random_recovery_explores_at_random_and_is_walked_back(robot_transitions) -> None:
+    alg = algorithm("random-recovery")
+    run_random_start(alg, robot_transitions)
+    plan = alg.ask(context(CENTRE))
+    assert (plan.mode, plan.reason) == (Mode.EXPLORE, "random")
+    assert not alg.training_due()  # no model: nothing to train
+    assert alg.ask(context(Pose2D(0.55, 0.0, np.pi))).mode is Mode.RECOVER
+
+
+@pytest.mark.parametrize("variant", ["rfqd", "no-da", "random-recovery"])
 def test_recovery_variants_recover_and_update_the_controller(variant, robot_transitions) -> None:
     alg = algorithm(variant)
     run_random_start(alg, robot_transitions)
