@@ -66,8 +66,15 @@ VARIANTS: dict[str, list[str]] = {
     "no-recovery": ["--variant", "no-recovery"],
     "map-elites": ["--variant", "map-elites"],
     "random": ["--variant", "random"],
+    "random-recovery": ["--variant", "random-recovery"],
 }
-DEFAULT_VARIANTS = ["rfqd-sequential", "rfqd-concurrent", "no-da", "no-recovery", "map-elites"]
+DEFAULT_VARIANTS = [
+    "rfqd-sequential", "rfqd-concurrent", "no-da", "no-recovery", "map-elites", "random-recovery"
+]  # fmt: skip
+# A variant that runs as many real evaluations as another's cell of the same seed, started
+# once that cell is done: the issue's "random-controller archive built from the same number
+# of real evaluations" that RF-QD's repertoire is compared with on the mazes.
+MATCHED = {"random-recovery": "rfqd-sequential"}
 RFQD = ("rfqd-sequential", "rfqd-concurrent")
 QD_AT = (50, 100, 200, 400, 600, 1000, 1400)  # real evaluations at which the QD score is read
 # What the paper reports (DESIGN.md section 1, the issue): evaluations in 2 h, and that its
@@ -158,13 +165,33 @@ def _stream(argv: list[str], log: Path, on_line) -> tuple[int, list[str]]:  # ty
         return process.wait(), tail
 
 
-def run_cell(cell: Cell, args: argparse.Namespace, state: State, progress: Progress) -> None:
-    """The cell's run (or what is left of it), then its navigation trials."""
+def reference_cell(cell: Cell) -> Cell | None:
+    """The cell whose evaluations ``cell`` matches (:data:`MATCHED`), if any."""
+    variant = MATCHED.get(cell.variant)
+    return None if variant is None else Cell(variant, cell.seed)
+
+
+def run_cell(
+    cell: Cell, args: argparse.Namespace, state: State, progress: Progress,
+    reference: concurrent.futures.Future | None = None,
+) -> None:  # fmt: skip
+    """The cell's run (or what is left of it), then its navigation trials; a matched cell
+    first waits for ``reference``, its reference cell's future (None: nothing to wait for)."""
     run_dir = args.out / "runs" / cell.name
     log = args.out / "logs" / f"{cell.name}.log"
     if not state.get(cell.name).get("run"):
         common = ["--duration", f"{args.hours}h", "--speed", "max",
                   "--set", 'bus.listen=["tcp/127.0.0.1:0"]']  # fmt: skip
+        matched = reference_cell(cell)
+        if matched is not None:
+            if reference is not None:
+                reference.result()
+            if not state.get(matched.name).get("run"):
+                progress.finished(cell.name, f"not run: it runs as many evaluations as "
+                                  f"{matched.name}, which has not finished")  # fmt: skip
+                return
+            evaluations = cell_figures(args.out / "runs" / matched.name)["evaluations"]
+            common += ["--evaluations", str(max(1, evaluations))]
         if (run_dir / "checkpoint").exists():
             progress.say(f"{cell.name}: continuing from its checkpoint")
             argv = [*CLI, "run", "--resume", str(run_dir), *common]
@@ -259,6 +286,7 @@ def cell_figures(run_dir: Path) -> dict:
     rates = safety_rates(run)
     return {
         "executions": len(evaluations),
+        "evaluations": int(evaluations[-1]) if len(evaluations) else 0,
         "run_time_s": end_s,
         "duty_cycle": executing / end_s if end_s > 0 else float("nan"),
         # The share of the run's time the robot spent executing recovery controllers.
@@ -334,6 +362,11 @@ def table(cells: list[Cell], args: argparse.Namespace, state: State) -> str:
                 actions = [a for r in results for a in r["actions"]]
                 row.append(f"{hits}/{trials}, {statistics.median(actions):g} actions")
             lines.append(f"| {v} | " + " | ".join(row) + " |")
+    for v in variants:
+        if v in MATCHED:
+            lines += ["", f"{v}: each seed's cell runs as many real evaluations as "
+                      f"{MATCHED[v]}'s of that seed (its navigation is the comparison at equal "
+                      "evaluations)."]  # fmt: skip
     failed = [c.name for c in cells if state.get(c.name).get("failed")]
     if failed:
         lines += ["", f"failed cells (see {args.out}/logs/): {', '.join(failed)}"]
@@ -429,8 +462,15 @@ def main(argv: list[str] | None = None) -> int:
         progress = Progress(args.progress_s, len(todo))
         progress.say(f"{len(cells)} cells, {len(cells) - len(todo)} done already; "
                      f"{args.jobs} at a time; state in {state.path}")  # fmt: skip
+        # Matched cells last: the pool starts cells in order, so a matched cell's reference
+        # has started before it waits for it (no worker waits on a cell not yet started).
+        futures: dict[str, concurrent.futures.Future] = {}
         with concurrent.futures.ThreadPoolExecutor(args.jobs) as pool:
-            for future in [pool.submit(run_cell, c, args, state, progress) for c in todo]:
+            for c in sorted(todo, key=lambda c: c.variant in MATCHED):
+                reference = reference_cell(c)
+                wait = futures.get(reference.name) if reference is not None else None
+                futures[c.name] = pool.submit(run_cell, c, args, state, progress, wait)
+            for future in futures.values():
                 future.result()
         for path in figures(cells, args, state):
             if path.parent == args.out:

@@ -43,6 +43,33 @@ def test_cells_run_resume_and_fill_the_table(tmp_path: Path, capsys) -> None:
     assert 0.5 < first["duty_cycle"] <= 1.0
     assert first["recovering"] == 0.0  # random controllers never recover
 
+    # A matched cell runs as many evaluations as its reference cell of the same seed.
+    paper.MATCHED = {"random-recovery": "random"}
+    launched: list[list[str]] = []
+
+    def refuse(argv, log, on_line):  # type: ignore[no-untyped-def]
+        launched.append(argv)
+        return 2, ["not this time"]
+
+    real_stream, paper._stream = paper._stream, refuse
+    try:
+        assert paper.main([*argv, "--hours", "0.004", "--variants", "random-recovery"]) == 1
+        (run_argv,) = launched
+        at = run_argv.index("--evaluations")
+        assert first["evaluations"] > 0
+        assert run_argv[at + 1] == str(first["evaluations"])
+        assert run_argv[run_argv.index("--variant") + 1] == "random-recovery"
+        paper.MATCHED = {"random-recovery": "no-da"}  # a reference that never ran
+        capsys.readouterr()
+        paper.main([*argv, "--hours", "0.004", "--variants", "random-recovery"])
+        assert "as many evaluations as no-da-s0, which has not finished" in capsys.readouterr().out
+        assert len(launched) == 1
+    finally:
+        paper._stream = real_stream
+    state = json.loads((out / "cells.json").read_text())
+    del state["random-recovery-s0"]
+    (out / "cells.json").write_text(json.dumps(state))
+
     # Run again: nothing is redone.
     capsys.readouterr()
     assert paper.main([*argv, "--hours", "0.004"]) == 0
