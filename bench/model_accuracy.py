@@ -12,6 +12,12 @@ The baseline is the constant predictor: the mean displacement of the training ex
 Prints the median and mean error (cm) of both, and the training report.
 
     .venv/bin/python bench/model_accuracy.py [--evaluations 300] [--test 50] [--seed 0]
+        [--states estimated|truth]
+
+``--states truth`` trains and judges the model on the simulator's body states and
+descriptors of the same executions instead of the estimator's (the run still acts on the
+estimate, so the controllers are the same as without it): how much of the error the
+estimated states the model trains on are to blame for.
 
 With ``--diagnose`` it also says where the error comes from (what the issue on the model's
 over-confidence asked to measure), on the same held-out controllers:
@@ -37,6 +43,23 @@ free rollout 10.1 / 6.5 cm, teacher-forced 9.7 / 7.8 cm (the one-step displaceme
 compounding); on training executions 6.7 / 5.4 cm; the 15 most novel 14.8 / 9.3 cm; error /
 disagreement 1.90 / 1.81, error / predictive spread 1.40 / 1.30. The same controller run 5
 times reset-free lands within a median 2.1 cm of its mean (10 controllers): the floor.
+On the simulator's true states (``--states truth``, the same 300 executions of data seeds 0
+and 1; the estimated and true descriptors differ by a median 0.4 cm): free rollout 10.6 /
+7.8 cm (10.1 / 6.5 on the estimated states), teacher-forced 4.4 / 4.4 cm (9.7 / 7.8), on
+training executions free 6.6 / 4.8 cm, error / disagreement 1.38 / 1.98. The estimator's
+velocities are noisy (8.5 cm/s RMS against the truth's 14.5 cm/s spread), which is why
+teacher-forcing on them errs as much as the free rollout; on clean states the one-step error
+halves and what is left is the rollout compounding its own state: with the true velocities
+and rates put back at every step (the rest imagined) the error falls from 10.6 to 7.2 cm,
+with the true joints to 9.7 cm, so it is the imagined body velocity that drifts (deriving it
+from the predicted displacement instead: 13.7 cm, worse). On the estimated states putting
+back the estimated velocities gains nothing (10.1 to 9.8 cm). Either way an unseen
+controller's end point is off by about 10 cm: not the estimator's fault. Nor the inputs':
+giving every step the controller's 24 parameters and its gait phase (sin, cos) fits the
+training executions to 3.9 cm with 200 epochs, yet unseen controllers stay at 9.9 cm (the 15
+most novel 12.0): with 240 executions in a 24-dimensional controller space the gap is
+generalisation, and it closes with data (data seed 1: 12.4 cm trained on 120 executions, 6.5
+cm on 240).
 Tried and not kept (same data): 300 epochs with patience 30 (10.8 cm), 200 hidden units
 (11.9), a holdout of whole executions for early stopping (11.2), the pose-change outputs
 weighted 10 or 30 times in the loss (9.5 / 6.3 and 9.6: within the training-seed spread of
@@ -58,21 +81,58 @@ from replay.prediction_accuracy import prediction_blocks, recorded_episodes
 from rfqd_rt.config import ExperimentConfig, parse_config
 from rfqd_rt.controller import PeriodicGaitController
 from rfqd_rt.model import ProbabilisticEnsemble, TrainReport, Transitions, execution_transitions
+from rfqd_rt.pose import euler_from_quaternion
 from rfqd_rt.qd import MapElites
 from rfqd_rt.seeding import rng_for
 from rfqd_rt.task import arc_fitness, descriptor
 from scheduler.clock import LoopClock, run_simulated
-from scheduler.estimator import KalmanPoseEstimator
-from scheduler.execution import execute_controller
-from scheduler.pose_tracking import RunFrame
+from scheduler.estimator import KalmanPoseEstimator, PoseEstimate
+from scheduler.execution import ExecutionTrace, execute_controller
+from scheduler.pose_tracking import RunFrame, RunFrameBody
 from scheduler.taskgroup import owned_tasks
 
 
-def collect(config: ExperimentConfig, evaluations: int, seed: int, source: str) -> list[dict]:
+def simulator_estimate(world: QuteeSimulation) -> PoseEstimate:
+    """The body state in the estimator's terms, but the simulator's truth: world position
+    and velocity, ZYX attitude and its rates (from the body's angular velocity)."""
+    pose = world.base_pose()
+    linear, angular_world = world.base_velocity()
+    roll, pitch, yaw = euler_from_quaternion(pose.quaternion_xyzw)
+    rotation = np.asarray(world.bullet.getMatrixFromQuaternion(pose.quaternion_xyzw)).reshape(3, 3)
+    p, q, r = rotation.T @ angular_world  # body rates
+    sr, cr = np.sin(roll), np.cos(roll)
+    about_z = q * sr + r * cr
+    rates = (p + about_z * np.tan(pitch), q * cr - r * sr, about_z / np.cos(pitch))
+    return PoseEstimate(
+        time_s=pose.time_s, position_m=tuple(pose.position_m), attitude_rad=(roll, pitch, yaw),
+        linear_velocity_m_s=tuple(float(v) for v in linear),
+        angular_velocity_rad_s=tuple(float(v) for v in rates), position_std_m=0.0,
+        last_frame_s=pose.time_s,
+    )  # fmt: skip
+
+
+def _with_bodies(trace: ExecutionTrace, bodies: list[RunFrameBody]) -> np.ndarray:
+    """The trace's states (ticks + 1, 37) with the body part replaced by ``bodies``."""
+    states = trace.states.copy()
+    for i, b in enumerate(bodies):
+        roll, pitch, yaw = b.attitude_rad
+        attitude = [np.cos(yaw), np.sin(yaw), roll, pitch]
+        states[i, :13] = np.concatenate(
+            [b.position_m, attitude, b.linear_velocity_m_s, b.angular_velocity_rad_s]
+        )
+    return states
+
+
+def collect(
+    config: ExperimentConfig, evaluations: int, seed: int, source: str, *, truth: bool = False
+) -> list[dict]:
     """Executions: start state, genotype, transitions and measured descriptor.
 
     ``source`` "random": uniform genotypes; "map-elites": the genotypes a reset-free
     MAP-Elites run would try (random start, then Iso+LineDD offspring of its archive).
+    ``truth``: each record also holds ``"truth"``, the same execution's record with the
+    simulator's body states and descriptor in place of the estimator's, taken at the same
+    moments (the run itself is unchanged: it still acts on the estimate).
     """
     rng = rng_for(seed, "bench-genotypes")
     loop = MapElites.from_config(config, rng)
@@ -93,18 +153,25 @@ def collect(config: ExperimentConfig, evaluations: int, seed: int, source: str) 
                 await robot.stand()
                 frame = RunFrame(estimator.estimate(clock.now_s()).pose2d())
 
+                true_bodies: list[RunFrameBody] = []
+
                 def body():
+                    if truth:
+                        true_bodies.append(frame.body(simulator_estimate(world)))
                     return frame.body(estimator.estimate(clock.now_s()))
 
                 for _ in range(evaluations):
                     genotype = rng.random(24) if source == "random" else loop.ask()
                     start = frame.pose(estimator.estimate(clock.now_s()))
+                    true_start = frame.pose(simulator_estimate(world))
+                    true_bodies.clear()
                     trace = await execute_controller(
                         robot, PeriodicGaitController(genotype, config.controller), clock,
                         control_hz=config.robot.control_hz,
                         duration_s=config.controller.execution_s, observe_body=body,
                     )  # fmt: skip
                     end = frame.pose(estimator.estimate(clock.now_s()))
+                    true_end = frame.pose(simulator_estimate(world))
                     bd = descriptor(start, end)
                     turn = end.relative_to(start).yaw_rad
                     loop.tell(genotype, arc_fitness(float(bd[0]), float(bd[1]), turn), bd, [turn])
@@ -119,6 +186,16 @@ def collect(config: ExperimentConfig, evaluations: int, seed: int, source: str) 
                             ),
                         }
                     )  # fmt: skip
+                    if truth:
+                        states = _with_bodies(trace, true_bodies)
+                        records[-1]["truth"] = {
+                            "genotype": genotype, "start_state": states[0],
+                            "descriptor": descriptor(true_start, true_end),
+                            "transitions": execution_transitions(
+                                states, genotype, config.controller,
+                                control_hz=config.robot.control_hz, step_hz=config.model.step_hz,
+                            ),
+                        }  # fmt: skip
                     if end.distance_from_origin_m() > config.zones.recovery_radius_m:
                         # Data collection only: carry the robot back to the centre.
                         p = world.base_pose()
@@ -272,10 +349,16 @@ def main() -> None:
         "--genotypes", choices=["map-elites", "random"], default="map-elites",
         help="which controllers: those a MAP-Elites run tries (default), or uniform random",
     )  # fmt: skip
+    parser.add_argument(
+        "--states", choices=["estimated", "truth"], default="estimated",
+        help="what the model trains on and is judged by: the estimator's states and "
+        "descriptors (default, as in a run) or the simulator's, of the same executions",
+    )  # fmt: skip
     parser.add_argument("--set", dest="overrides", action="append", default=[])
     parser.add_argument(
-        "--data", type=Path, help="npz of collected executions: read if it exists, else written"
-    )
+        "--data", type=Path,
+        help="npz of collected executions (of --states): read if it exists, else written",
+    )  # fmt: skip
     parser.add_argument(
         "--run", type=Path, metavar="RUN_DIR",
         help="instead: the error on a recorded run's own picks (the BSP's), per block",
@@ -294,8 +377,15 @@ def main() -> None:
         records = load_records(args.data)
         print(f"read {len(records)} executions from {args.data}")
     else:
-        records = collect(config, args.evaluations, args.seed, args.genotypes)
+        truth = args.states == "truth"
+        records = collect(config, args.evaluations, args.seed, args.genotypes, truth=truth)
         print(f"collected {len(records)} executions in {time.perf_counter() - t0:.0f} s")
+        if truth:
+            estimated = np.stack([r["descriptor"] for r in records])
+            records = [r["truth"] for r in records]
+            gap = np.linalg.norm(estimated - np.stack([r["descriptor"] for r in records]), axis=1)
+            print(f"estimated vs true descriptors: median {100 * np.median(gap):.1f} cm, "
+                  f"largest {100 * gap.max():.1f} cm")  # fmt: skip
         if args.data:
             save_records(args.data, records)
     result = evaluate(config, records, args.test, args.seed)
