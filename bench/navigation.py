@@ -3,13 +3,16 @@
 Runs ``rfqd-rt navigate``'s trials (the default maze, ``--trials`` each, default 5) for:
 
 - the RF-QD run's archive, intact robot, learning on;
-- the random-controller run's archive, drawn down to the same number of controllers;
+- the archive of a random-controller run of as many real evaluations (``rfqd-rt run
+  --variant random-recovery --evaluations N``: random controllers, walked back by the
+  archive's, so that it lasts as long as RF-QD; plain ``random`` leaves the zone within
+  about 10 executions), whole: what chance finds with the same robot time;
 - the RF-QD archive with leg ``--damage`` (default 1) without force, RTE on, then off;
 
 and prints one row per case: success rate, median actions, median simulated time (over
 all trials, failures at their last action), collisions per trial.
 
-    .venv/bin/python bench/navigation.py --rfqd runs/<rfqd run> --random runs/<random run>
+    .venv/bin/python bench/navigation.py --rfqd runs/<rfqd run> --random runs/<random-recovery run>
         [--trials 5] [--damage 1] [--mazes FILE ...]
 
 With ``--weights 0 1 [--sizes 50 100]`` it instead walks the RF-QD archive (and subsets of
@@ -24,8 +27,22 @@ import statistics
 import sys
 from pathlib import Path
 
+from replay.checkpoint import read_checkpoint
+from replay.run_directory import RunDirectory
+from rfqd_rt.config import parse_config
 from rfqd_rt.maze import load_maze
 from scheduler.navigation import TrialResult, load_repertoire, navigate
+
+# Two runs are "of as many evaluations" within this share (a run ends between executions).
+EVALUATIONS_TOLERANCE = 0.05
+
+
+def run_evaluations(path: Path) -> int:
+    """Real evaluations of the run at ``path``, from its last checkpoint."""
+    directory = RunDirectory.existing(path)
+    config_path = directory.latest_config_path()
+    config = parse_config(config_path.read_text(encoding="utf-8"), source=str(config_path))
+    return read_checkpoint(directory.checkpoint_path, config).algorithm.evaluations
 
 
 def row(name: str, results: list[TrialResult]) -> str:
@@ -41,7 +58,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rfqd", type=Path, required=True)
     parser.add_argument(
-        "--random", type=Path, help="a random-controller run (its row skipped if not given)"
+        "--random",
+        type=Path,
+        help="a random-recovery run of as many evaluations (its row skipped if not given)",
     )
     parser.add_argument("--trials", type=int, default=5)
     parser.add_argument("--damage", type=int, default=1, help="0: no damaged-leg rows")
@@ -67,14 +86,19 @@ def main() -> None:
                 weight = [("navigation.uncertainty_weight", w)]
                 cases.append((label, args.rfqd, None, None, n, weight))
     else:
-        cases.append((f"RF-QD archive ({size})", args.rfqd, None, None, None, []))
+        evaluations = run_evaluations(args.rfqd)
+        cases.append((f"RF-QD archive ({size} controllers, {evaluations} evaluations)",
+                      args.rfqd, None, None, None, []))  # fmt: skip
         if args.random is not None:
+            random_evaluations = run_evaluations(args.random)
+            if abs(random_evaluations - evaluations) > EVALUATIONS_TOLERANCE * evaluations:
+                sys.exit(f"--random: {random_evaluations} evaluations, RF-QD's run "
+                         f"{evaluations}: they must match within 5 % (rfqd-rt run --variant "
+                         f"random-recovery --evaluations {evaluations})")  # fmt: skip
             random_size = len(load_repertoire(args.random)[0])
-            if random_size < size:
-                sys.exit(f"the random archive has {random_size} controllers, fewer than "
-                         f"RF-QD's {size}: run the random variant longer")  # fmt: skip
-            cases.append((f"random archive ({size} of {random_size})", args.random, None,
-                          None, size, []))  # fmt: skip
+            cases.append((f"random controllers ({random_size} controllers, "
+                          f"{random_evaluations} evaluations)", args.random, None, None, None,
+                          []))  # fmt: skip
         if args.damage:
             for learning, text in ((True, "on"), (False, "off")):
                 cases.append((f"RF-QD, leg {args.damage} damaged, RTE {text}", args.rfqd,

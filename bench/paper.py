@@ -11,6 +11,9 @@ cell is the same at any speed and any load. Then every final repertoire walks ea
 (``--mazes``, default the three shipped ones) ``--trials`` times (success within
 ``navigation.goal_tolerance_m``, failure after ``navigation.max_actions`` actions), and the
 RF-QD repertoires once more on the default maze with leg ``--damage`` without force, RTE on.
+A ``random-recovery`` cell (random controllers, walked back by the archive's) runs as many
+real evaluations as its seed's ``rfqd-sequential`` cell (:data:`MATCHED`), once that is
+done: the random-controller repertoire RF-QD's is compared with on the mazes.
 
 Cells run ``--jobs`` at a time (default: one per two cores, as an RF-QD cell is a daemon and
 a learner); each start, each finish and, every ``--progress-s`` seconds, every running
@@ -24,7 +27,8 @@ fitness against evaluations and against time, every cell overlaid), ``navigation
 ``archive.png`` among them).
 
     .venv/bin/python bench/paper.py [--out runs/paper] [--seeds 4] [--hours 2] [--jobs N]
-        [--variants rfqd-sequential rfqd-concurrent no-da no-recovery map-elites]
+        [--variants rfqd-sequential rfqd-concurrent no-da no-recovery map-elites
+                    random-recovery]
         [--compute-scale 1.0] [--trials 5] [--table-only]
 
 ``learner.compute_scale`` should make sequential RF-QD stand for its training as the
