@@ -182,6 +182,11 @@ class NavigationConfig:
     max_actions: int = key(100, "a trial fails after this many actions", ge=1)
     stop_on_collision: bool = key(False, "end a trial (failed) at its first touch of a wall")
     learning: bool = key(True, "update the repertoire's GP with each action's outcome (RTE)")
+    learn_from_collisions: bool = key(
+        True,
+        "also update the GP with the outcome of an action that touched a wall (false: such an "
+        "outcome is the wall's, not the controller's, and is not learned)",
+    )
     uncertainty_weight: float = key(
         0.0,
         "pick the controller minimising sqrt(d^2 + this x the GP's end-point variance), d its "

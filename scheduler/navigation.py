@@ -277,7 +277,7 @@ async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator,
         )  # fmt: skip
         end = pose_now()
         moved = end.relative_to(pose)
-        if nav.learning:
+        if nav.learning and (nav.learn_from_collisions or not ticks.touched):
             gp.observe(choice.index, outcome_vector(moved.x_m, moved.y_m, moved.yaw_rad))
         result.actions += 1
         result.collisions += int(ticks.touched)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 from pathlib import Path
 
 import numpy as np
@@ -117,3 +118,40 @@ def test_a_trial_can_end_at_its_first_collision(small_run: Path) -> None:
     assert result.stop_reason == "collision"
     assert result.collisions == 1
     assert not result.success
+
+
+def test_an_action_that_touched_a_wall_is_learned_only_if_asked(small_run: Path, tmp_path) -> None:
+    from rfqd_rt.maze import parse_maze
+    from scheduler.navigation import load_repertoire, run_trial
+
+    # A box so tight that every action touches a wall.
+    box = parse_maze(
+        'name = "box"\n[arena]\nx_min = -0.17\nx_max = 0.17\ny_min = -0.17\ny_max = 0.17\n'
+        "[start]\nx = 0.0\ny = 0.0\n[goal]\nx = 0.1\ny = 0.1\n"
+    )
+    repertoire, _ = load_repertoire(small_run)
+    common = [
+        "navigation.max_actions=4", "navigation.collision_radius_m=0",
+        "navigation.robot_radius_m=0", "navigation.goal_tolerance_m=0.01", "run.speed=inf",
+    ]  # fmt: skip
+
+    def predictions_off_the_record(learn: bool) -> list[float]:
+        """Per action, how far the GP's prediction was from the controller's record (m)."""
+        record = RunDirectory.at(tmp_path / f"learn-{learn}")
+        learning = f"navigation.learn_from_collisions={str(learn).lower()}"
+        config = parse_config("", [*common, learning])
+        result = run_trial(config, box, repertoire, trial=0, record_in=record)
+        assert result.collisions == result.actions == 4
+        gaps = []
+        for m in read_recording(record.path / "run.mcap").messages:
+            if m.key.endswith("/episode"):
+                episode = json.loads(m.data)
+                i = int(
+                    np.flatnonzero((repertoire.genotypes == episode["genotype"]).all(axis=1))[0]
+                )
+                gaps.append(float(np.hypot(*(np.subtract(
+                    episode["predicted_descriptor_m"], repertoire.descriptors[i])))))  # fmt: skip
+        return gaps
+
+    assert max(predictions_off_the_record(False)) < 1e-9  # nothing learned: the records
+    assert max(predictions_off_the_record(True)) > 1e-3  # the blocked outcomes were learned
