@@ -29,11 +29,17 @@ fitness against evaluations and against time, every cell overlaid), ``navigation
     .venv/bin/python bench/paper.py [--out runs/paper] [--seeds 4] [--hours 2] [--jobs N]
         [--variants rfqd-sequential rfqd-concurrent no-da no-recovery map-elites
                     random-recovery]
-        [--compute-scale 1.0] [--trials 5] [--table-only]
+        [--compute-scale 2.95] [--trials 5] [--table-only]
 
 ``learner.compute_scale`` should make sequential RF-QD stand for its training as the
-paper's robot did (duty cycle about 0.42): the table prints each variant's duty cycle (the
-share of run time spent executing); scale up if sequential RF-QD's is above 0.42. It prints
+paper's robot did (duty cycle about 0.42, 600 executions in 2 h): the table prints each
+variant's duty cycle (the share of run time spent executing); scale up if sequential
+RF-QD's is above 0.42. The default, 2.95, is measured for 2 h: a sequential cell of 2 h at
+1.7 (seed 0) spent all its time between executions on charged compute, and the modelled
+cost makes the jobs the same at any scale, so stretching that time to fit 608 executions
+(duty 0.42) into 2 h gives 2.95. It is lower than ``bench/schedules.py``'s 5.42 for 10
+minutes because a retraining's cost grows with the buffer while the early runs are
+dominated by imagination. It prints
 the share of run time spent executing recovery controllers too (the issue's target for
 RF-QD: at most 20 % over the 2 h).
 
@@ -422,7 +428,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--hours", type=float, default=2.0, help="simulated time per cell")
     parser.add_argument("--variants", nargs="+", default=DEFAULT_VARIANTS, choices=VARIANTS)
     parser.add_argument("--jobs", type=int, default=max(1, (os.cpu_count() or 2) // 2))
-    parser.add_argument("--compute-scale", type=float, default=1.0)
+    parser.add_argument(
+        "--compute-scale", type=float, default=2.95,
+        help="learner.compute_scale of every cell (default: sequential RF-QD's duty cycle is "
+        "the paper's 0.42 over 2 h, measured)",
+    )  # fmt: skip
     parser.add_argument("--trials", type=int, default=5, help="navigation trials per maze")
     parser.add_argument(
         "--mazes", type=Path, nargs="*", default=sorted(MAZES.glob("*.toml")),
