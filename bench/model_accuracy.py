@@ -163,7 +163,7 @@ def collect(
                 for _ in range(evaluations):
                     genotype = rng.random(24) if source == "random" else loop.ask()
                     start = frame.pose(estimator.estimate(clock.now_s()))
-                    true_start = frame.pose(simulator_estimate(world))
+                    true_start = frame.pose(simulator_estimate(world)) if truth else None
                     true_bodies.clear()
                     trace = await execute_controller(
                         robot, PeriodicGaitController(genotype, config.controller), clock,
@@ -171,7 +171,7 @@ def collect(
                         duration_s=config.controller.execution_s, observe_body=body,
                     )  # fmt: skip
                     end = frame.pose(estimator.estimate(clock.now_s()))
-                    true_end = frame.pose(simulator_estimate(world))
+                    true_end = frame.pose(simulator_estimate(world)) if truth else None
                     bd = descriptor(start, end)
                     turn = end.relative_to(start).yaw_rad
                     loop.tell(genotype, arc_fitness(float(bd[0]), float(bd[1]), turn), bd, [turn])
@@ -186,7 +186,7 @@ def collect(
                             ),
                         }
                     )  # fmt: skip
-                    if truth:
+                    if true_start is not None and true_end is not None:
                         states = _with_bodies(trace, true_bodies)
                         records[-1]["truth"] = {
                             "genotype": genotype, "start_state": states[0],

@@ -96,20 +96,32 @@ def test_navigate_refuses_an_unreachable_goal_and_bad_input(
     assert "the repertoire has" in capsys.readouterr().err
 
 
-def test_a_trial_can_end_at_its_first_collision(small_run: Path) -> None:
+def box_maze(half_width_m: float):  # type: ignore[no-untyped-def]
+    """An empty square arena around the start, the goal 0.1 m off on each axis."""
     from rfqd_rt.maze import parse_maze
+
+    w = half_width_m
+    return parse_maze(
+        f'name = "box"\n[arena]\nx_min = {-w}\nx_max = {w}\ny_min = {-w}\ny_max = {w}\n'
+        "[start]\nx = 0.0\ny = 0.0\n[goal]\nx = 0.1\ny = 0.1\n"
+    )
+
+
+def box_trial_overrides(max_actions: int) -> list[str]:
+    """Navigation keys for a box: nothing refused for being near a wall, fast."""
+    return [
+        f"navigation.max_actions={max_actions}", "navigation.collision_radius_m=0",
+        "navigation.robot_radius_m=0", "navigation.goal_tolerance_m=0.01", "run.speed=inf",
+    ]  # fmt: skip
+
+
+def test_a_trial_can_end_at_its_first_collision(small_run: Path) -> None:
     from scheduler.navigation import load_repertoire, run_trial
 
     # A box of an arena barely wider than the robot's legs: moving at all touches a wall.
-    box = parse_maze(
-        'name = "box"\n[arena]\nx_min = -0.2\nx_max = 0.2\ny_min = -0.2\ny_max = 0.2\n'
-        "[start]\nx = 0.0\ny = 0.0\n[goal]\nx = 0.1\ny = 0.1\n"
-    )
+    box = box_maze(0.2)
     repertoire, _ = load_repertoire(small_run)
-    common = [
-        "navigation.max_actions=10", "navigation.collision_radius_m=0",
-        "navigation.robot_radius_m=0", "navigation.goal_tolerance_m=0.01", "run.speed=inf",
-    ]  # fmt: skip
+    common = box_trial_overrides(10)
     going_on = run_trial(parse_config("", common), box, repertoire, trial=0)
     assert going_on.collisions > 1
     assert going_on.stop_reason == "10 actions"
@@ -121,19 +133,12 @@ def test_a_trial_can_end_at_its_first_collision(small_run: Path) -> None:
 
 
 def test_an_action_that_touched_a_wall_is_learned_only_if_asked(small_run: Path, tmp_path) -> None:
-    from rfqd_rt.maze import parse_maze
     from scheduler.navigation import load_repertoire, run_trial
 
     # A box so tight that every action touches a wall.
-    box = parse_maze(
-        'name = "box"\n[arena]\nx_min = -0.17\nx_max = 0.17\ny_min = -0.17\ny_max = 0.17\n'
-        "[start]\nx = 0.0\ny = 0.0\n[goal]\nx = 0.1\ny = 0.1\n"
-    )
+    box = box_maze(0.17)
     repertoire, _ = load_repertoire(small_run)
-    common = [
-        "navigation.max_actions=4", "navigation.collision_radius_m=0",
-        "navigation.robot_radius_m=0", "navigation.goal_tolerance_m=0.01", "run.speed=inf",
-    ]  # fmt: skip
+    common = box_trial_overrides(4)
 
     def predictions_off_the_record(learn: bool) -> list[float]:
         """Per action, how far the GP's prediction was from the controller's record (m)."""
