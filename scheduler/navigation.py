@@ -27,6 +27,7 @@ import asyncio
 import csv
 import dataclasses
 import datetime
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -346,8 +347,7 @@ def navigate(
         + (f"-damage-leg{damage_leg}" if damage_leg else "")
         + ("" if config.navigation.learning else "-no-learning")
     )
-    folder = RunDirectory(Path(run_path)).path / "navigation" / label
-    folder.mkdir(parents=True, exist_ok=False)
+    folder = _new_folder(RunDirectory(Path(run_path)).path / "navigation", label)
     if out is not None:
         damage = f", leg {damage_leg} damaged" if damage_leg else ""
         learning_text = "on" if config.navigation.learning else "off"
@@ -366,6 +366,20 @@ def navigate(
     draw_navigation(maze, results, folder / "paths.png",
                     title=f"{repertoire.source}: {label}", config=config)  # fmt: skip
     return results, folder
+
+
+def _new_folder(parent: Path, label: str) -> Path:
+    """``parent/label``, made now; ``label-2``, ``-3``... if another navigation of the same
+    run took that name in the same second (two started side by side)."""
+    parent.mkdir(parents=True, exist_ok=True)
+    for n in itertools.count(1):
+        folder = parent / (label if n == 1 else f"{label}-{n}")
+        try:
+            folder.mkdir()
+        except FileExistsError:
+            continue
+        return folder
+    raise AssertionError("unreachable")
 
 
 def _write_results(path: Path, results: Sequence[TrialResult]) -> None:

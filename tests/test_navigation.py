@@ -160,3 +160,14 @@ def test_an_action_that_touched_a_wall_is_learned_only_if_asked(small_run: Path,
 
     assert max(predictions_off_the_record(False)) < 1e-9  # nothing learned: the records
     assert max(predictions_off_the_record(True)) > 1e-3  # the blocked outcomes were learned
+
+
+def test_two_navigations_started_in_the_same_second_get_their_own_folders(tmp_path) -> None:
+    from scheduler.navigation import _new_folder
+
+    first = _new_folder(tmp_path / "navigation", "20261218-021500-u-turn")
+    second = _new_folder(tmp_path / "navigation", "20261218-021500-u-turn")
+    assert first.name == "20261218-021500-u-turn"
+    assert second.name == "20261218-021500-u-turn-2"
+    assert first.is_dir()
+    assert second.is_dir()
