@@ -187,6 +187,20 @@ class NavigationConfig:
         "also update the GP with the outcome of an action that touched a wall (false: such an "
         "outcome is the wall's, not the controller's, and is not learned)",
     )
+    clearance_m: float = key(
+        0.0,
+        "prefer the best controller whose straight move to its predicted end stays this far "
+        "from every wall, and take one that only keeps collision_radius_m if none does (m; 0: "
+        "no preference; 0.18 measured better for an intact robot, worse with a damaged leg)",
+        ge=0,
+    )
+    collision_noise_var: float = key(
+        0.0,
+        "GP observation noise variance of an action that touched a wall (learn_from_collisions"
+        "): larger than gp_noise_var, a blocked outcome moves the predictions less (0: "
+        "gp_noise_var; 0.01 measured better for an intact robot, worse with a damaged leg)",
+        ge=0,
+    )
     uncertainty_weight: float = key(
         0.0,
         "pick the controller minimising sqrt(d^2 + this x the GP's end-point variance), d its "

@@ -28,6 +28,32 @@ maze ``w = 0`` reached the goal 5/5 with 30 and with 88 controllers (median 13 a
 actions), ``w = 1`` 3/5 and 4/5 (15 and 25 actions), repeating seen controllers into the
 walls (35 collisions per trial against 8). So the default stays 0
 (``navigation.uncertainty_weight``); the README has the three mazes.
+
+What made a large repertoire slow was the walls, not its size. Two rules, both off by
+default (below):
+
+- *keep clear* (``clear_grid``, ``navigation.clearance_m``; 0.18 m, the planner's robot
+  radius, measured): the best-scoring move whose straight line also stays that far from
+  every wall is taken, and only if there is none the best one that keeps
+  ``collision_radius_m``. Why: the RTE choice lands nearest the waypoint, and with 185
+  controllers that is often a move that grazes a wall on the way (the real path is an arc
+  with a sway, not the straight line);
+- *doubt a blocked outcome* (``navigation.collision_noise_var``; 0.01, ten times
+  ``gp_noise_var``, measured): an action that touched a wall is observed with that noise,
+  so it moves that controller's prediction, and its neighbours', much less. Why: at full
+  weight, forty blocked outcomes in a corridor pull much of the repertoire towards "does
+  not move", and the robot then wanders around a goal in the open (the per-action error
+  within 0.3 m of the goal was 15-18 cm, against 4 cm for the same archive re-executed in
+  the open).
+
+Measured on the 2-hour sequential RF-QD repertoire (185 controllers), 5 trials per maze
+(default / u-turn / zigzag), median actions, 5/5 each: 47 / 58 / 66 with neither rule,
+16 / 16 / 21 with both. With leg 1 damaged (default maze) they fail: 0/2 trials with both,
+0/3 with the clearance alone, 1/4 with the doubt alone, 1/3 with both at a noise of 0.003,
+against 5/5 without either (the damaged robot's moves stray and most touch a wall, so
+RTE learns mostly from blocked outcomes; why the clearance alone hurts it is not
+measured). So they stay off by default, and the README says to turn them on for an intact
+robot.
 """
 
 from __future__ import annotations
@@ -74,6 +100,7 @@ class RepertoireGP:
         self.noise_var = noise_var
         self._observed: list[int] = []
         self._values: list[np.ndarray] = []
+        self._noise: list[float] = []
         self._mean = o.copy()
         self._displacement_var = np.full(len(d), 2.0 * signal_var_m2)
 
@@ -86,12 +113,21 @@ class RepertoireGP:
     def observations(self) -> int:
         return len(self._observed)
 
-    def observe(self, index: int, outcome: np.ndarray) -> None:
-        """Controller ``index`` was executed and did ``outcome`` (dx, dy, cos, sin)."""
+    def observe(self, index: int, outcome: np.ndarray, *, noise_var: float | None = None) -> None:
+        """Controller ``index`` was executed and did ``outcome`` (dx, dy, cos, sin).
+
+        ``noise_var``: this observation's noise variance (None: the GP's ``noise_var``); a
+        larger one for an outcome the controller is only partly to blame for (a wall in the
+        way) moves the predictions less.
+        """
         if not 0 <= index < len(self.descriptors):
             raise IndexError(f"controller {index}: the repertoire has {len(self.descriptors)}")
+        noise = self.noise_var if noise_var is None else noise_var
+        if not noise > 0:
+            raise ValueError(f"noise_var = {noise_var!r}: must be > 0")
         self._observed.append(int(index))
         self._values.append(np.asarray(outcome, dtype=float))
+        self._noise.append(float(noise))
         self._update()
 
     def _update(self) -> None:
@@ -99,11 +135,12 @@ class RepertoireGP:
         residual = np.stack(self._values) - self.prior[self._observed]  # (m, 4)
         k = self._kernel(x, x)
         k_star = self._kernel(self.descriptors, x)  # (n, m)
+        noise = np.diag(self._noise)
         mean = self.prior.copy()
         for out in range(len(OUTPUTS)):
             # Per output: K_s (s K + noise I)^-1 r, with the signal variance s of that output.
             s = self.signal_var[out]
-            factor = cho_factor(s * k + self.noise_var * np.eye(len(x)))
+            factor = cho_factor(s * k + noise)
             mean[:, out] += s * k_star @ cho_solve(factor, residual[:, out])
             if out == 0:
                 # dx and dy share the kernel and the signal variance: one posterior variance,
@@ -142,6 +179,7 @@ def choose_action(
     *,
     displacement_var_m2: np.ndarray | None = None,
     uncertainty_weight: float = 0.0,
+    clear_grid: OccupancyGrid | None = None,
 ) -> ActionChoice | None:
     """The controller expected to land nearest ``waypoint`` without crossing a wall.
 
@@ -152,6 +190,9 @@ def choose_action(
         grid: the straight move from ``pose`` to the predicted end must stay on free cells.
         displacement_var_m2: (n,) var_dx + var_dy of each end point (the GP's); None: zero.
         uncertainty_weight: ``w`` of the score ``sqrt(d^2 + w var)`` (module docstring).
+        clear_grid: if given, the best-scoring free move that also stays on free cells of
+            this (more inflated) grid is taken, and only if there is none the best free move
+            (module docstring).
 
     Returns:
         The choice, or None if every move would cross a blocked cell.
@@ -169,14 +210,20 @@ def choose_action(
     here = (pose.x_m, pose.y_m)
     free = 0
     best = None
+    best_clear = None
     for i in np.argsort(score, kind="stable"):
-        if not grid.segment_free(here, (float(ex[i]), float(ey[i]))):
+        end_xy = (float(ex[i]), float(ey[i]))
+        if not grid.segment_free(here, end_xy):
             continue
         free += 1
         if best is None:
             best = int(i)
+        if best_clear is None and clear_grid is not None and clear_grid.segment_free(here, end_xy):
+            best_clear = int(i)
     if best is None:
         return None
+    if best_clear is not None:
+        best = best_clear
     turn = math.atan2(predicted[best, 3], predicted[best, 2])
     end = Pose2D(float(ex[best]), float(ey[best]), float(wrap_angle(pose.yaw_rad + turn)))
     return ActionChoice(best, end, float(distance[best]), free, float(math.sqrt(var[best])))

@@ -181,6 +181,12 @@ def run_trial(
     moves = OccupancyGrid.from_maze(
         maze, resolution_m=nav.grid_resolution_m, inflate_m=nav.collision_radius_m
     )
+    # Moves preferred: those that keep clearance_m from the walls (0: none preferred).
+    clear = (
+        OccupancyGrid.from_maze(maze, resolution_m=nav.grid_resolution_m, inflate_m=nav.clearance_m)
+        if nav.clearance_m > 0
+        else None
+    )
     astar(grid, (maze.start.x_m, maze.start.y_m), maze.goal)  # an unreachable goal fails now
     gp = RepertoireGP(
         repertoire.descriptors, repertoire.outcomes(), length_scale_m=nav.gp_length_scale_m,
@@ -214,7 +220,7 @@ def run_trial(
                 await robot.set_torque(True)
                 await robot.stand()
                 await asyncio.wait_for(ready.wait(), timeout=2.0)
-                await _actions(config, maze, repertoire, gp, (grid, moves), robot, world,
+                await _actions(config, maze, repertoire, gp, (grid, moves, clear), robot, world,
                                estimator, clock, bus, result)  # fmt: skip
             finally:
                 tracker.cancel()
@@ -234,7 +240,7 @@ def run_trial(
 async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator, clock, bus,  # type: ignore[no-untyped-def]
                    result: TrialResult) -> None:  # fmt: skip
     nav = config.navigation
-    grid, moves = grids
+    grid, moves, clear = grids
     started = clock.now_s()
 
     def pose_now() -> Pose2D:
@@ -264,7 +270,7 @@ async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator,
         predicted = gp.mean()
         choice = choose_action(
             pose, predicted, waypoint, moves, displacement_var_m2=gp.displacement_var_m2(),
-            uncertainty_weight=nav.uncertainty_weight,
+            uncertainty_weight=nav.uncertainty_weight, clear_grid=clear,
         )  # fmt: skip
         if choice is None:
             result.stop_reason = "no controller moves without crossing a wall"
@@ -279,7 +285,9 @@ async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator,
         end = pose_now()
         moved = end.relative_to(pose)
         if nav.learning and (nav.learn_from_collisions or not ticks.touched):
-            gp.observe(choice.index, outcome_vector(moved.x_m, moved.y_m, moved.yaw_rad))
+            doubted = ticks.touched and nav.collision_noise_var > 0
+            gp.observe(choice.index, outcome_vector(moved.x_m, moved.y_m, moved.yaw_rad),
+                       noise_var=nav.collision_noise_var if doubted else None)  # fmt: skip
         result.actions += 1
         result.collisions += int(ticks.touched)
         result.action_ends_xy.append((end.x_m, end.y_m))

@@ -115,3 +115,56 @@ def test_uncertainty_makes_a_seen_controller_beat_an_untried_one_that_looks_clos
         choose_action(pose, model.mean(), waypoint, open_grid(), uncertainty_weight=-1.0)
     with pytest.raises(ValueError, match="displacement_var_m2"):
         choose_action(pose, model.mean(), waypoint, open_grid(), displacement_var_m2=var[:1])
+
+
+def test_a_move_clear_of_the_walls_beats_a_closer_one_along_a_wall() -> None:
+    # A wall along y = 0.25..0.27; the waypoint (0.2, 0.1) is in the open.
+    m = Maze(name="t", x_min=-1, x_max=1, y_min=-1, y_max=1, start=Pose2D(0, 0, 0),
+             goal=(0.5, 0.0), walls=(Box(-1.0, 0.25, 1.0, 0.27),))  # fmt: skip
+    moves = OccupancyGrid.from_maze(m, resolution_m=0.02, inflate_m=0.05)
+    clear = OccupancyGrid.from_maze(m, resolution_m=0.02, inflate_m=0.18)  # y > 0.07 blocked
+    # 0 lands 0.06 m from the waypoint, 0.09 m from the wall; 1 lands 0.08 m from it and
+    # stays 0.23 m clear; 2 lands 0.10 m from it, clear too; 3 ends clear (y = 0.02) but its
+    # straight move passes y = 0.10, 0.15 m from the wall.
+    descriptors = np.array([[0.2, 0.16], [0.2, 0.02], [0.28, 0.04], [0.3, 0.02]])
+    outcomes = np.stack([outcome_vector(*d, 0.0) for d in descriptors])
+    pose, waypoint = Pose2D(0.0, 0.0, 0.0), (0.2, 0.1)
+    nearest = choose_action(pose, outcomes, waypoint, moves)
+    assert nearest is not None
+    assert nearest.index == 0
+    careful = choose_action(pose, outcomes, waypoint, moves, clear_grid=clear)
+    assert careful is not None
+    assert careful.index == 1  # the best of the moves that keep clear of the inflated wall
+    assert careful.free_candidates == 4
+    # From (0.1, 0.08), just inside the band: 0 lands nearest (0.2, 0.08) but stays in the
+    # band; 1 leaves it at once, and leaving the band counts as clear (as for segment_free).
+    inside = Pose2D(0.1, 0.08, 0.0)
+    descriptors = np.array([[0.1, 0.0], [0.05, -0.06], [0.2, -0.08]])
+    outcomes = np.stack([outcome_vector(*d, 0.0) for d in descriptors])
+    waypoint = (0.22, 0.06)
+    along = choose_action(inside, outcomes, waypoint, moves)
+    assert along is not None
+    assert along.index == 0
+    out = choose_action(inside, outcomes, waypoint, moves, clear_grid=clear)
+    assert out is not None
+    assert out.index == 1
+    # No move stays clear: the best free move, as without clear_grid.
+    cramped = OccupancyGrid.from_maze(m, resolution_m=0.02, inflate_m=0.5)
+    fallback = choose_action(pose, outcomes, waypoint, moves, clear_grid=cramped)
+    assert fallback is not None
+    assert fallback.index == choose_action(pose, outcomes, waypoint, moves).index
+
+
+def test_a_noisier_observation_moves_the_predictions_less() -> None:
+    blocked = outcome_vector(0.0, 0.0, 0.0)  # forward, against a wall: did not move
+    trusted, doubted = gp(), gp()
+    trusted.observe(0, blocked)
+    doubted.observe(0, blocked, noise_var=0.01)  # 100 times the GP's noise_var
+    # The observed controller: pulled to the wall's 0 by the trusted observation, barely
+    # half-way by the doubted one (prior variance 0.01 = its noise); its neighbour less still.
+    assert trusted.mean()[0, 0] == pytest.approx(0.0, abs=0.01)
+    assert doubted.mean()[0, 0] == pytest.approx(0.1, abs=0.01)
+    assert OUTCOMES[4, 0] - doubted.mean()[4, 0] < 0.6 * (OUTCOMES[4, 0] - trusted.mean()[4, 0])
+    assert doubted.displacement_var_m2()[0] > trusted.displacement_var_m2()[0]
+    with pytest.raises(ValueError, match="noise_var"):
+        gp().observe(0, blocked, noise_var=0.0)
