@@ -64,6 +64,14 @@ Tried and not kept (same data): 300 epochs with patience 30 (10.8 cm), 200 hidde
 (11.9), a holdout of whole executions for early stopping (11.2), the pose-change outputs
 weighted 10 or 30 times in the loss (9.5 / 6.3 and 9.6: within the training-seed spread of
 about 1.5 cm, and it fits the other 33 outputs worse).
+A multi-step loss (2026-12-18, data seed 0, after the usual training, fine-tuning on the
+one-step NLL plus the error of each member's own rollout of every window of H steps of the
+training executions, pose and invariant state, each step's error weighted 1/step): H = 10
+(1 s), 6 epochs, 10.1 cm after (10.1 before), error / disagreement 1.90 to 1.56; H = 50
+(the whole execution; learning rate 3e-4, gradients clipped at norm 1, at 3e-3 it
+diverged), 10 epochs, 9.9-11.7 cm along the way and 10.1 at the end. The rollout then fits
+its own training windows better but unseen controllers no better: it is not the
+compounding, again; and it would cost H times the training compute a run is charged.
 """
 
 from __future__ import annotations
