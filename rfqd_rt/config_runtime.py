@@ -216,10 +216,11 @@ class WatchdogConfig:
         0.5, "a tilt above this that is rising towards robot.fall_tilt_rad is tipping (rad)", gt=0
     )
     tip_horizon_s: float = key(
-        0.0,
+        0.25,
         "preempt (and stand) when the tilt, at its rate, would pass the fall limit within this "
-        "(s; 0: off, the default until tuned: 0.25 catches a flipping controller but also "
-        "preempted 55 % of a soak run's executions)",
+        "(s; 0: off; 0.25 with tip_min_tilt_rad 0.5 catches tests/test_runtime.py's flipping "
+        "controller and, replayed on recordings (bench/tip_rule.py), the one real flip of the "
+        "paper's cells, and preempts 5 % of a 2-hour RF-QD run's exploring executions)",
         ge=0,
     )
 

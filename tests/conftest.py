@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import importlib.util
+import sys
+from pathlib import Path
+from types import ModuleType
+
 import numpy as np
 import pytest
 
@@ -98,3 +103,16 @@ def wait_until(condition, what: str, timeout_s: float, *, poll_s: float = 0.05) 
         if time.monotonic() > deadline:
             pytest.fail(f"not within {timeout_s} s: {what}")
         time.sleep(poll_s)
+
+
+def bench_module(name: str) -> ModuleType:
+    """``bench/<name>.py`` imported as the module ``<name>_bench`` (bench scripts are not a
+    package); registered in ``sys.modules`` so that its dataclasses can find themselves."""
+    path = Path(__file__).resolve().parents[1] / "bench" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"{name}_bench", path)
+    assert spec is not None
+    assert spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
