@@ -219,8 +219,9 @@ class WatchdogConfig:
         0.25,
         "preempt (and stand) when the tilt, at its rate, would pass the fall limit within this "
         "(s; 0: off; 0.25 with tip_min_tilt_rad 0.5 catches tests/test_runtime.py's flipping "
-        "controller and, replayed on recordings (bench/tip_rule.py), the one real flip of the "
-        "paper's cells, and preempts 5 % of a 2-hour RF-QD run's exploring executions)",
+        "controller and the paper cells' one real flip (bench/tip_rule.py); it preempted 5 % of "
+        "a 2-hour sequential RF-QD run's exploring executions (replayed) and 33 % of a "
+        "concurrent one's first 15 minutes (live))",
         ge=0,
     )
 
