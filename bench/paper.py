@@ -346,7 +346,7 @@ def table(cells: list[Cell], args: argparse.Namespace, state: State) -> str:
             + f"{sum(f['falls'] for f in fs):.0f} | {exits}"
             + (f" [{paper['zone exits']}]" if "zone exits" in paper else "")
             + f" | {_median_range([f['duty_cycle'] for f in fs], '{:.2f}')} | "
-            + f"{_median_range([100 * f['recovering'] for f in fs], '{:.0f}')} % | "
+            + f"{_median_range([100 * f['recovering'] for f in fs], '{:.1f}')} % | "
             + " | ".join(qd_cells)
             + f" | {_median_range([100 * f['final_coverage'] for f in fs], '{:.1f}')} % |"
         )
