@@ -142,6 +142,17 @@ def collect(
     simulator's body states and descriptor in place of the estimator's, taken at the same
     moments (the run itself is unchanged: it still acts on the estimate).
     """
+
+    def record(genotype: np.ndarray, states: np.ndarray, bd: np.ndarray) -> dict:
+        """One execution's record from its states at every tick (ticks + 1, 37)."""
+        return {
+            "genotype": genotype, "start_state": states[0], "descriptor": bd,
+            "transitions": execution_transitions(
+                states, genotype, config.controller, control_hz=config.robot.control_hz,
+                step_hz=config.model.step_hz,
+            ),
+        }  # fmt: skip
+
     rng = rng_for(seed, "bench-genotypes")
     loop = MapElites.from_config(config, rng)
     records: list[dict] = []
@@ -183,27 +194,12 @@ def collect(
                     bd = descriptor(start, end)
                     turn = end.relative_to(start).yaw_rad
                     loop.tell(genotype, arc_fitness(float(bd[0]), float(bd[1]), turn), bd, [turn])
-                    records.append(
-                        {
-                            "genotype": genotype,
-                            "start_state": trace.states[0],
-                            "descriptor": bd,
-                            "transitions": execution_transitions(
-                                trace.states, genotype, config.controller,
-                                control_hz=config.robot.control_hz, step_hz=config.model.step_hz,
-                            ),
-                        }
-                    )  # fmt: skip
+                    records.append(record(genotype, trace.states, bd))
                     if true_start is not None and true_end is not None:
-                        states = _with_bodies(trace, true_bodies)
-                        records[-1]["truth"] = {
-                            "genotype": genotype, "start_state": states[0],
-                            "descriptor": descriptor(true_start, true_end),
-                            "transitions": execution_transitions(
-                                states, genotype, config.controller,
-                                control_hz=config.robot.control_hz, step_hz=config.model.step_hz,
-                            ),
-                        }  # fmt: skip
+                        records[-1]["truth"] = record(
+                            genotype, _with_bodies(trace, true_bodies),
+                            descriptor(true_start, true_end),
+                        )  # fmt: skip
                     if end.distance_from_origin_m() > config.zones.recovery_radius_m:
                         # Data collection only: carry the robot back to the centre.
                         p = world.base_pose()
