@@ -186,6 +186,9 @@ class RFQD:
         # Every judged genotype, in order: the imagination never offers them again, and a
         # learner that starts afresh learns them from here.
         self.executed: list[np.ndarray] = []
+        # The judged-or-not genotypes that tipped the robot (a subset of ``executed``): the
+        # imagination offers nothing near them again (imagination.tip_ban_radius).
+        self.tipped: list[np.ndarray] = []
         # The model side's latest state, for checkpoints: kept up to date by whoever runs
         # the model side (the in-process one below, or the runtime for a learner node).
         self.snapshot: LearningSnapshot | None = None
@@ -220,6 +223,8 @@ class RFQD:
             if self.snapshot is None or self.snapshot.imagination is None:
                 for genotype in self.executed:
                     local.mark_executed(genotype, None)
+                for genotype in self.tipped:
+                    local.mark_tipped(genotype, None)
             self._local = local
         return self._local
 
@@ -403,12 +408,15 @@ class RFQD:
 
     def discard(self, plan: Plan) -> None:
         """``plan``'s controller was stopped for endangering the robot (it tipped it): not
-        judged, and never to be proposed again (the BSP would pick the same one at once)."""
+        judged, and never to be proposed again, nor any controller within
+        ``imagination.tip_ban_radius`` of it (the BSP would pick the same one, or a close
+        relative the model also predicts safe, at once)."""
         genotype = validate_genotypes(plan.genotype)[0]
         if self.spec.uses_model:
             self.executed.append(genotype.copy())
+            self.tipped.append(genotype.copy())
             if self._local is not None:
-                self._local.mark_executed(genotype, plan.candidate_id)
+                self._local.mark_tipped(genotype, plan.candidate_id)
 
     def metrics(self) -> ArchiveMetrics:
         return self.archive.metrics()
@@ -437,6 +445,7 @@ class RFQD:
             "model_version": self.model_version,
             "mode_counts": {mode.value: count for mode, count in self.mode_counts.items()},
             "executed": np.array(self.executed).reshape(-1, dim),
+            "tipped": np.array(self.tipped).reshape(-1, dim),
             "imagination": snapshot.imagination if snapshot is not None else None,
         }
 
@@ -468,6 +477,9 @@ class RFQD:
             executed = imagination["executed_genotypes"]
         if executed is not None:
             algorithm.executed = [np.array(g) for g in np.asarray(executed)]
+        tipped = state.get("tipped")  # None: a checkpoint from before it was kept
+        if tipped is not None:
+            algorithm.tipped = [np.array(g) for g in np.asarray(tipped).reshape(-1, GENOTYPE_DIM)]
         if algorithm.spec.uses_model and (model_weights is not None or imagination is not None):
             if model_weights is None:
                 raise ValueError(f"variant {algorithm.name!r} needs the model's weights")

@@ -159,6 +159,15 @@ class ImaginationConfig:
         "(rad; as large as robot.fall_tilt_rad: no candidate at all)",
         ge=0,
     )
+    tip_ban_radius: float = key(
+        0.2,
+        "no controller within this genotype distance (Euclidean, genes in [0, 1]) of one the "
+        "watchdog stopped for tipping the robot is offered again (0: only that one; 0.2: 76 % "
+        "of the picks that near an earlier tipper tipped too, 24 % of the others; "
+        "bench/tip_rule.py --neighbours)",
+        ge=0,
+        le=5,
+    )
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

@@ -16,6 +16,14 @@ Work is done in bounded slices, one batched rollout per :meth:`ImaginedQD.step`:
 
 Executed genotypes stay in the imagined archive as parents, marked *executed*, and are
 no longer offered as candidates: the BSP picks among what the robot has not tried.
+
+A genotype the watchdog stopped for tipping the robot is marked *tipped*
+(:meth:`ImaginedQD.mark_tipped`): no genotype within ``tip_ban_radius`` of it (Euclidean,
+genes in [0, 1]) is offered or kept in the imagined archive any more. The model had
+predicted it safe, and it predicts its close relatives safe too: in a concurrent RF-QD run
+at compute scale 2.95 with the tipping rule on (225 executions, 74 preempted as tipping),
+76 % of the picks within 0.2 of an earlier tipper tipped too, against 24 % of the others
+(``bench/tip_rule.py --neighbours``).
 """
 
 from __future__ import annotations
@@ -36,7 +44,7 @@ from rfqd_rt.variation import iso_line_dd
 if TYPE_CHECKING:  # torch: only where a model runs (Candidates need none)
     from rfqd_rt.model import ProbabilisticEnsemble, Rollout
 
-__all__ = ["Candidates", "ImaginedQD", "predicted_tipping"]
+__all__ = ["Candidates", "ImaginedQD", "near_any", "predicted_tipping"]
 
 # Added to the ids of the candidates offered from before a resync (see ImaginedQD.candidates).
 _PREVIOUS_IDS = 1 << 40
@@ -75,6 +83,21 @@ class Candidates:
         keep = ~np.all(self.genotypes == np.asarray(genotype), axis=1)
         return self.take(np.flatnonzero(keep))
 
+    def away_from(self, banned: np.ndarray, radius: float) -> Candidates:
+        """These candidates less any within ``radius`` of a genotype of ``banned`` (m, 24)."""
+        return self.take(np.flatnonzero(~near_any(self.genotypes, banned, radius)))
+
+
+def near_any(genotypes: np.ndarray, banned: np.ndarray, radius: float) -> np.ndarray:
+    """(n,) bool: the genotype (n, 24) is within ``radius`` (Euclidean) of one of ``banned``
+    (m, 24); all False when ``radius`` is 0 or nothing is banned."""
+    genotypes = np.asarray(genotypes, dtype=np.float64)
+    banned = np.asarray(banned, dtype=np.float64).reshape(-1, genotypes.shape[-1])
+    if radius <= 0 or len(banned) == 0 or len(genotypes) == 0:
+        return np.zeros(len(genotypes), dtype=bool)
+    gaps = genotypes[:, None, :] - banned[None, :, :]
+    return np.einsum("nmd,nmd->nm", gaps, gaps).min(axis=1) < radius * radius
+
 
 def predicted_tipping(rollout: Rollout, max_tilt_rad: float) -> np.ndarray:
     """(n,) bool: the rollout predicts a tilt past ``max_tilt_rad`` (a fall in the making)."""
@@ -96,9 +119,12 @@ class ImaginedQD:
         sigma_iso: float = 0.01,
         sigma_line: float = 0.2,
         max_tilt_rad: float = math.inf,
+        tip_ban_radius: float = 0.0,
     ) -> None:
         if batch_size < 1:
             raise ValueError(f"batch_size = {batch_size!r}: must be >= 1")
+        if tip_ban_radius < 0:
+            raise ValueError(f"tip_ban_radius = {tip_ban_radius!r}: must be >= 0")
         self.archive = archive
         self.model = model
         self._rng = rng
@@ -116,6 +142,10 @@ class ImaginedQD:
         # Offspring the model predicts will tilt past this (rad) never become candidates.
         self.max_tilt_rad = max_tilt_rad
         self.rejected_for_tipping = 0  # offspring rejected so
+        # Genotypes the robot ran that tipped it; none within tip_ban_radius is kept.
+        self.tip_ban_radius = tip_ban_radius
+        self._tipped_genotypes = np.empty((0, archive.genotype_dim))
+        self.rejected_near_tipped = 0  # offspring rejected for that
 
     # -- syncing -------------------------------------------------------------------------------
 
@@ -145,6 +175,19 @@ class ImaginedQD:
         elif len(self.archive) > 0:
             same = np.all(self.archive.genotypes == g, axis=1)
             self._executed.update(int(i) for i in self.archive.ids[same])
+
+    def mark_tipped(self, genotype: np.ndarray, candidate_id: int | None = None) -> None:
+        """The robot ran ``genotype`` and it tipped the robot (the watchdog stopped it):
+        neither it nor any genotype within ``tip_ban_radius`` of it is offered again, and
+        no offspring that near is kept."""
+        self.mark_executed(genotype, candidate_id)
+        g = np.asarray(genotype, dtype=np.float64).reshape(1, -1)
+        self._tipped_genotypes = np.concatenate([self._tipped_genotypes, g])
+
+    @property
+    def tipped_genotypes(self) -> np.ndarray:
+        """(m, 24) the genotypes marked tipped (copies)."""
+        return self._tipped_genotypes.copy()
 
     @property
     def pending(self) -> int:
@@ -187,8 +230,10 @@ class ImaginedQD:
         extras = np.stack([rollout.heading_change, rollout.disagreement], axis=1)
         tipping = predicted_tipping(rollout, self.max_tilt_rad)
         self.rejected_for_tipping += int(tipping.sum())
+        near_tipped = near_any(genotypes, self._tipped_genotypes, self.tip_ban_radius)
+        self.rejected_near_tipped += int((near_tipped & ~tipping).sum())
         for i, genotype in enumerate(genotypes):
-            if tipping[i]:
+            if tipping[i] or near_tipped[i]:
                 continue
             result = self.archive.add(
                 genotype, float(rollout.fitness[i]), rollout.descriptors[i], extras[i]
@@ -219,6 +264,7 @@ class ImaginedQD:
             "pending": np.array(list(self._pending)).reshape(-1, dim),
             "executed_ids": np.array(sorted(self._executed), dtype=np.int64),
             "executed_genotypes": np.array(self._executed_genotypes).reshape(-1, dim),
+            "tipped_genotypes": self._tipped_genotypes.copy(),
             "reference_state": (
                 np.empty(0) if self.reference_state is None else self.reference_state.copy()
             ),
@@ -239,6 +285,11 @@ class ImaginedQD:
         self._pending = deque(np.array(g) for g in np.asarray(state["pending"]))
         self._executed = {int(i) for i in np.asarray(state["executed_ids"])}
         self._executed_genotypes = [np.array(g) for g in np.asarray(state["executed_genotypes"])]
+        # A checkpoint from before tipped genotypes were kept has none.
+        tipped = state.get("tipped_genotypes", np.empty(0))
+        self._tipped_genotypes = np.asarray(tipped, dtype=np.float64).reshape(
+            -1, self.archive.genotype_dim
+        )
         reference = np.asarray(state["reference_state"], dtype=np.float64)
         self.reference_state = reference.copy() if reference.size else None
         self.model_version = int(state["model_version"])
@@ -253,9 +304,10 @@ class ImaginedQD:
             previous = self._previous
             for genotype in self._executed_genotypes[-len(previous) :]:
                 previous = previous.without(genotype)
-            return previous
+            return previous.away_from(self._tipped_genotypes, self.tip_ban_radius)
         ids = self.archive.ids
         offer = np.array([int(i) not in self._executed for i in ids], dtype=bool)
+        offer &= ~near_any(self.archive.genotypes, self._tipped_genotypes, self.tip_ban_radius)
         return Candidates(
             ids=ids[offer].copy(),
             genotypes=self.archive.genotypes[offer].copy(),

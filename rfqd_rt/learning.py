@@ -230,6 +230,7 @@ class ModelLearner:
             rng=rng_for(seed, "imagination"), batch_size=config.imagination.batch_size,
             sigma_iso=config.variation.sigma_iso, sigma_line=config.variation.sigma_line,
             max_tilt_rad=config.robot.fall_tilt_rad - config.imagination.tip_margin_rad,
+            tip_ban_radius=config.imagination.tip_ban_radius,
         )  # fmt: skip
 
     @property
@@ -278,6 +279,10 @@ class ModelLearner:
 
     def mark_executed(self, genotype: np.ndarray, candidate_id: int | None) -> None:
         self.imagination.mark_executed(genotype, candidate_id)
+
+    def mark_tipped(self, genotype: np.ndarray, candidate_id: int | None) -> None:
+        """``genotype`` tipped the robot: it and its close relatives are offered no more."""
+        self.imagination.mark_tipped(genotype, candidate_id)
 
     # -- selection -------------------------------------------------------------------------
 

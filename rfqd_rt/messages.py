@@ -348,7 +348,8 @@ class ShortlistJob(BaseModel):
 
 
 class TellJob(BaseModel):
-    """A judged execution: the archive's change and the genotype never to offer again."""
+    """A judged execution: the archive's change and the genotype never to offer again (or
+    one stopped for tipping the robot, ``tipped``: nor anything near it)."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
     kind: Literal["tell"] = "tell"
@@ -357,6 +358,7 @@ class TellJob(BaseModel):
     candidate_id: int | None = None
     archive: ArchiveDeltaMessage
     time_s: Finite | None = None  # the daemon's clock when it told (a fleet's progress)
+    tipped: bool = False
 
 
 class PickJob(BaseModel):

@@ -131,6 +131,7 @@ class _Baseline:
     model_version: int
     imagination: Any
     executed: np.ndarray
+    tipped: np.ndarray
 
 
 @dataclass(frozen=True, slots=True)
@@ -356,6 +357,7 @@ class LearnerClient:
             model_version=a.model_version,
             imagination=snapshot.imagination if snapshot is not None else None,
             executed=np.array(a.executed).reshape(-1, 24),
+            tipped=np.array(a.tipped).reshape(-1, 24),
         )  # fmt: skip
 
     def _sync_payload(self) -> SyncPayload:
@@ -371,7 +373,7 @@ class LearnerClient:
             config_toml=tomli_w.dumps(config_to_mapping(self.config)),
             episodes=self._episodes(), archive=base.archive, buffer=self.buffer.state(),
             weights=base.weights, model_version=base.model_version,
-            imagination=base.imagination, executed=base.executed,
+            imagination=base.imagination, executed=base.executed, tipped=base.tipped,
         )  # fmt: skip
 
     def _synced(self, future: asyncio.Future, name: str) -> None:
@@ -645,7 +647,10 @@ class LearnerClient:
             executed = self.algorithm.executed
             for genotype in executed[-64:]:  # judged since the learner picked them
                 candidates = candidates.without(genotype)
-            self._stale = candidates
+            self._stale = candidates.away_from(
+                np.array(self.algorithm.tipped).reshape(-1, 24),
+                self.config.imagination.tip_ban_radius,
+            )
 
     # -- what the executor calls -----------------------------------------------------------
 
@@ -734,9 +739,13 @@ class LearnerClient:
         )  # fmt: skip
         return dataclasses.replace(selection, stale=True)
 
-    def told(self, plan: Plan, episode: int) -> None:
-        """A judged execution: the archive's change and the executed genotype to the learner."""
+    def told(self, plan: Plan, episode: int, *, tipped: bool = False) -> None:
+        """A judged execution (or, ``tipped``, one stopped for tipping the robot): the
+        archive's change and the executed genotype to the learner."""
         self._stale = self._stale.without(plan.genotype)
+        if tipped:
+            banned = np.asarray(plan.genotype, dtype=np.float64).reshape(1, -1)
+            self._stale = self._stale.away_from(banned, self.config.imagination.tip_ban_radius)
         self._allowance = self.config.imagination.batches_per_evaluation
         self._wake.set()
         if not self.usable:
@@ -745,7 +754,7 @@ class LearnerClient:
         job = msg.TellJob(
             episode=episode, genotype=np.asarray(plan.genotype).tolist(),
             candidate_id=plan.candidate_id, archive=_delta_message(delta),
-            time_s=self._loop.time() if self._loop is not None else None,
+            time_s=self._loop.time() if self._loop is not None else None, tipped=tipped,
         )  # fmt: skip
         self._issue(job, _NONE, None, timed=False)
 

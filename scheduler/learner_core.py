@@ -57,19 +57,24 @@ class LearnerCore:
             self.mirror.apply(sync.archive)
         self.learner = ModelLearner(config, lambda: self.mirror)
         self.learner.load(sync.weights, sync.imagination)
-        self.mark_executed(sync.executed)
+        self.mark_executed(sync.executed, sync.tipped)
         self.weights = sync.weights
         self.model_version = sync.model_version
         self.trained: dict[int, bytes] = {}
         self.commits = 0
 
-    def mark_executed(self, executed: np.ndarray) -> None:
-        """Never offer these genotypes again (a sync's complete list of judged ones)."""
+    def mark_executed(self, executed: np.ndarray, tipped: np.ndarray) -> None:
+        """Never offer these genotypes again (a sync's complete list of judged ones), nor
+        anything near those that tipped the robot."""
         # The complete list wins over a snapshot's (which may predate a few): marking by
         # genotype also marks entries already imagined.
-        known = len(self.learner.imagination._executed_genotypes) if not self.shared else 0
+        imagination = self.learner.imagination
+        known = len(imagination._executed_genotypes) if not self.shared else 0
         for genotype in executed[known:]:
             self.learner.mark_executed(genotype, None)
+        known = len(imagination.tipped_genotypes) if not self.shared else 0
+        for genotype in tipped[known:]:
+            self.learner.mark_tipped(genotype, None)
 
     def merge(self, config: ExperimentConfig, sync: SyncPayload) -> None:
         """A further robot's (or a re-synced robot's) state into the shared core: its
@@ -86,7 +91,7 @@ class LearnerCore:
             )
         assert isinstance(self.mirror, UnstructuredArchive)
         judge_into(self.mirror, sync.archive)
-        self.mark_executed(sync.executed)
+        self.mark_executed(sync.executed, sync.tipped)
         if self.weights is None and sync.weights is not None:  # the first with a model
             self.learner.load(sync.weights, sync.imagination)
             self.weights, self.model_version = sync.weights, sync.model_version

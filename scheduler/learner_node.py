@@ -532,7 +532,10 @@ class LearnerNode:
                 self._fleet.told(self.bus.robot, job, core.mirror)
             else:
                 core.mirror.apply(_delta(job.archive))
-            learner.mark_executed(np.array(job.genotype), job.candidate_id)
+            if job.tipped:
+                learner.mark_tipped(np.array(job.genotype), job.candidate_id)
+            else:
+                learner.mark_executed(np.array(job.genotype), job.candidate_id)
             return msg.TellOutcome(archive_size=len(core.mirror)), 0.0
         if isinstance(job, msg.AdoptJob):
             if state.core.shared and job.version <= state.core.model_version:

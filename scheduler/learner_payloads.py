@@ -51,6 +51,7 @@ class SyncPayload:
     model_version: int
     imagination: Mapping[str, Any] | None
     executed: np.ndarray  # (n, 24) every judged genotype
+    tipped: np.ndarray  # (t, 24) those that tipped the robot (their neighbours are banned)
 
 
 def _bytes_array(data: bytes | None) -> np.ndarray:
@@ -68,6 +69,7 @@ def pack_sync(payload: SyncPayload) -> bytes:
         "weights": _bytes_array(payload.weights),
         "imagination": payload.imagination,
         "executed": np.asarray(payload.executed, dtype=np.float64).reshape(-1, 24),
+        "tipped": np.asarray(payload.tipped, dtype=np.float64).reshape(-1, 24),
     }  # fmt: skip
     metadata = {
         "kind": "sync", "session": payload.session, "next_seq": str(payload.next_seq),
@@ -100,6 +102,7 @@ def unpack_sync(data: bytes) -> SyncPayload:
             if meta.get("has_weights") == "1" else None,
             model_version=int(meta["model_version"]), imagination=tree["imagination"],
             executed=np.asarray(tree["executed"], dtype=np.float64).reshape(-1, 24),
+            tipped=np.asarray(tree.get("tipped", np.empty(0)), dtype=np.float64).reshape(-1, 24),
         )  # fmt: skip
     except (KeyError, TypeError, ValueError) as err:
         raise ValueError(f"sync payload damaged ({err})") from None

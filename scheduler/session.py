@@ -525,7 +525,7 @@ class Session:
                 # bench/soak.py: 1,990 preemptions in a row of nearly the same controller).
                 self.algorithm.discard(plan)
                 if self.learner is not None:
-                    self.learner.told(plan, self.episodes)
+                    self.learner.told(plan, self.episodes, tipped=True)
             elif self.learner is not None:
                 self.learner.notify()
         latency = None

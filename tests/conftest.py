@@ -88,6 +88,14 @@ SMALL_RUN_FLAGS = [
 ]  # fmt: skip
 
 
+# A controller that tips the simulated Qutee over from standing, about 2.6 s in (found by
+# search among extreme random gaits: most never fall).
+FLIPPER = [
+    0.1153, 0.2544, 0.9748, 1.0, 1.0, 0.6172, 1.0, 0.2031, 0.9862, 1.0, 1.0, 0.4671, 1.0,
+    0.3229, 0.0, 1.0, 0.7396, 0.4747, 0.9968, 0.3969, 1.0, 0.0051, 0.6868, 0.0,
+]  # fmt: skip
+
+
 def small_rfqd_config(*extra: str):  # type: ignore[no-untyped-def]
     """:data:`SMALL_RFQD` with ``extra`` overrides."""
     return parse_config("", [*SMALL_RFQD, *extra])

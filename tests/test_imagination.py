@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from rfqd_rt.config import parse_config
-from rfqd_rt.imagination import ImaginedQD
+from rfqd_rt.imagination import ImaginedQD, near_any
 from rfqd_rt.model import ProbabilisticEnsemble
 from rfqd_rt.qd import IMAGINED_EXTRAS, make_archive
 
@@ -116,3 +116,58 @@ def test_offspring_predicted_to_tip_the_robot_never_become_candidates(
     unguarded.insert(genotypes, rollout)
     assert unguarded.rejected_for_tipping == 0
     assert len(unguarded.archive) > len(kept)
+
+
+def test_near_any_is_a_euclidean_ball_and_off_at_radius_zero() -> None:
+    banned = np.zeros((1, 24))
+    genotypes = np.zeros((3, 24))
+    genotypes[1, 0] = 0.19  # inside 0.2
+    genotypes[2, :2] = 0.15  # 0.212 away: outside, though each gene is within 0.2
+    np.testing.assert_array_equal(near_any(genotypes, banned, 0.2), [True, True, False])
+    assert not near_any(genotypes, banned, 0.0).any()
+    assert not near_any(genotypes, np.empty((0, 24)), 0.2).any()
+
+
+def test_relatives_of_a_tipping_controller_are_offered_no_more(model, robot_transitions) -> None:
+    imagined = imagination(model, batch_size=64)
+    imagined.resync(real_archive(12), robot_transitions.states[0])
+    for _ in range(4):
+        imagined.step()
+    before = imagined.candidates()
+    tipper = before.genotypes[0]
+    # A radius that takes in its three nearest relatives (the first is itself).
+    radius = float(np.sort(np.linalg.norm(before.genotypes - tipper, axis=1))[3]) + 1e-6
+    imagined.tip_ban_radius = radius
+    near = near_any(before.genotypes, tipper[None], radius)
+    assert near.sum() == 4 < len(before)  # relatives to ban, and others to keep
+    imagined.mark_tipped(tipper, int(before.ids[0]))
+    after = imagined.candidates()
+    assert not near_any(after.genotypes, tipper[None], radius).any()
+    assert set(before.ids[~near].tolist()) <= set(after.ids.tolist())  # the rest stay offered
+    # Nor are relatives kept when imagined afresh: a batch of them is rejected.
+    relatives = np.clip(tipper + np.random.default_rng(3).normal(0, radius / 10, (16, 24)), 0, 1)
+    kept = imagined.insert(relatives, model.rollout(robot_transitions.states[0], relatives))
+    assert kept == 0
+    assert imagined.rejected_near_tipped >= 16
+    # The ban survives a checkpoint, and a checkpoint from before it loads with none.
+    state = imagined.state()
+    restored = imagination(model, batch_size=64)
+    restored.tip_ban_radius = radius
+    restored.load_state(state)
+    np.testing.assert_array_equal(restored.tipped_genotypes, tipper[None])
+    assert len(restored.candidates()) == len(after)
+    del state["tipped_genotypes"]
+    restored.load_state(state)
+    assert len(restored.tipped_genotypes) == 0
+
+
+def test_without_a_ban_radius_only_the_tipping_controller_is_withheld(
+    model, robot_transitions
+) -> None:
+    imagined = imagination(model, batch_size=64)  # tip_ban_radius 0
+    imagined.resync(real_archive(12), robot_transitions.states[0])
+    for _ in range(4):
+        imagined.step()
+    before = imagined.candidates()
+    imagined.mark_tipped(before.genotypes[0], int(before.ids[0]))
+    assert len(imagined.candidates()) == len(before) - 1

@@ -11,7 +11,7 @@ import itertools
 
 import numpy as np
 import pytest
-from conftest import small_rfqd_config
+from conftest import FLIPPER, small_rfqd_config
 
 from drivers.sim_mocap import SimulatedMocap
 from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
@@ -19,6 +19,7 @@ from rfqd_rt import messages as msg
 from rfqd_rt.algorithm import RFQD
 from rfqd_rt.compute_cost import selection_cost_s, training_cost_s
 from rfqd_rt.recovery import Mode
+from scheduler.bus import Bus
 from scheduler.clock import run_simulated
 from scheduler.episode import EpisodeReport, StopReason
 from scheduler.session import Session
@@ -346,3 +347,43 @@ def test_a_learner_lost_before_its_sync_leaves_no_gap_for_the_next_one(robot_tra
 
     next_seq, sent = asyncio.run(main())
     assert sent == [next_seq]  # the one job sent is the one the learner waits for
+
+
+def test_a_controller_that_tipped_the_robot_bans_its_relatives_on_the_learner() -> None:
+    # The robot's side discards a tipping controller; the learner must learn of it too, or
+    # the BSP offers its close relatives, which the model predicts just as safe (in a
+    # concurrent run at compute scale 2.95, 76 % of the picks near an earlier tipper tipped).
+    config = small_rfqd_config("run.schedule=concurrent", "run.evaluations=8", "run.seed=2")
+    flipped: list[int] = []
+
+    class FlipsOnce(RFQD):
+        def complete(self, context, request, selection):  # type: ignore[no-untyped-def]
+            plan = super().complete(context, request, selection)
+            if getattr(plan, "reason", "") == "bsp" and not flipped:
+                flipped.append(self.evaluations)
+                return dataclasses.replace(plan, genotype=np.array(FLIPPER), candidate_id=None)
+            return plan
+
+    reports: list[EpisodeReport] = []
+    with QuteeSimulation(config.sim) as world:
+        session = Session(
+            config=config, robot=SimulatedQutee(world, config.robot),
+            mocap=SimulatedMocap(world, config.mocap, np.random.default_rng(0)),
+            algorithm=FlipsOnce(config), bus=Bus(config.run.name), on_episode=reports.append,
+        )  # fmt: skip
+        run_simulated(session.run, world)
+    assert flipped, "no BSP pick in the run: nothing was flipped"
+    ran_it = [r for r in reports if np.array_equal(r.plan.genotype, FLIPPER)]
+    assert len(ran_it) == 1
+    assert not ran_it[0].trace.completed
+    np.testing.assert_array_equal(np.array(session.algorithm.tipped), [FLIPPER])
+    node = session.learner_node
+    assert node is not None
+    assert node._state is not None
+    banned = node._state.core.learner.imagination.tipped_genotypes
+    np.testing.assert_array_equal(banned, [FLIPPER])
+    # What the robot ran after it came from a learner that withheld FLIPPER's relatives.
+    radius = config.imagination.tip_ban_radius
+    after = [r.plan.genotype for r in reports if r.index > ran_it[0].index]
+    assert after
+    assert all(np.linalg.norm(np.asarray(g) - FLIPPER) >= radius for g in after)

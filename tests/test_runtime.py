@@ -7,6 +7,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from conftest import FLIPPER
 
 from drivers.interface import DriverError
 from drivers.sim_mocap import SimulatedMocap
@@ -251,14 +252,6 @@ def test_a_driver_fault_stops_the_robot_in_a_safe_pose() -> None:
     assert fault.cause == "driver fault: servo 23 did not answer 3 times"
     assert robot.stands == 2  # at the start, and after the fault
     assert robot.commands == 300  # nothing was sent after the failure
-
-
-# A controller that tips the simulated Qutee over from standing, about 2.6 s in (found by
-# search among extreme random gaits: most never fall).
-FLIPPER = [
-    0.1153, 0.2544, 0.9748, 1.0, 1.0, 0.6172, 1.0, 0.2031, 0.9862, 1.0, 1.0, 0.4671, 1.0,
-    0.3229, 0.0, 1.0, 0.7396, 0.4747, 0.9968, 0.3969, 1.0, 0.0051, 0.6868, 0.0,
-]  # fmt: skip
 
 
 def test_a_real_fall_stops_the_robot_and_ends_the_run() -> None:
