@@ -13,7 +13,14 @@ limit, how many it would have preempted first (a *caught* fall). What the robot 
 done after a preemption is not replayed: the robot stands, and the run goes on otherwise.
 
     .venv/bin/python bench/tip_rule.py RUN_DIR [RUN_DIR ...] [--min-tilt 0.5 0.6 0.7]
-        [--horizon 0.1 0.15 0.25]
+        [--horizon 0.1 0.15 0.25] [--neighbours 0.1 0.2 0.3]
+
+``--neighbours R...`` asks something else of a run recorded *with* the rule: are the
+controllers the watchdog stopped for tipping the robot alike? For each radius R, the
+exploring executions are split into those within R (Euclidean, in genotype space) of an
+earlier tipping one and the others, and for each part it counts how many tipped too and
+how many were added to the archive. That is what ``imagination.tip_ban_radius`` would have
+withheld (the BSP would have picked something else instead, which this does not replay).
 
 Measured 2026-12-18 (the two runs the defaults were chosen on): the 2-hour sequential RF-QD
 cell of ``bench/paper.py`` at compute scale 1.7 (752 exploring executions, no fall, largest
@@ -26,6 +33,18 @@ tilt 0.88 rad) and the concurrent cell at 2.95 that flipped over at its 126th ex
 | 0.6 rad, 0.25 s | 1.2 % | 5.2 % | yes |
 | 0.7 rad, 0.25 s | 0.8 % | 3.1 % | yes |
 | 0.5 rad, 0.15 s | 1.9 % | 7.3 % | yes |
+
+``--neighbours`` on a concurrent RF-QD run at compute scale 2.95 with the rule on (0.5 rad,
+0.25 s; 15 min, 203 exploring executions, 74 stopped for tipping), before the ban existed:
+
+| radius | near an earlier tipper: executions, tipped, added | the others: executions, tipped |
+|---|---|---|
+| 0.1 | 18, 15 (83 %), 2 | 185, 59 (32 %) |
+| 0.2 | 49, 37 (76 %), 10 | 154, 37 (24 %) |
+| 0.3 | 81, 53 (65 %), 23 | 122, 21 (17 %) |
+
+So ``imagination.tip_ban_radius`` is 0.2: it would have withheld half the tippers for 10
+archive additions.
 
 Only 0.5 rad with 0.25 s preempts ``tests/test_runtime.py``'s flipping controller (it tips
 over from standing 2.6 s in) before it falls; 0.6 or 0.7 with 0.25 s, and 0.5 with 0.15 s,
@@ -47,6 +66,7 @@ sys.path.insert(0, str(ROOT))
 
 from replay.recorder import read_recording  # noqa: E402
 from rfqd_rt.config import ExperimentConfig, parse_config  # noqa: E402
+from rfqd_rt.imagination import near_any  # noqa: E402
 from scheduler.watchdog import SafetyCause, Watchdog  # noqa: E402
 
 
@@ -106,16 +126,97 @@ def replay(
     return Replayed(len(windows), preempted, falls, caught)
 
 
+@dataclass(frozen=True)
+class Neighbourhood:
+    radius: float
+    near: int  # exploring executions within radius of an earlier tipping one
+    near_tipped: int  # of those, stopped for tipping too
+    near_added: int  # of those, added to the archive (or replacing an elite)
+    others: int
+    others_tipped: int
+
+
+def _exploring_records(run: Path) -> list[dict]:
+    """Each exploring execution of ``run`` in order: genotype, tipped (the watchdog stopped
+    it for tipping the robot) and added (to the archive)."""
+    rec = read_recording(
+        run / "run.mcap",
+        keep=lambda k: k.endswith("/episode") or k.endswith("/safety"),
+        attachments=False,
+    )
+    episodes, tip_times = [], []
+    for m in rec.messages:
+        data = json.loads(m.data)
+        if m.key.endswith("/episode"):
+            episodes.append(data)
+        elif data.get("event") == "preemption" and data["cause"].startswith("tipping"):
+            tip_times.append(data["time_s"])
+    times = np.array(tip_times)
+    return [
+        {
+            "genotype": np.array(e["genotype"]),
+            "tipped": e["outcome"] == "preempted"
+            and bool(np.any((times >= e["start_s"]) & (times <= e["end_s"] + 0.2))),
+            "added": e["verdict"] in ("added", "replaced"),
+        }
+        for e in episodes
+        if e["mode"] == "explore"
+    ]
+
+
+def neighbourhood(records: list[dict], radius: float) -> Neighbourhood:
+    """How the exploring ``records`` (in order: genotype, tipped, added) within ``radius``
+    of an earlier tipping one fared, against the others."""
+    tippers = np.empty((0, 24))
+    near = near_tipped = near_added = others = others_tipped = 0
+    for r in records:
+        g = np.asarray(r["genotype"], dtype=np.float64).reshape(1, -1)
+        if near_any(g, tippers, radius)[0]:  # the imagination's own test
+            near += 1
+            near_tipped += r["tipped"]
+            near_added += r["added"]
+        else:
+            others += 1
+            others_tipped += r["tipped"]
+        if r["tipped"]:
+            tippers = np.concatenate([tippers, g])
+    return Neighbourhood(radius, near, near_tipped, near_added, others, others_tipped)
+
+
+def _percent(part: int, whole: int) -> str:
+    return f"{part} ({100 * part / max(1, whole):.0f} %)"
+
+
+def print_neighbourhoods(run: Path, radii: list[float]) -> None:
+    records = _exploring_records(run)
+    tipped = sum(r["tipped"] for r in records)
+    print(f"{run}: {len(records)} exploring executions, {tipped} stopped for tipping")
+    print("| radius | near an earlier tipper: executions, tipped, added "
+          "| the others: executions, tipped |")  # fmt: skip
+    print("|---|---|---|")
+    for radius in radii:
+        n = neighbourhood(records, radius)
+        print(f"| {radius} | {n.near}, {_percent(n.near_tipped, n.near)}, {n.near_added} | "
+              f"{n.others}, {_percent(n.others_tipped, n.others)} |")  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", type=Path, metavar="RUN_DIR")
     parser.add_argument("--min-tilt", nargs="+", type=float, default=[0.5, 0.6, 0.7])
     parser.add_argument("--horizon", nargs="+", type=float, default=[0.1, 0.15, 0.25])
+    parser.add_argument(
+        "--neighbours", nargs="+", type=float, metavar="RADIUS",
+        help="instead: how executions near an earlier tipping one fared (genotype distance)",
+    )  # fmt: skip
     args = parser.parse_args()
     config = parse_config("", [])
     for run in args.runs:
         if not (run / "run.mcap").is_file():
             parser.error(f"{run}: no run.mcap (a run folder with its recording is needed)")
+        if args.neighbours:
+            print_neighbourhoods(run, args.neighbours)
+            continue
         states, windows = _states_and_explorations(run)
         print(f"{run}: {len(windows)} exploring executions, {len(states)} states")
         print("| min tilt (rad) | horizon (s) | preempted | falls | caught |")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 from conftest import bench_module
 
 from rfqd_rt.config import ExperimentConfig
@@ -38,3 +39,25 @@ def test_falls_wobbles_and_steady_walks_are_told_apart() -> None:
     # Off (horizon 0): nothing is preempted, the falls are only counted.
     off = tip.replay(config, recorded, explorations, min_tilt_rad=0.5, horizon_s=0.0)
     assert (off.preempted, off.falls, off.caught) == (0, 2, 0)
+
+
+def test_executions_near_an_earlier_tipper_are_counted_apart() -> None:
+    tip = tip_rule_module()
+
+    def record(first_gene: float, tipped: bool, added: bool = False) -> dict:
+        genotype = np.full(24, 0.5)
+        genotype[0] = first_gene
+        return {"genotype": genotype, "tipped": tipped, "added": added}
+
+    records = [
+        record(0.50, False, added=True),  # before any tipper: counted with the others
+        record(0.10, True),  # the first tipper
+        record(0.15, True),  # 0.05 from it: near, tipped
+        record(0.25, False, added=True),  # 0.10 from the second: near, added
+        record(0.90, False),  # far from both
+    ]
+    n = tip.neighbourhood(records, 0.12)
+    assert (n.near, n.near_tipped, n.near_added, n.others, n.others_tipped) == (2, 1, 1, 3, 1)
+    # A smaller radius: the third is 0.10 from the second tipper, no longer near.
+    small = tip.neighbourhood(records, 0.08)
+    assert (small.near, small.near_tipped, small.near_added) == (1, 1, 0)
