@@ -192,3 +192,35 @@ def test_random_variant_is_random_forever(robot_transitions) -> None:
     run_random_start(alg, robot_transitions)
     assert alg.ask(context(CENTRE)).reason == "random"
     assert not alg.training_due()
+
+
+def test_a_discarded_controller_bans_its_relatives_and_the_ban_is_resumed(
+    robot_transitions,
+) -> None:
+    # A fine archive: the small model predicts a compressed spread (about 5 cm). Its few
+    # candidates are far apart in genotype space, hence the wide radius.
+    alg = RFQD(
+        parse_config(
+            "", [*SMALL, "run.variant=rfqd", "archive.l_m=0.01", "imagination.tip_ban_radius=1.4"]
+        )
+    )
+    run_random_start(alg, robot_transitions)
+    alg.train(robot_transitions, robot_transitions.states[0])
+    alg.imagine(6)
+    plan = alg.ask(context(CENTRE, robot_transitions.states[0]))
+    assert plan.reason == "bsp"
+    before = np.linalg.norm(alg.imagination.candidates().genotypes - plan.genotype, axis=1)
+    assert np.sum((before > 0) & (before < 1.4)) >= 1  # a relative, besides the pick itself
+    alg.discard(plan)  # the watchdog stopped it for tipping the robot
+    after = np.linalg.norm(alg.imagination.candidates().genotypes - plan.genotype, axis=1)
+    assert np.all(after >= 1.4)
+    assert len(after) == np.sum(before >= 1.4) > 0  # the others are still offered
+    # A resumed run (a fresh in-process learner from the checkpoint's state) keeps the ban.
+    state = alg.state()
+    state["imagination"] = None  # a learner that starts afresh learns it from "tipped"
+    resumed = RFQD.from_state(alg.config, state, None)
+    np.testing.assert_array_equal(np.array(resumed.tipped), [plan.genotype])
+    resumed.snapshot = None
+    np.testing.assert_array_equal(
+        resumed.local_learner().imagination.tipped_genotypes, [plan.genotype]
+    )

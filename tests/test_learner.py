@@ -387,3 +387,18 @@ def test_a_controller_that_tipped_the_robot_bans_its_relatives_on_the_learner() 
     after = [r.plan.genotype for r in reports if r.index > ran_it[0].index]
     assert after
     assert all(np.linalg.norm(np.asarray(g) - FLIPPER) >= radius for g in after)
+
+
+def test_a_new_learner_is_synced_with_the_controllers_that_tipped_the_robot(
+    robot_transitions,
+) -> None:
+    # A learner that joins later (a restarted node, a resumed run) must ban them too.
+    from scheduler.learner_core import LearnerCore
+    from scheduler.learner_payloads import pack_sync, unpack_sync
+
+    played = PlayedLearner(robot_transitions)
+    played.client.algorithm.tipped = [np.array(FLIPPER)]
+    sync = unpack_sync(pack_sync(played.client._sync_payload()))
+    np.testing.assert_array_equal(sync.tipped, [FLIPPER])
+    core = LearnerCore(played.client.config, sync, shared=False)
+    np.testing.assert_array_equal(core.learner.imagination.tipped_genotypes, [FLIPPER])
