@@ -95,8 +95,14 @@ def near_any(genotypes: np.ndarray, banned: np.ndarray, radius: float) -> np.nda
     banned = np.asarray(banned, dtype=np.float64).reshape(-1, genotypes.shape[-1])
     if radius <= 0 or len(banned) == 0 or len(genotypes) == 0:
         return np.zeros(len(genotypes), dtype=bool)
-    gaps = genotypes[:, None, :] - banned[None, :, :]
-    return np.einsum("nmd,nmd->nm", gaps, gaps).min(axis=1) < radius * radius
+    # |g - b|^2 expanded: an (n, m) matrix, not the (n, m, 24) differences (a 2-hour run
+    # has thousands of imagined elites and some hundred tipped genotypes).
+    squared = (
+        np.einsum("nd,nd->n", genotypes, genotypes)[:, None]
+        + np.einsum("md,md->m", banned, banned)[None, :]
+        - 2.0 * genotypes @ banned.T
+    )
+    return squared.min(axis=1) < radius * radius
 
 
 def predicted_tipping(rollout: Rollout, max_tilt_rad: float) -> np.ndarray:
