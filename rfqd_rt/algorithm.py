@@ -186,8 +186,8 @@ class RFQD:
         # Every judged genotype, in order: the imagination never offers them again, and a
         # learner that starts afresh learns them from here.
         self.executed: list[np.ndarray] = []
-        # The judged-or-not genotypes that tipped the robot (a subset of ``executed``): the
-        # imagination offers nothing near them again (imagination.tip_ban_radius).
+        # The genotypes the watchdog stopped for tipping the robot (in ``executed`` too):
+        # the imagination offers nothing near them again (imagination.tip_ban_radius).
         self.tipped: list[np.ndarray] = []
         # The model side's latest state, for checkpoints: kept up to date by whoever runs
         # the model side (the in-process one below, or the runtime for a learner node).
