@@ -306,6 +306,8 @@ def cell_figures(run_dir: Path) -> dict:
         "final_coverage": float(m["coverage"][-1]) if len(qd) else 0.0,
         "falls": rates["falls"],
         "zone_exits": rates["zone exits"],
+        # The tipping rule's cost: executions stopped before they could tip the robot over.
+        "tip_preemptions": rates["tip preemptions"],
     }
 
 
@@ -325,9 +327,9 @@ def table(cells: list[Cell], args: argparse.Namespace, state: State) -> str:
     seeds = sorted({c.seed for c in cells})
     lines = [f"Simulated, {args.hours} h per cell, seeds {seeds}, learner.compute_scale "
              f"{args.compute_scale}; median over seeds (min-max); paper's number in [brackets].",
-             "", "| variant | cells | executions | ended by | falls | zone exits | duty cycle | "
-             "time recovering | " + " | ".join(f"QD@{k}" for k in QD_AT) + " | final coverage |",
-             "|---" * (9 + len(QD_AT)) + "|"]  # fmt: skip
+             "", "| variant | cells | executions | ended by | falls | zone exits | tip preemptions "
+             "| duty cycle | time recovering | " + " | ".join(f"QD@{k}" for k in QD_AT)
+             + " | final coverage |", "|---" * (10 + len(QD_AT)) + "|"]  # fmt: skip
     for v in variants:
         fs, paper = figures[v], PAPER.get(v, {})
         ended: dict[str, int] = {}
@@ -345,6 +347,7 @@ def table(cells: list[Cell], args: argparse.Namespace, state: State) -> str:
             + f" | {'; '.join(f'{n}x {r}' for r, n in ended.items()) or '-'} | "
             + f"{sum(f['falls'] for f in fs):.0f} | {exits}"
             + (f" [{paper['zone exits']}]" if "zone exits" in paper else "")
+            + f" | {_median_range([f['tip_preemptions'] for f in fs], '{:.0f}')}"
             + f" | {_median_range([f['duty_cycle'] for f in fs], '{:.2f}')} | "
             + f"{_median_range([100 * f['recovering'] for f in fs], '{:.1f}')} % | "
             + " | ".join(qd_cells)

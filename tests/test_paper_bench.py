@@ -84,8 +84,9 @@ def test_cells_run_resume_and_fill_the_table(tmp_path: Path, capsys) -> None:
     rows = {line.split("|")[1].strip(): line for line in table.splitlines() if line.count("|") > 3}
     assert "time budget reached" in rows["random"]
     header = rows["variant"].split("|")
-    assert header[8].strip() == "time recovering"
-    assert rows["random"].split("|")[8].strip() == "0.0 %"
+    assert header[7].strip() == "tip preemptions"
+    assert header[9].strip() == "time recovering"
+    assert rows["random"].split("|")[9].strip() == "0.0 %"
     assert "0/1, 2 actions" in table
     assert (out / "progress.png").stat().st_size > 0
     assert (out / "navigation.png").stat().st_size > 0
