@@ -182,9 +182,11 @@ class FleetShare:
         return np.concatenate([archive.descriptors, np.array(others).reshape(-1, 2)])
 
     def told(self, robot: str, job: msg.TellJob, archive: UnstructuredArchive) -> None:
-        """A robot's execution was judged into the shared archive (imagination worker)."""
+        """A robot's execution was judged into the shared archive, or stopped for tipping
+        the robot (``job.tipped``: not an evaluation; imagination worker)."""
         self._in_flight.pop(robot, None)
-        self._evaluations[robot] = self._evaluations.get(robot, 0) + 1
+        if not job.tipped:
+            self._evaluations[robot] = self._evaluations.get(robot, 0) + 1
         if self.bus is None or self._loop is None:
             return
         m = archive.metrics()

@@ -148,6 +148,12 @@ def test_a_robots_pick_counts_for_the_others_novelty_until_its_tell() -> None:
                                       descriptors_m=[], extras=[], size=1)  # fmt: skip
     share.told("a", msg.TellJob(episode=3, genotype=[0.0] * 24, archive=nothing), archive)
     assert share.novelty_elites("b", archive).tolist() == [[0.1, 0.0]]  # told: an elite or not
+    # A pick stopped for tipping the robot is no longer in flight, and was no evaluation.
+    share.picked("b", np.array([0.2, 0.2]))
+    tipped = msg.TellJob(episode=4, genotype=[0.0] * 24, archive=nothing, tipped=True)
+    share.told("b", tipped, archive)
+    assert share.novelty_elites("a", archive).tolist() == [[0.1, 0.0]]
+    assert share._evaluations == {"a": 1}
     share.close()
 
 
