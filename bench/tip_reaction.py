@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,10 +31,12 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))  # its sibling tip_rule.py reads the recordings
+
+from tip_rule import exploring_records  # noqa: E402
 
 from drivers.sim_mocap import SimulatedMocap  # noqa: E402
 from drivers.sim_qutee import QuteeSimulation, SimulatedQutee  # noqa: E402
-from replay.recorder import read_recording  # noqa: E402
 from rfqd_rt.algorithm import RFQD, Context, Plan  # noqa: E402
 from rfqd_rt.config import ExperimentConfig, parse_config  # noqa: E402
 from scheduler.bus import Bus  # noqa: E402
@@ -58,25 +59,7 @@ class Replayed:
 
 def tipping_controllers(run: Path) -> list[np.ndarray]:
     """(24,) genotypes of the executions ``run`` stopped for tipping the robot, in order."""
-    rec = read_recording(
-        run / "run.mcap",
-        keep=lambda k: k.endswith("/episode") or k.endswith("/safety"),
-        attachments=False,
-    )
-    episodes, tip_times = [], []
-    for m in rec.messages:
-        data = json.loads(m.data)
-        if m.key.endswith("/episode"):
-            episodes.append(data)
-        elif data.get("event") == "preemption" and data["cause"].startswith("tipping"):
-            tip_times.append(data["time_s"])
-    times = np.array(tip_times)
-    return [
-        np.array(e["genotype"])
-        for e in episodes
-        if e["outcome"] == "preempted"
-        and bool(np.any((times >= e["start_s"]) & (times <= e["end_s"] + 0.2)))
-    ]
+    return [r["genotype"] for r in exploring_records(run) if r["tipped"]]
 
 
 class _FirstThenWalk(RFQD):

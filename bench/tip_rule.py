@@ -136,7 +136,7 @@ class Neighbourhood:
     others_tipped: int
 
 
-def _exploring_records(run: Path) -> list[dict]:
+def exploring_records(run: Path) -> list[dict]:
     """Each exploring execution of ``run`` in order: genotype, tipped (the watchdog stopped
     it for tipping the robot) and added (to the archive)."""
     rec = read_recording(
@@ -188,7 +188,7 @@ def _percent(part: int, whole: int) -> str:
 
 
 def print_neighbourhoods(run: Path, radii: list[float]) -> None:
-    records = _exploring_records(run)
+    records = exploring_records(run)
     tipped = sum(r["tipped"] for r in records)
     print(f"{run}: {len(records)} exploring executions, {tipped} stopped for tipping")
     print("| radius | near an earlier tipper: executions, tipped, added "
