@@ -16,7 +16,8 @@ standing, and the robot falls once (the controller it fell from). Two other reac
 tried by replacing the session's stand, on the same 130, and not kept: torque held at the
 measured joint angles, then ramped to the stand over 1 s: 10 falls; limp for 1 s (which
 does stop the one fall: largest tilt 0.84 rad), then ramped to the stand over 1 s: 37
-falls, standing up from the collapsed pose tips the robot over.
+falls, standing up from the collapsed pose tips the robot over. The one that falls was not
+stopped at an extreme tilt rate either (3.9 rad/s; 33 of the 130 were at least as fast).
 """
 
 from __future__ import annotations
