@@ -224,6 +224,21 @@ class WatchdogConfig:
         "concurrent one's first 15 minutes (live))",
         ge=0,
     )
+    tip_crouch_s: float = key(
+        0.5,
+        "after a tipping preemption, hold a crouch (watchdog.tip_crouch_elbow_rad) this long "
+        "before standing (s; 0: stand at once; bench/tip_reaction.py: the controller a 2-hour "
+        "run fell from, standing at once, peaks at 0.76 rad crouching; 0.25 to 1 s alike)",
+        ge=0,
+        le=5,
+    )
+    tip_crouch_elbow_rad: float = key(
+        -0.785,
+        "the crouch's elbow angle (rad, -pi/4..0; wrists opposite, lower legs vertical): "
+        "-0.785 lowers the body from 10.3 to 4.6 cm",
+        ge=-0.7854,
+        le=0,
+    )
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

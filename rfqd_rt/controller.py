@@ -34,6 +34,7 @@ __all__ = [
     "N_JOINTS",
     "PeriodicGaitController",
     "control_signals",
+    "crouch_targets",
     "joint_target_table",
     "step_actions",
     "validate_genotypes",
@@ -50,6 +51,19 @@ JOINT_NAMES: tuple[str, ...] = tuple(
 # Duty fractions such as 0.29 land a hair under an integer sample count in binary floating
 # point; without this nudge floor(100 * 0.29) would be 28, not 29.
 _SAMPLE_EPS = 1e-9
+
+
+def crouch_targets(elbow_rad: float) -> np.ndarray:
+    """Joint targets (rad, shape (12,)) of a crouch: every elbow at ``elbow_rad`` (negative
+    raises the feet, so the body sinks), every wrist at minus that (lower legs vertical),
+    shoulders at 0.
+
+    Raises:
+        ValueError: ``elbow_rad`` is not finite.
+    """
+    if not math.isfinite(elbow_rad):
+        raise ValueError(f"crouch_targets: elbow_rad = {elbow_rad!r}: must be finite")
+    return np.tile([0.0, elbow_rad, -elbow_rad], N_LEGS)
 
 
 def validate_genotypes(genotypes: np.ndarray, name: str = "genotype") -> np.ndarray:

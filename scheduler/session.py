@@ -58,7 +58,7 @@ from replay.checkpoint import CheckpointWriteError, RunProgress
 from rfqd_rt import messages as msg
 from rfqd_rt.algorithm import RFQD, Context, Outcome, Plan, SelectionRequest, TellReport
 from rfqd_rt.config import ExperimentConfig
-from rfqd_rt.controller import PeriodicGaitController
+from rfqd_rt.controller import PeriodicGaitController, crouch_targets
 from rfqd_rt.pose import Pose2D
 from rfqd_rt.recovery import Mode
 from rfqd_rt.task import arc_fitness, descriptor
@@ -379,6 +379,21 @@ class Session:
             with contextlib.suppress(DriverError):
                 await self.robot.set_torque(False)
 
+    async def _crouch_then_stand(self) -> None:
+        """After a tipping preemption: crouch for ``watchdog.tip_crouch_s``, then stand.
+
+        Standing at once is what a tipping body is least able to take: it raises the centre
+        of mass while the body still turns (bench/tip_reaction.py: the controller a 2-hour
+        run fell from, 0.2 s after its tipping stop, peaks at 0.76 rad with a 0.5 s crouch)."""
+        watchdog = self.config.watchdog
+        if watchdog.tip_crouch_s > 0:
+            try:
+                await self.robot.send_joint_targets(crouch_targets(watchdog.tip_crouch_elbow_rad))
+                await self.clock.sleep_until(self.clock.now_s() + watchdog.tip_crouch_s)
+            except DriverError:
+                pass  # _safe_pose goes limp if the driver cannot stand either
+        await self._safe_pose()
+
     async def _wait_for_operator(self) -> None:
         """Stand still until resume or stop."""
         await self._safe_pose()
@@ -497,7 +512,7 @@ class Session:
             self._executing = None
         tipped = supervisor.preempted_for is SafetyCause.TIPPING
         if tipped and supervisor.state is not Supervision.HALTED:
-            await self._safe_pose()  # let the body settle on its feet before the next one
+            await self._crouch_then_stand()  # settle on its feet before the next one
         end = self._pose_now()
         bd = descriptor(start, end)
         turn = end.relative_to(start).yaw_rad

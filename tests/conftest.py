@@ -95,6 +95,13 @@ FLIPPER = [
     0.3229, 0.0, 1.0, 0.7396, 0.4747, 0.9968, 0.3969, 1.0, 0.0051, 0.6868, 0.0,
 ]  # fmt: skip
 
+# The controller the 2-hour concurrent RF-QD cell (compute scale 2.95, seed 0) fell from,
+# 0.2 s after the watchdog stopped it for tipping (rounded to 4 decimals, as it still does).
+FALLER = [
+    0.974, 0.3719, 0.249, 0.9137, 0.1133, 0.8848, 0.4809, 0.8384, 0.7168, 0.96, 0.6754, 0.629,
+    1.0, 0.0528, 0.6065, 0.9247, 0.9517, 0.4425, 0.9676, 0.4759, 0.5002, 0.9183, 0.5102, 0.5955,
+]  # fmt: skip
+
 
 def small_rfqd_config(*extra: str):  # type: ignore[no-untyped-def]
     """:data:`SMALL_RFQD` with ``extra`` overrides."""

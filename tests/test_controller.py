@@ -16,6 +16,7 @@ from rfqd_rt.controller import (
     JOINT_NAMES,
     PeriodicGaitController,
     control_signals,
+    crouch_targets,
     joint_target_table,
 )
 
@@ -160,3 +161,14 @@ def test_controller_does_not_alias_the_callers_genotype() -> None:
     assert controller.genotype[0] == 0.5
     with pytest.raises(ValueError, match="read-only"):
         controller.genotype[0] = 1.0
+
+
+def test_a_crouch_raises_the_feet_with_the_lower_legs_vertical() -> None:
+    targets = crouch_targets(-0.5)
+    assert targets.shape == (12,)
+    per_leg = targets.reshape(4, 3)
+    assert np.all(per_leg[:, 0] == 0.0)  # shoulders neutral
+    assert np.all(per_leg[:, 1] == -0.5)
+    assert np.all(per_leg[:, 2] == 0.5)
+    with pytest.raises(ValueError, match="elbow_rad = nan: must be finite"):
+        crouch_targets(math.nan)

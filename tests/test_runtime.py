@@ -7,7 +7,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from conftest import FLIPPER
+from conftest import FALLER, FLIPPER
 
 from drivers.interface import DriverError
 from drivers.sim_mocap import SimulatedMocap
@@ -15,6 +15,7 @@ from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
 from rfqd_rt import messages as msg
 from rfqd_rt.algorithm import RFQD
 from rfqd_rt.config import ExperimentConfig, parse_config
+from rfqd_rt.controller import crouch_targets
 from rfqd_rt.recovery import Mode
 from scheduler.bus import Bus
 from scheduler.clock import LoopClock, run_simulated
@@ -341,3 +342,66 @@ def test_a_controller_that_would_flip_the_robot_is_preempted_before_the_fall() -
     # controller unjudged, picks it again and again: bench/soak.py saw 1,990 in a row).
     assert len(discarded) == len(tipping)
     assert summary.evaluations == 0
+
+
+class _CommandLog(SimulatedQutee):
+    """The simulated robot, logging (time, what) of every targets command and stand."""
+
+    def __init__(self, world: QuteeSimulation, robot, log: list) -> None:  # type: ignore[no-untyped-def]
+        super().__init__(world, robot)
+        self.log = log
+
+    async def send_joint_targets(self, targets_rad: np.ndarray) -> None:
+        self.log.append((self.world.time_s, np.asarray(targets_rad).copy()))
+        await super().send_joint_targets(targets_rad)
+
+    async def stand(self) -> None:
+        self.log.append((self.world.time_s, "stand"))
+        await super().stand()
+
+
+@pytest.mark.parametrize("crouch_s", [0.5, 0.0])
+def test_after_a_tipping_preemption_the_robot_crouches_then_stands(crouch_s: float) -> None:
+    """The controller a 2-hour run fell from, 0.2 s after the watchdog stopped it, standing at
+    once (bench/tip_reaction.py): the crouch catches it."""
+    config = parse_config(
+        "", ["run.variant=random", "run.evaluations=1", f"watchdog.tip_crouch_s={crouch_s}"]
+    )
+
+    class FallsThenWalks(RFQD):
+        plans = 0
+
+        def plan(self, context):  # type: ignore[no-untyped-def]
+            self.plans += 1
+            gait = np.array(FALLER) if self.plans == 1 else np.full(24, 0.5)
+            return dataclasses.replace(super().plan(context), genotype=gait)
+
+    bus = Bus(config.run.name)
+    safety: list[msg.SafetyMessage] = []
+    bus.subscribe(msg.SafetyMessage, safety.append, remote=False)
+    log: list = []
+    walker = FallsThenWalks(config)
+    with QuteeSimulation(config.sim) as world:
+        session = Session(
+            config=config, robot=_CommandLog(world, config.robot, log),
+            mocap=SimulatedMocap(world, config.mocap, np.random.default_rng(0)),
+            algorithm=walker, bus=bus,
+        )  # fmt: skip
+        summary = run_simulated(session.run, world)
+    (tip, *_) = [m for m in safety if m.event == "preemption" and m.cause.startswith("tipping")]
+    after = [(t, what) for t, what in log if t >= tip.time_s]
+    crouch = crouch_targets(config.watchdog.tip_crouch_elbow_rad)
+    crouched = [
+        t for t, what in after if not isinstance(what, str) and np.array_equal(what, crouch)
+    ]
+    stands = [t for t, what in after if isinstance(what, str)]
+    if crouch_s > 0:
+        assert summary.stop_reason != StopReason.FALL
+        assert crouched
+        assert stands
+        # It crouched at once, stood crouch_s later (within the 50 Hz control period).
+        assert crouched[0] - tip.time_s <= CONTROL_PERIOD_S
+        assert stands[0] - crouched[0] == pytest.approx(crouch_s, abs=CONTROL_PERIOD_S)
+    else:
+        assert not crouched
+        assert summary.stop_reason == StopReason.FALL  # standing at once: this one fell
