@@ -5,27 +5,42 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from conftest import FLIPPER, bench_module
+import pytest
+from conftest import FALLER, FLIPPER, bench_module
 
 from rfqd_rt.config import parse_config
 
-# The controller the 2-hour concurrent RF-QD cell (compute scale 2.95, seed 0) fell from,
-# 0.2 s after the watchdog stopped it for tipping (rounded to 4 decimals, as it still does).
-FALLER = [
-    0.974, 0.3719, 0.249, 0.9137, 0.1133, 0.8848, 0.4809, 0.8384, 0.7168, 0.96, 0.6754, 0.629,
-    1.0, 0.0528, 0.6065, 0.9247, 0.9517, 0.4425, 0.9676, 0.4759, 0.5002, 0.9183, 0.5102, 0.5955,
-]  # fmt: skip
+
+def _outcome(trial) -> tuple[bool, bool]:  # type: ignore[no-untyped-def]
+    return trial.tipped, trial.fell
 
 
 def test_a_stopped_tip_a_fall_and_a_walk_are_told_apart() -> None:
     tip = bench_module("tip_reaction")
-    config = parse_config("", [])
-    assert tip.replay_one(config, np.array(FLIPPER)) == (True, False)  # caught, it stood
-    assert tip.replay_one(config, np.array(FALLER)) == (True, True)  # caught, fell all the same
-    assert tip.replay_one(config, np.full(24, 0.5)) == (False, False)  # it just walks
+    stand = tip.with_crouch(parse_config("", []), 0.0, -0.785)  # the reaction before the crouch
+    assert _outcome(tip.replay_one(stand, np.array(FLIPPER))) == (True, False)  # caught, stood
+    fell = tip.replay_one(stand, np.array(FALLER))
+    assert _outcome(fell) == (True, True)
+    assert fell.peak_tilt_rad > 1.0
+    walk = tip.replay_one(stand, np.full(24, 0.5))
+    assert _outcome(walk) == (False, False)
+    assert walk.peak_tilt_rad < 0.2
     off = dataclasses.replace(
-        config, watchdog=dataclasses.replace(config.watchdog, tip_horizon_s=0.0)
+        stand, watchdog=dataclasses.replace(stand.watchdog, tip_horizon_s=0.0)
     )
-    assert tip.replay_one(off, np.array(FLIPPER)) == (False, True)  # without the rule it falls
-    counted = tip.replay_from_standing(config, [np.array(FLIPPER), np.array(FALLER)])
+    assert _outcome(tip.replay_one(off, np.array(FLIPPER))) == (False, True)  # no rule: it falls
+    counted = tip.replay_from_standing(stand, [np.array(FLIPPER), np.array(FALLER)])
     assert (counted.controllers, counted.tipped, counted.falls) == (2, 2, 1)
+    assert counted.peak_tilt_rad[2] == fell.peak_tilt_rad
+    assert counted.near_falls == 0
+
+
+def test_the_default_crouch_saves_the_controller_standing_fell_from() -> None:
+    tip = bench_module("tip_reaction")
+    config = parse_config("", [])
+    assert config.watchdog.tip_crouch_s > 0
+    saved = tip.replay_one(config, np.array(FALLER))
+    assert _outcome(saved) == (True, False)
+    assert saved.peak_tilt_rad < 1.0
+    with pytest.raises(ValueError, match="no genotypes"):
+        tip.replay_from_standing(config, [])
