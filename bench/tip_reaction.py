@@ -166,6 +166,9 @@ def main() -> None:
     )  # fmt: skip
     parser.add_argument("--elbow-rad", type=float, default=defaults.tip_crouch_elbow_rad,
                         help="watchdog.tip_crouch_elbow_rad of the crouches")  # fmt: skip
+    parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                        help="override a key of the replays' config, e.g. sim.foot_friction=0.8 "
+                        "(repeatable)")  # fmt: skip
     args = parser.parse_args()
     for run in args.runs:
         if not (run / "run.mcap").is_file():
@@ -179,12 +182,13 @@ def main() -> None:
         parser.error("no execution of these runs was stopped for tipping: nothing to replay")
     # The first run's safety rules (tilt limit, tipping rule) for every trial.
     try:
-        config = parse_config((args.runs[0] / "config.toml").read_text(), [])
+        config = parse_config((args.runs[0] / "config.toml").read_text(), args.set)
         reactions = [with_crouch(config, s, args.elbow_rad) for s in args.crouch_s]
     except ConfigError as err:
         parser.error(str(err))
+    overrides = f", with {', '.join(args.set)}" if args.set else ""
     print(f"{len(genotypes)} controllers stopped for tipping; each replayed from standing "
-          f"under {len(reactions)} reactions")  # fmt: skip
+          f"under {len(reactions)} reactions{overrides}")  # fmt: skip
     print("| reaction | tipped again | falls | near falls (> 0.8 rad) "
           "| peak tilt median / p90 / max (rad) |")  # fmt: skip
     print("|---|---|---|---|---|")
