@@ -191,6 +191,11 @@ class ImaginedQD:
         self._tipped_genotypes = np.concatenate([self._tipped_genotypes, g])
 
     @property
+    def executed_genotypes(self) -> np.ndarray:
+        """(n, 24) the genotypes marked executed (tipped ones too), in order (copies)."""
+        return np.array(self._executed_genotypes).reshape(-1, self.archive.genotype_dim)
+
+    @property
     def tipped_genotypes(self) -> np.ndarray:
         """(m, 24) the genotypes marked tipped (copies)."""
         return self._tipped_genotypes.copy()

@@ -65,16 +65,21 @@ class LearnerCore:
 
     def mark_executed(self, executed: np.ndarray, tipped: np.ndarray) -> None:
         """Never offer these genotypes again (a sync's complete list of judged ones), nor
-        anything near those that tipped the robot."""
-        # The complete list wins over a snapshot's (which may predate a few): marking by
-        # genotype also marks entries already imagined.
+        anything near those that tipped the robot; each is marked once, however many syncs
+        name it (a fleet's robots re-sync their whole lists into one core)."""
+        # Marking by genotype also marks entries already imagined; what a snapshot the
+        # learner loaded already holds is not marked twice.
         imagination = self.learner.imagination
-        known = len(imagination._executed_genotypes) if not self.shared else 0
-        for genotype in executed[known:]:
-            self.learner.mark_executed(genotype, None)
-        known = len(imagination.tipped_genotypes) if not self.shared else 0
-        for genotype in tipped[known:]:
-            self.learner.mark_tipped(genotype, None)
+        marked = {g.tobytes() for g in imagination.executed_genotypes}
+        for genotype in np.asarray(executed, dtype=np.float64).reshape(-1, 24):
+            if genotype.tobytes() not in marked:
+                self.learner.mark_executed(genotype, None)
+                marked.add(genotype.tobytes())
+        banned = {g.tobytes() for g in imagination.tipped_genotypes}
+        for genotype in np.asarray(tipped, dtype=np.float64).reshape(-1, 24):
+            if genotype.tobytes() not in banned:
+                self.learner.mark_tipped(genotype, None)
+                banned.add(genotype.tobytes())
 
     def merge(self, config: ExperimentConfig, sync: SyncPayload) -> None:
         """A further robot's (or a re-synced robot's) state into the shared core: its
@@ -91,10 +96,14 @@ class LearnerCore:
             )
         assert isinstance(self.mirror, UnstructuredArchive)
         judge_into(self.mirror, sync.archive)
-        self.mark_executed(sync.executed, sync.tipped)
         if self.weights is None and sync.weights is not None:  # the first with a model
+            # Its imagination replaces the core's: the robots merged so far keep their marks.
+            imagination = self.learner.imagination
+            earlier = imagination.executed_genotypes, imagination.tipped_genotypes
             self.learner.load(sync.weights, sync.imagination)
             self.weights, self.model_version = sync.weights, sync.model_version
+            self.mark_executed(*earlier)
+        self.mark_executed(sync.executed, sync.tipped)
 
 
 # What the robots of a fleet must agree on: the model, what it imagines, the archive's rules.

@@ -402,3 +402,42 @@ def test_a_new_learner_is_synced_with_the_controllers_that_tipped_the_robot(
     np.testing.assert_array_equal(sync.tipped, [FLIPPER])
     core = LearnerCore(played.client.config, sync, shared=False)
     np.testing.assert_array_equal(core.learner.imagination.tipped_genotypes, [FLIPPER])
+
+
+def test_a_fleet_core_marks_each_genotype_once_and_keeps_marks_across_the_first_model(
+    robot_transitions,
+) -> None:
+    # A fleet's robots re-sync their whole lists into one shared core: each merge re-marked
+    # every genotype (the lists, and the tip ban's distance matrix, grew with every
+    # re-sync); and the first robot with a model replaced the core's imagination, dropping
+    # the marks of the robots merged before it.
+    import dataclasses
+
+    from scheduler.learner_core import LearnerCore
+    from scheduler.learner_payloads import pack_sync, unpack_sync
+
+    played = PlayedLearner(robot_transitions)
+    first = unpack_sync(pack_sync(played.client._sync_payload()))
+    walked, other = np.full(24, 0.5), np.full(24, 0.25)
+    first = dataclasses.replace(
+        first, weights=None, imagination=None, executed=walked[None], tipped=np.array([FLIPPER])
+    )
+    core = LearnerCore(played.client.config, first, shared=True)
+    for _ in range(3):  # the same robot re-syncing
+        core.merge(played.client.config, first)
+    imagination = core.learner.imagination
+    np.testing.assert_array_equal(imagination.tipped_genotypes, [FLIPPER])
+    assert len(imagination.executed_genotypes) == 2  # walked, and FLIPPER (ran, tipped)
+    # A second robot, the first with a model: its imagination is adopted, the marks stay.
+    modelled = LearnerCore(played.client.config, first, shared=False).learner
+    second = dataclasses.replace(
+        first, weights=modelled.weights(), imagination=modelled.imagination.state(),
+        executed=other[None], tipped=np.empty((0, 24)),
+    )  # fmt: skip
+    core.merge(played.client.config, second)
+    assert core.weights is not None
+    imagination = core.learner.imagination
+    np.testing.assert_array_equal(imagination.tipped_genotypes, [FLIPPER])
+    executed = {g.tobytes() for g in imagination.executed_genotypes}
+    assert executed == {g.tobytes() for g in (walked, np.array(FLIPPER), other)}
+    assert len(imagination.executed_genotypes) == 3
