@@ -7,7 +7,13 @@ from standing at the arena's centre in a fresh simulation (seed 0), through a
 :class:`scheduler.session.Session` with the run's safety rules, and counts how many tip
 again (preempted) and how many of those the robot still falls from.
 
-    .venv/bin/python bench/tip_reaction.py RUN_DIR [--limit N]
+    .venv/bin/python bench/tip_reaction.py RUN_DIR... [--limit N] [--crouch-s S...]
+        [--elbow-rad A] [--set SECTION.KEY=VALUE]
+
+Each reaction compared is a ``watchdog.tip_crouch_s`` (0: stand at once, the reaction
+before 2026-12-18; default 0 and the config's), at ``--elbow-rad``; per reaction it prints
+how many tip again, the falls, the near falls (past 0.8 rad without falling) and the
+largest tilt of each trial (median, 90th percentile, max).
 
 Measured 2026-12-18 on the 2-hour concurrent RF-QD cell of ``bench/paper.py`` at compute
 scale 2.95 with the tipping rule and the tip ban (130 controllers stopped for tipping; it
@@ -18,6 +24,13 @@ measured joint angles, then ramped to the stand over 1 s: 10 falls; limp for 1 s
 does stop the one fall: largest tilt 0.84 rad), then ramped to the stand over 1 s: 37
 falls, standing up from the collapsed pose tips the robot over. The one that falls was not
 stopped at an extreme tilt rate either (3.9 rad/s; 33 of the 130 were at least as fast).
+
+A crouch before the stand (``watchdog.tip_crouch_s``, 0.5 s by default since 2026-12-18)
+saves that one (largest tilt 0.76 rad). On 92 controllers two 25-minute concurrent runs
+without the tip ban stopped for tipping (mild tips: none falls either way), standing at
+once / crouching 0.5 s: largest tilt 0.81 / 0.71 rad on the default floor, 0.64 / 0.70 at
+``sim.foot_friction=0.4``, 0.77 / 0.76 at 0.8; 90th percentile 0.01-0.02 rad higher
+crouching; 0.25, 0.5 and 1 s alike.
 """
 
 from __future__ import annotations
