@@ -14,6 +14,7 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import contextlib
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -22,6 +23,7 @@ from rfqd_rt import messages as msg
 from rfqd_rt.archive import UnstructuredArchive
 from rfqd_rt.archive_mirror import ArchiveDelta, ArchiveMirror
 from rfqd_rt.config import ExperimentConfig
+from rfqd_rt.controller import GENOTYPE_DIM
 from rfqd_rt.learning import ModelLearner
 from rfqd_rt.qd import REAL_EXTRAS, make_archive
 from rfqd_rt.transitions import Transitions
@@ -70,16 +72,8 @@ class LearnerCore:
         # Marking by genotype also marks entries already imagined; what a snapshot the
         # learner loaded already holds is not marked twice.
         imagination = self.learner.imagination
-        marked = {g.tobytes() for g in imagination.executed_genotypes}
-        for genotype in np.asarray(executed, dtype=np.float64).reshape(-1, 24):
-            if genotype.tobytes() not in marked:
-                self.learner.mark_executed(genotype, None)
-                marked.add(genotype.tobytes())
-        banned = {g.tobytes() for g in imagination.tipped_genotypes}
-        for genotype in np.asarray(tipped, dtype=np.float64).reshape(-1, 24):
-            if genotype.tobytes() not in banned:
-                self.learner.mark_tipped(genotype, None)
-                banned.add(genotype.tobytes())
+        _mark_new(executed, imagination.executed_genotypes, self.learner.mark_executed)
+        _mark_new(tipped, imagination.tipped_genotypes, self.learner.mark_tipped)
 
     def merge(self, config: ExperimentConfig, sync: SyncPayload) -> None:
         """A further robot's (or a re-synced robot's) state into the shared core: its
@@ -104,6 +98,17 @@ class LearnerCore:
             self.weights, self.model_version = sync.weights, sync.model_version
             self.mark_executed(*earlier)
         self.mark_executed(sync.executed, sync.tipped)
+
+
+def _mark_new(
+    genotypes: np.ndarray, marked: np.ndarray, mark: Callable[[np.ndarray, None], None]
+) -> None:
+    """``mark(g, None)`` each of ``genotypes`` (n, 24) not in ``marked`` (m, 24), once."""
+    seen = {g.tobytes() for g in marked}
+    for genotype in np.asarray(genotypes, dtype=np.float64).reshape(-1, GENOTYPE_DIM):
+        if genotype.tobytes() not in seen:
+            mark(genotype, None)
+            seen.add(genotype.tobytes())
 
 
 # What the robots of a fleet must agree on: the model, what it imagines, the archive's rules.

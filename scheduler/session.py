@@ -387,11 +387,10 @@ class Session:
         run fell from, 0.2 s after its tipping stop, peaks at 0.76 rad with a 0.5 s crouch)."""
         watchdog = self.config.watchdog
         if watchdog.tip_crouch_s > 0:
-            try:
+            # A driver that cannot crouch: _safe_pose stands, or goes limp if it cannot either.
+            with contextlib.suppress(DriverError):
                 await self.robot.send_joint_targets(crouch_targets(watchdog.tip_crouch_elbow_rad))
                 await self.clock.sleep_until(self.clock.now_s() + watchdog.tip_crouch_s)
-            except DriverError:
-                pass  # _safe_pose goes limp if the driver cannot stand either
         await self._safe_pose()
 
     async def _wait_for_operator(self) -> None:
