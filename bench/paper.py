@@ -439,7 +439,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--trials", type=int, default=5, help="navigation trials per maze")
     parser.add_argument(
         "--mazes", type=Path, nargs="*", default=sorted(MAZES.glob("*.toml")),
-        help="maze files (default: the shipped ones; none: no navigation)",
+        help="maze files (default: the shipped ones; given with none: no maze trials, but "
+        "the damaged-leg case still runs on the default maze unless --damage 0)",
     )  # fmt: skip
     parser.add_argument(
         "--damage", type=int, default=1, help="leg for RF-QD's damaged case (0: none)"
@@ -449,7 +450,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="override a key for the navigation trials, e.g. navigation.max_actions=50",
     )  # fmt: skip
     parser.add_argument("--progress-s", type=float, default=60.0)
-    parser.add_argument("--table-only", action="store_true", help="print the table of what is done")
+    parser.add_argument(
+        "--table-only", action="store_true",
+        help="run nothing: print the table of what is done (and write it to OUT/paper.md)",
+    )  # fmt: skip
     args = parser.parse_args(argv)
     for name, value, low in (("--seeds", args.seeds, 1), ("--jobs", args.jobs, 1),
                              ("--trials", args.trials, 1)):  # fmt: skip
