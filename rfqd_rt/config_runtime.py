@@ -216,12 +216,13 @@ class WatchdogConfig:
         0.5, "a tilt above this that is rising towards robot.fall_tilt_rad is tipping (rad)", gt=0
     )
     tip_horizon_s: float = key(
-        0.25,
+        0.4,
         "preempt (and stand) when the tilt, at its rate, would pass the fall limit within this "
-        "(s; 0: off; 0.25 with tip_min_tilt_rad 0.5 catches tests/test_runtime.py's flipping "
-        "controller and the paper cells' one real flip (bench/tip_rule.py); it preempted 5 % of "
-        "a 2-hour sequential RF-QD run's exploring executions (replayed) and 33 % of a "
-        "concurrent one's first 15 minutes (live))",
+        "(s; 0: off; 0.4 since 2026-12-18: with tip_min_tilt_rad 0.5 it catches "
+        "tests/test_runtime.py's flipping controller, and of 216 controllers two 2-hour "
+        "concurrent runs stopped for tipping, replayed (bench/tip_reaction.py), none falls "
+        "(0.25: 1); it preempts 7-9 % of those runs' exploring executions, 0.25 4-6 % "
+        "(bench/tip_rule.py))",
         ge=0,
     )
     tip_crouch_s: float = key(

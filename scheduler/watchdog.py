@@ -79,7 +79,7 @@ class Watchdog:
         preempt_on_exploration_exit: bool,
         max_coast_s: float = 0.05,
         tip_min_tilt_rad: float = 0.5,
-        tip_horizon_s: float = 0.25,
+        tip_horizon_s: float = 0.4,
     ) -> None:
         if not 0.0 < exploration_radius_m < recovery_radius_m:
             raise ValueError(

@@ -102,6 +102,15 @@ FALLER = [
     1.0, 0.0528, 0.6065, 0.9247, 0.9517, 0.4425, 0.9676, 0.4759, 0.5002, 0.9183, 0.5102, 0.5955,
 ]  # fmt: skip
 
+# A controller a 2-hour concurrent RF-QD cell with the crouch (seed 1) stopped for tipping:
+# replayed from standing it passes the fall limit crouching when caught with a 0.25 s
+# horizon (1.10 rad), and peaks at 0.53 rad when caught with 0.4 s.
+LATE_TIPPER = [
+    0.9333, 0.5939, 0.8896, 0.9699, 0.9988, 0.4886, 1.0, 0.8271, 0.1698, 0.9679, 0.5662,
+    0.4239, 0.6757, 0.0288, 0.536, 0.4626, 0.6438, 0.9553, 0.9938, 0.2577, 0.5475, 1.0,
+    0.4601, 0.4561,
+]  # fmt: skip
+
 
 def small_rfqd_config(*extra: str):  # type: ignore[no-untyped-def]
     """:data:`SMALL_RFQD` with ``extra`` overrides."""

@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from conftest import FALLER, FLIPPER, bench_module
+from conftest import FALLER, FLIPPER, LATE_TIPPER, bench_module
 
 from rfqd_rt.config import parse_config
 
@@ -44,3 +44,16 @@ def test_the_default_crouch_saves_the_controller_standing_fell_from() -> None:
     assert saved.peak_tilt_rad < 1.0
     with pytest.raises(ValueError, match="no genotypes"):
         tip.replay_from_standing(config, [])
+
+
+def test_the_default_horizon_catches_a_tip_the_crouch_could_not_save_from_a_shorter_one() -> None:
+    tip = bench_module("tip_reaction")
+    config = parse_config("", [])
+    saved = tip.replay_one(config, np.array(LATE_TIPPER))
+    assert _outcome(saved) == (True, False)
+    assert saved.peak_tilt_rad < 0.8
+    late = dataclasses.replace(
+        config, watchdog=dataclasses.replace(config.watchdog, tip_horizon_s=0.25)
+    )
+    fell = tip.replay_one(late, np.array(LATE_TIPPER))
+    assert _outcome(fell) == (True, True)  # the horizon before 2026-12-18
