@@ -4,13 +4,17 @@ The rule (:mod:`scheduler.watchdog`, rule 1) preempts an exploring controller wh
 is above ``watchdog.tip_min_tilt_rad`` and, at its current rate, would pass
 ``robot.fall_tilt_rad`` within ``watchdog.tip_horizon_s``. Its cost is the executions it
 cuts short that would not have fallen; its worth, the falls it cuts short in time. Both
-can be read off a run's recording: every ``/state`` the watchdog judged is in ``run.mcap``
-(tilt, tilt rate, how long the estimate coasted), and every ``/episode`` says when an
-execution ran and whether it explored. This replays each exploring execution's states
+can be read off a run's recording: the ``/state`` the watchdog judged are in ``run.mcap``
+(tilt, tilt rate, how long the estimate coasted; thinned, below), and every ``/episode``
+says when an execution ran and whether it explored. This replays each exploring execution's states
 through :class:`scheduler.watchdog.Watchdog` itself, for each ``(min tilt, horizon)``, and
 counts the executions it would have preempted and, of those whose tilt went past the fall
 limit, how many it would have preempted first (a *caught* fall). What the robot would have
 done after a preemption is not replayed: the robot stands, and the run goes on otherwise.
+The recording keeps 25 of the 100 ``/state`` per second the watchdog judges
+(``recording.rates``), so the replay sees fewer tipping states than the live rule did and
+counts fewer preemptions (on the two 2-hour concurrent cells with the crouch, 54 and 83
+at 0.5 rad and 0.25 s against 92 and 124 live): compare rules by ratio.
 
     .venv/bin/python bench/tip_rule.py RUN_DIR [RUN_DIR ...] [--min-tilt 0.5 0.6 0.7]
         [--horizon 0.1 0.15 0.25] [--neighbours 0.1 0.2 0.3]
@@ -48,7 +52,17 @@ archive additions.
 
 Only 0.5 rad with 0.25 s preempts ``tests/test_runtime.py``'s flipping controller (it tips
 over from standing 2.6 s in) before it falls; 0.6 or 0.7 with 0.25 s, and 0.5 with 0.15 s,
-let it fall. So the default is 0.5 rad and 0.25 s.
+let it fall. So the default is 0.5 rad and 0.25 s (0.4 s since 2026-12-18: with it none of the 216
+controllers the two 2-hour concurrent cells with the crouch stopped for tipping falls when
+replayed, ``bench/tip_reaction.py``; the share preempted, replayed on those two runs:
+
+| min tilt, horizon | seed 0 (1446 exploring) | seed 1 (1478) |
+|---|---|---|
+| 0.5 rad, 0.25 s | 3.7 % | 5.6 % |
+| 0.5 rad, 0.4 s | 7.2 % | 8.9 % |
+| 0.45 rad, 0.35 s | 14.0 % | 14.9 % |
+| 0.4 rad, 0.25 s | 18.7 % | 18.1 % |
+
 """
 
 from __future__ import annotations
