@@ -94,7 +94,16 @@ PAPER = {
     "no-da": {"executions": "~1400", "zone exits": "0"},
 }
 # A run that ended for one of these was interrupted, not finished: it is continued next time.
-_INTERRUPTED = ("stop requested", "stopped by the operator")
+# "SIGINT received" is a cell's daemon stopped by a signal of its own (a kill -INT of that
+# process, not a Ctrl-C of this one); it used to count as a finished 2-hour cell.
+_INTERRUPTED = re.compile(r"stop requested|stopped by the operator|SIG[A-Z]+ received")
+
+
+def interrupted(stop_reason: str) -> bool:
+    """Whether a run that stopped for ``stop_reason`` was cut short (continue it), not done."""
+    return _INTERRUPTED.fullmatch(stop_reason) is not None
+
+
 _STOPPED = re.compile(r"^stopped after (\d+) evaluations(?: \(\+(\d+) preempted\))?: (.*) \(")
 _EVAL = re.compile(r"^eval\s+(\d+)")
 
@@ -216,7 +225,7 @@ def run_cell(
         code, tail = _stream(argv, log, lambda line: progress.seen(cell.name, line)
                              if _EVAL.match(line) else None)  # fmt: skip
         stopped = next((m for m in map(_STOPPED.match, reversed(tail)) if m), None)
-        if stopped is not None and stopped.group(3) in _INTERRUPTED:
+        if stopped is not None and interrupted(stopped.group(3)):
             progress.finished(cell.name, f"interrupted ({stopped.group(3)}): run again to go on")
             return
         if code != 0 or stopped is None:

@@ -93,6 +93,15 @@ def test_cells_run_resume_and_fill_the_table(tmp_path: Path, capsys) -> None:
     assert (out / "runs" / "random-s0" / "report" / "archive.png").exists()
 
 
+def test_a_cell_stopped_by_a_request_or_a_signal_is_continued_not_counted_done() -> None:
+    paper = paper_module()
+    for reason in ("stop requested", "stopped by the operator", "SIGINT received",
+                   "SIGTERM received"):  # fmt: skip
+        assert paper.interrupted(reason), reason
+    for reason in ("time budget reached", "evaluation budget reached", "fell: tilt 1.2 rad"):
+        assert not paper.interrupted(reason), reason
+
+
 def test_bad_arguments_are_one_line_errors(capsys) -> None:
     paper = paper_module()
     with pytest.raises(SystemExit):
