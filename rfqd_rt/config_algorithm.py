@@ -122,6 +122,11 @@ class ModelConfig:
         0.1, "share of the transitions kept out for early stopping", gt=0, lt=1
     )
     max_holdout: int = key(5000, "most transitions in the holdout set", ge=1)
+    mirror_augment: bool = key(
+        False,
+        "also train on every transition's left-right mirror image (rfqd_rt.symmetry; the "
+        "Qutee is symmetric about its x-z plane): twice the data, twice the training compute",
+    )
     buffer_capacity: int = key(
         200_000, "transitions kept in the replay buffer (oldest dropped first)", ge=1
     )

@@ -53,6 +53,7 @@ from torch.nn import functional
 from rfqd_rt.config import ControllerConfig, ModelConfig
 from rfqd_rt.controller import step_actions
 from rfqd_rt.state import INVARIANT_DIM, STATE_DIM, split_state
+from rfqd_rt.symmetry import mirrored
 from rfqd_rt.task import arc_fitness_batch
 
 # The data the model trains on, defined without torch (re-exported here).
@@ -253,6 +254,13 @@ class ProbabilisticEnsemble:
         hold, train = order[:n_hold], order[n_hold:]
         if len(train) == 0:
             train = hold
+        if c.mirror_augment:
+            # Each mirror image on its original's side of the split: a holdout transition's
+            # twin in the training set would make the holdout judge what was trained on.
+            image = mirrored(transitions)
+            inputs = np.concatenate([inputs, self._inputs(image)])
+            targets = np.concatenate([targets, model_targets(image.states, image.next_states)])
+            hold, train = np.concatenate([hold, hold + n]), np.concatenate([train, train + n])
         self._in_mean = self._tensor(inputs[train].mean(axis=0))
         self._in_std = self._tensor(np.maximum(inputs[train].std(axis=0), 1e-6))
         self._out_mean = self._tensor(targets[train].mean(axis=0))

@@ -204,3 +204,34 @@ def test_the_predictive_spread_adds_the_noise_the_model_predicts_to_its_disagree
     assert np.median(rollout.end_std_m) == pytest.approx(expected, rel=0.3)
     assert np.all(rollout.end_std_m >= rollout.disagreement)
     assert np.median(rollout.disagreement) < 0.5 * expected
+
+
+def _drifting_left(n: int, rng: np.random.Generator) -> Transitions:
+    """Transitions of a robot rolled to the left (roll +0.1 rad) that always drifts 5 cm
+    to its left, whatever it does: what it has never seen is its mirror image."""
+    inv = rng.normal(0.0, 0.1, (n, INVARIANT_DIM))
+    inv[:, 1] = 0.1  # roll (invariant part: z, roll, pitch, ...)
+    pose = np.zeros((n, 3))
+    moved = pose.copy()
+    moved[:, 1] = 0.05
+    return Transitions(join_state(pose, inv), rng.normal(0.0, 0.3, (n, 24)), join_state(moved, inv))
+
+
+@pytest.mark.parametrize("augment", [True, False])
+def test_mirror_augmentation_predicts_the_mirror_image_of_what_was_seen(augment: bool) -> None:
+    from dataclasses import replace
+
+    from rfqd_rt.symmetry import mirror_actions, mirror_states
+
+    rng = np.random.default_rng(3)
+    model = ensemble(replace(SMALL, mirror_augment=augment, max_epochs=30))
+    model.train(_drifting_left(600, rng), rng)
+    seen = _drifting_left(200, np.random.default_rng(4))
+    dy_seen = model.predict(seen.states, seen.actions)[0].mean(axis=0)[:, 1]
+    dy_image = model.predict(mirror_states(seen.states), mirror_actions(seen.actions))[0]
+    dy_image = dy_image.mean(axis=0)[:, 1]
+    np.testing.assert_allclose(np.median(dy_seen), 0.05, atol=0.01)
+    # Without the mirror images the model has no reason to think a robot rolled right
+    # drifts right: it extrapolates what it saw.
+    expected = -0.05 if augment else 0.05
+    assert np.median(dy_image) == pytest.approx(expected, abs=0.02)
