@@ -15,7 +15,9 @@ refitted at every retraining. Log-variances are soft-clamped between learned bou
 (softplus), the bounds themselves kept from drifting apart by a small penalty. Training
 minimises the Gaussian negative log-likelihood with Adam; every member trains on its own
 bootstrap resample; a holdout split stops training when its NLL stops improving and the
-best weights are kept; retraining starts from the current weights (warm start).
+best weights are kept; retraining starts from the current weights (warm start). With
+``model.mirror_augment`` every transition's left-right mirror image (:mod:`rfqd_rt.symmetry`)
+is trained on too, on the same side of the holdout split as its original.
 
 Rollouts run all candidates and all members at once, each member propagating its own mean
 prediction; the descriptor is the members' mean final position, the disagreement the
