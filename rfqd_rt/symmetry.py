@@ -44,15 +44,19 @@ def mirror_joints(joints: np.ndarray) -> np.ndarray:
     return q[..., _SOURCE] * _SIGN
 
 
+def _mirror_joint_blocks(x: np.ndarray) -> np.ndarray:
+    """(..., 12 k): each consecutive block of 12 joint numbers mirrored (angles then
+    velocities of a state; first-tick then mean targets of an action)."""
+    blocks = x.reshape(*x.shape[:-1], -1, N_JOINTS)
+    return mirror_joints(blocks).reshape(x.shape)
+
+
 def mirror_states(states: np.ndarray) -> np.ndarray:
     """States (..., 37) of the mirror image (layout: :mod:`rfqd_rt.state`)."""
     s = np.asarray(states, dtype=np.float64)
     if s.shape[-1] != STATE_DIM:
         raise ValueError(f"states: last dimension {s.shape[-1]}, must be {STATE_DIM}")
-    body = s[..., :13] * _BODY_SIGN
-    q = mirror_joints(s[..., 13 : 13 + N_JOINTS])
-    qd = mirror_joints(s[..., 13 + N_JOINTS :])
-    return np.concatenate([body, q, qd], axis=-1)
+    return np.concatenate([s[..., :13] * _BODY_SIGN, _mirror_joint_blocks(s[..., 13:])], axis=-1)
 
 
 def mirror_actions(actions: np.ndarray) -> np.ndarray:
@@ -61,9 +65,7 @@ def mirror_actions(actions: np.ndarray) -> np.ndarray:
     a = np.asarray(actions, dtype=np.float64)
     if a.shape[-1] != ACTION_DIM:
         raise ValueError(f"actions: last dimension {a.shape[-1]}, must be {ACTION_DIM}")
-    return np.concatenate(
-        [mirror_joints(a[..., :N_JOINTS]), mirror_joints(a[..., N_JOINTS:])], axis=-1
-    )
+    return _mirror_joint_blocks(a)
 
 
 def mirrored(transitions: Transitions) -> Transitions:
