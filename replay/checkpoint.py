@@ -328,11 +328,16 @@ def _load_state_file(path: Path) -> tuple[dict[str, np.ndarray], dict[str, str]]
 def _check_config(saved_json: str, config: ExperimentConfig, path: Path) -> None:
     saved = dotted_keys(json.loads(saved_json))
     current = dotted_keys(config_to_mapping(config))
+    # A key the checkpoint does not name was added to rfqd-rt after it was written; a new key's
+    # default is the behaviour before it existed, so at its default it changes nothing (a
+    # 2-hour cell started before model.mirror_augment existed could not be resumed).
+    defaults = dotted_keys(config_to_mapping(ExperimentConfig()))
+    recorded = {k: saved.get(k, defaults.get(k, "<absent>")) for k in current} | saved
     frozen = resume_frozen_keys()
     differing = [
         f"{k} = {saved.get(k, '<absent>')!r} in the checkpoint, {current.get(k, '<absent>')!r} now"
-        for k in sorted(set(saved) | set(current))
-        if k in frozen and saved.get(k) != current.get(k)
+        for k in sorted(set(recorded) | set(current))
+        if k in frozen and recorded.get(k) != current.get(k)
     ]
     if differing:
         more = f" (and {len(differing) - 1} more)" if len(differing) > 1 else ""

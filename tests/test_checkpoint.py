@@ -162,6 +162,27 @@ def test_a_checkpoint_of_another_configuration_is_refused(
     assert snapshot(run) == before
 
 
+def test_a_key_added_after_the_checkpoint_resumes_at_its_default_only(
+    finished: FinishedRun, tmp_path: Path
+) -> None:
+    # A checkpoint written before model.mirror_augment existed: its recorded config lacks it.
+    run = copy_run(finished.directory.path, tmp_path / "copy")
+    state = run / "checkpoint" / STATE_FILE
+    data = state.read_bytes()
+    header = json.loads(data[8 : 8 + int.from_bytes(data[:8], "little")])
+    recorded = json.loads(header["__metadata__"]["config"])
+    del recorded["model"]["mirror_augment"]
+    _rewrite_metadata(state, config=json.dumps(recorded))
+    assert finished.config.model.mirror_augment is False  # the key's default
+    read_checkpoint(run / "checkpoint", finished.config)
+    plan_resume(run, [])
+    with pytest.raises(
+        CheckpointError,
+        match=r"model\.mirror_augment = '<absent>' in the checkpoint, True now",
+    ):
+        read_checkpoint(run / "checkpoint", small_config("model.mirror_augment=true"))
+
+
 def test_a_truncated_transition_log_is_refused(finished: FinishedRun, tmp_path: Path) -> None:
     run = copy_run(finished.directory.path, tmp_path / "copy")
     log = run / "checkpoint" / TRANSITIONS_FILE
