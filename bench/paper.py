@@ -29,7 +29,7 @@ fitness against evaluations and against time, every cell overlaid), ``navigation
     .venv/bin/python bench/paper.py [--out runs/paper] [--seeds 4] [--hours 2] [--jobs N]
         [--variants rfqd-sequential rfqd-concurrent no-da no-recovery map-elites
                     random-recovery]
-        [--compute-scale 2.95] [--trials 5] [--table-only]
+        [--compute-scale 2.95] [--trials 5] [--set SECTION.KEY=VALUE] [--table-only]
 
 ``learner.compute_scale`` should make sequential RF-QD stand for its training as the
 paper's robot did (duty cycle about 0.42, 600 executions in 2 h): the table prints each
@@ -63,6 +63,8 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+
+from rfqd_rt.config import ConfigError, parse_config
 
 ROOT = Path(__file__).resolve().parents[1]
 CLI = [sys.executable, "-m", "scheduler.cli"]
@@ -220,7 +222,9 @@ def run_cell(
             progress.say(f"{cell.name}: starting")
             argv = [*CLI, "run", *VARIANTS[cell.variant], "--seed", str(cell.seed),
                     "--run-dir", str(run_dir), *common,
-                    "--set", f"learner.compute_scale={args.compute_scale}"]  # fmt: skip
+                    "--set", f"learner.compute_scale={args.compute_scale}",
+                    *(f for kv in args.run_set for f in ("--set", kv))]  # fmt: skip
+            state.update(cell.name, set=args.run_set)
         started = time.monotonic()
         code, tail = _stream(argv, log, lambda line: progress.seen(cell.name, line)
                              if _EVAL.match(line) else None)  # fmt: skip
@@ -334,8 +338,10 @@ def table(cells: list[Cell], args: argparse.Namespace, state: State) -> str:
         for case, result in done.get("navigation", {}).items():
             navigation[cell.variant].setdefault(case, []).append(result)
     seeds = sorted({c.seed for c in cells})
+    overridden = "".join(f", {kv}" for kv in args.run_set)
     lines = [f"Simulated, {args.hours} h per cell, seeds {seeds}, learner.compute_scale "
-             f"{args.compute_scale}; median over seeds (min-max); paper's number in [brackets].",
+             f"{args.compute_scale}{overridden}; median over seeds (min-max); paper's number "
+             "in [brackets].",
              "", "| variant | cells | executions | ended by | falls | zone exits | tip preemptions "
              "| duty cycle | time recovering | " + " | ".join(f"QD@{k}" for k in QD_AT)
              + " | final coverage |", "|---" * (10 + len(QD_AT)) + "|"]  # fmt: skip
@@ -458,6 +464,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--navigation-set", action="append", default=[], metavar="SECTION.KEY=VALUE",
         help="override a key for the navigation trials, e.g. navigation.max_actions=50",
     )  # fmt: skip
+    parser.add_argument(
+        "--set", dest="run_set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+        help="override a key of every cell's run, e.g. model.mirror_augment=true (an "
+        "ablation: give it its own --out; a table's cells must all share the same --set)",
+    )  # fmt: skip
     parser.add_argument("--progress-s", type=float, default=60.0)
     parser.add_argument(
         "--table-only", action="store_true",
@@ -472,7 +483,26 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         parser.error("--hours and --compute-scale must be > 0")
     if not 0 <= args.damage <= 4:
         parser.error(f"--damage {args.damage}: must be a leg 1-4, or 0 for none")
+    try:  # a bad key or value is refused here, not by every cell's run in turn
+        parse_config("", args.run_set)
+    except ConfigError as err:
+        parser.error(f"--set: {err}")
     return args
+
+
+def started_with_other_set(cells: list[Cell], args: argparse.Namespace, state: State) -> str | None:
+    """The first cell already started with another ``--set`` than this call's, as a line."""
+    for cell in cells:
+        done = state.get(cell.name)
+        if not done and not (args.out / "runs" / cell.name).exists():
+            continue
+        recorded = done.get("set", [])  # cells of tables before --set ran without
+        if recorded != args.run_set:
+            return (
+                f"{cell.name} in {state.path} was started with --set {recorded or 'none'}, "
+                f"this call gives {args.run_set or 'none'}: give the same, or another --out"
+            )
+    return None
 
 
 def finished(cell: Cell, args: argparse.Namespace, state: State) -> bool:
@@ -487,6 +517,10 @@ def main(argv: list[str] | None = None) -> int:
     (args.out / "logs").mkdir(parents=True, exist_ok=True)
     state = State(args.out / "cells.json")
     cells = [Cell(v, s) for v in args.variants for s in range(args.seeds)]
+    mismatch = started_with_other_set(cells, args, state)
+    if mismatch is not None:
+        print(f"paper.py: error: {mismatch}", file=sys.stderr)
+        return 2
     if not args.table_only:
         todo = [c for c in cells if not finished(c, args, state)]
         progress = Progress(args.progress_s, len(todo))

@@ -110,3 +110,39 @@ def test_bad_arguments_are_one_line_errors(capsys) -> None:
     with pytest.raises(SystemExit):
         paper.parse_args(["--damage", "7"])
     assert "--damage 7: must be a leg 1-4" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        paper.parse_args(["--set", "model.no_such_key=1"])
+    assert "--set:" in capsys.readouterr().err
+
+
+def test_set_reaches_every_cell_and_a_table_keeps_one(tmp_path: Path, capsys) -> None:
+    paper = paper_module()
+    out = tmp_path / "paper"
+    launched: list[list[str]] = []
+
+    def refuse(argv, log, on_line):  # type: ignore[no-untyped-def]
+        launched.append(argv)
+        return 2, ["not this time"]
+
+    real_stream, paper._stream = paper._stream, refuse
+    argv = ["--out", str(out), "--seeds", "2", "--variants", "random", "--mazes", "--damage", "0"]
+    try:
+        assert paper.main([*argv, "--set", "model.mirror_augment=true"]) == 1
+        assert len(launched) == 2
+        for run_argv in launched:
+            sets = [run_argv[i + 1] for i, flag in enumerate(run_argv) if flag == "--set"]
+            assert "model.mirror_augment=true" in sets
+        state = json.loads((out / "cells.json").read_text())
+        assert state["random-s0"]["set"] == ["model.mirror_augment=true"]
+        capsys.readouterr()
+        # The same table without the override (or with another) is refused, nothing launched.
+        assert paper.main(argv) == 2
+        err = capsys.readouterr().err
+        for named in ("random-s0", "model.mirror_augment=true", "--out"):
+            assert named in err
+        assert len(err.strip().splitlines()) == 1
+        assert len(launched) == 2
+        assert paper.main([*argv, "--set", "model.mirror_augment=true", "--table-only"]) == 1
+        assert "model.mirror_augment=true" in (out / "paper.md").read_text().splitlines()[0]
+    finally:
+        paper._stream = real_stream
