@@ -6,7 +6,10 @@ at ``t + cost``. With ``learner.cost = "modelled"`` the cost is a deterministic 
 the job's size, so a run is reproducible from its seed at any speed:
 
 - a retraining: ``job_overhead + train_s_per_sample_epoch x transitions x epochs`` (the
-  epochs are the training's own, known when it ends; it is deterministic too);
+  epochs are the training's own, known when it ends; it is deterministic too), the
+  transitions counted as trained on: twice the buffer's with ``model.mirror_augment`` (each
+  epoch also runs over every mirror image; charged as one, a mirrored run got half its
+  training compute for free);
 - one slice of imagination: ``job_overhead + rollout_s_per_call + rollout_s_per_candidate x
   imagination.batch_size`` (always charged as a full batch, even the last slice of a
   re-prediction, so that its cost is known when it starts);
@@ -23,7 +26,13 @@ from __future__ import annotations
 
 from rfqd_rt.config import ExperimentConfig
 
-__all__ = ["selection_cost_s", "slice_cost_s", "training_cost_s", "unit_cost_s"]
+__all__ = [
+    "selection_cost_s",
+    "slice_cost_s",
+    "trained_transitions",
+    "training_cost_s",
+    "unit_cost_s",
+]
 
 
 def unit_cost_s(config: ExperimentConfig) -> float:
@@ -31,10 +40,16 @@ def unit_cost_s(config: ExperimentConfig) -> float:
     return config.learner.job_overhead_s
 
 
+def trained_transitions(config: ExperimentConfig, transitions: int) -> int:
+    """What an epoch of a retraining on ``transitions`` of the buffer runs over."""
+    return 2 * transitions if config.model.mirror_augment else transitions
+
+
 def training_cost_s(config: ExperimentConfig, *, transitions: int, epochs: int) -> float:
-    """A retraining on ``transitions`` that ran ``epochs`` epochs, unscaled (s)."""
+    """A retraining on ``transitions`` of the buffer that ran ``epochs`` epochs, unscaled (s)."""
     c = config.learner
-    return c.job_overhead_s + c.train_s_per_sample_epoch * transitions * epochs
+    trained = trained_transitions(config, transitions)
+    return c.job_overhead_s + c.train_s_per_sample_epoch * trained * epochs
 
 
 def _rollout_cost_s(config: ExperimentConfig, candidates: int) -> float:

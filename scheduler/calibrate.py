@@ -19,6 +19,7 @@ from typing import TextIO
 
 import numpy as np
 
+from rfqd_rt.compute_cost import trained_transitions
 from rfqd_rt.config import ExperimentConfig
 from rfqd_rt.state import STATE_DIM
 from rfqd_rt.transitions import Transitions
@@ -104,7 +105,9 @@ def calibrate(
     per_call = max(t_small - small * per_candidate, 0.0)
     assert isinstance(real, UnstructuredArchive)
     return Calibration(
-        train_s_per_sample_epoch=train_s / (transitions * epochs),
+        # Per transition trained on: with model.mirror_augment every epoch also runs over the
+        # mirror images, which the cost model counts too (compute_cost.trained_transitions).
+        train_s_per_sample_epoch=train_s / (trained_transitions(config, transitions) * epochs),
         rollout_s_per_call=per_call,
         rollout_s_per_candidate=per_candidate,
         threads=threads,

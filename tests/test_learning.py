@@ -165,11 +165,14 @@ def test_a_local_learner_trains_imagines_and_selects(robot_transitions) -> None:
 
 
 def test_the_cost_model() -> None:
-    config = parse_config("", ["learner.train_s_per_sample_epoch=1e-5",
-                               "learner.rollout_s_per_call=0.01",
-                               "learner.rollout_s_per_candidate=0.001",
-                               "learner.job_overhead_s=0.002", "imagination.batch_size=100",
-                               "imagination.shortlist=10"])  # fmt: skip
+    costs = ["learner.train_s_per_sample_epoch=1e-5", "learner.rollout_s_per_call=0.01",
+             "learner.rollout_s_per_candidate=0.001", "learner.job_overhead_s=0.002",
+             "imagination.batch_size=100", "imagination.shortlist=10"]  # fmt: skip
+    config = parse_config("", costs)
     assert training_cost_s(config, transitions=1000, epochs=20) == pytest.approx(0.202)
     assert slice_cost_s(config) == pytest.approx(0.112)
     assert selection_cost_s(config) == pytest.approx(0.022)
+    # Mirror images double what every epoch runs over, and so the charge.
+    mirrored = parse_config("", [*costs, "model.mirror_augment=true"])
+    assert training_cost_s(mirrored, transitions=1000, epochs=20) == pytest.approx(0.402)
+    assert slice_cost_s(mirrored) == slice_cost_s(config)
