@@ -261,7 +261,10 @@ class LearnerConfig:
         1.0, "simulated cost = cost x this: > 1 a slower robot computer, < 1 a faster one", gt=0
     )
     train_s_per_sample_epoch: float = key(
-        1.0e-4, "modelled training time per transition and epoch (s; rfqd-rt calibrate)", gt=0
+        1.0e-4,
+        "modelled training time per transition trained on and epoch (s; rfqd-rt calibrate); "
+        "with model.mirror_augment each transition counts twice",
+        gt=0,
     )
     rollout_s_per_call: float = key(
         0.008, "modelled fixed time of one batched rollout (s; rfqd-rt calibrate)", ge=0
