@@ -39,6 +39,7 @@ from replay.buffer import TransitionBuffer
 from replay.tensor_tree import flatten, unflatten
 from rfqd_rt.algorithm import RFQD
 from rfqd_rt.config import (
+    ADDED_KEYS,
     ExperimentConfig,
     config_to_mapping,
     dotted_keys,
@@ -328,14 +329,14 @@ def _load_state_file(path: Path) -> tuple[dict[str, np.ndarray], dict[str, str]]
 def _check_config(saved_json: str, config: ExperimentConfig, path: Path) -> None:
     saved = dotted_keys(json.loads(saved_json))
     current = dotted_keys(config_to_mapping(config))
-    # A key the checkpoint does not name was added to rfqd-rt after it was written; a new key's
-    # default is the behaviour before it existed, so at its default it changes nothing (a
-    # 2-hour cell started before model.mirror_augment existed could not be resumed).
-    defaults = dotted_keys(config_to_mapping(ExperimentConfig()))
-    recorded = {k: saved.get(k, defaults.get(k, "<absent>")) for k in current} | saved
+    # A key added to rfqd-rt after the checkpoint was written ran at its value from before it
+    # existed (ADDED_KEYS), whatever its default is now (a 2-hour cell checkpointed before
+    # model.mirror_augment existed could not be resumed).
+    recorded = {k: v for k, v in ADDED_KEYS.items() if k not in saved} | saved
     frozen = resume_frozen_keys()
+    absent = "<absent>"
     differing = [
-        f"{k} = {saved.get(k, '<absent>')!r} in the checkpoint, {current.get(k, '<absent>')!r} now"
+        f"{k} = {recorded.get(k, absent)!r} in the checkpoint, {current.get(k, absent)!r} now"
         for k in sorted(set(recorded) | set(current))
         if k in frozen and recorded.get(k) != current.get(k)
     ]

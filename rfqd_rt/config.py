@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import tomllib
 from collections.abc import Mapping, Sequence
+from types import MappingProxyType
 from typing import Any
 
 from rfqd_rt import config_schema
@@ -61,6 +62,7 @@ from rfqd_rt.config_schema import (
 )
 
 __all__ = [
+    "ADDED_KEYS",
     "QUTEE_SERVO_IDS",
     "RESUME_OVERRIDABLE_KEYS",
     "RESUME_OVERRIDABLE_SECTIONS",
@@ -98,6 +100,7 @@ __all__ = [
     "field_docs",
     "key",
     "parse_config",
+    "parse_recorded_config",
     "resume_frozen_keys",
 ]
 
@@ -158,11 +161,31 @@ def field_docs(cls: type = ExperimentConfig) -> dict[str, str]:
 def parse_config(text: str, overrides: Sequence[Override] = (), *, source: str = "config") -> Any:
     """Parse TOML text, apply overrides (``"section.key=value"`` strings or
     ``("section.key", value)`` pairs) and validate the result."""
+    return config_from_mapping(apply_overrides(_load_toml(text, source), overrides))
+
+
+def _load_toml(text: str, source: str) -> dict[str, Any]:
     try:
-        mapping = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{source}: not valid TOML: {err}") from None
-    return config_from_mapping(apply_overrides(mapping, overrides))
+
+
+# Keys added after runs were recorded, with the value that reproduces the rfqd-rt before
+# them: what a recorded config or checkpoint that does not name such a key ran with (its
+# default now may differ: model.mirror_augment was added off and turned on later).
+ADDED_KEYS: Mapping[str, object] = MappingProxyType({"model.mirror_augment": False})
+
+
+def parse_recorded_config(
+    text: str, overrides: Sequence[Override] = (), *, source: str = "config"
+) -> Any:
+    """:func:`parse_config` for a config a run recorded: a key of :data:`ADDED_KEYS` it does
+    not name takes the value it ran with, not today's default."""
+    mapping = _load_toml(text, source)
+    named = dotted_keys(mapping)
+    missing = [(k, v) for k, v in ADDED_KEYS.items() if k not in named]
+    return config_from_mapping(apply_overrides(apply_overrides(mapping, missing), overrides))
 
 
 RESUME_OVERRIDABLE_KEYS = (

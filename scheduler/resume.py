@@ -23,7 +23,7 @@ from rfqd_rt.config import (
     Override,
     config_to_mapping,
     dotted_keys,
-    parse_config,
+    parse_recorded_config,
     resume_frozen_keys,
 )
 
@@ -51,12 +51,12 @@ def plan_resume(path: Path, overrides: Sequence[Override]) -> ResumePlan:
     recorded_path = directory.latest_config_path()
     text = recorded_path.read_text(encoding="utf-8")
     try:
-        recorded = parse_config(text, source=str(recorded_path))
+        recorded = parse_recorded_config(text, source=str(recorded_path))
     except ConfigError as err:
         raise ConfigError(
             f"--resume: the run's recorded config does not load here: {err}"
         ) from None
-    config = parse_config(text, overrides, source=str(recorded_path))
+    config = parse_recorded_config(text, overrides, source=str(recorded_path))
     before, after = dotted_keys(config_to_mapping(recorded)), dotted_keys(config_to_mapping(config))
     frozen = resume_frozen_keys()
     changes = []

@@ -20,7 +20,7 @@ from replay.checkpoint import (
 )
 from replay.run_directory import RunDirectory, read_metrics
 from rfqd_rt.algorithm import RFQD
-from rfqd_rt.config import ConfigError, ExperimentConfig
+from rfqd_rt.config import ADDED_KEYS, ConfigError, ExperimentConfig
 from scheduler.resume import plan_resume
 from scheduler.session import Session
 from scheduler.simulated_run import run_simulated_session
@@ -162,10 +162,12 @@ def test_a_checkpoint_of_another_configuration_is_refused(
     assert snapshot(run) == before
 
 
-def test_a_key_added_after_the_checkpoint_resumes_at_its_default_only(
+def test_a_key_added_after_the_run_was_recorded_keeps_its_value_from_before(
     finished: FinishedRun, tmp_path: Path
 ) -> None:
-    # A checkpoint written before model.mirror_augment existed: its recorded config lacks it.
+    # A run recorded before model.mirror_augment existed: neither its checkpoint's config
+    # nor its config.toml names the key, and it trained without mirror images.
+    assert ADDED_KEYS["model.mirror_augment"] is False
     run = copy_run(finished.directory.path, tmp_path / "copy")
     state = run / "checkpoint" / STATE_FILE
     data = state.read_bytes()
@@ -173,12 +175,15 @@ def test_a_key_added_after_the_checkpoint_resumes_at_its_default_only(
     recorded = json.loads(header["__metadata__"]["config"])
     del recorded["model"]["mirror_augment"]
     _rewrite_metadata(state, config=json.dumps(recorded))
-    assert finished.config.model.mirror_augment is False  # the key's default
-    read_checkpoint(run / "checkpoint", finished.config)
-    plan_resume(run, [])
+    config = run / "config.toml"
+    lines = config.read_text().splitlines(keepends=True)
+    config.write_text("".join(x for x in lines if not x.startswith("mirror_augment")))
+    # Resumed, it goes on without them, whatever the key's default is today.
+    assert plan_resume(run, []).config.model.mirror_augment is False
+    read_checkpoint(run / "checkpoint", small_config("model.mirror_augment=false"))
     with pytest.raises(
         CheckpointError,
-        match=r"model\.mirror_augment = '<absent>' in the checkpoint, True now",
+        match=r"model\.mirror_augment = False in the checkpoint, True now",
     ):
         read_checkpoint(run / "checkpoint", small_config("model.mirror_augment=true"))
 

@@ -11,12 +11,15 @@ from pathlib import Path
 import pytest
 
 from rfqd_rt.config import (
+    ADDED_KEYS,
     ConfigError,
     ExperimentConfig,
     config_from_mapping,
     config_to_mapping,
+    dotted_keys,
     field_docs,
     parse_config,
+    parse_recorded_config,
 )
 
 SHIPPED = Path(__file__).resolve().parents[1] / "config.toml"
@@ -60,6 +63,15 @@ def test_config_is_frozen() -> None:
 def test_missing_keys_take_defaults() -> None:
     assert parse_config("[zones]\nbeta_m = 0.2\n").zones.beta_m == 0.2
     assert parse_config("").run.seed == 0
+
+
+def test_a_recorded_config_without_an_added_key_takes_its_value_from_before() -> None:
+    assert set(ADDED_KEYS) <= set(field_docs())
+    recorded = dotted_keys(config_to_mapping(parse_recorded_config("")))
+    assert {k: recorded[k] for k in ADDED_KEYS} == dict(ADDED_KEYS)
+    # A recorded config that names the key keeps it; an override still applies.
+    assert parse_recorded_config("[model]\nmirror_augment = true\n").model.mirror_augment
+    assert parse_recorded_config("", ["model.mirror_augment=true"]).model.mirror_augment
 
 
 @pytest.mark.parametrize(
