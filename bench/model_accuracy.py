@@ -72,10 +72,11 @@ training executions, pose and invariant state, each step's error weighted 1/step
 diverged), 10 epochs, 9.9-11.7 cm along the way and 10.1 at the end. The rollout then fits
 its own training windows better but unseen controllers no better: it is not the
 compounding, again; and it would cost H times the training compute a run is charged.
-Mirror images (2026-12-18, ``--set model.mirror_augment=true``: every transition and its
-left-right mirror image, :mod:`rfqd_rt.symmetry`), data seeds 0 / 1 regenerated with the
-current code (without: 10.3 / 7.8 cm, the 15 most novel 14.5 / 9.8): 10.2 / 5.6 cm, the 15
-most novel 10.6 / 7.5, error / disagreement 1.64 / 1.93 (1.90 / 1.85 without).
+Mirror images (2026-12-18, ``model.mirror_augment``, the default since; ``--set
+model.mirror_augment=false`` for without: every transition and its left-right mirror image,
+:mod:`rfqd_rt.symmetry`), data seeds 0 / 1 regenerated with the current code (without:
+10.3 / 7.8 cm, the 15 most novel 14.5 / 9.8): 10.2 / 5.6 cm, the 15 most novel 10.6 / 7.5,
+error / disagreement 1.64 / 1.93 (1.90 / 1.85 without).
 """
 
 from __future__ import annotations

@@ -123,7 +123,7 @@ class ModelConfig:
     )
     max_holdout: int = key(5000, "most transitions in the holdout set", ge=1)
     mirror_augment: bool = key(
-        False,
+        True,
         "also train on every transition's left-right mirror image (rfqd_rt.symmetry; the "
         "Qutee is symmetric about its x-z plane): twice the data, twice the training compute",
     )

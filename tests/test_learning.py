@@ -168,7 +168,7 @@ def test_the_cost_model() -> None:
     costs = ["learner.train_s_per_sample_epoch=1e-5", "learner.rollout_s_per_call=0.01",
              "learner.rollout_s_per_candidate=0.001", "learner.job_overhead_s=0.002",
              "imagination.batch_size=100", "imagination.shortlist=10"]  # fmt: skip
-    config = parse_config("", costs)
+    config = parse_config("", [*costs, "model.mirror_augment=false"])
     assert training_cost_s(config, transitions=1000, epochs=20) == pytest.approx(0.202)
     assert slice_cost_s(config) == pytest.approx(0.112)
     assert selection_cost_s(config) == pytest.approx(0.022)

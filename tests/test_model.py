@@ -16,7 +16,12 @@ from rfqd_rt.model import (
 )
 from rfqd_rt.state import INVARIANT_DIM, join_state, split_state
 
-SMALL = ModelConfig(hidden_units=64, max_epochs=60, patience=8, batch_size=128, learning_rate=3e-3)
+# The synthetic systems below have no left-right symmetry: their mirror images would be
+# wrong data, so these ensembles train without them (the mirror test turns them on).
+SMALL = ModelConfig(
+    hidden_units=64, max_epochs=60, patience=8, batch_size=128, learning_rate=3e-3,
+    mirror_augment=False,
+)  # fmt: skip
 
 
 def ensemble(config: ModelConfig = SMALL, seed: int = 0) -> ProbabilisticEnsemble:
