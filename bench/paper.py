@@ -39,7 +39,9 @@ RF-QD's is above 0.42. The default, 2.95, is measured for 2 h: a sequential cell
 cost makes the jobs the same at any scale, so stretching that time to fit 608 executions
 (duty 0.42) into 2 h gives 2.95. It is lower than ``bench/schedules.py``'s 5.42 for 10
 minutes because a retraining's cost grows with the buffer while the early runs are
-dominated by imagination. It prints
+dominated by imagination. (Measured with ``model.mirror_augment`` off, the default until
+2026-12-18: with it every retraining is charged twice the transitions, so sequential
+RF-QD's duty cycle at 2.95 is lower.) It prints
 the share of run time spent executing recovery controllers too (the issue's target for
 RF-QD: at most 20 % over the 2 h).
 
