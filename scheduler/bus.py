@@ -238,14 +238,20 @@ class Bus:
                 congestion, priority = zenoh.CongestionControl.DROP, zenoh.Priority.DATA_LOW
             else:
                 congestion, priority = zenoh.CongestionControl.BLOCK, zenoh.Priority.DATA_HIGH
+            # Remote destinations only: this session's own subscribers take remote origins
+            # only (local delivery is in-process), and so has_subscriber means another
+            # session: a session that also subscribes to rfqd/<robot>/** (a monitor, a
+            # bridge) otherwise matched itself, and a one-shot message went out before the
+            # route to the daemon existed (test_bus lost all four under load).
             publisher = self._session.declare_publisher(
-                self.key(topic), congestion_control=congestion, priority=priority
-            )
+                self.key(topic), congestion_control=congestion, priority=priority,
+                allowed_destination=zenoh.Locality.REMOTE,
+            )  # fmt: skip
             self._publishers[topic] = publisher
         return publisher
 
     def has_subscriber(self, topic: str) -> bool:
-        """True when some zenoh session subscribes to ``topic`` (for one-shot senders)."""
+        """True when another zenoh session subscribes to ``topic`` (for one-shot senders)."""
         return self._session is not None and self._publisher(topic).matching_status.matching
 
     # -- subscribing ---------------------------------------------------------------------------

@@ -187,3 +187,26 @@ def test_too_big_a_message_and_a_flood_are_dropped_unread_and_counted() -> None:
             assert received - kept >= min(received, 40) - 20  # the rest was dropped
 
     asyncio.run(main())
+
+
+def test_has_subscriber_means_another_session_not_this_one() -> None:
+    endpoint = free_tcp_endpoint()
+    daemon_config, client_config = pair(endpoint)
+
+    async def main() -> None:
+        loop = asyncio.get_running_loop()
+        with open_zenoh(client_config) as b:
+            client = Bus("q", session=b, loop=loop)
+            # A monitor's own wildcard subscription is no daemon to send a command to.
+            client.subscribe_everything(lambda topic, m: None)
+            client.subscribe(msg.ControlMessage, lambda m: None)
+            await asyncio.sleep(0.2)
+            assert not client.has_subscriber("control")
+            with open_zenoh(daemon_config) as a:
+                daemon = Bus("q", session=a, loop=loop)
+                daemon.subscribe(msg.ControlMessage, lambda m: None)
+                await until(lambda: client.has_subscriber("control"), "the daemon's /control")
+                daemon.close()
+            client.close()
+
+    asyncio.run(main())
