@@ -39,8 +39,8 @@ from replay.buffer import TransitionBuffer
 from replay.tensor_tree import flatten, unflatten
 from rfqd_rt.algorithm import RFQD
 from rfqd_rt.config import (
-    ADDED_KEYS,
     ExperimentConfig,
+    added_keys_missing,
     config_to_mapping,
     dotted_keys,
     resume_frozen_keys,
@@ -329,10 +329,10 @@ def _load_state_file(path: Path) -> tuple[dict[str, np.ndarray], dict[str, str]]
 def _check_config(saved_json: str, config: ExperimentConfig, path: Path) -> None:
     saved = dotted_keys(json.loads(saved_json))
     current = dotted_keys(config_to_mapping(config))
-    # A key added to rfqd-rt after the checkpoint was written ran at its value from before it
-    # existed (ADDED_KEYS), whatever its default is now (a 2-hour cell checkpointed before
-    # model.mirror_augment existed could not be resumed).
-    recorded = {k: v for k, v in ADDED_KEYS.items() if k not in saved} | saved
+    # A key added to rfqd-rt after the checkpoint was written ran at its value from before
+    # it existed (rfqd_rt.config.ADDED_KEYS), whatever its default is now (a 2-hour cell
+    # checkpointed before model.mirror_augment existed could not be resumed).
+    recorded = added_keys_missing(saved) | saved
     frozen = resume_frozen_keys()
     absent = "<absent>"
     differing = [

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import tomllib
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from types import MappingProxyType
 from typing import Any
 
@@ -93,6 +93,7 @@ __all__ = [
     "VariationConfig",
     "WatchdogConfig",
     "ZonesConfig",
+    "added_keys_missing",
     "apply_overrides",
     "config_from_mapping",
     "config_to_mapping",
@@ -177,15 +178,20 @@ def _load_toml(text: str, source: str) -> dict[str, Any]:
 ADDED_KEYS: Mapping[str, object] = MappingProxyType({"model.mirror_augment": False})
 
 
+def added_keys_missing(named: Collection[str]) -> dict[str, object]:
+    """The keys of :data:`ADDED_KEYS` not among the dotted ``named``, at their values from
+    before they existed: what a recorded config or checkpoint naming ``named`` ran with."""
+    return {k: v for k, v in ADDED_KEYS.items() if k not in named}
+
+
 def parse_recorded_config(
     text: str, overrides: Sequence[Override] = (), *, source: str = "config"
 ) -> Any:
     """:func:`parse_config` for a config a run recorded: a key of :data:`ADDED_KEYS` it does
     not name takes the value it ran with, not today's default."""
     mapping = _load_toml(text, source)
-    named = dotted_keys(mapping)
-    missing = [(k, v) for k, v in ADDED_KEYS.items() if k not in named]
-    return config_from_mapping(apply_overrides(apply_overrides(mapping, missing), overrides))
+    missing = added_keys_missing(dotted_keys(mapping)).items()
+    return config_from_mapping(apply_overrides(mapping, [*missing, *overrides]))
 
 
 RESUME_OVERRIDABLE_KEYS = (

@@ -200,7 +200,6 @@ def test_has_subscriber_means_another_session_not_this_one() -> None:
             # A monitor's own wildcard subscription is no daemon to send a command to.
             client.subscribe_everything(lambda topic, m: None)
             client.subscribe(msg.ControlMessage, lambda m: None)
-            await asyncio.sleep(0.2)
             assert not client.has_subscriber("control")
             with open_zenoh(daemon_config) as a:
                 daemon = Bus("q", session=a, loop=loop)

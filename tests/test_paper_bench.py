@@ -15,6 +15,16 @@ def paper_module():  # type: ignore[no-untyped-def]
     return bench_module("paper")
 
 
+def refusing(launched: list[list[str]]):  # type: ignore[no-untyped-def]
+    """A stand-in for ``paper._stream`` that records each command and fails it."""
+
+    def refuse(argv, log, on_line):  # type: ignore[no-untyped-def]
+        launched.append(argv)
+        return 2, ["not this time"]
+
+    return refuse
+
+
 @pytest.mark.slow
 def test_cells_run_resume_and_fill_the_table(tmp_path: Path, capsys) -> None:
     paper = paper_module()
@@ -40,11 +50,7 @@ def test_cells_run_resume_and_fill_the_table(tmp_path: Path, capsys) -> None:
     paper.MATCHED = {"random-recovery": "random"}
     launched: list[list[str]] = []
 
-    def refuse(argv, log, on_line):  # type: ignore[no-untyped-def]
-        launched.append(argv)
-        return 2, ["not this time"]
-
-    real_stream, paper._stream = paper._stream, refuse
+    real_stream, paper._stream = paper._stream, refusing(launched)
     try:
         assert paper.main([*argv, "--hours", "0.004", "--variants", "random-recovery"]) == 1
         (run_argv,) = launched
@@ -120,11 +126,7 @@ def test_set_reaches_every_cell_and_a_table_keeps_one(tmp_path: Path, capsys) ->
     out = tmp_path / "paper"
     launched: list[list[str]] = []
 
-    def refuse(argv, log, on_line):  # type: ignore[no-untyped-def]
-        launched.append(argv)
-        return 2, ["not this time"]
-
-    real_stream, paper._stream = paper._stream, refuse
+    real_stream, paper._stream = paper._stream, refusing(launched)
     argv = ["--out", str(out), "--seeds", "2", "--variants", "random", "--mazes", "--damage", "0"]
     try:
         assert paper.main([*argv, "--set", "model.mirror_augment=true"]) == 1
