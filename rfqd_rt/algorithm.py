@@ -54,6 +54,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from rfqd_rt.archive import AddResult, ArchiveMetrics, UnstructuredArchive
+from rfqd_rt.calibration import DisagreementCalibration, is_model_pick
 from rfqd_rt.config import ExperimentConfig, Variant
 from rfqd_rt.controller import GENOTYPE_DIM, validate_genotypes
 from rfqd_rt.pose import Pose2D
@@ -122,6 +123,9 @@ class Plan:
     predicted_fitness: float | None = None
     disagreement: float | None = None
     predicted_std: float | None = None  # the predictive spread of the end point (m)
+    # The model's picks: the calibration's factor when chosen (expected error =
+    # disagreement_scale * disagreement; rfqd_rt.calibration).
+    disagreement_scale: float | None = None
     exploration: float | None = None  # eps at the predicted end
     safe_candidates: int | None = None
 
@@ -193,6 +197,11 @@ class RFQD:
         # the model side (the in-process one below, or the runtime for a learner node).
         self.snapshot: LearningSnapshot | None = None
         self._local: ModelLearner | None = None
+        # How far the executed picks missed, in units of the model's disagreement.
+        self.calibration = DisagreementCalibration(
+            window=config.imagination.calibration_window,
+            min_picks=config.imagination.calibration_min_picks,
+        )
 
     @property
     def archive(self) -> UnstructuredArchive:
@@ -351,7 +360,7 @@ class RFQD:
                 reason="recovery: imagined", candidate_id=s.candidate_id,
                 predicted_descriptor=s.predicted_descriptor, predicted_fitness=s.predicted_fitness,
                 disagreement=s.disagreement, predicted_std=s.predicted_std,
-                exploration=s.exploration,
+                disagreement_scale=self._disagreement_scale(s), exploration=s.exploration,
             )  # fmt: skip
         if s is None or not s.chosen:
             # Nothing imagined yet (a model just adopted, or none at hand): exploring like
@@ -366,8 +375,16 @@ class RFQD:
             genotype=np.asarray(s.genotype).copy(), mode=Mode.EXPLORE, reason=reason,
             candidate_id=s.candidate_id, predicted_descriptor=s.predicted_descriptor,
             predicted_fitness=s.predicted_fitness, disagreement=s.disagreement,
-            predicted_std=s.predicted_std, exploration=s.exploration, safe_candidates=s.safe,
+            predicted_std=s.predicted_std, disagreement_scale=self._disagreement_scale(s),
+            exploration=s.exploration, safe_candidates=s.safe,
         )  # fmt: skip
+
+    def _disagreement_scale(self, selection: Selection) -> float | None:
+        """The calibration's factor for a pick that states a disagreement (None: it has
+        none, or the calibration is off)."""
+        if selection.disagreement is None or not self.calibration.enabled:
+            return None
+        return self.calibration.scale
 
     def ask(self, context: Context) -> Plan:
         """The next controller to execute from ``context``, asking the in-process model side."""
@@ -386,6 +403,14 @@ class RFQD:
         genotype = validate_genotypes(plan.genotype)[0]
         self.evaluations += 1
         self.mode_counts[plan.mode] += 1
+        if (
+            is_model_pick(plan.reason)
+            and plan.predicted_descriptor is not None
+            and plan.disagreement is not None
+        ):
+            missed_m = np.subtract(outcome.descriptor, plan.predicted_descriptor)
+            error = float(np.linalg.norm(missed_m))
+            self.calibration.observe(error, plan.disagreement)
         if self.spec.uses_model:
             self.executed.append(genotype.copy())
             if self._local is not None:
@@ -446,6 +471,7 @@ class RFQD:
             "mode_counts": {mode.value: count for mode, count in self.mode_counts.items()},
             "executed": np.array(self.executed).reshape(-1, dim),
             "tipped": np.array(self.tipped).reshape(-1, dim),
+            "calibration_ratios": self.calibration.state(),
             "imagination": snapshot.imagination if snapshot is not None else None,
         }
 
@@ -480,6 +506,9 @@ class RFQD:
         tipped = state.get("tipped")  # None: a checkpoint from before it was kept
         if tipped is not None:
             algorithm.tipped = [np.array(g) for g in np.asarray(tipped).reshape(-1, GENOTYPE_DIM)]
+        ratios = state.get("calibration_ratios")  # None: a checkpoint from before it
+        if ratios is not None:
+            algorithm.calibration.load(np.asarray(ratios).reshape(-1))
         if algorithm.spec.uses_model and (model_weights is not None or imagination is not None):
             if model_weights is None:
                 raise ValueError(f"variant {algorithm.name!r} needs the model's weights")

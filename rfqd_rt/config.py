@@ -175,7 +175,14 @@ def _load_toml(text: str, source: str) -> dict[str, Any]:
 # Keys added after runs were recorded, with the value that reproduces the rfqd-rt before
 # them: what a recorded config or checkpoint that does not name such a key ran with (its
 # default now may differ: model.mirror_augment was added off and turned on later).
-ADDED_KEYS: Mapping[str, object] = MappingProxyType({"model.mirror_augment": False})
+ADDED_KEYS: Mapping[str, object] = MappingProxyType(
+    {
+        "model.mirror_augment": False,
+        # Before the calibration existed every pick's stated uncertainty was the raw spread.
+        "imagination.calibration_window": 0,
+        "imagination.calibration_min_picks": 10,
+    }
+)
 
 
 def added_keys_missing(named: Collection[str]) -> dict[str, object]:

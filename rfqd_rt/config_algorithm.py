@@ -173,6 +173,17 @@ class ImaginationConfig:
         ge=0,
         le=5,
     )
+    calibration_window: int = key(
+        30,
+        "the model's expected error of a pick is its disagreement times the median error / "
+        "disagreement of the last this many executed picks (rfqd_rt/calibration.py; reported "
+        "on /episode as disagreement_scale, the BSP's ranking unchanged; 0: off, scale 1)",
+        ge=0,
+        le=100000,
+    )
+    calibration_min_picks: int = key(
+        10, "executed picks before the calibration's scale departs from 1", ge=1
+    )
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

@@ -150,6 +150,9 @@ class EpisodeMessage(Message):
     disagreement_m: Finite | None = None
     # The predictive spread of the end point: disagreement and the model's own noise (m).
     predicted_std_m: Finite | None = None
+    # The model's picks: the online calibration's factor when chosen, so the model expected
+    # an error of about disagreement_m * disagreement_scale (rfqd_rt.calibration).
+    disagreement_scale: Finite | None = Field(default=None, gt=0)
     start_s: Finite
     end_s: Finite
     missed_ticks: int = Field(ge=0)

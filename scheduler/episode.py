@@ -123,6 +123,7 @@ def episode_messages(
                 if plan.predicted_descriptor is not None else None
             ),
             disagreement_m=plan.disagreement, predicted_std_m=plan.predicted_std,
+            disagreement_scale=plan.disagreement_scale,
             start_s=trace.start_s, end_s=trace.end_s,
             missed_ticks=trace.missed_ticks, max_lateness_s=trace.max_lateness_s,
             model_version=report.model_version, archive_id=plan.archive_id,

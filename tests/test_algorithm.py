@@ -224,3 +224,44 @@ def test_a_discarded_controller_bans_its_relatives_and_the_ban_is_resumed(
     np.testing.assert_array_equal(
         resumed.local_learner().imagination.tipped_genotypes, [plan.genotype]
     )
+
+
+def test_the_bsp_picks_state_their_calibrated_expected_error(robot_transitions) -> None:
+    alg = RFQD(parse_config("", [*SMALL, "imagination.calibration_min_picks=2"]))
+    run_random_start(alg, robot_transitions)
+    assert alg.calibration.picks == 0  # random controllers are no model picks
+    alg.train(robot_transitions, robot_transitions.states[0])
+    alg.imagine(4)
+    ratios = []
+    for i in range(4):
+        alg.imagine(2)
+        plan = alg.ask(context(CENTRE, robot_transitions.states[i]))
+        assert plan.reason == "bsp"
+        assert plan.disagreement is not None
+        # The factor stated with a pick is the one fitted on the picks before it.
+        expected = 1.0 if len(ratios) < 2 else float(np.median(ratios))
+        assert plan.disagreement_scale == pytest.approx(expected)
+        missed = plan.predicted_descriptor + np.array([3.0 * plan.disagreement, 0.0])
+        ratios.append(3.0)  # landed three disagreements from its prediction
+        alg.tell(plan, Outcome(fitness=-0.5, descriptor=missed, heading_change_rad=0.0))
+    assert alg.calibration.scale == pytest.approx(3.0)
+    # An archive controller walked home states no disagreement: it does not count.
+    recovery = alg.ask(context(Pose2D(0.55, 0.0, np.pi), robot_transitions.states[0]))
+    assert (recovery.reason, recovery.disagreement) == ("recovery", None)
+    far = Outcome(fitness=-0.5, descriptor=np.array([5.0, 0.0]), heading_change_rad=0.0)
+    alg.tell(recovery, far)
+    assert alg.calibration.picks == 4
+    snapshot = alg.learning_snapshot()
+    resumed = RFQD.from_state(alg.config, alg.state(), snapshot.weights)
+    assert resumed.calibration.scale == pytest.approx(3.0)
+    assert resumed.calibration.picks == 4
+
+
+def test_without_calibration_picks_state_no_factor(robot_transitions) -> None:
+    alg = RFQD(parse_config("", [*SMALL, "imagination.calibration_window=0"]))
+    run_random_start(alg, robot_transitions)
+    alg.train(robot_transitions, robot_transitions.states[0])
+    alg.imagine(4)
+    plan = alg.ask(context(CENTRE, robot_transitions.states[0]))
+    assert plan.reason == "bsp"
+    assert plan.disagreement_scale is None

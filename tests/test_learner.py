@@ -17,11 +17,12 @@ from drivers.sim_mocap import SimulatedMocap
 from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
 from rfqd_rt import messages as msg
 from rfqd_rt.algorithm import RFQD
+from rfqd_rt.calibration import is_model_pick
 from rfqd_rt.compute_cost import selection_cost_s, training_cost_s
 from rfqd_rt.recovery import Mode
 from scheduler.bus import Bus
 from scheduler.clock import run_simulated
-from scheduler.episode import EpisodeReport, StopReason
+from scheduler.episode import EpisodeReport, StopReason, episode_messages
 from scheduler.session import Session
 from scheduler.simulated_run import run_simulated_session
 
@@ -441,3 +442,25 @@ def test_a_fleet_core_marks_each_genotype_once_and_keeps_marks_across_the_first_
     executed = {g.tobytes() for g in imagination.executed_genotypes}
     assert executed == {g.tobytes() for g in (walked, np.array(FLIPPER), other)}
     assert len(imagination.executed_genotypes) == 3
+
+
+def test_a_runs_picks_state_the_calibration_fitted_on_the_picks_before() -> None:
+    config = small_rfqd_config("run.schedule=sequential", "run.evaluations=9", "run.seed=4",
+                               "imagination.calibration_min_picks=1")  # fmt: skip
+    _, reports, _ = run(config)
+    ratios: list[float] = []
+    stated = 0
+    for report in reports:
+        plan = report.plan
+        if not is_model_pick(plan.reason) or plan.disagreement is None:
+            continue
+        # The /episode states the factor the picks executed before this one give.
+        episode, _ = episode_messages(report, evaluations=0)
+        expected = float(np.median(ratios)) if ratios else 1.0
+        assert episode.disagreement_scale == pytest.approx(expected)
+        stated += 1
+        if report.trace.completed:
+            error = np.linalg.norm(report.descriptor - plan.predicted_descriptor)
+            ratios.append(float(error) / max(plan.disagreement, 1e-4))
+    assert stated >= 2
+    assert len(set(ratios)) >= 2
