@@ -90,7 +90,12 @@ import numpy as np
 from drivers.sim_mocap import SimulatedMocap
 from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
 from replay.buffer import TransitionBuffer
-from replay.prediction_accuracy import prediction_blocks, recorded_episodes
+from replay.prediction_accuracy import (
+    model_picks,
+    prediction_blocks,
+    recorded_episodes,
+    replayed_scales,
+)
 from rfqd_rt.config import ExperimentConfig, parse_config
 from rfqd_rt.controller import PeriodicGaitController
 from rfqd_rt.model import ProbabilisticEnsemble, TrainReport, Transitions, execution_transitions
@@ -332,21 +337,40 @@ def diagnose(
               f"{np.median(ratio[novel]):.2f}), {name} {spread:.1f} cm")  # fmt: skip
 
 
-def print_run_blocks(run: Path, block: int) -> None:
-    """Per block of a recorded run: the model's error on the controllers it chose."""
-    blocks = prediction_blocks(recorded_episodes(run), block=block)
+def print_run_blocks(run: Path, block: int, window: int, min_picks: int) -> None:
+    """Per block of a recorded run: the model's error on the controllers it chose, against
+    its disagreement and against its expected error (the calibration's; replayed with
+    ``window`` and ``min_picks`` for a recording made without it)."""
+    episodes = recorded_episodes(run)
+    recorded = any(e.get("disagreement_scale") is not None for e in model_picks(episodes))
+    scales = None if recorded else replayed_scales(episodes, window=window, min_picks=min_picks)
+    blocks = prediction_blocks(episodes, block=block, scales=scales)
+    source = "recorded" if recorded else f"replayed: window {window}, from {min_picks} picks"
     print(f"{run}: the model's picks (BSP and imagined homing), per block of {block} executions")
+    print(f"expected error = disagreement x the calibration's factor ({source})")
     print("| executions | picks | median error (cm) | median disagreement (cm) | "
           "median error / disagreement | median predictive spread (cm) | median error / "
-          "predictive spread |")  # fmt: skip
-    print("|---|---|---|---|---|---|---|")
+          "predictive spread | median expected error (cm) | median error / expected "
+          "error |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|")
     for b in blocks:
         std, ratio = 100 * b.median_predicted_std_m, b.median_predictive_ratio
         print(f"| {b.first + 1}-{b.last + 1} | {b.picks} | {100 * b.median_error_m:.1f} | "
               f"{100 * b.median_disagreement_m:.1f} | {b.median_ratio:.2f} | {std:.1f} | "
-              f"{ratio:.2f} |")  # fmt: skip
+              f"{ratio:.2f} | {100 * b.median_expected_error_m:.1f} | "
+              f"{b.median_calibrated_ratio:.2f} |")  # fmt: skip
     if not blocks:
         print("(no execution chosen by the model in this run)")
+        return
+    # The issue's figure: every pick from the 100th execution on, as one block.
+    late = prediction_blocks(
+        [e for e in episodes if int(e["index"]) >= 99], block=10**9, scales=scales
+    )
+    for total in late:
+        print(f"executions 100 on: {total.picks} picks, median error "
+              f"{100 * total.median_error_m:.1f} cm, error / disagreement "
+              f"{total.median_ratio:.2f}, error / expected error "
+              f"{total.median_calibrated_ratio:.2f}")  # fmt: skip
 
 
 def main() -> None:
@@ -373,12 +397,22 @@ def main() -> None:
         help="instead: the error on a recorded run's own picks (the BSP's), per block",
     )  # fmt: skip
     parser.add_argument("--block", type=int, default=30, help="executions per block (--run)")
+    defaults = parse_config("").imagination
+    parser.add_argument(
+        "--calibration-window", type=int, default=max(defaults.calibration_window, 1),
+        help="--run, a recording made without the calibration: replay it with this window "
+        "(default: imagination.calibration_window's)",
+    )  # fmt: skip
     parser.add_argument(
         "--diagnose", action="store_true", help="also where the error comes from (above)"
     )
     args = parser.parse_args()
     if args.run is not None:
-        print_run_blocks(args.run, args.block)
+        if args.block < 1 or args.calibration_window < 1:
+            parser.error("--block and --calibration-window must be at least 1")
+        print_run_blocks(
+            args.run, args.block, args.calibration_window, defaults.calibration_min_picks
+        )
         return
     config = parse_config("", args.overrides)
     t0 = time.perf_counter()

@@ -9,6 +9,13 @@ disagreement and the median of their ratio: a calibrated model has errors about 
 its disagreement (ratio near 1); an over-confident one, a ratio well above 1. The BSP's picks
 also carry the *predictive* spread (``predicted_std_m``: the disagreement and the noise the
 model predicts, :mod:`rfqd_rt.model`), and the blocks give the error's ratio to it too.
+
+Since ``imagination.calibration_window`` every pick also carries the online calibration's
+factor (``disagreement_scale``, :mod:`rfqd_rt.calibration`): the model's *expected error* is
+the disagreement times it, fitted on the picks before, and the blocks give the error's ratio
+to that too. For a recording from before it, :func:`replayed_scales` gives the factor the
+calibration would have had at each pick, from the same picks in the same order (the same
+code as the run's: what the calibration would have stated about those picks).
 """
 
 from __future__ import annotations
@@ -23,8 +30,15 @@ import numpy as np
 
 from replay.recorder import read_recording
 from replay.run_directory import RunDirectory
+from rfqd_rt.calibration import DisagreementCalibration, is_model_pick
 
-__all__ = ["PredictionBlock", "model_picks", "prediction_blocks", "recorded_episodes"]
+__all__ = [
+    "PredictionBlock",
+    "model_picks",
+    "prediction_blocks",
+    "recorded_episodes",
+    "replayed_scales",
+]
 
 
 @dataclass(frozen=True, slots=True)
@@ -40,6 +54,9 @@ class PredictionBlock:
     # Of the picks that carry the predictive spread (recordings before it have none): NaN if none.
     median_predicted_std_m: float = float("nan")
     median_predictive_ratio: float = float("nan")  # of error to predictive spread
+    # Of the picks with a calibration factor (recorded or replayed): NaN if none.
+    median_expected_error_m: float = float("nan")  # disagreement x the calibration's factor
+    median_calibrated_ratio: float = float("nan")  # of error to expected error
 
 
 def model_picks(episodes: Iterable[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
@@ -49,37 +66,76 @@ def model_picks(episodes: Iterable[Mapping[str, Any]]) -> list[Mapping[str, Any]
         if e.get("outcome") == "completed"
         and e.get("predicted_descriptor_m") is not None
         and e.get("disagreement_m") is not None
-        and (str(e.get("reason", "")).startswith("bsp") or e.get("reason") == "recovery: imagined")
+        and is_model_pick(str(e.get("reason", "")))
     ]  # fmt: skip
 
 
+def _error_m(episode: Mapping[str, Any]) -> float:
+    return float(
+        np.linalg.norm(np.subtract(episode["descriptor_m"], episode["predicted_descriptor_m"]))
+    )
+
+
+def replayed_scales(
+    episodes: Iterable[Mapping[str, Any]], *, window: int, min_picks: int
+) -> dict[int, float]:
+    """The calibration's factor at each model pick (by ``index``), fitted on the picks
+    before it as a run with ``imagination.calibration_window = window`` fits it.
+
+    Raises:
+        ValueError: ``window`` < 1 or ``min_picks`` < 1.
+    """
+    if window < 1:
+        raise ValueError(f"window = {window}: must be at least 1")
+    calibration = DisagreementCalibration(window=window, min_picks=min_picks)
+    scales = {}
+    for e in sorted(model_picks(episodes), key=lambda e: int(e["index"])):
+        scales[int(e["index"])] = calibration.scale
+        calibration.observe(_error_m(e), float(e["disagreement_m"]))
+    return scales
+
+
 def prediction_blocks(
-    episodes: Iterable[Mapping[str, Any]], *, block: int = 30
+    episodes: Iterable[Mapping[str, Any]],
+    *,
+    block: int = 30,
+    scales: Mapping[int, float] | None = None,
 ) -> list[PredictionBlock]:
     """Blocks of ``block`` consecutive executions (by ``index``) with at least one pick.
 
     Args:
         episodes: ``/episode`` messages as mappings (any order).
         block: executions per block.
+        scales: the calibration's factor per pick ``index`` (:func:`replayed_scales`), for
+            the picks that do not carry a recorded ``disagreement_scale``.
 
     Raises:
         ValueError: ``block`` < 1.
     """
     if block < 1:
         raise ValueError(f"block = {block}: must be at least 1")
-    by_block: dict[int, list[tuple[float, float, float]]] = {}
+    by_block: dict[int, list[tuple[float, float, float, float]]] = {}
     for e in model_picks(episodes):
-        error = float(np.linalg.norm(np.subtract(e["descriptor_m"], e["predicted_descriptor_m"])))
         std = e.get("predicted_std_m")
+        scale = e.get("disagreement_scale")
+        if scale is None and scales is not None:
+            scale = scales.get(int(e["index"]))
         by_block.setdefault(int(e["index"]) // block, []).append(
-            (error, float(e["disagreement_m"]), float("nan") if std is None else float(std))
-        )
+            (
+                _error_m(e), float(e["disagreement_m"]),
+                float("nan") if std is None else float(std),
+                float("nan") if scale is None else float(scale),
+            )
+        )  # fmt: skip
     blocks = []
     for k in sorted(by_block):
-        errors, spreads, stds = (np.array(v) for v in zip(*by_block[k], strict=True))
+        errors, spreads, stds, factors = (np.array(v) for v in zip(*by_block[k], strict=True))
         ratios = errors / np.maximum(spreads, 1e-9)
         has_std = np.isfinite(stds)
         predictive = errors[has_std] / np.maximum(stds[has_std], 1e-9)
+        has_scale = np.isfinite(factors)
+        expected = spreads[has_scale] * factors[has_scale]
+        calibrated = errors[has_scale] / np.maximum(expected, 1e-9)
         blocks.append(
             PredictionBlock(
                 first=k * block, last=(k + 1) * block - 1, picks=len(errors),
@@ -91,6 +147,12 @@ def prediction_blocks(
                 ),
                 median_predictive_ratio=(
                     float(np.median(predictive)) if has_std.any() else float("nan")
+                ),
+                median_expected_error_m=(
+                    float(np.median(expected)) if has_scale.any() else float("nan")
+                ),
+                median_calibrated_ratio=(
+                    float(np.median(calibrated)) if has_scale.any() else float("nan")
                 ),
             )
         )  # fmt: skip

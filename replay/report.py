@@ -9,7 +9,8 @@ Per run, into ``<run>/report/``:
 - ``progress.png``: coverage, QD score and max fitness against real evaluations and
   against run time;
 - ``model.png``: the model's training and holdout NLL per retraining, and the BSP's
-  predicted disagreement and actual prediction error per execution, over run time;
+  predicted disagreement, expected error (the disagreement times the calibration's factor,
+  :mod:`rfqd_rt.calibration`) and actual prediction error per execution, over run time;
 - ``rate.png``: evaluations per hour over the run, and cumulative evaluations;
 - ``safety.png``: distance from the centre over time with the radii and every safety
   event on the timeline;
@@ -192,6 +193,13 @@ def _model_figure(run: RunData, path: Path) -> Path:
         if with_d:
             bottom.plot(*zip(*with_d, strict=True), ".", color="tab:green",
                         label="predicted disagreement (m)")  # fmt: skip
+        expected = [(tt, e.disagreement_m * e.disagreement_scale)
+                    for tt, (_, e) in zip(t, predicted, strict=True)
+                    if e.disagreement_m is not None
+                    and e.disagreement_scale is not None]  # fmt: skip
+        if expected:
+            bottom.plot(*zip(*expected, strict=True), ".", color="tab:blue", markersize=3,
+                        label="expected error: disagreement x calibration (m)")  # fmt: skip
         bottom.set_ylabel("m")
         bottom.legend(fontsize="small")
         bottom.grid(alpha=0.3)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from replay.prediction_accuracy import model_picks, prediction_blocks
+from replay.prediction_accuracy import model_picks, prediction_blocks, replayed_scales
 
 
 def _episode(index: int, reason: str, measured, predicted, disagreement, outcome="completed"):  # type: ignore[no-untyped-def]
@@ -51,3 +51,24 @@ def test_blocks_give_the_ratio_to_the_predictive_spread_where_picks_carry_it() -
     assert block.median_predictive_ratio == pytest.approx(2.0)  # 0.1, 0.2, 0.3 over 0.1
     (none,) = prediction_blocks([older], block=10)
     assert none.median_predictive_ratio != none.median_predictive_ratio  # NaN: nothing to say
+
+
+def test_blocks_give_the_ratio_to_the_expected_error_recorded_or_replayed() -> None:
+    recorded = [
+        {**_episode(i, "bsp", (0.3, 0.0), (0.0, 0.0), 0.05), "disagreement_scale": 4.0}
+        for i in range(3)
+    ]
+    (block,) = prediction_blocks(recorded, block=10)
+    assert block.median_ratio == pytest.approx(6.0)  # 0.3 / 0.05
+    assert block.median_expected_error_m == pytest.approx(0.2)  # 0.05 x 4
+    assert block.median_calibrated_ratio == pytest.approx(1.5)
+    older = [_episode(i, "bsp", (0.3, 0.0), (0.0, 0.0), 0.1) for i in range(4)]
+    scales = replayed_scales(older, window=2, min_picks=2)
+    # Each pick's factor is fitted on the picks before it: 1 until two are known, then 3.
+    assert scales == {0: 1.0, 1: 1.0, 2: pytest.approx(3.0), 3: pytest.approx(3.0)}
+    (replayed,) = prediction_blocks(older, block=10, scales=scales)
+    assert replayed.median_calibrated_ratio == pytest.approx(2.0)  # 3, 3, 1, 1
+    (without,) = prediction_blocks(older, block=10)
+    assert without.median_calibrated_ratio != without.median_calibrated_ratio  # NaN
+    with pytest.raises(ValueError, match="window = 0"):
+        replayed_scales(older, window=0, min_picks=1)
