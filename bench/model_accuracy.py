@@ -91,10 +91,10 @@ from drivers.sim_mocap import SimulatedMocap
 from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
 from replay.buffer import TransitionBuffer
 from replay.prediction_accuracy import (
-    model_picks,
+    calibration_scales,
+    picks_from,
     prediction_blocks,
     recorded_episodes,
-    replayed_scales,
 )
 from rfqd_rt.config import ExperimentConfig, parse_config
 from rfqd_rt.controller import PeriodicGaitController
@@ -342,8 +342,8 @@ def print_run_blocks(run: Path, block: int, window: int, min_picks: int) -> None
     its disagreement and against its expected error (the calibration's; replayed with
     ``window`` and ``min_picks`` for a recording made without it)."""
     episodes = recorded_episodes(run)
-    recorded = any(e.get("disagreement_scale") is not None for e in model_picks(episodes))
-    scales = None if recorded else replayed_scales(episodes, window=window, min_picks=min_picks)
+    scales = calibration_scales(episodes, window=window, min_picks=min_picks)
+    recorded = scales is None
     blocks = prediction_blocks(episodes, block=block, scales=scales)
     source = "recorded" if recorded else f"replayed: window {window}, from {min_picks} picks"
     print(f"{run}: the model's picks (BSP and imagined homing), per block of {block} executions")
@@ -363,10 +363,8 @@ def print_run_blocks(run: Path, block: int, window: int, min_picks: int) -> None
         print("(no execution chosen by the model in this run)")
         return
     # The issue's figure: every pick from the 100th execution on, as one block.
-    late = prediction_blocks(
-        [e for e in episodes if int(e["index"]) >= 99], block=10**9, scales=scales
-    )
-    for total in late:
+    total = picks_from(episodes, 100, window=window, min_picks=min_picks)
+    if total is not None:
         print(f"executions 100 on: {total.picks} picks, median error "
               f"{100 * total.median_error_m:.1f} cm, error / disagreement "
               f"{total.median_ratio:.2f}, error / expected error "

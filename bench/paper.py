@@ -293,6 +293,7 @@ def cell_figures(run_dir: Path) -> dict:
     """What the table reads off one finished run (its metrics, recording and checkpoint)."""
     import numpy as np
 
+    from replay.prediction_accuracy import picks_from
     from replay.report import safety_rates
     from replay.run_data import load_run
 
@@ -309,7 +310,23 @@ def cell_figures(run_dir: Path) -> dict:
         return float(qd[reached[0]]) if len(reached) else None
 
     rates = safety_rates(run)
+    # The model's picks from the 100th execution on (the issue's figure): their error, its
+    # ratio to the raw disagreement and to the calibrated expected error (replayed for a
+    # recording made before the calibration; rfqd_rt.calibration).
+    defaults = parse_config("").imagination
+    picks = picks_from(
+        [e.model_dump() for e in run.episodes], 100,
+        window=max(defaults.calibration_window, 1), min_picks=defaults.calibration_min_picks,
+    )  # fmt: skip
     return {
+        "picks": None
+        if picks is None
+        else {
+            "picks": picks.picks,
+            "median_error_m": picks.median_error_m,
+            "error_per_disagreement": picks.median_ratio,
+            "error_per_expected_error": picks.median_calibrated_ratio,
+        },
         "executions": len(evaluations),
         "evaluations": int(evaluations[-1]) if len(evaluations) else 0,
         "run_time_s": end_s,
@@ -370,6 +387,26 @@ def table(cells: list[Cell], args: argparse.Namespace, state: State) -> str:
             + " | ".join(qd_cells)
             + f" | {_median_range([100 * f['final_coverage'] for f in fs], '{:.1f}')} % |"
         )
+    with_picks = [v for v in variants if any(f.get("picks") for f in figures[v])]
+    if with_picks:
+        lines += [
+            "",
+            "The model's picks (BSP and imagined homing) from the 100th execution on: median "
+            "error, error / disagreement and error / expected error (the disagreement times "
+            "the calibration's factor), median over seeds (min-max).",
+            "",
+            "| variant | picks | median error [target <= 6 cm] | error / disagreement "
+            "[0.5-2] | error / expected error [0.5-2] |",
+            "|---|---|---|---|---|",
+        ]  # fmt: skip
+        for v in with_picks:
+            ps = [f["picks"] for f in figures[v] if f.get("picks")]
+            lines.append(
+                f"| {v} | {_median_range([p['picks'] for p in ps])} | "
+                f"{_median_range([100 * p['median_error_m'] for p in ps], '{:.1f}')} cm | "
+                f"{_median_range([p['error_per_disagreement'] for p in ps], '{:.2f}')} | "
+                f"{_median_range([p['error_per_expected_error'] for p in ps], '{:.2f}')} |"
+            )
     cases = list(dict.fromkeys(c for v in variants for c in navigation[v]))
     if cases:
         lines += [

@@ -34,7 +34,9 @@ from rfqd_rt.calibration import DisagreementCalibration, is_model_pick
 
 __all__ = [
     "PredictionBlock",
+    "calibration_scales",
     "model_picks",
+    "picks_from",
     "prediction_blocks",
     "recorded_episodes",
     "replayed_scales",
@@ -93,6 +95,26 @@ def replayed_scales(
         scales[int(e["index"])] = calibration.scale
         calibration.observe(_error_m(e), float(e["disagreement_m"]))
     return scales
+
+
+def calibration_scales(
+    episodes: list[Mapping[str, Any]], *, window: int, min_picks: int
+) -> dict[int, float] | None:
+    """None when the picks carry their recorded factor, else :func:`replayed_scales`."""
+    if any(e.get("disagreement_scale") is not None for e in model_picks(episodes)):
+        return None
+    return replayed_scales(episodes, window=window, min_picks=min_picks)
+
+
+def picks_from(
+    episodes: list[Mapping[str, Any]], first: int, *, window: int, min_picks: int
+) -> PredictionBlock | None:
+    """All model picks from the ``first``-th execution on (1-based) as one block, the
+    expected error recorded or replayed (:func:`calibration_scales`); None without picks."""
+    scales = calibration_scales(episodes, window=window, min_picks=min_picks)
+    late = [e for e in episodes if int(e["index"]) >= first - 1]
+    blocks = prediction_blocks(late, block=10**12, scales=scales)
+    return blocks[0] if blocks else None
 
 
 def prediction_blocks(

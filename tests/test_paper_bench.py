@@ -148,3 +148,35 @@ def test_set_reaches_every_cell_and_a_table_keeps_one(tmp_path: Path, capsys) ->
         assert "model.mirror_augment=true" in (out / "paper.md").read_text().splitlines()[0]
     finally:
         paper._stream = real_stream
+
+
+def test_the_table_gives_the_models_picks_per_variant(tmp_path: Path, monkeypatch) -> None:
+    paper = paper_module()
+    cells = [paper.Cell("rfqd-concurrent", 0), paper.Cell("rfqd-concurrent", 1),
+             paper.Cell("no-da", 0)]  # fmt: skip
+    state = paper.State(tmp_path / "cells.json")
+    for cell in cells:
+        state.update(cell.name, run={"stop_reason": "time budget reached"})
+    base = {
+        "executions": 10, "evaluations": 10, "run_time_s": 60.0, "duty_cycle": 1.0,
+        "recovering": 0.0, "qd_at": {str(k): None for k in paper.QD_AT}, "final_qd_score": 0.0,
+        "final_coverage": 0.1, "falls": 0, "zone_exits": 0, "tip_preemptions": 0, "picks": None,
+    }  # fmt: skip
+    picks = {
+        "rfqd-concurrent-s0": {"picks": 900, "median_error_m": 0.10,
+                               "error_per_disagreement": 3.0, "error_per_expected_error": 0.98},
+        "rfqd-concurrent-s1": {"picks": 1100, "median_error_m": 0.08,
+                               "error_per_disagreement": 2.5, "error_per_expected_error": 1.02},
+    }  # fmt: skip
+    monkeypatch.setattr(
+        paper, "cell_figures", lambda run_dir: {**base, "picks": picks.get(run_dir.name)}
+    )
+    args = paper.parse_args(["--out", str(tmp_path), "--seeds", "2"])
+    table = paper.table(cells, args, state)
+    rows = [line for line in table.splitlines() if "error / expected error [0.5-2]" in line]
+    assert len(rows) == 1  # the picks' table, once
+    picked = [line for line in table.splitlines() if line.startswith("| rfqd-concurrent | 1000")]
+    assert picked == ["| rfqd-concurrent | 1000 (900-1100) | 9.0 (8.0-10.0) cm | "
+                      "2.75 (2.50-3.00) | 1.00 (0.98-1.02) |"]  # fmt: skip
+    # no-da has no model: no row of picks.
+    assert not any(line.startswith("| no-da |") and " cm |" in line for line in table.splitlines())
