@@ -37,6 +37,17 @@ executions, the error of the model on the controllers the BSP actually chose and
 the ensemble's disagreement (:mod:`replay.prediction_accuracy`).
 
     .venv/bin/python bench/model_accuracy.py --run runs/<id> [--block 30]
+        [--calibration-window 30]
+
+It also gives the error's ratio to the *expected* error the run stated for each pick (the
+disagreement times the online calibration's factor, :mod:`rfqd_rt.calibration`), replayed
+with ``--calibration-window`` for a recording made before the calibration, and one line for
+every pick from the 100th execution on. Measured 2026-12-18 on the 4 seeds' 2-hour
+concurrent cells (replayed, window 30): error / disagreement 2.69-3.06, error / expected
+error 0.99-1.00 (0.78-1.21 per block of 100 executions); the rank correlation of
+disagreement and error is 0.24-0.28, and a constant expected error (the median of the last
+30 errors) is as close to each pick's error (interquartile range of the log ratio 0.89-1.01
+either way).
 
 Measured 2026-12-17 (``--evaluations 300 --test 60 --diagnose``, data seeds 0 and 1):
 free rollout 10.1 / 6.5 cm, teacher-forced 9.7 / 7.8 cm (the one-step displacement, not
