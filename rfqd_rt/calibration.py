@@ -2,10 +2,9 @@
 
 The ensemble's disagreement (the spread of its members' end points) under-states the error
 of the controllers the BSP picks by a stable factor: ~3 in every block of 100 executions
-of the 2-hour runs (2.4-3.7 from the first model to the 1,600th execution, 4 seeds;
-``bench/model_accuracy.py --run``), with or without mirror images, so a larger ensemble
-spread does mean a larger error, just not one as large. The members are trained on the same
-data from a warm start and agree with each other more than with the robot.
+of the 2-hour runs (2.0-4.1 from the first model to the 1,600th execution, 4 seeds;
+``bench/model_accuracy.py --run``), with or without mirror images. The members, trained on
+the same data from a warm start, agree with each other more than with the robot.
 
 :class:`DisagreementCalibration` fits that factor where it matters, on the executed picks:
 the scale is the median of ``error / disagreement`` over the last ``window`` picks (the
@@ -20,6 +19,12 @@ It changes what the model *states* about its picks (``disagreement_scale`` on ev
 ``/episode``), not what the BSP picks: the ranking's ``imagination.disagreement_penalty``
 stays a weight on the raw spread (a penalty three times as large, about the scale, was
 measured better in two seeds of four and worse in two: see the README).
+
+Measured on the 4 seeds' 2-hour recordings (replayed, window 30): error / expected error
+0.99-1.00 over the picks from the 100th execution on, 0.78-1.21 per block of 100 (raw:
+2.69-3.06). A scale cannot make the disagreement tell the picks that will miss from the
+others: the rank correlation of disagreement and error is 0.24-0.28, and a constant expected
+error (the median of the last 30 errors) is as close to each pick's error.
 """
 
 from __future__ import annotations

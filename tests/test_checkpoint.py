@@ -93,6 +93,10 @@ def test_round_trip_gives_identical_archives_buffer_and_predictions(finished: Fi
     assert (again.evaluations, again.trained_at, again.mode_counts) == (
         live.evaluations, live.trained_at, live.mode_counts,
     )  # fmt: skip
+    # The calibration continues from the same picks (it states the same expected error).
+    assert live.calibration.picks >= 1
+    np.testing.assert_array_equal(again.calibration.state(), live.calibration.state())
+    assert again.calibration.scale == live.calibration.scale
     # The generators continue where they were: the next decisions are the same.
     np.testing.assert_array_equal(live.qd.ask(), again.qd.ask())
     np.testing.assert_array_equal(live.imagination.propose(), again.imagination.propose())  # type: ignore[union-attr]
