@@ -93,7 +93,9 @@ error / disagreement 1.64 / 1.93 (1.90 / 1.85 without).
 from __future__ import annotations
 
 import argparse
+import json
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -103,11 +105,14 @@ from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
 from replay.buffer import TransitionBuffer
 from replay.prediction_accuracy import (
     calibration_scales,
+    model_picks,
     picks_from,
     prediction_blocks,
     recorded_episodes,
 )
-from rfqd_rt.config import ExperimentConfig, parse_config
+from replay.recorder import read_recording
+from replay.run_directory import RunDirectory
+from rfqd_rt.config import ExperimentConfig, parse_config, parse_recorded_config
 from rfqd_rt.controller import PeriodicGaitController
 from rfqd_rt.model import ProbabilisticEnsemble, TrainReport, Transitions, execution_transitions
 from rfqd_rt.pose import euler_from_quaternion
@@ -382,6 +387,158 @@ def print_run_blocks(run: Path, block: int, window: int, min_picks: int) -> None
               f"{total.median_calibrated_ratio:.2f}")  # fmt: skip
 
 
+@dataclass(frozen=True)
+class RecordedLearning:
+    """What a recorded run's model learned from: every execution's transitions (by episode
+    index, in order) and, per model version, how many transitions it was trained on."""
+
+    config: ExperimentConfig
+    episodes: dict[int, dict]
+    transitions: dict[int, Transitions]
+    trained_on: dict[int, int]  # model version -> transitions
+
+    def data(self, rows: int) -> Transitions:
+        """The first ``rows`` transitions in the order the run's buffer took them."""
+        parts = list(self.transitions.values())
+        return Transitions(
+            *(np.concatenate([getattr(t, name) for t in parts])[:rows]
+              for name in ("states", "actions", "next_states"))
+        )  # fmt: skip
+
+
+def recorded_learning(run: Path) -> RecordedLearning:
+    """A run folder's ``/episode``, ``/transitions`` and ``/model`` messages (all segments)."""
+    directory = RunDirectory.existing(run)
+    config = parse_recorded_config(directory.config_path.read_text(), source=str(run))
+    episodes: dict[int, dict] = {}
+    transitions: dict[int, Transitions] = {}
+    trained_on: dict[int, int] = {}
+    wanted = ("/episode", "/transitions", "/model")
+    for segment in directory.segments():
+        recording = read_recording(segment, keep=lambda k: k.endswith(wanted), attachments=False)
+        for message in recording.messages:
+            data = json.loads(message.data)
+            if message.key.endswith("/model"):
+                trained_on[int(data["version"])] = int(data["transitions"])
+            elif message.key.endswith("/transitions"):
+                if len(data["states"]):  # an execution cut short before its first model step
+                    transitions[int(data["episode"])] = Transitions(
+                        np.array(data["states"]), np.array(data["actions"]),
+                        np.array(data["next_states"]),
+                    )  # fmt: skip
+            else:
+                episodes[int(data["index"])] = data
+    transitions = dict(sorted(transitions.items()))
+    return RecordedLearning(config, episodes, transitions, trained_on)
+
+
+def rank_correlation(x: np.ndarray, y: np.ndarray) -> float:
+    """Spearman's rank correlation of two (n,) arrays (no ties expected: continuous data)."""
+    rx, ry = np.argsort(np.argsort(x)), np.argsort(np.argsort(y))
+    return float(np.corrcoef(rx, ry)[0, 1])
+
+
+def judge_independently(
+    learning: RecordedLearning, at: int, horizon: int, seeds: list[int], warm_chain: int = 0
+) -> list[dict]:
+    """The run's model on its own picks against ensembles that did not choose them.
+
+    The model live at execution ``at`` (0-based) was trained on the first T transitions;
+    ensembles are trained afresh on the same T (one per seed in ``seeds``; with
+    ``warm_chain`` > 0 one more, trained from scratch on the data of execution ``at -
+    warm_chain`` and retrained warm every ``model.retrain_every`` executions up to ``at``,
+    as a run does) and judged, rolled out from each pick's real start state, on the model
+    picks of executions ``at`` to ``at + horizon - 1``; so are the run's own predictions,
+    overall and on the picks of the versions trained on about the same data (the live one
+    and the next three).
+
+    Returns:
+        One dict per judge: ``name``, ``picks``, ``error_m``, ``disagreement_m``, ``ratio``
+        (medians) and ``rank_correlation`` (of disagreement and error, over the picks);
+        the run's rows also on ``near`` (the picks of the four versions).
+
+    Raises:
+        ValueError: no model live at ``at``, or no pick in the horizon.
+    """
+    if at not in learning.episodes:
+        raise ValueError(f"execution {at}: not in the recording (0-{max(learning.episodes)})")
+    version = int(learning.episodes[at]["model_version"])
+    if version not in learning.trained_on:
+        raise ValueError(f"execution {at}: no model was live (version {version})")
+    picks = [
+        e for e in model_picks(learning.episodes[i] for i in sorted(learning.episodes))
+        if at <= int(e["index"]) < at + horizon and int(e["index"]) in learning.transitions
+    ]  # fmt: skip
+    if not picks:
+        raise ValueError(f"executions {at}-{at + horizon - 1}: no model pick to judge")
+    starts = np.stack([learning.transitions[int(e["index"])].states[0] for e in picks])
+    genotypes = np.stack([np.asarray(e["genotype"]) for e in picks])
+    truth = np.stack([np.asarray(e["descriptor_m"]) for e in picks])
+
+    def row(name: str, error: np.ndarray, disagreement: np.ndarray) -> dict:
+        return {
+            "name": name, "picks": len(error), "error_m": float(np.median(error)),
+            "disagreement_m": float(np.median(disagreement)),
+            "ratio": float(np.median(error / np.maximum(disagreement, 1e-9))),
+            "rank_correlation": rank_correlation(disagreement, error),
+        }  # fmt: skip
+
+    recorded = np.linalg.norm(
+        truth - np.stack([e["predicted_descriptor_m"] for e in picks]), axis=1
+    )
+    spread = np.array([float(e["disagreement_m"]) for e in picks])
+    versions = np.array([int(e["model_version"]) for e in picks])
+    near = versions <= version + 3
+    rows = [row(f"the run's models (v{version} on)", recorded, spread)]
+    rows[0]["near"] = row(f"v{version}-v{version + 3}", recorded[near], spread[near])
+    config = learning.config
+
+    def judged(name: str, model: ProbabilisticEnsemble) -> dict:
+        rollout = model.rollout(starts, genotypes)
+        error = np.linalg.norm(rollout.descriptors - truth, axis=1)
+        result = row(name, error, rollout.disagreement)
+        result["near"] = row(name, error[near], rollout.disagreement[near])
+        return result
+
+    rows_trained = learning.trained_on[version]
+    for seed in seeds:
+        model = ProbabilisticEnsemble(
+            config.model, config.controller, control_hz=config.robot.control_hz, seed=seed
+        )
+        report = model.train(learning.data(rows_trained), rng_for(seed, "training"))
+        rows.append(judged(f"afresh, seed {seed} ({report.epochs} epochs)", model))
+    if warm_chain > 0:
+        counts = np.cumsum([len(t.states) for t in learning.transitions.values()])
+        indices = np.array(list(learning.transitions))
+        model = ProbabilisticEnsemble(
+            config.model, config.controller, control_hz=config.robot.control_hz, seed=100
+        )
+        rng = rng_for(100, "training")
+        for upto in range(max(at - warm_chain, 1), at + 1, config.model.retrain_every):
+            rows_upto = int(counts[max(np.searchsorted(indices, upto) - 1, 0)])
+            model.train(learning.data(rows_upto), rng)
+        rows.append(judged(f"warm from execution {max(at - warm_chain, 1)}", model))
+    return rows
+
+
+def print_independent(run: Path, at: int, horizon: int, seeds: list[int], warm_chain: int) -> None:
+    """:func:`judge_independently` as a table."""
+    rows = judge_independently(recorded_learning(run), at, horizon, seeds, warm_chain)
+    print(f"{run}: the model picks of executions {at + 1}-{at + horizon}, judged by the run's "
+          "models and by ensembles trained on the data of the model live at the first")  # fmt: skip
+    print("| judge | picks | median error (cm) | median disagreement (cm) | error / "
+          "disagreement | rank correlation | same, on the picks of the 4 versions: error, "
+          "disagreement, ratio |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|")
+    for r in rows:
+        n = r["near"]
+        print(f"| {r['name']} | {r['picks']} | {100 * r['error_m']:.1f} | "
+              f"{100 * r['disagreement_m']:.1f} | {r['ratio']:.2f} | "
+              f"{r['rank_correlation']:.2f} | {100 * n['error_m']:.1f}, "
+              f"{100 * n['disagreement_m']:.1f}, {n['ratio']:.2f} "
+              f"({n['picks']} picks) |")  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--evaluations", type=int, default=300)
@@ -415,8 +572,37 @@ def main() -> None:
     parser.add_argument(
         "--diagnose", action="store_true", help="also where the error comes from (above)"
     )
+    parser.add_argument(
+        "--independent-at", type=int, metavar="K",
+        help="with --run: judge the picks of executions K+1.. by ensembles trained afresh on "
+        "the data of the model live at execution K+1 (the selection's effect, above)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--horizon", type=int, default=200, help="--independent-at: picks of this many executions"
+    )
+    parser.add_argument(
+        "--seeds", type=int, nargs="+", default=[0], help="--independent-at: one ensemble per seed"
+    )
+    parser.add_argument(
+        "--warm-chain",
+        type=int,
+        default=0,
+        metavar="N",
+        help="--independent-at: also one trained from N executions earlier and retrained "
+        "warm every model.retrain_every executions (as a run)",
+    )
     args = parser.parse_args()
     if args.run is not None:
+        if args.independent_at is not None:
+            if args.independent_at < 0 or args.horizon < 1 or args.warm_chain < 0:
+                parser.error("--independent-at >= 0, --horizon >= 1, --warm-chain >= 0")
+            try:
+                print_independent(
+                    args.run, args.independent_at, args.horizon, args.seeds, args.warm_chain
+                )
+            except ValueError as err:
+                parser.exit(2, f"model_accuracy: {err}\n")
+            return
         if args.block < 1 or args.calibration_window < 1:
             parser.error("--block and --calibration-window must be at least 1")
         print_run_blocks(
