@@ -39,6 +39,18 @@ the ensemble's disagreement (:mod:`replay.prediction_accuracy`).
     .venv/bin/python bench/model_accuracy.py --run runs/<id> [--block 30]
         [--calibration-window 30]
 
+With ``--independent-at K`` (and ``--run``) it trains an ensemble afresh on the data the
+run's model had at execution K+1 (``--seeds``; ``--warm-chain N``: also one retrained warm
+every ``model.retrain_every`` executions from N earlier, as a run) and judges it and the
+run's own predictions on the model picks of the next ``--horizon`` executions, from each
+pick's real start state: how much of the picks' error and over-confidence is the choice (the
+run's model picked them for being novel and certain) rather than the model. Measured
+2026-12-18 on the 2-hour concurrent cells (seeds 0-3 at K = 800, 400, 400, 200), on the
+picks of the four versions from K: the run's models 9.5-17.0 cm, disagreement 3.2-3.5 cm,
+ratio 2.91-4.34; afresh on the same data 8.8-15.7 cm, 4.4-6.0 cm, 1.91-2.69. Seed 2 warm
+from 200: ratio 1.82 over the 200 executions (afresh 2.30, the run's 3.00): not the warm
+start.
+
 It also gives the error's ratio to the *expected* error the run stated for each pick (the
 disagreement times the online calibration's factor, :mod:`rfqd_rt.calibration`), replayed
 with ``--calibration-window`` for a recording made before the calibration, and one line for
