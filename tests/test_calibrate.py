@@ -1,0 +1,50 @@
+"""rfqd-rt calibrate: the learner's cost model measured here, printed as a [learner] section."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from rfqd_rt.config import parse_config
+from scheduler.calibrate import calibrate
+from scheduler.cli import main
+
+TINY = ["model.hidden_units=16", "model.members=2", "imagination.batch_size=16"]
+
+
+def test_the_printed_section_is_a_config_that_charges_what_was_measured() -> None:
+    config = parse_config("", TINY)
+    result = calibrate(config, repeats=1, transitions=64, out=None)
+    assert result.train_s_per_sample_epoch > 0
+    assert result.rollout_s_per_candidate > 0
+    assert result.rollout_s_per_call >= 0
+    assert result.threads == 1  # model.threads = 0: one, as the learner node runs
+    # Pasted into a config, it is that config's cost model (no key misspelt, none out of range).
+    pasted = parse_config(result.toml(config), TINY)
+    learner = pasted.learner
+    assert learner.train_s_per_sample_epoch == pytest.approx(
+        result.train_s_per_sample_epoch, rel=1e-2
+    )
+    assert learner.rollout_s_per_call == pytest.approx(
+        result.rollout_s_per_call, rel=1e-2, abs=1e-9
+    )
+    assert learner.rollout_s_per_candidate == pytest.approx(
+        result.rollout_s_per_candidate, rel=1e-2
+    )
+    assert dataclasses.replace(pasted, learner=config.learner) == config  # nothing else changed
+
+
+def test_the_command_prints_toml_on_stdout_and_progress_on_stderr(capsys) -> None:
+    flags = [f for key in TINY for f in ("--set", key)]
+    assert main(["calibrate", "--repeats", "1", *flags]) == 0
+    captured = capsys.readouterr()
+    assert captured.out.startswith("[learner]  # rfqd-rt calibrate on ")
+    assert "timing slices of imagination" in captured.err
+    parse_config(captured.out)  # stdout alone is a valid config
+
+
+def test_zero_repeats_is_a_one_line_error(capsys) -> None:
+    assert main(["calibrate", "--repeats", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["rfqd-rt: error: --repeats 0: must be at least 1"]
