@@ -27,7 +27,12 @@ def format_episode(report: EpisodeReport) -> str:
     predicted = ""
     if plan.predicted_descriptor is not None:
         p = plan.predicted_descriptor
-        predicted = f" (predicted {p[0]:+.3f}, {p[1]:+.3f})"
+        # A model pick also states how far off the model expects to be (its disagreement
+        # times the online calibration's factor, rfqd_rt.calibration).
+        expected = ""
+        if plan.disagreement is not None and plan.disagreement_scale is not None:
+            expected = f" +- {plan.disagreement * plan.disagreement_scale:.3f}"
+        predicted = f" (predicted {p[0]:+.3f}, {p[1]:+.3f}{expected})"
     return (
         f"eval {report.index + 1:4d}  {plan.mode.value:7s} {plan.reason:18s} "
         f"descriptor ({bd[0]:+.3f}, {bd[1]:+.3f}) m{predicted}  "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import io
 
 import numpy as np
@@ -13,7 +14,7 @@ from rfqd_rt.pose import Pose2D
 from rfqd_rt.recovery import Mode
 from scheduler.episode import EpisodeReport
 from scheduler.execution import ExecutionTrace
-from scheduler.progress import ProgressPrinter
+from scheduler.progress import ProgressPrinter, format_episode
 
 
 def report(index: int) -> EpisodeReport:
@@ -59,6 +60,16 @@ def test_off_a_terminal_each_execution_is_one_complete_line() -> None:
         "0.500 m from centre" in lines[1]
     )
     assert "\r" not in out.getvalue()
+
+
+def test_a_model_pick_states_its_expected_error() -> None:
+    picked = report(0)
+    plan = dataclasses.replace(picked.plan, disagreement=0.04, disagreement_scale=2.5)
+    line = format_episode(dataclasses.replace(picked, plan=plan))
+    assert "(predicted +0.100, -0.100 +- 0.100)  fitness" in line  # 0.04 x 2.5
+    uncalibrated = dataclasses.replace(plan, disagreement_scale=None)
+    line = format_episode(dataclasses.replace(picked, plan=uncalibrated))
+    assert "(predicted +0.100, -0.100)  fitness" in line
 
 
 def test_on_a_terminal_the_status_line_is_redrawn() -> None:
