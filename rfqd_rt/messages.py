@@ -256,6 +256,9 @@ class StatusMessage(Message):
     tip_preemptions: int = Field(default=0, ge=0)
     falls_per_hour: Finite = 0.0
     zone_exits_per_hour: Finite = 0.0
+    # The online calibration's factor now (rfqd_rt.calibration): the model expects its next
+    # pick to miss by about its disagreement times this (None: no model, or it is off).
+    disagreement_scale: Finite | None = Field(default=None, gt=0)
     # The zones (zones.*), so a view that joins late can draw them (None: not said).
     exploration_radius_m: Finite | None = None
     recovery_radius_m: Finite | None = None

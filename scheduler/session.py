@@ -301,11 +301,17 @@ class Session:
                 model_version=self.algorithm.model_version, dropped_messages=self.dropped_messages,
                 learner=learner.state.value if learner is not None else "none",  # type: ignore[arg-type]
                 learner_activity=learner.activity if learner is not None else "none",  # type: ignore[arg-type]
-                **self.safety_figures(),
+                **self.safety_figures(), disagreement_scale=self._disagreement_scale(),
                 exploration_radius_m=self.config.zones.exploration_radius_m,
                 recovery_radius_m=self.config.zones.recovery_radius_m,
             )
         )  # fmt: skip
+
+    def _disagreement_scale(self) -> float | None:
+        calibration = self.algorithm.calibration
+        if not (self.algorithm.spec.uses_model and calibration.enabled):
+            return None
+        return calibration.scale
 
     def safety_figures(self) -> dict[str, float]:
         """Falls, recovery-zone exits and tip preemptions of this segment, and per hour."""

@@ -447,7 +447,11 @@ def test_a_fleet_core_marks_each_genotype_once_and_keeps_marks_across_the_first_
 def test_a_runs_picks_state_the_calibration_fitted_on_the_picks_before() -> None:
     config = small_rfqd_config("run.schedule=sequential", "run.evaluations=9", "run.seed=4",
                                "imagination.calibration_min_picks=1")  # fmt: skip
-    _, reports, _ = run(config)
+    statuses: list[msg.StatusMessage] = []
+    _, reports, session = run(
+        config,
+        on_start=lambda s: s.bus.subscribe(msg.StatusMessage, statuses.append, remote=False),
+    )
     ratios: list[float] = []
     stated = 0
     for report in reports:
@@ -464,3 +468,20 @@ def test_a_runs_picks_state_the_calibration_fitted_on_the_picks_before() -> None
             ratios.append(float(error) / max(plan.disagreement, 1e-4))
     assert stated >= 2
     assert len(set(ratios)) >= 2
+    # /status states the factor of the moment: one of those the picks were stated with.
+    factors = {1.0, session.algorithm.calibration.scale}
+    factors |= {float(np.median(ratios[:k])) for k in range(1, len(ratios) + 1)}
+    scales = [m.disagreement_scale for m in statuses]
+    assert scales
+    assert all(any(abs(x - f) < 1e-9 for f in factors) for x in scales if x is not None)
+    assert any(x is not None and x != 1.0 for x in scales)
+
+
+def test_a_variant_without_a_model_states_no_factor() -> None:
+    statuses: list[msg.StatusMessage] = []
+    run(
+        small_rfqd_config("run.variant=no-da", "run.evaluations=3"),
+        on_start=lambda s: s.bus.subscribe(msg.StatusMessage, statuses.append, remote=False),
+    )
+    assert statuses
+    assert all(m.disagreement_scale is None for m in statuses)
