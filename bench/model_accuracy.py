@@ -105,6 +105,7 @@ error / disagreement 1.64 / 1.93 (1.90 / 1.85 without).
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import time
 from dataclasses import dataclass
@@ -409,13 +410,18 @@ class RecordedLearning:
     transitions: dict[int, Transitions]
     trained_on: dict[int, int]  # model version -> transitions
 
-    def data(self, rows: int) -> Transitions:
-        """The first ``rows`` transitions in the order the run's buffer took them."""
+    @functools.cached_property
+    def _all(self) -> Transitions:
         parts = list(self.transitions.values())
         return Transitions(
-            *(np.concatenate([getattr(t, name) for t in parts])[:rows]
+            *(np.concatenate([getattr(t, name) for t in parts])
               for name in ("states", "actions", "next_states"))
         )  # fmt: skip
+
+    def data(self, rows: int) -> Transitions:
+        """The first ``rows`` transitions in the order the run's buffer took them."""
+        every = self._all  # concatenated once: a warm chain asks for it at every retraining
+        return Transitions(every.states[:rows], every.actions[:rows], every.next_states[:rows])
 
 
 def recorded_learning(run: Path) -> RecordedLearning:

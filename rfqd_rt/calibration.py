@@ -60,7 +60,6 @@ class DisagreementCalibration:
         self.window = window
         self.min_picks = min_picks
         self._ratios: deque[float] = deque(maxlen=max(window, 1))
-        self._scale = 1.0
 
     @property
     def enabled(self) -> bool:
@@ -75,7 +74,9 @@ class DisagreementCalibration:
     def scale(self) -> float:
         """The current factor: the model expects its next pick to miss by about
         ``scale * disagreement``."""
-        return self._scale
+        if not self.enabled or len(self._ratios) < self.min_picks:
+            return 1.0
+        return float(np.clip(np.median(self._ratios), *_SCALE_BOUNDS))
 
     def observe(self, error_m: float, disagreement_m: float) -> None:
         """One executed pick: how far it landed from its prediction, and the disagreement
@@ -91,8 +92,6 @@ class DisagreementCalibration:
         if not self.enabled:
             return
         self._ratios.append(error_m / max(disagreement_m, _MIN_DISAGREEMENT_M))
-        if len(self._ratios) >= self.min_picks:
-            self._scale = float(np.clip(np.median(self._ratios), *_SCALE_BOUNDS))
 
     def state(self) -> np.ndarray:
         """The ratios the scale is fitted on, oldest first: (picks,)."""
@@ -101,11 +100,8 @@ class DisagreementCalibration:
     def load(self, ratios: Iterable[float]) -> None:
         """Continue from :meth:`state` (a checkpoint's)."""
         self._ratios.clear()
-        self._scale = 1.0
         for ratio in np.asarray(list(ratios), dtype=np.float64).reshape(-1):
             if not (np.isfinite(ratio) and ratio >= 0):
                 raise ValueError(f"calibration ratio {ratio}: must be finite and >= 0")
             if self.enabled:
                 self._ratios.append(float(ratio))
-        if self.enabled and len(self._ratios) >= self.min_picks:
-            self._scale = float(np.clip(np.median(self._ratios), *_SCALE_BOUNDS))
