@@ -19,7 +19,9 @@ Cells run ``--jobs`` at a time (default: one per two cores, as an RF-QD cell is 
 a learner); each start, each finish and, every ``--progress-s`` seconds, every running
 cell's last execution are printed. The state is ``OUT/cells.json``: run again with the same
 ``--out`` and finished cells are kept, a cell cut short (Ctrl-C, a crash) continues from its
-last checkpoint (``run --resume``), navigation already done is not redone. At the end it
+last checkpoint (``run --resume``), navigation already done is not redone. A Ctrl-C (or
+SIGTERM) stops the table: each running cell gets one SIGINT and checkpoints, no other cell
+starts, and it exits with 130. At the end it
 prints the table (also ``OUT/paper.md``) with the paper's numbers where the paper gives
 them, and writes the figures into ``OUT/``: ``progress.png`` (QD score, coverage and max
 fitness against evaluations and against time, every cell overlaid), ``navigation.png``
@@ -45,7 +47,7 @@ RF-QD's duty cycle at 2.95 is lower.) It prints
 the share of run time spent executing recovery controllers too (the issue's target for
 RF-QD: at most 20 % over the 2 h).
 
-(~440 lines, one script: the cells and their runner, the resumable state, the table and
+(~650 lines, one script: the cells and their runner, the resumable state, the table and
 the figures, each a few functions; nothing here is imported by the packages.)
 """
 
@@ -58,6 +60,7 @@ import json
 import os
 import re
 import shutil
+import signal
 import statistics
 import subprocess
 import sys
@@ -172,20 +175,61 @@ class Progress:
             print(f"[{self.done}/{self.total}] {name}: {text}", flush=True)
 
 
-def _stream(argv: list[str], log: Path, on_line) -> tuple[int, list[str]]:  # type: ignore[no-untyped-def]
-    """Run ``argv``, its output appended to ``log``; returns its exit code and last lines."""
+class Stopping:
+    """A Ctrl-C (or SIGTERM) of the table: no cell starts after it, and every running cell's
+    process gets one SIGINT, so it stops as an operator stop does (it checkpoints; the next
+    call continues it). The cells run in their own process groups, so a terminal's Ctrl-C
+    reaches them once, through here: a second signal would make a daemon exit at once. A
+    second Ctrl-C of the table is forwarded too (the cells exit at once)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._requests = 0
+        self._running: set[subprocess.Popen] = set()
+
+    def requested(self) -> bool:
+        with self._lock:
+            return self._requests > 0
+
+    def request(self, signum: int = signal.SIGINT, frame: object = None) -> None:
+        """A signal handler: stop the table (the arguments are the handler's, unused)."""
+        with self._lock:
+            self._requests += 1
+            running = list(self._running)
+        for process in running:
+            process.send_signal(signal.SIGINT)
+
+    def started(self, process: subprocess.Popen) -> None:
+        with self._lock:
+            self._running.add(process)
+            late = self._requests > 0
+        if late:  # started as the stop came: it stops too
+            process.send_signal(signal.SIGINT)
+
+    def ended(self, process: subprocess.Popen) -> None:
+        with self._lock:
+            self._running.discard(process)
+
+
+def _stream(argv: list[str], log: Path, on_line, stopping: Stopping) -> tuple[int, list[str]]:  # type: ignore[no-untyped-def]
+    """Run ``argv`` in its own process group, its output appended to ``log``; returns its
+    exit code and last lines. ``stopping`` forwards a stop of the table to it."""
     tail: list[str] = []
     with log.open("a", encoding="utf-8") as sink:
         process = subprocess.Popen(
             argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-            bufsize=1, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            bufsize=1, env={**os.environ, "PYTHONUNBUFFERED": "1"}, start_new_session=True,
         )  # fmt: skip
-        assert process.stdout is not None
-        for line in process.stdout:
-            sink.write(line)
-            tail = [*tail[-20:], line.rstrip("\n")]
-            on_line(line.rstrip("\n"))
-        return process.wait(), tail
+        stopping.started(process)
+        try:
+            assert process.stdout is not None
+            for line in process.stdout:
+                sink.write(line)
+                tail = [*tail[-20:], line.rstrip("\n")]
+                on_line(line.rstrip("\n"))
+            return process.wait(), tail
+        finally:
+            stopping.ended(process)
 
 
 def reference_cell(cell: Cell) -> Cell | None:
@@ -196,10 +240,14 @@ def reference_cell(cell: Cell) -> Cell | None:
 
 def run_cell(
     cell: Cell, args: argparse.Namespace, state: State, progress: Progress,
-    reference: concurrent.futures.Future | None = None,
+    stopping: Stopping, reference: concurrent.futures.Future | None = None,
 ) -> None:  # fmt: skip
     """The cell's run (or what is left of it), then its navigation trials; a matched cell
-    first waits for ``reference``, its reference cell's future (None: nothing to wait for)."""
+    first waits for ``reference``, its reference cell's future (None: nothing to wait for).
+    Nothing starts once ``stopping`` is requested."""
+    if stopping.requested():
+        progress.finished(cell.name, "not started: the table was stopped")
+        return
     run_dir = args.out / "runs" / cell.name
     log = args.out / "logs" / f"{cell.name}.log"
     if not state.get(cell.name).get("run"):
@@ -229,7 +277,7 @@ def run_cell(
             state.update(cell.name, set=args.run_set)
         started = time.monotonic()
         code, tail = _stream(argv, log, lambda line: progress.seen(cell.name, line)
-                             if _EVAL.match(line) else None)  # fmt: skip
+                             if _EVAL.match(line) else None, stopping)  # fmt: skip
         stopped = next((m for m in map(_STOPPED.match, reversed(tail)) if m), None)
         if stopped is not None and interrupted(stopped.group(3)):
             progress.finished(cell.name, f"interrupted ({stopped.group(3)}): run again to go on")
@@ -244,8 +292,15 @@ def run_cell(
     for case, flags in navigation_cases(cell, args):
         if case in navigation:
             continue
+        if stopping.requested():
+            progress.finished(cell.name, "navigation not finished: the table was stopped")
+            return
         lines: list[str] = []
-        code, tail = _stream([*CLI, "navigate", str(run_dir), *flags], log, lines.append)
+        code, tail = _stream([*CLI, "navigate", str(run_dir), *flags], log, lines.append,
+                             stopping)  # fmt: skip
+        if stopping.requested():  # cut short by the stop: not a result, redone next time
+            progress.finished(cell.name, "navigation not finished: the table was stopped")
+            return
         folder = re.search(r"recordings in (.+)$", tail[-1]) if tail else None
         if code != 0 or folder is None:
             navigation[case] = {"error": tail[-1] if tail else f"exit {code}"}
@@ -551,6 +606,23 @@ def finished(cell: Cell, args: argparse.Namespace, state: State) -> bool:
     return bool(done.get("run")) and cases <= set(done.get("navigation", {}))
 
 
+def run_cells(
+    todo: list[Cell], args: argparse.Namespace, state: State, progress: Progress,
+    stopping: Stopping,
+) -> None:  # fmt: skip
+    """Run ``todo``, ``args.jobs`` at a time, until done or ``stopping``."""
+    # Matched cells last: the pool starts cells in order, so a matched cell's reference
+    # has started before it waits for it (no worker waits on a cell not yet started).
+    futures: dict[str, concurrent.futures.Future] = {}
+    with concurrent.futures.ThreadPoolExecutor(args.jobs) as pool:
+        for c in sorted(todo, key=lambda c: c.variant in MATCHED):
+            reference = reference_cell(c)
+            wait = futures.get(reference.name) if reference is not None else None
+            futures[c.name] = pool.submit(run_cell, c, args, state, progress, stopping, wait)
+        for future in futures.values():
+            future.result()
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     (args.out / "logs").mkdir(parents=True, exist_ok=True)
@@ -565,16 +637,19 @@ def main(argv: list[str] | None = None) -> int:
         progress = Progress(args.progress_s, len(todo))
         progress.say(f"{len(cells)} cells, {len(cells) - len(todo)} done already; "
                      f"{args.jobs} at a time; state in {state.path}")  # fmt: skip
-        # Matched cells last: the pool starts cells in order, so a matched cell's reference
-        # has started before it waits for it (no worker waits on a cell not yet started).
-        futures: dict[str, concurrent.futures.Future] = {}
-        with concurrent.futures.ThreadPoolExecutor(args.jobs) as pool:
-            for c in sorted(todo, key=lambda c: c.variant in MATCHED):
-                reference = reference_cell(c)
-                wait = futures.get(reference.name) if reference is not None else None
-                futures[c.name] = pool.submit(run_cell, c, args, state, progress, wait)
-            for future in futures.values():
-                future.result()
+        stopping = Stopping()
+        handled = (signal.SIGINT, signal.SIGTERM)
+        before = {signum: signal.signal(signum, stopping.request) for signum in handled}
+        try:
+            run_cells(todo, args, state, progress, stopping)
+        finally:
+            for signum, handler in before.items():
+                signal.signal(signum, handler)
+        if stopping.requested():
+            unfinished = sum(not finished(c, args, state) for c in cells)
+            print(f"stopped: {unfinished} of {len(cells)} cells not finished; run the same "
+                  "command again to go on (cut cells continue from their checkpoints)")  # fmt: skip
+            return 130
         for path in figures(cells, args, state):
             if path.parent == args.out:
                 print(f"wrote {path}")

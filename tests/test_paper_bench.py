@@ -18,7 +18,7 @@ def paper_module():  # type: ignore[no-untyped-def]
 def refusing(launched: list[list[str]]):  # type: ignore[no-untyped-def]
     """A stand-in for ``paper._stream`` that records each command and fails it."""
 
-    def refuse(argv, log, on_line):  # type: ignore[no-untyped-def]
+    def refuse(argv, log, on_line, stopping):  # type: ignore[no-untyped-def]
         launched.append(argv)
         return 2, ["not this time"]
 
@@ -106,6 +106,65 @@ def test_a_cell_stopped_by_a_request_or_a_signal_is_continued_not_counted_done()
         assert paper.interrupted(reason), reason
     for reason in ("time budget reached", "evaluation budget reached", "fell: tilt 1.2 rad"):
         assert not paper.interrupted(reason), reason
+
+
+# A stand-in for the CLI: a "run" that counts the SIGINTs it gets and stops at the first
+# as a daemon does ("SIGINT received", exit 0), so the table's Ctrl-C can be tested for real.
+FAKE_CLI = """
+import signal, sys
+from pathlib import Path
+marks = Path(sys.argv[1])
+seed = sys.argv[sys.argv.index("--seed") + 1]
+def stop(signum, frame):
+    with (marks / f"sigint-{seed}").open("a") as f:
+        f.write("1")
+    print("stopped after 3 evaluations: SIGINT received (resume it)", flush=True)
+    sys.exit(0)
+signal.signal(signal.SIGINT, stop)
+(marks / f"started-{seed}").write_text("")
+while True:
+    signal.pause()
+"""
+
+
+def test_a_stop_of_the_table_stops_its_cell_once_and_starts_no_other(
+    tmp_path: Path, capsys, monkeypatch
+) -> None:
+    import os
+    import signal
+    import sys
+    import threading
+
+    paper = paper_module()
+    script = tmp_path / "fake_cli.py"
+    script.write_text(FAKE_CLI)
+    monkeypatch.setattr(paper, "CLI", [sys.executable, str(script), str(tmp_path)])
+    out = tmp_path / "paper"
+
+    def ctrl_c_once_started() -> None:
+        started = tmp_path / "started-0"
+        for _ in range(6000):  # waits for the event (the cell's start), not for a duration
+            if started.exists():
+                os.kill(os.getpid(), signal.SIGINT)
+                return
+            threading.Event().wait(0.01)
+
+    before = signal.getsignal(signal.SIGINT)
+    stopper = threading.Thread(target=ctrl_c_once_started)
+    stopper.start()
+    code = paper.main(["--out", str(out), "--seeds", "2", "--variants", "random",
+                       "--mazes", "--damage", "0", "--jobs", "1"])  # fmt: skip
+    stopper.join()
+    printed = capsys.readouterr().out
+    assert code == 130
+    assert (tmp_path / "sigint-0").read_text() == "1"  # the cell got one SIGINT, forwarded
+    assert not (tmp_path / "started-1").exists()  # the next cell never started
+    assert "random-s0: interrupted (SIGINT received)" in printed
+    assert "random-s1: not started: the table was stopped" in printed
+    assert "stopped: 2 of 2 cells not finished; run the same command again" in printed
+    state = json.loads((out / "cells.json").read_text())
+    assert "run" not in state.get("random-s0", {})  # continued next time, not counted done
+    assert signal.getsignal(signal.SIGINT) is before  # the caller's handler is back
 
 
 def test_bad_arguments_are_one_line_errors(capsys) -> None:
