@@ -29,7 +29,6 @@ from pathlib import Path
 
 from replay.checkpoint import read_checkpoint
 from replay.run_directory import RunDirectory
-from rfqd_rt.config import parse_config
 from rfqd_rt.maze import load_maze
 from scheduler.navigation import TrialResult, load_repertoire, navigate
 
@@ -40,8 +39,7 @@ EVALUATIONS_TOLERANCE = 0.05
 def run_evaluations(path: Path) -> int:
     """Real evaluations of the run at ``path``, from its last checkpoint."""
     directory = RunDirectory.existing(path)
-    config_path = directory.latest_config_path()
-    config = parse_config(config_path.read_text(encoding="utf-8"), source=str(config_path))
+    config = directory.recorded_config()
     return read_checkpoint(directory.checkpoint_path, config).algorithm.evaluations
 
 

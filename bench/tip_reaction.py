@@ -52,7 +52,7 @@ from tip_rule import exploring_records  # noqa: E402
 from drivers.sim_mocap import SimulatedMocap  # noqa: E402
 from drivers.sim_qutee import QuteeSimulation, SimulatedQutee  # noqa: E402
 from rfqd_rt.algorithm import RFQD, Context, Plan  # noqa: E402
-from rfqd_rt.config import ConfigError, ExperimentConfig, parse_config  # noqa: E402
+from rfqd_rt.config import ConfigError, ExperimentConfig, parse_config, parse_recorded_config  # noqa: E402
 from scheduler.bus import Bus  # noqa: E402
 from scheduler.clock import run_simulated  # noqa: E402
 from scheduler.episode import StopReason  # noqa: E402
@@ -195,7 +195,7 @@ def main() -> None:
         parser.error("no execution of these runs was stopped for tipping: nothing to replay")
     # The first run's safety rules (tilt limit, tipping rule) for every trial.
     try:
-        config = parse_config((args.runs[0] / "config.toml").read_text(), args.set)
+        config = parse_recorded_config((args.runs[0] / "config.toml").read_text(), args.set)
         reactions = [with_crouch(config, s, args.elbow_rad) for s in args.crouch_s]
     except ConfigError as err:
         parser.error(str(err))

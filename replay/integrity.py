@@ -26,7 +26,6 @@ from replay.checkpoint import CheckpointError, read_checkpoint
 from replay.recorder import read_recording
 from replay.run_directory import RunDirectory, read_metrics
 from rfqd_rt.algorithm import RFQD, Outcome, Plan
-from rfqd_rt.config import parse_config
 from rfqd_rt.pose import Pose2D
 from rfqd_rt.recovery import Mode
 
@@ -99,7 +98,7 @@ def check_run(path: Path) -> RunIntegrity:
 
 
 def _check_archive(directory: RunDirectory, recorded: dict[int, dict], found: RunIntegrity) -> None:
-    config = parse_config(directory.latest_config_path().read_text(encoding="utf-8"))
+    config = directory.recorded_config()
     try:
         saved = read_checkpoint(directory.checkpoint_path, config).algorithm
     except CheckpointError as err:

@@ -25,7 +25,7 @@ from replay.recorder import read_recording
 from replay.run_directory import RunDirectory, read_metrics
 from rfqd_rt import messages as msg
 from rfqd_rt.archive import UnstructuredArchive
-from rfqd_rt.config import ConfigError, ExperimentConfig, parse_config
+from rfqd_rt.config import ConfigError, ExperimentConfig
 
 __all__ = ["RunData", "SafetyEvent", "Trace", "load_run"]
 
@@ -95,9 +95,8 @@ def _metrics(rows: list[dict[str, str]]) -> dict[str, np.ndarray]:
 
 
 def _load_config(directory: RunDirectory) -> ExperimentConfig:
-    path = directory.latest_config_path()
     try:
-        return parse_config(path.read_text(encoding="utf-8"), source=str(path))
+        return directory.recorded_config()
     except ConfigError as err:
         raise ConfigError(f"report: {err}") from None
 

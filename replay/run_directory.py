@@ -26,6 +26,8 @@ from typing import Any
 
 import tomli_w
 
+from rfqd_rt.config import ExperimentConfig, parse_recorded_config
+
 __all__ = ["METRICS_COLUMNS", "MetricsCsv", "RunDirectory", "read_metrics"]
 
 
@@ -63,6 +65,18 @@ class RunDirectory:
         while self.segment_config_path(segment + 1).exists():
             segment += 1
         return self.segment_config_path(segment)
+
+    def recorded_config(self) -> ExperimentConfig:
+        """The config the run's latest segment ran under, as recorded: a key added to
+        rfqd-rt after it was written takes the value it ran with (``ADDED_KEYS``), not
+        today's default, so a run recorded before such a key still reads against its own
+        checkpoint (navigate, report and check refused every run of before 2026-12-18).
+
+        Raises:
+            ConfigError: the file does not parse here, with its path in the message.
+        """
+        path = self.latest_config_path()
+        return parse_recorded_config(path.read_text(encoding="utf-8"), source=str(path))
 
     def segments(self) -> list[Path]:
         """The recordings present, in segment order."""

@@ -47,7 +47,6 @@ from rfqd_rt.config import (
     apply_overrides,
     config_from_mapping,
     config_to_mapping,
-    parse_config,
 )
 from rfqd_rt.controller import JOINTS_PER_LEG, N_LEGS, PeriodicGaitController
 from rfqd_rt.maze import Maze
@@ -113,8 +112,7 @@ def load_repertoire(path: Path) -> tuple[Repertoire, ExperimentConfig]:
 
 def _run_archive(path: Path) -> tuple[UnstructuredArchive, ExperimentConfig, str]:
     directory = RunDirectory.existing(path)
-    config_path = directory.latest_config_path()
-    config = parse_config(config_path.read_text(encoding="utf-8"), source=str(config_path))
+    config = directory.recorded_config()
     checkpoint = read_checkpoint(directory.checkpoint_path, config)
     return checkpoint.algorithm.archive, config, directory.run_id
 

@@ -18,9 +18,12 @@ from replay.checkpoint import (
     CheckpointWriter,
     read_checkpoint,
 )
+from replay.integrity import check_run
+from replay.run_data import load_run
 from replay.run_directory import RunDirectory, read_metrics
 from rfqd_rt.algorithm import RFQD
 from rfqd_rt.config import ADDED_KEYS, ConfigError, ExperimentConfig
+from scheduler.navigation import load_repertoire
 from scheduler.resume import plan_resume
 from scheduler.session import Session
 from scheduler.simulated_run import run_simulated_session
@@ -190,6 +193,13 @@ def test_a_key_added_after_the_run_was_recorded_keeps_its_value_from_before(
         match=r"model\.mirror_augment = False in the checkpoint, True now",
     ):
         read_checkpoint(run / "checkpoint", small_config("model.mirror_augment=true"))
+    # What reads a finished run reads it under the same rule: navigate's repertoire, the
+    # report's config and rfqd-rt check's replay of the archive (all refused such a run).
+    assert RunDirectory(run).recorded_config().model.mirror_augment is False
+    repertoire, _ = load_repertoire(run)
+    assert len(repertoire.descriptors) == len(finished.algorithm.archive)
+    assert load_run(run).config.model.mirror_augment is False
+    assert not [p for p in check_run(run).problems if "checkpoint" in p]
 
 
 def test_a_truncated_transition_log_is_refused(finished: FinishedRun, tmp_path: Path) -> None:
