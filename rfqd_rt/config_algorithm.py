@@ -237,3 +237,13 @@ class NavigationConfig:
     gp_signal_var_m2: float = key(0.01, "GP prior variance of the displacement outputs (m^2)", gt=0)
     gp_heading_signal_var: float = key(0.1, "GP prior variance of the heading outputs", gt=0)
     gp_noise_var: float = key(0.001, "GP observation noise variance", gt=0)
+    prior_map_ridge: float = key(
+        0.05,
+        "turn, scale and shift every recorded displacement by the similarity fitted to the "
+        "observed ones (ridge towards the identity with this weight, m^2), and let the GP "
+        "correct that prior instead once the records miss by 3x what the GP expects and it "
+        "misses by less, so a damaged leg is learned by every controller at once (0: off, "
+        "the RTE paper's fixed prior; "
+        "0.05 measured: see the README's rfqd-rt navigate)",
+        ge=0,
+    )

@@ -54,6 +54,17 @@ against 5/5 without either (the damaged robot's moves stray and most touch a wal
 RTE learns mostly from blocked outcomes; why the clearance alone hurts it is not
 measured). So they stay off by default, and the README says to turn them on for an intact
 robot.
+
+*A mapped prior for a changed robot* (``prior_map_ridge``, :meth:`RepertoireGP.prior_now`).
+The GP corrects a controller only near the ones executed (0.1 m in descriptor space), so
+with a damaged leg every untried controller still predicts its intact record and the
+best-looking one is wrong again: in the 2-hour repertoires' damaged trials the error of
+each action's prediction stayed at 25-30 cm for the first half of a trial. A similarity
+fitted to the actions that touched no wall (every recorded move turned, scaled and shifted
+alike) moves the whole prior with the first few of them; the GP corrects what it does not
+explain. It is used only once the GP over the records has missed those actions by
+:data:`MAP_MISS_FACTOR` times what its own variance expects, and the mapped one by less:
+used at once, it made an intact robot's picks worse.
 """
 
 from __future__ import annotations
@@ -70,6 +81,13 @@ from rfqd_rt.pose import Pose2D, wrap_angle
 __all__ = ["ActionChoice", "RepertoireGP", "choose_action", "outcome_vector"]
 
 OUTPUTS = ("dx_m", "dy_m", "cos_turn", "sin_turn")
+# The records are taken to be wrong (a damaged leg) once the GP over them has missed this
+# many times the squared error its variance expects. Measured on the default maze with the
+# 2-hour repertoires: an intact robot's misses reach 1.1-1.9 times it (walls bend moves
+# that touch nothing, and the variance of a re-picked controller is the noise's), a damaged
+# leg's 4-7 times it; and a prior mapped on an intact robot's small misses made its picks
+# worse (seed 0: median 24 actions against 14), so a margin, not "more than expected".
+MAP_MISS_FACTOR = 3.0
 
 
 def outcome_vector(dx_m: float, dy_m: float, turn_rad: float) -> np.ndarray:
@@ -82,6 +100,7 @@ class RepertoireGP:
     def __init__(
         self, descriptors: np.ndarray, outcomes: np.ndarray, *, length_scale_m: float,
         signal_var_m2: float, heading_signal_var: float, noise_var: float,
+        prior_map_ridge: float = 0.0,
     ) -> None:  # fmt: skip
         d, o = np.asarray(descriptors, dtype=float), np.asarray(outcomes, dtype=float)
         if d.ndim != 2 or d.shape[1] != 2 or len(d) == 0:
@@ -92,6 +111,10 @@ class RepertoireGP:
             length_scale_m > 0 and signal_var_m2 > 0 and heading_signal_var > 0 and noise_var > 0
         ):
             raise ValueError("GP: length scale and variances must be > 0")
+        if not prior_map_ridge >= 0:
+            raise ValueError(f"prior_map_ridge = {prior_map_ridge!r}: must be >= 0")
+        self.prior_map_ridge = prior_map_ridge
+        self._fits_prior: list[bool] = []
         self.descriptors, self.prior = d, o
         self.length_scale_m = length_scale_m
         self.signal_var = np.array(
@@ -101,7 +124,9 @@ class RepertoireGP:
         self._observed: list[int] = []
         self._values: list[np.ndarray] = []
         self._noise: list[float] = []
-        self._mean = o.copy()
+        self._mean_fixed = self._mean_mapped = o.copy()
+        self._errors_m2 = [0.0, 0.0]  # squared errors of the fixed and the mapped prior's GP
+        self._expected_m2 = 0.0  # the variance the fixed one's GP gave those errors
         self._displacement_var = np.full(len(d), 2.0 * signal_var_m2)
 
     def _kernel(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -113,30 +138,102 @@ class RepertoireGP:
     def observations(self) -> int:
         return len(self._observed)
 
-    def observe(self, index: int, outcome: np.ndarray, *, noise_var: float | None = None) -> None:
+    def observe(
+        self, index: int, outcome: np.ndarray, *, noise_var: float | None = None,
+        fits_prior: bool = True,
+    ) -> None:  # fmt: skip
         """Controller ``index`` was executed and did ``outcome`` (dx, dy, cos, sin).
 
         ``noise_var``: this observation's noise variance (None: the GP's ``noise_var``); a
         larger one for an outcome the controller is only partly to blame for (a wall in the
-        way) moves the predictions less.
+        way) moves the predictions less. ``fits_prior``: whether the affine map of the prior
+        (``prior_map_ridge``) is fitted to it too (not an outcome a wall bent).
         """
         if not 0 <= index < len(self.descriptors):
             raise IndexError(f"controller {index}: the repertoire has {len(self.descriptors)}")
         noise = self.noise_var if noise_var is None else noise_var
         if not noise > 0:
             raise ValueError(f"noise_var = {noise_var!r}: must be > 0")
+        value = np.asarray(outcome, dtype=float)
+        if fits_prior and self.prior_map_ridge > 0.0:
+            # Judged before it is learned: each prior's squared error on this action, and the
+            # variance the GP over the records expected of it.
+            for which, mean in enumerate((self._mean_fixed, self._mean_mapped)):
+                self._errors_m2[which] += float(((mean[index, :2] - value[:2]) ** 2).sum())
+            self._expected_m2 += float(self._displacement_var[index]) + 2.0 * noise
         self._observed.append(int(index))
-        self._values.append(np.asarray(outcome, dtype=float))
+        self._values.append(value)
         self._noise.append(float(noise))
-        self._update()
+        self._fits_prior.append(bool(fits_prior))
+        self._mean_fixed = self._posterior(self.prior)
+        mapped = self._mapped_prior()
+        self._mean_mapped = self._mean_fixed if mapped is None else self._posterior(mapped)
 
-    def _update(self) -> None:
+    @property
+    def uses_mapped_prior(self) -> bool:
+        """Whether :meth:`mean` is the GP over the mapped prior: the GP over the records has
+        missed the actions the map is fitted on (each judged before it was learned) by
+        :data:`MAP_MISS_FACTOR` times the squared error its own variance allows, and the
+        mapped prior has missed them by less."""
+        fixed, mapped = self._errors_m2
+        return fixed > MAP_MISS_FACTOR * self._expected_m2 and mapped < fixed
+
+    def prior_now(self) -> np.ndarray:
+        """The prior mean :meth:`mean` corrects, (n, 4): the recorded outcomes, or, when it
+        has predicted better (:attr:`uses_mapped_prior`), their displacements mapped by the
+        affine map fitted to what was observed (``prior_map_ridge > 0``).
+
+        The map turns and scales every recorded displacement and adds a drift (a similarity,
+        ``z' = a z + b`` in complex numbers), a ridge regression of the observed displacements
+        on the recorded ones pulled towards the identity with weight ``prior_map_ridge``
+        (m^2; each observation weighs its squared displacement, about 0.06 m^2 for a 25 cm
+        move): a damaged leg that shortens or turns every move is seen in a few actions by
+        every controller, not only by those near the ones executed (a learned transform of
+        the prior mean, as limbo's ``FunctionARD``). On an intact robot
+        the map was measured to hurt (it is fitted to the archive's optimistic records), so
+        the GP uses whichever prior predicted each action better before learning it.
+        """
+        mapped = self._mapped_prior()
+        return mapped if mapped is not None and self.uses_mapped_prior else self.prior.copy()
+
+    def _mapped_prior(self) -> np.ndarray | None:
+        """The prior with its displacements mapped (None: the map is off or unfitted)."""
+        if self.prior_map_ridge == 0.0 or not any(self._fits_prior):
+            return None
+        rows = [i for i, fits in zip(self._observed, self._fits_prior, strict=True) if fits]
+        seen = np.stack([v for v, fits in zip(self._values, self._fits_prior, strict=True) if fits])
+        # A similarity, z' = a z + b in complex numbers (a turns and scales every move, b adds
+        # a drift), not a full affine map: fitted to a few moves that all went the same way
+        # (a leg dragging the robot along a wall), an affine map turned every record into
+        # that one move, and no controller was predicted to go anywhere else (a trial stuck
+        # for 95 actions). The offset's feature is a typical record's length, not 1, so that
+        # one ridge holds the offset as firmly as the scale.
+        unit_m = float(np.sqrt(np.mean(self.prior[:, :2] ** 2))) or 1.0
+        x, y = self.prior[rows, 0], self.prior[rows, 1]
+        ones, zeros = np.full(len(rows), unit_m), np.zeros(len(rows))
+        # Unknowns (re a, im a, re b, im b); rows: the x then the y of every fitted move.
+        design = np.vstack([np.column_stack([x, -y, ones, zeros]),
+                            np.column_stack([y, x, zeros, ones])])  # fmt: skip
+        target = np.concatenate([seen[:, 0], seen[:, 1]])
+        ridge = self.prior_map_ridge * np.eye(4)
+        identity = np.array([1.0, 0.0, 0.0, 0.0])
+        a_re, a_im, b_re, b_im = np.linalg.solve(
+            design.T @ design + ridge, design.T @ target + ridge @ identity
+        )
+        prior = self.prior.copy()
+        px, py = self.prior[:, 0], self.prior[:, 1]
+        prior[:, 0] = a_re * px - a_im * py + b_re * unit_m
+        prior[:, 1] = a_im * px + a_re * py + b_im * unit_m
+        return prior
+
+    def _posterior(self, prior: np.ndarray) -> np.ndarray:
+        """The posterior mean over ``prior`` given every observation; sets the variance."""
         x = self.descriptors[self._observed]
-        residual = np.stack(self._values) - self.prior[self._observed]  # (m, 4)
+        residual = np.stack(self._values) - prior[self._observed]  # (m, 4)
         k = self._kernel(x, x)
         k_star = self._kernel(self.descriptors, x)  # (n, m)
         noise = np.diag(self._noise)
-        mean = self.prior.copy()
+        mean = prior.copy()
         for out in range(len(OUTPUTS)):
             # Per output: K_s (s K + noise I)^-1 r, with the signal variance s of that output.
             s = self.signal_var[out]
@@ -144,14 +241,14 @@ class RepertoireGP:
             mean[:, out] += s * k_star @ cho_solve(factor, residual[:, out])
             if out == 0:
                 # dx and dy share the kernel and the signal variance: one posterior variance,
-                # s - s^2 k_*^T (s K + noise I)^-1 k_*, for each of them.
+                # s - s^2 k_*^T (s K + noise I)^-1 k_*, for each of them (whatever the prior).
                 explained = s * s * np.einsum("nm,mn->n", k_star, cho_solve(factor, k_star.T))
                 self._displacement_var = 2.0 * np.maximum(s - explained, 0.0)
-        self._mean = mean
+        return mean
 
     def mean(self) -> np.ndarray:
-        """Posterior mean outcome of every controller, (n, 4)."""
-        return self._mean.copy()
+        """Posterior mean outcome of every controller, (n, 4), over :meth:`prior_now`."""
+        return (self._mean_mapped if self.uses_mapped_prior else self._mean_fixed).copy()
 
     def displacement_var_m2(self) -> np.ndarray:
         """Posterior variance of every controller's end point, var_dx + var_dy: (n,) (m^2).

@@ -189,7 +189,7 @@ def run_trial(
     gp = RepertoireGP(
         repertoire.descriptors, repertoire.outcomes(), length_scale_m=nav.gp_length_scale_m,
         signal_var_m2=nav.gp_signal_var_m2, heading_signal_var=nav.gp_heading_signal_var,
-        noise_var=nav.gp_noise_var,
+        noise_var=nav.gp_noise_var, prior_map_ridge=nav.prior_map_ridge,
     )  # fmt: skip
     result = TrialResult(trial, False, 0, 0.0, 0, math.inf, "")
     with QuteeSimulation(config.sim, start=maze.start, walls=maze.all_walls,
@@ -266,6 +266,7 @@ async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator,
             return
         waypoint = waypoint_along(path, nav.waypoint_distance_m)
         predicted = gp.mean()
+        mapped = ", mapped prior" if gp.uses_mapped_prior else ""  # what chose, for the record
         choice = choose_action(
             pose, predicted, waypoint, moves, displacement_var_m2=gp.displacement_var_m2(),
             uncertainty_weight=nav.uncertainty_weight, clear_grid=clear,
@@ -285,7 +286,8 @@ async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator,
         if nav.learning and (nav.learn_from_collisions or not ticks.touched):
             doubted = ticks.touched and nav.collision_noise_var > 0
             gp.observe(choice.index, outcome_vector(moved.x_m, moved.y_m, moved.yaw_rad),
-                       noise_var=nav.collision_noise_var if doubted else None)  # fmt: skip
+                       noise_var=nav.collision_noise_var if doubted else None,
+                       fits_prior=not ticks.touched)  # fmt: skip
         result.actions += 1
         result.collisions += int(ticks.touched)
         result.action_ends_xy.append((end.x_m, end.y_m))
@@ -296,7 +298,7 @@ async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator,
         guess = predicted[choice.index]
         bus.publish(msg.EpisodeMessage(
             index=action, mode="explore", reason=f"rte: waypoint ({waypoint[0]:+.2f}, "
-            f"{waypoint[1]:+.2f})", outcome="completed", genotype=genotype.tolist(),
+            f"{waypoint[1]:+.2f}){mapped}", outcome="completed", genotype=genotype.tolist(),
             start=msg.PoseMessage(x_m=pose.x_m, y_m=pose.y_m, yaw_rad=pose.yaw_rad),
             end=msg.PoseMessage(x_m=end.x_m, y_m=end.y_m, yaw_rad=end.yaw_rad),
             descriptor_m=(moved.x_m, moved.y_m),

@@ -171,3 +171,28 @@ def test_two_navigations_started_in_the_same_second_get_their_own_folders(tmp_pa
     assert second.name == "20261218-021500-u-turn-2"
     assert first.is_dir()
     assert second.is_dir()
+
+
+def test_the_prior_map_reaches_the_trial_and_its_use_is_recorded(
+    small_run: Path, tmp_path, monkeypatch
+) -> None:
+    # The map itself is tested in test_rte (this run's 3 controllers are too few to need
+    # it): here, that navigation.prior_map_ridge reaches the trial's GP and that each
+    # action's /episode says when the mapped prior chose it.
+    from rfqd_rt.rte import RepertoireGP
+    from scheduler.navigation import load_repertoire, run_trial
+
+    monkeypatch.setattr(RepertoireGP, "uses_mapped_prior",
+                        property(lambda gp: gp.prior_map_ridge == 0.05))  # fmt: skip
+    box = box_maze(1.5)
+    repertoire, _ = load_repertoire(small_run)
+
+    def reasons(ridge: float) -> list[str]:
+        record = RunDirectory.at(tmp_path / f"ridge-{ridge}")
+        config = parse_config("", [*box_trial_overrides(3), f"navigation.prior_map_ridge={ridge}"])
+        run_trial(config, box, repertoire, trial=0, record_in=record)
+        return [json.loads(m.data)["reason"] for m in read_recording(record.path / "run.mcap")
+                .messages if m.key.endswith("/episode")]  # fmt: skip
+
+    assert not any("mapped prior" in r for r in reasons(0.0))
+    assert all(r.endswith(", mapped prior") for r in reasons(0.05))

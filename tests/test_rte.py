@@ -168,3 +168,44 @@ def test_a_noisier_observation_moves_the_predictions_less() -> None:
     assert doubted.displacement_var_m2()[0] > trusted.displacement_var_m2()[0]
     with pytest.raises(ValueError, match="noise_var"):
         gp().observe(0, blocked, noise_var=0.0)
+
+
+def test_the_affine_prior_teaches_every_controller_what_a_few_did() -> None:
+    rng = np.random.default_rng(0)
+    records = rng.uniform(-0.5, 0.5, size=(80, 2))  # a repertoire's recorded displacements
+    outcomes = np.column_stack([records, np.ones(80), np.zeros(80)])
+
+    def damaged(d: np.ndarray) -> np.ndarray:  # a leg gone: a quarter as far, bent 5 cm left
+        return np.array([0.25 * d[0], 0.25 * d[1] + 0.05])
+
+    def after(ridge: float, fits: bool, robot=damaged) -> RepertoireGP:  # type: ignore[no-untyped-def]
+        model = RepertoireGP(records, outcomes, length_scale_m=0.05, signal_var_m2=0.01,
+                             heading_signal_var=0.1, noise_var=1e-4,
+                             prior_map_ridge=ridge)  # fmt: skip
+        for i in range(10):
+            model.observe(i, outcome_vector(*robot(records[i]), 0.0), fits_prior=fits)
+        return model
+
+    fixed, mapped = after(0.0, True), after(0.05, True)
+    assert mapped.uses_mapped_prior
+    assert not fixed.uses_mapped_prior
+
+    def error_m(model: RepertoireGP) -> float:  # over the 70 controllers never executed
+        truth = np.stack([damaged(d) for d in records[10:]])
+        return float(np.median(np.hypot(*(model.mean()[10:, :2] - truth).T)))
+
+    assert error_m(mapped) < 0.02 < 0.05 < error_m(fixed)  # the fixed prior: the records
+    np.testing.assert_allclose(mapped.mean()[:, 2:], fixed.mean()[:, 2:])  # heading: the GP's
+    # Outcomes a wall bent (fits_prior False) teach their neighbours only, as before.
+    np.testing.assert_allclose(after(0.05, False).mean(), fixed.mean())
+    # An intact robot that does what the records say keeps the records; one that falls a
+    # little short of them (the archive's records are its best evaluations) too: the GP
+    # over the records expects misses of its own size (2 x gp_signal_var_m2 untried).
+    intact = after(0.05, True, robot=lambda d: d)
+    assert not intact.uses_mapped_prior
+    np.testing.assert_allclose(intact.mean(), outcomes, atol=1e-9)
+    short = after(0.05, True, robot=lambda d: 0.85 * d + rng.normal(0, 0.02, 2))
+    assert not short.uses_mapped_prior
+    with pytest.raises(ValueError, match="prior_map_ridge = -1"):
+        RepertoireGP(records, outcomes, length_scale_m=0.1, signal_var_m2=0.01,
+                     heading_signal_var=0.1, noise_var=1e-4, prior_map_ridge=-1)  # fmt: skip
