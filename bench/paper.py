@@ -183,7 +183,8 @@ class Stopping:
     second Ctrl-C of the table is forwarded too (the cells exit at once)."""
 
     def __init__(self) -> None:
-        self._lock = threading.Lock()
+        # Reentrant: the handler runs in the main thread, which must not wait on itself.
+        self._lock = threading.RLock()
         self._requests = 0
         self._running: set[subprocess.Popen] = set()
 

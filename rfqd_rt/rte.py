@@ -146,8 +146,8 @@ class RepertoireGP:
 
         ``noise_var``: this observation's noise variance (None: the GP's ``noise_var``); a
         larger one for an outcome the controller is only partly to blame for (a wall in the
-        way) moves the predictions less. ``fits_prior``: whether the affine map of the prior
-        (``prior_map_ridge``) is fitted to it too (not an outcome a wall bent).
+        way) moves the predictions less. ``fits_prior``: whether the map of the prior
+        (``prior_map_ridge``) is fitted to it and judged by it (not an outcome a wall bent).
         """
         if not 0 <= index < len(self.descriptors):
             raise IndexError(f"controller {index}: the repertoire has {len(self.descriptors)}")
@@ -179,9 +179,9 @@ class RepertoireGP:
         return fixed > MAP_MISS_FACTOR * self._expected_m2 and mapped < fixed
 
     def prior_now(self) -> np.ndarray:
-        """The prior mean :meth:`mean` corrects, (n, 4): the recorded outcomes, or, when it
-        has predicted better (:attr:`uses_mapped_prior`), their displacements mapped by the
-        affine map fitted to what was observed (``prior_map_ridge > 0``).
+        """The prior mean :meth:`mean` corrects, (n, 4): the recorded outcomes, or, once
+        the records are judged wrong (:attr:`uses_mapped_prior`), their displacements mapped
+        by the map fitted to what was observed (``prior_map_ridge > 0``).
 
         The map turns and scales every recorded displacement and adds a drift (a similarity,
         ``z' = a z + b`` in complex numbers), a ridge regression of the observed displacements
@@ -189,9 +189,9 @@ class RepertoireGP:
         (m^2; each observation weighs its squared displacement, about 0.06 m^2 for a 25 cm
         move): a damaged leg that shortens or turns every move is seen in a few actions by
         every controller, not only by those near the ones executed (a learned transform of
-        the prior mean, as limbo's ``FunctionARD``). On an intact robot
-        the map was measured to hurt (it is fitted to the archive's optimistic records), so
-        the GP uses whichever prior predicted each action better before learning it.
+        the prior mean, as limbo's ``FunctionARD``). On an intact robot the map was
+        measured to hurt (fitted to small misses, it moved every prediction), hence the gate
+        (:data:`MAP_MISS_FACTOR`).
         """
         mapped = self._mapped_prior()
         return mapped if mapped is not None and self.uses_mapped_prior else self.prior.copy()
