@@ -246,6 +246,11 @@ class RepertoireGP:
                 self._displacement_var = 2.0 * np.maximum(s - explained, 0.0)
         return mean
 
+    def mean_over_records(self) -> np.ndarray:
+        """The posterior mean over the recorded outcomes (the fixed prior), (n, 4), whichever
+        prior :meth:`mean` uses."""
+        return self._mean_fixed.copy()
+
     def mean(self) -> np.ndarray:
         """Posterior mean outcome of every controller, (n, 4), over :meth:`prior_now`."""
         return (self._mean_mapped if self.uses_mapped_prior else self._mean_fixed).copy()

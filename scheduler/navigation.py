@@ -52,7 +52,7 @@ from rfqd_rt.controller import JOINTS_PER_LEG, N_LEGS, PeriodicGaitController
 from rfqd_rt.maze import Maze
 from rfqd_rt.planning import NoPathError, OccupancyGrid, astar, waypoint_along
 from rfqd_rt.pose import Pose2D
-from rfqd_rt.rte import RepertoireGP, choose_action, outcome_vector
+from rfqd_rt.rte import ActionChoice, RepertoireGP, choose_action, outcome_vector
 from rfqd_rt.seeding import rng_for
 from rfqd_rt.task import arc_fitness
 from scheduler.bus import Bus
@@ -265,12 +265,24 @@ async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator,
             result.stop_reason = f"no path: {err}"
             return
         waypoint = waypoint_along(path, nav.waypoint_distance_m)
+
+        def choose(
+            predicted: np.ndarray, pose: Pose2D = pose, waypoint: tuple[float, float] = waypoint
+        ) -> ActionChoice | None:
+            return choose_action(
+                pose, predicted, waypoint, moves, displacement_var_m2=gp.displacement_var_m2(),
+                uncertainty_weight=nav.uncertainty_weight, clear_grid=clear,
+            )  # fmt: skip
+
         predicted = gp.mean()
+        choice = choose(predicted)
         mapped = ", mapped prior" if gp.uses_mapped_prior else ""  # what chose, for the record
-        choice = choose_action(
-            pose, predicted, waypoint, moves, displacement_var_m2=gp.displacement_var_m2(),
-            uncertainty_weight=nav.uncertainty_weight, clear_grid=clear,
-        )  # fmt: skip
+        if choice is None and gp.uses_mapped_prior:
+            # A map that shrinks every move can leave none that gets out of a wall's
+            # collision band (a damaged trial stopped there, seed 0): ask the records.
+            predicted = gp.mean_over_records()
+            choice = choose(predicted)
+            mapped = ", records: the mapped prior had no clear move"
         if choice is None:
             result.stop_reason = "no controller moves without crossing a wall"
             return

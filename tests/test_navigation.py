@@ -196,3 +196,23 @@ def test_the_prior_map_reaches_the_trial_and_its_use_is_recorded(
 
     assert not any("mapped prior" in r for r in reasons(0.0))
     assert all(r.endswith(", mapped prior") for r in reasons(0.05))
+
+
+def test_when_the_mapped_prior_has_no_clear_move_the_records_are_asked(
+    small_run: Path, tmp_path, monkeypatch
+) -> None:
+    from rfqd_rt.rte import RepertoireGP
+    from scheduler.navigation import load_repertoire, run_trial
+
+    # A map that sends every move 10 m away, out of the arena: no move is clear of a wall.
+    monkeypatch.setattr(RepertoireGP, "uses_mapped_prior", property(lambda gp: True))
+    away = np.array([10.0, 10.0, 0.0, 0.0])
+    monkeypatch.setattr(RepertoireGP, "mean", lambda gp: gp.mean_over_records() + away)
+    repertoire, _ = load_repertoire(small_run)
+    record = RunDirectory.at(tmp_path / "fallback")
+    result = run_trial(parse_config("", box_trial_overrides(3)), box_maze(1.5), repertoire,
+                       trial=0, record_in=record)  # fmt: skip
+    assert result.actions == 3  # not "no controller moves without crossing a wall"
+    reasons = [json.loads(m.data)["reason"] for m in read_recording(record.path / "run.mcap")
+               .messages if m.key.endswith("/episode")]  # fmt: skip
+    assert all(r.endswith(", records: the mapped prior had no clear move") for r in reasons)

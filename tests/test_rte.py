@@ -196,6 +196,7 @@ def test_the_affine_prior_teaches_every_controller_what_a_few_did() -> None:
 
     assert error_m(mapped) < 0.02 < 0.05 < error_m(fixed)  # the fixed prior: the records
     np.testing.assert_allclose(mapped.mean()[:, 2:], fixed.mean()[:, 2:])  # heading: the GP's
+    np.testing.assert_allclose(mapped.mean_over_records(), fixed.mean())  # kept beside it
     # Outcomes a wall bent (fits_prior False) teach their neighbours only, as before.
     np.testing.assert_allclose(after(0.05, False).mean(), fixed.mean())
     # An intact robot that does what the records say keeps the records; one that falls a
