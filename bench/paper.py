@@ -185,17 +185,17 @@ class Stopping:
     def __init__(self) -> None:
         # Reentrant: the handler runs in the main thread, which must not wait on itself.
         self._lock = threading.RLock()
-        self._requests = 0
+        self._requested = False
         self._running: set[subprocess.Popen] = set()
 
     def requested(self) -> bool:
         with self._lock:
-            return self._requests > 0
+            return self._requested
 
     def request(self, signum: int = signal.SIGINT, frame: object = None) -> None:
         """A signal handler: stop the table (the arguments are the handler's, unused)."""
         with self._lock:
-            self._requests += 1
+            self._requested = True
             running = list(self._running)
         for process in running:
             process.send_signal(signal.SIGINT)
@@ -203,7 +203,7 @@ class Stopping:
     def started(self, process: subprocess.Popen) -> None:
         with self._lock:
             self._running.add(process)
-            late = self._requests > 0
+            late = self._requested
         if late:  # started as the stop came: it stops too
             process.send_signal(signal.SIGINT)
 

@@ -55,7 +55,7 @@ RTE learns mostly from blocked outcomes; why the clearance alone hurts it is not
 measured). So they stay off by default, and the README says to turn them on for an intact
 robot.
 
-*A mapped prior for a changed robot* (``prior_map_ridge``, :meth:`RepertoireGP.prior_now`).
+*A mapped prior for a changed robot* (``prior_map_ridge``, :attr:`RepertoireGP.uses_mapped_prior`).
 The GP corrects a controller only near the ones executed (0.1 m in descriptor space), so
 with a damaged leg every untried controller still predicts its intact record and the
 best-looking one is wrong again: in the 2-hour repertoires' damaged trials the error of
@@ -165,9 +165,20 @@ class RepertoireGP:
         self._values.append(value)
         self._noise.append(float(noise))
         self._fits_prior.append(bool(fits_prior))
-        self._mean_fixed = self._posterior(self.prior)
+        # The kernel's solves do not depend on the prior: made once, used for both.
+        x = self.descriptors[self._observed]
+        k, k_star = self._kernel(x, x), self._kernel(self.descriptors, x)  # (m, m), (n, m)
+        factors = [cho_factor(s * k + np.diag(self._noise)) for s in self.signal_var]
+        # dx and dy share the kernel and the signal variance: one posterior variance,
+        # s - s^2 k_*^T (s K + noise I)^-1 k_*, for each of them (whatever the prior).
+        s = self.signal_var[0]
+        explained = s * s * np.einsum("nm,mn->n", k_star, cho_solve(factors[0], k_star.T))
+        self._displacement_var = 2.0 * np.maximum(s - explained, 0.0)
+        self._mean_fixed = self._posterior(self.prior, k_star, factors)
         mapped = self._mapped_prior()
-        self._mean_mapped = self._mean_fixed if mapped is None else self._posterior(mapped)
+        self._mean_mapped = (
+            self._mean_fixed if mapped is None else self._posterior(mapped, k_star, factors)
+        )
 
     @property
     def uses_mapped_prior(self) -> bool:
@@ -178,10 +189,8 @@ class RepertoireGP:
         fixed, mapped = self._errors_m2
         return fixed > MAP_MISS_FACTOR * self._expected_m2 and mapped < fixed
 
-    def prior_now(self) -> np.ndarray:
-        """The prior mean :meth:`mean` corrects, (n, 4): the recorded outcomes, or, once
-        the records are judged wrong (:attr:`uses_mapped_prior`), their displacements mapped
-        by the map fitted to what was observed (``prior_map_ridge > 0``).
+    def _mapped_prior(self) -> np.ndarray | None:
+        """The prior with its displacements mapped (None: the map is off or unfitted), (n, 4).
 
         The map turns and scales every recorded displacement and adds a drift (a similarity,
         ``z' = a z + b`` in complex numbers), a ridge regression of the observed displacements
@@ -191,13 +200,8 @@ class RepertoireGP:
         every controller, not only by those near the ones executed (a learned transform of
         the prior mean, as limbo's ``FunctionARD``). On an intact robot the map was
         measured to hurt (fitted to small misses, it moved every prediction), hence the gate
-        (:data:`MAP_MISS_FACTOR`).
+        (:attr:`uses_mapped_prior`).
         """
-        mapped = self._mapped_prior()
-        return mapped if mapped is not None and self.uses_mapped_prior else self.prior.copy()
-
-    def _mapped_prior(self) -> np.ndarray | None:
-        """The prior with its displacements mapped (None: the map is off or unfitted)."""
         if self.prior_map_ridge == 0.0 or not any(self._fits_prior):
             return None
         rows = [i for i, fits in zip(self._observed, self._fits_prior, strict=True) if fits]
@@ -226,24 +230,15 @@ class RepertoireGP:
         prior[:, 1] = a_im * px + a_re * py + b_im * unit_m
         return prior
 
-    def _posterior(self, prior: np.ndarray) -> np.ndarray:
-        """The posterior mean over ``prior`` given every observation; sets the variance."""
-        x = self.descriptors[self._observed]
+    def _posterior(
+        self, prior: np.ndarray, k_star: np.ndarray, factors: list[tuple[np.ndarray, bool]]
+    ) -> np.ndarray:
+        """The posterior mean over ``prior`` given every observation, (n, 4): per output,
+        ``prior + s K_* (s K + noise I)^-1 r`` with that output's signal variance ``s``."""
         residual = np.stack(self._values) - prior[self._observed]  # (m, 4)
-        k = self._kernel(x, x)
-        k_star = self._kernel(self.descriptors, x)  # (n, m)
-        noise = np.diag(self._noise)
         mean = prior.copy()
-        for out in range(len(OUTPUTS)):
-            # Per output: K_s (s K + noise I)^-1 r, with the signal variance s of that output.
-            s = self.signal_var[out]
-            factor = cho_factor(s * k + noise)
+        for out, (s, factor) in enumerate(zip(self.signal_var, factors, strict=True)):
             mean[:, out] += s * k_star @ cho_solve(factor, residual[:, out])
-            if out == 0:
-                # dx and dy share the kernel and the signal variance: one posterior variance,
-                # s - s^2 k_*^T (s K + noise I)^-1 k_*, for each of them (whatever the prior).
-                explained = s * s * np.einsum("nm,mn->n", k_star, cho_solve(factor, k_star.T))
-                self._displacement_var = 2.0 * np.maximum(s - explained, 0.0)
         return mean
 
     def mean_over_records(self) -> np.ndarray:
@@ -252,7 +247,8 @@ class RepertoireGP:
         return self._mean_fixed.copy()
 
     def mean(self) -> np.ndarray:
-        """Posterior mean outcome of every controller, (n, 4), over :meth:`prior_now`."""
+        """Posterior mean outcome of every controller, (n, 4): over the mapped prior
+        when :attr:`uses_mapped_prior`, else over the records."""
         return (self._mean_mapped if self.uses_mapped_prior else self._mean_fixed).copy()
 
     def displacement_var_m2(self) -> np.ndarray:
