@@ -139,6 +139,22 @@ class QuteeSimulation:
             self._client.getContactPoints(bodyA=self.robot_id, bodyB=wall) for wall in self.wall_ids
         )
 
+    def wall_contact_normals(self) -> list[tuple[float, float]]:
+        """The horizontal directions, world frame, from the robot into each wall it touches
+        now: one unit vector (x, y) per contact point; empty when it touches none.
+
+        pybullet's ``contactNormalOnB`` points from the wall (B) towards the robot (A); a
+        contact on a wall's top (a leg resting on it) has no horizontal part and is left out.
+        """
+        normals = []
+        for wall in self.wall_ids:
+            for contact in self._client.getContactPoints(bodyA=self.robot_id, bodyB=wall):
+                nx, ny = -contact[7][0], -contact[7][1]
+                length = math.hypot(nx, ny)
+                if length > 0.5:  # mostly horizontal: a side of the wall
+                    normals.append((nx / length, ny / length))
+        return normals
+
     def disable_joints(self, joints: Sequence[int]) -> None:
         """Take the motor force off ``joints`` (indices in JOINT_NAMES order) for good."""
         for j in joints:

@@ -212,6 +212,12 @@ class NavigationConfig:
         "also update the GP with the outcome of an action that touched a wall (false: such an "
         "outcome is the wall's, not the controller's, and is not learned)",
     )
+    censor_collisions: bool = key(
+        False,
+        "learn an action that touched a wall (learn_from_collisions) as censored: along each "
+        "touched wall's normal the controller is taken to go as far as predicted where the "
+        "wall explains the shortfall; along the wall, and away from it, as observed",
+    )
     clearance_m: float = key(
         0.0,
         "prefer the best controller whose straight move to its predicted end stays this far "

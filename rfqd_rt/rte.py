@@ -78,7 +78,14 @@ from scipy.linalg import cho_factor, cho_solve
 from rfqd_rt.planning import OccupancyGrid
 from rfqd_rt.pose import Pose2D, wrap_angle
 
-__all__ = ["ActionChoice", "RepertoireGP", "choose_action", "outcome_vector"]
+__all__ = [
+    "ActionChoice",
+    "RepertoireGP",
+    "censored_outcome",
+    "choose_action",
+    "distinct_directions",
+    "outcome_vector",
+]
 
 OUTPUTS = ("dx_m", "dy_m", "cos_turn", "sin_turn")
 # The records are taken to be wrong (a damaged leg) once the GP over them has missed this
@@ -92,6 +99,66 @@ MAP_MISS_FACTOR = 3.0
 
 def outcome_vector(dx_m: float, dy_m: float, turn_rad: float) -> np.ndarray:
     return np.array([dx_m, dy_m, math.cos(turn_rad), math.sin(turn_rad)])
+
+
+def distinct_directions(
+    normals: np.ndarray, *, min_angle_rad: float = math.radians(30.0)
+) -> np.ndarray:
+    """The distinct directions among unit vectors ``normals``, (k, 2): each group of vectors
+    within ``min_angle_rad`` of its first member is replaced by its normalised mean.
+
+    Args:
+        normals: (m, 2) unit vectors (a wall's contact points give many, nearly equal).
+
+    Returns:
+        (k, 2) unit vectors, k <= m, in the order their groups were first seen.
+    """
+    n = np.asarray(normals, dtype=float).reshape(-1, 2)
+    cos_min = math.cos(min_angle_rad)
+    groups: list[list[np.ndarray]] = []
+    for v in n:
+        for group in groups:
+            if float(group[0] @ v) >= cos_min:
+                group.append(v)
+                break
+        else:
+            groups.append([v])
+    means = [np.mean(g, axis=0) for g in groups]
+    return np.array([m / np.linalg.norm(m) for m in means if np.linalg.norm(m) > 0]).reshape(-1, 2)
+
+
+def censored_outcome(
+    predicted: np.ndarray, observed: np.ndarray, into_walls: np.ndarray
+) -> np.ndarray:
+    """What an action a wall blocked says about its controller: ``observed`` with its
+    displacement along each wall's normal raised to the ``predicted`` one where the wall
+    can explain the shortfall.
+
+    A wall stops the robot moving into it, never out of it or along it: along a normal
+    ``n`` (from the robot into the wall) the controller would have gone at least
+    ``observed . n``, so where the prediction says further (``predicted . n`` larger) the
+    prediction is kept; where it says less (the robot drifted into a wall it was not
+    predicted to reach) the observation is evidence and is kept. The displacement along the
+    wall and the turn are the observed ones. A censored observation, after the GP's for
+    bounded outcomes; why: learning blocked outcomes as they are taught RTE that every
+    controller near a wall stays there (the wall trap of the README's navigation section).
+
+    Args:
+        predicted: (4,) the outcome the controller was chosen for (dx, dy, cos, sin).
+        observed: (4,) what it did, in the frame of its start pose.
+        into_walls: (k, 2) unit vectors from the robot into each wall it touched, in the
+            same frame (:func:`distinct_directions` of the contact normals); k = 0: none.
+
+    Returns:
+        (4,) the outcome to learn.
+    """
+    value = np.array(observed, dtype=float)
+    wanted = np.asarray(predicted, dtype=float)[:2]
+    for n in np.asarray(into_walls, dtype=float).reshape(-1, 2):
+        shortfall = float(wanted @ n - value[:2] @ n)
+        if shortfall > 0.0:
+            value[:2] += shortfall * n
+    return value
 
 
 class RepertoireGP:

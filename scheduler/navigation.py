@@ -52,7 +52,14 @@ from rfqd_rt.controller import JOINTS_PER_LEG, N_LEGS, PeriodicGaitController
 from rfqd_rt.maze import Maze
 from rfqd_rt.planning import NoPathError, OccupancyGrid, astar, waypoint_along
 from rfqd_rt.pose import Pose2D
-from rfqd_rt.rte import ActionChoice, RepertoireGP, choose_action, outcome_vector
+from rfqd_rt.rte import (
+    ActionChoice,
+    RepertoireGP,
+    censored_outcome,
+    choose_action,
+    distinct_directions,
+    outcome_vector,
+)
 from rfqd_rt.seeding import rng_for
 from rfqd_rt.task import arc_fitness
 from scheduler.bus import Bus
@@ -295,9 +302,13 @@ async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator,
         )  # fmt: skip
         end = pose_now()
         moved = end.relative_to(pose)
+        guess = predicted[choice.index]
         if nav.learning and (nav.learn_from_collisions or not ticks.touched):
             doubted = ticks.touched and nav.collision_noise_var > 0
-            gp.observe(choice.index, outcome_vector(moved.x_m, moved.y_m, moved.yaw_rad),
+            outcome = outcome_vector(moved.x_m, moved.y_m, moved.yaw_rad)
+            if ticks.touched and nav.censor_collisions:
+                outcome = censored_outcome(guess, outcome, ticks.into_walls(pose.yaw_rad))
+            gp.observe(choice.index, outcome,
                        noise_var=nav.collision_noise_var if doubted else None,
                        fits_prior=not ticks.touched)  # fmt: skip
         result.actions += 1
@@ -307,7 +318,6 @@ async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator,
             result.distance_to_goal_m = math.dist((end.x_m, end.y_m), maze.goal)
             result.time_s = clock.now_s() - started
             result.stop_reason = "collision"
-        guess = predicted[choice.index]
         bus.publish(msg.EpisodeMessage(
             index=action, mode="explore", reason=f"rte: waypoint ({waypoint[0]:+.2f}, "
             f"{waypoint[1]:+.2f}){mapped}", outcome="completed", genotype=genotype.tolist(),
@@ -329,6 +339,14 @@ class _ActionTicks:
     def __init__(self, bus: Bus, world: QuteeSimulation, action: int) -> None:
         self.bus, self.world, self.action = bus, world, action
         self.touched = False
+        self._normals: list[tuple[float, float]] = []  # into the walls touched, world frame
+
+    def into_walls(self, yaw_rad: float) -> np.ndarray:
+        """The distinct directions into the walls touched, in a frame turned by ``yaw_rad``
+        (the action's start pose): (k, 2)."""
+        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+        world = distinct_directions(np.array(self._normals).reshape(-1, 2))
+        return world @ np.array([[c, -s], [s, c]])  # rows: R(-yaw) n
 
     def __call__(self, time_s: float, joints, targets: np.ndarray) -> None:  # type: ignore[no-untyped-def]
         self.bus.publish(msg.JointsMessage(
@@ -338,7 +356,9 @@ class _ActionTicks:
         self.bus.publish(
             msg.CommandMessage(time_s=time_s, episode=self.action, targets_rad=targets.tolist())
         )
-        self.touched = self.touched or self.world.touching_walls()
+        if self.world.touching_walls():
+            self.touched = True
+            self._normals.extend(self.world.wall_contact_normals())
 
 
 def navigate(

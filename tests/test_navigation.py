@@ -35,8 +35,15 @@ def test_a_wall_is_solid_and_touching_it_is_detected() -> None:
             if touched:
                 break
         assert touched
+        normals = np.array(world.wall_contact_normals())
+        # Pushed along +x into a wall whose face is at x_min: into the wall is +x.
+        assert len(normals) >= 1
+        np.testing.assert_allclose(normals.mean(axis=0), [1.0, 0.0], atol=0.1)
         world.step(250)
         assert world.base_pose().position_m[0] < wall.x_min  # it did not go through
+    with QuteeSimulation(SIM, walls=[wall]) as world:
+        world.step(100)
+        assert world.wall_contact_normals() == []
 
 
 def test_a_damaged_leg_has_no_force() -> None:
@@ -216,3 +223,43 @@ def test_when_the_mapped_prior_has_no_clear_move_the_records_are_asked(
     reasons = [json.loads(m.data)["reason"] for m in read_recording(record.path / "run.mcap")
                .messages if m.key.endswith("/episode")]  # fmt: skip
     assert all(r.endswith(", records: the mapped prior had no clear move") for r in reasons)
+
+
+def test_a_censored_collision_is_learned_nearer_its_prediction(
+    small_run: Path, tmp_path, monkeypatch
+) -> None:
+    # censored_outcome itself is tested in test_rte: here, that navigation.censor_collisions
+    # reaches the learning of a trial whose every action touches a wall, and that what is
+    # learned is the measured move pulled towards the prediction, never away from it.
+    from rfqd_rt.rte import RepertoireGP
+    from scheduler.navigation import load_repertoire, run_trial
+
+    learned: list[np.ndarray] = []
+    observe = RepertoireGP.observe
+
+    def spy(gp, index, outcome, **kwargs):  # type: ignore[no-untyped-def]
+        learned.append(np.array(outcome))
+        observe(gp, index, outcome, **kwargs)
+
+    monkeypatch.setattr(RepertoireGP, "observe", spy)
+    repertoire, _ = load_repertoire(small_run)
+
+    def trial(censor: bool) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Per action: (predicted, measured, learned) displacements."""
+        learned.clear()
+        record = RunDirectory.at(tmp_path / f"censor-{censor}")
+        censoring = f"navigation.censor_collisions={str(censor).lower()}"
+        config = parse_config("", [*box_trial_overrides(4), censoring])
+        result = run_trial(config, box_maze(0.17), repertoire, trial=0, record_in=record)
+        assert result.collisions == result.actions == 4
+        episodes = [json.loads(m.data) for m in read_recording(record.path / "run.mcap").messages
+                    if m.key.endswith("/episode")]  # fmt: skip
+        return [(np.array(e["predicted_descriptor_m"]), np.array(e["descriptor_m"]), v[:2])
+                for e, v in zip(episodes, learned, strict=True)]  # fmt: skip
+
+    for _, measured, got in trial(False):
+        np.testing.assert_allclose(got, measured, atol=1e-9)
+    actions = trial(True)
+    assert any(np.linalg.norm(got - measured) > 1e-3 for _, measured, got in actions)
+    for predicted, measured, got in actions:
+        assert np.linalg.norm(got - predicted) <= np.linalg.norm(measured - predicted) + 1e-9

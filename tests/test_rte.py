@@ -10,7 +10,13 @@ import pytest
 from rfqd_rt.maze import Box, Maze
 from rfqd_rt.planning import OccupancyGrid
 from rfqd_rt.pose import Pose2D
-from rfqd_rt.rte import RepertoireGP, choose_action, outcome_vector
+from rfqd_rt.rte import (
+    RepertoireGP,
+    censored_outcome,
+    choose_action,
+    distinct_directions,
+    outcome_vector,
+)
 
 # A hand-made repertoire: forward, backward, left, right 0.2 m, and a short forward step.
 DESCRIPTORS = np.array([[0.2, 0.0], [-0.2, 0.0], [0.0, 0.2], [0.0, -0.2], [0.05, 0.0]])
@@ -168,6 +174,38 @@ def test_a_noisier_observation_moves_the_predictions_less() -> None:
     assert doubted.displacement_var_m2()[0] > trusted.displacement_var_m2()[0]
     with pytest.raises(ValueError, match="noise_var"):
         gp().observe(0, blocked, noise_var=0.0)
+
+
+def test_a_blocked_move_is_learned_only_where_the_wall_cannot_explain_it() -> None:
+    east = np.array([[1.0, 0.0]])  # a wall ahead (+x), in the action's start frame
+    # Predicted 0.2 m ahead and 0.1 m left; stopped by the wall at 0.05 m, 0.12 m left.
+    learned = censored_outcome(outcome_vector(0.2, 0.1, 0.0), outcome_vector(0.05, 0.12, 0.3),
+                               east)  # fmt: skip
+    np.testing.assert_allclose(learned[:2], [0.2, 0.12])  # into the wall: the prediction's
+    np.testing.assert_allclose(learned[2:], outcome_vector(0, 0, 0.3)[2:])  # the turn seen
+    # Predicted to back away from the wall but it drifted into it: that is the controller's.
+    drifted = censored_outcome(outcome_vector(-0.1, 0.0, 0.0), outcome_vector(0.04, 0.0, 0.0),
+                               east)  # fmt: skip
+    np.testing.assert_allclose(drifted[:2], [0.04, 0.0])
+    # A corner (walls ahead and to the left): both shortfalls are the walls'.
+    corner = censored_outcome(outcome_vector(0.2, 0.2, 0.0), outcome_vector(0.02, 0.03, 0.0),
+                              np.array([[1.0, 0.0], [0.0, 1.0]]))  # fmt: skip
+    np.testing.assert_allclose(corner[:2], [0.2, 0.2])
+    # No wall: the observation as it is.
+    seen = outcome_vector(0.05, 0.12, 0.3)
+    no_wall = np.zeros((0, 2))
+    np.testing.assert_allclose(censored_outcome(outcome_vector(0.2, 0.1, 0), seen, no_wall), seen)
+
+
+def test_contact_normals_collapse_to_one_direction_per_wall() -> None:
+    tilt = math.radians(10)
+    normals = np.array([[1.0, 0.0], [math.cos(tilt), math.sin(tilt)], [0.0, 1.0], [1.0, 0.0]])
+    directions = distinct_directions(normals)
+    assert directions.shape == (2, 2)
+    np.testing.assert_allclose(np.linalg.norm(directions, axis=1), 1.0)
+    assert directions[0] @ np.array([1.0, 0.0]) > math.cos(math.radians(6))
+    np.testing.assert_allclose(directions[1], [0.0, 1.0])
+    assert distinct_directions(np.zeros((0, 2))).shape == (0, 2)
 
 
 def test_the_affine_prior_teaches_every_controller_what_a_few_did() -> None:
