@@ -330,6 +330,7 @@ def read_navigation(path: Path) -> dict:
         "trials": len(rows),
         "successes": sum(r["success"] in ("1", "True", "true") for r in rows),
         "actions": [int(r["actions"]) for r in rows],
+        "falls": sum(r.get("fell") == "1" for r in rows),  # no column before 2026-12-20
     }
 
 

@@ -218,6 +218,13 @@ class NavigationConfig:
         "touched wall's normal the controller is taken to go as far as predicted where the "
         "wall explains the shortfall; along the wall, and away from it, as observed",
     )
+    blocked_radius_m: float = key(
+        0.1,
+        "with censor_collisions, a blocked action's measured outcome still predicts its "
+        "controller (and its neighbours) when the robot is within this of where it started and "
+        "turned within 0.5 rad of its heading then: the wall is still in the way (m; 0: never)",
+        ge=0,
+    )
     clearance_m: float = key(
         0.0,
         "prefer the best controller whose straight move to its predicted end stays this far "

@@ -70,6 +70,7 @@ used at once, it made an intact robot's picks worse.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -182,6 +183,10 @@ class RepertoireGP:
             raise ValueError(f"prior_map_ridge = {prior_map_ridge!r}: must be >= 0")
         self.prior_map_ridge = prior_map_ridge
         self._fits_prior: list[bool] = []
+        self._measured: list[np.ndarray] = []  # the same arrays as _values unless censored
+        self._prior_mapped: np.ndarray | None = None
+        self._k_star = np.zeros((len(d), 0))
+        self._factors: list[tuple[np.ndarray, bool]] = []
         self.descriptors, self.prior = d, o
         self.length_scale_m = length_scale_m
         self.signal_var = np.array(
@@ -207,7 +212,7 @@ class RepertoireGP:
 
     def observe(
         self, index: int, outcome: np.ndarray, *, noise_var: float | None = None,
-        fits_prior: bool = True,
+        fits_prior: bool = True, measured: np.ndarray | None = None,
     ) -> None:  # fmt: skip
         """Controller ``index`` was executed and did ``outcome`` (dx, dy, cos, sin).
 
@@ -215,6 +220,8 @@ class RepertoireGP:
         larger one for an outcome the controller is only partly to blame for (a wall in the
         way) moves the predictions less. ``fits_prior``: whether the map of the prior
         (``prior_map_ridge``) is fitted to it and judged by it (not an outcome a wall bent).
+        ``measured``: when ``outcome`` is not what was measured (:func:`censored_outcome`),
+        the measurement, which :meth:`mean` can be asked to use instead (``measured_at``).
         """
         if not 0 <= index < len(self.descriptors):
             raise IndexError(f"controller {index}: the repertoire has {len(self.descriptors)}")
@@ -232,6 +239,7 @@ class RepertoireGP:
         self._values.append(value)
         self._noise.append(float(noise))
         self._fits_prior.append(bool(fits_prior))
+        self._measured.append(value if measured is None else np.asarray(measured, dtype=float))
         # The kernel's solves do not depend on the prior: made once, used for both.
         x = self.descriptors[self._observed]
         k, k_star = self._kernel(x, x), self._kernel(self.descriptors, x)  # (m, m), (n, m)
@@ -241,10 +249,13 @@ class RepertoireGP:
         s = self.signal_var[0]
         explained = s * s * np.einsum("nm,mn->n", k_star, cho_solve(factors[0], k_star.T))
         self._displacement_var = 2.0 * np.maximum(s - explained, 0.0)
-        self._mean_fixed = self._posterior(self.prior, k_star, factors)
-        mapped = self._mapped_prior()
+        self._k_star, self._factors = k_star, factors
+        self._mean_fixed = self._posterior(self.prior, self._values)
+        self._prior_mapped = self._mapped_prior()
         self._mean_mapped = (
-            self._mean_fixed if mapped is None else self._posterior(mapped, k_star, factors)
+            self._mean_fixed
+            if self._prior_mapped is None
+            else self._posterior(self._prior_mapped, self._values)
         )
 
     @property
@@ -297,26 +308,43 @@ class RepertoireGP:
         prior[:, 1] = a_im * px + a_re * py + b_im * unit_m
         return prior
 
-    def _posterior(
-        self, prior: np.ndarray, k_star: np.ndarray, factors: list[tuple[np.ndarray, bool]]
-    ) -> np.ndarray:
-        """The posterior mean over ``prior`` given every observation, (n, 4): per output,
-        ``prior + s K_* (s K + noise I)^-1 r`` with that output's signal variance ``s``."""
-        residual = np.stack(self._values) - prior[self._observed]  # (m, 4)
+    def _posterior(self, prior: np.ndarray, values: list[np.ndarray]) -> np.ndarray:
+        """The posterior mean over ``prior`` given ``values`` at the observed controllers,
+        (n, 4): per output, ``prior + s K_* (s K + noise I)^-1 r`` with that output's signal
+        variance ``s`` (the kernel's factors are the last observation's)."""
+        residual = np.stack(values) - prior[self._observed]  # (m, 4)
         mean = prior.copy()
-        for out, (s, factor) in enumerate(zip(self.signal_var, factors, strict=True)):
-            mean[:, out] += s * k_star @ cho_solve(factor, residual[:, out])
+        for out, (s, factor) in enumerate(zip(self.signal_var, self._factors, strict=True)):
+            mean[:, out] += s * self._k_star @ cho_solve(factor, residual[:, out])
         return mean
 
-    def mean_over_records(self) -> np.ndarray:
-        """The posterior mean over the recorded outcomes (the fixed prior), (n, 4), whichever
-        prior :meth:`mean` uses."""
-        return self._mean_fixed.copy()
+    def _with_measured(self, prior: np.ndarray, measured_at: Sequence[int]) -> np.ndarray:
+        values = list(self._values)
+        for k in measured_at:
+            values[k] = self._measured[k]
+        return self._posterior(prior, values)
 
-    def mean(self) -> np.ndarray:
+    def mean_over_records(self, measured_at: Sequence[int] = ()) -> np.ndarray:
+        """The posterior mean over the recorded outcomes (the fixed prior), (n, 4), whichever
+        prior :meth:`mean` uses; ``measured_at`` as :meth:`mean`'s."""
+        if not any(self._values[k] is not self._measured[k] for k in measured_at):
+            return self._mean_fixed.copy()
+        return self._with_measured(self.prior, measured_at)
+
+    def mean(self, measured_at: Sequence[int] = ()) -> np.ndarray:
         """Posterior mean outcome of every controller, (n, 4): over the mapped prior
-        when :attr:`uses_mapped_prior`, else over the records."""
-        return (self._mean_mapped if self.uses_mapped_prior else self._mean_fixed).copy()
+        when :attr:`uses_mapped_prior`, else over the records.
+
+        Args:
+            measured_at: observations (0-based, in the order observed) whose measured
+                outcome is used instead of the one learned (``observe``'s ``measured``):
+                the blocked actions that started where the robot is now, whose wall is
+                still in the way.
+        """
+        mapped = self.uses_mapped_prior and self._prior_mapped is not None
+        if not any(self._values[k] is not self._measured[k] for k in measured_at):
+            return (self._mean_mapped if mapped else self._mean_fixed).copy()
+        return self._with_measured(self._prior_mapped if mapped else self.prior, measured_at)
 
     def displacement_var_m2(self) -> np.ndarray:
         """Posterior variance of every controller's end point, var_dx + var_dy: (n,) (m^2).

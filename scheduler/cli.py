@@ -666,8 +666,9 @@ def _command_navigate(args: argparse.Namespace) -> int:
     except (FileNotFoundError, CheckpointError, MazeError, NoPathError, ValueError,
             FleetError) as err:  # fmt: skip
         raise CommandError(str(err)) from None
-    reached = sum(r.success for r in results)
-    print(f"{reached} of {len(results)} trials reached the goal; results, paths.png and "
+    reached, fell = sum(r.success for r in results), sum(r.fell for r in results)
+    falls = f", {fell} ended in a fall" if fell else ""
+    print(f"{reached} of {len(results)} trials reached the goal{falls}; results, paths.png and "
           f"recordings in {folder}")  # fmt: skip
     return 0
 

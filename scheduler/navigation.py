@@ -15,6 +15,11 @@ actions have been taken, or no controller can move without crossing a wall:
    another floor. A touch of a wall during the action counts as a collision; the trial goes
    on (the walls are solid in the simulation) unless ``navigation.stop_on_collision``.
 
+A trial also ends, failed, when the robot falls: its estimated tilt past
+``robot.fall_tilt_rad`` during an action (the action is stopped within a control period), as
+the daemon's watchdog stops a run. A robot on its back still walks, mirrored, and was seen
+to wander 60 actions that way before a trial counted falls.
+
 Each trial is recorded as a run of its own under ``<run>/navigation/<id>/trial-<k>/``
 (``run.mcap`` with ``/mocap``, ``/state``, ``/joints``, ``/command`` and one ``/episode``
 per action; replayable with ``rfqd-rt replay``), next to ``results.csv`` and a PNG of the
@@ -27,9 +32,10 @@ import asyncio
 import csv
 import dataclasses
 import datetime
+import functools
 import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
@@ -162,6 +168,7 @@ class TrialResult:
     stop_reason: str
     path_xy: list[tuple[float, float]] = field(default_factory=list)  # estimated, per frame
     action_ends_xy: list[tuple[float, float]] = field(default_factory=list)
+    fell: bool = False  # the trial ended for a fall (robot.fall_tilt_rad)
 
 
 def leg_joints(leg: int) -> list[int]:
@@ -251,6 +258,9 @@ async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator,
     def pose_now() -> Pose2D:
         return estimator.estimate(clock.now_s()).pose2d()
 
+    blocked_starts: list[Pose2D | None] = []  # per GP observation: a censored one's start
+    fall = functools.partial(_fall, estimator, fall_tilt_rad=config.robot.fall_tilt_rad)
+
     for action in range(nav.max_actions + 1):
         pose = pose_now()
         result.distance_to_goal_m = math.dist((pose.x_m, pose.y_m), maze.goal)
@@ -281,46 +291,55 @@ async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator,
                 uncertainty_weight=nav.uncertainty_weight, clear_grid=clear,
             )  # fmt: skip
 
-        predicted = gp.mean()
+        # A censored action's wall is still there for a pick from about where it started.
+        here_blocked = [
+            k for k, start in enumerate(blocked_starts)
+            if start is not None and _near(start, pose, nav.blocked_radius_m)
+        ]  # fmt: skip
+        predicted = gp.mean(here_blocked)
         choice = choose(predicted)
         mapped = ", mapped prior" if gp.uses_mapped_prior else ""  # what chose, for the record
         if choice is None and gp.uses_mapped_prior:
             # A map that shrinks every move can leave none that gets out of a wall's
             # collision band (a damaged trial stopped there, seed 0): ask the records.
-            predicted = gp.mean_over_records()
+            predicted = gp.mean_over_records(here_blocked)
             choice = choose(predicted)
             mapped = ", records: the mapped prior had no clear move"
         if choice is None:
             result.stop_reason = "no controller moves without crossing a wall"
             return
-        ticks = _ActionTicks(bus, world, action)
+        ticks = _ActionTicks(bus, world, action, fall=fall)
         genotype = repertoire.genotypes[choice.index]
         trace = await execute_controller(
             robot, PeriodicGaitController(genotype, config.controller), clock,
             control_hz=config.robot.control_hz, duration_s=config.controller.execution_s,
-            on_tick=ticks,
+            on_tick=ticks, stop=ticks.fallen,
         )  # fmt: skip
         end = pose_now()
         moved = end.relative_to(pose)
         guess = predicted[choice.index]
-        if nav.learning and (nav.learn_from_collisions or not ticks.touched):
+        if nav.learning and ticks.fall is None and (nav.learn_from_collisions or not ticks.touched):
             doubted = ticks.touched and nav.collision_noise_var > 0
-            outcome = outcome_vector(moved.x_m, moved.y_m, moved.yaw_rad)
-            if ticks.touched and nav.censor_collisions:
-                outcome = censored_outcome(guess, outcome, ticks.into_walls(pose.yaw_rad))
+            measured = outcome_vector(moved.x_m, moved.y_m, moved.yaw_rad)
+            censored = ticks.touched and nav.censor_collisions
+            outcome = (censored_outcome(guess, measured, ticks.into_walls(pose.yaw_rad))
+                       if censored else measured)  # fmt: skip
             gp.observe(choice.index, outcome,
                        noise_var=nav.collision_noise_var if doubted else None,
-                       fits_prior=not ticks.touched)  # fmt: skip
+                       fits_prior=not ticks.touched, measured=measured)  # fmt: skip
+            blocked_starts.append(pose if censored else None)
         result.actions += 1
         result.collisions += int(ticks.touched)
         result.action_ends_xy.append((end.x_m, end.y_m))
-        if ticks.touched and nav.stop_on_collision:
+        if ticks.fall is not None or (ticks.touched and nav.stop_on_collision):
             result.distance_to_goal_m = math.dist((end.x_m, end.y_m), maze.goal)
             result.time_s = clock.now_s() - started
-            result.stop_reason = "collision"
+            result.stop_reason = "collision" if ticks.fall is None else ticks.fall
+            result.fell = ticks.fall is not None
         bus.publish(msg.EpisodeMessage(
             index=action, mode="explore", reason=f"rte: waypoint ({waypoint[0]:+.2f}, "
-            f"{waypoint[1]:+.2f}){mapped}", outcome="completed", genotype=genotype.tolist(),
+            f"{waypoint[1]:+.2f}){mapped}", outcome="completed" if trace.completed else "preempted",
+            genotype=genotype.tolist(),
             start=msg.PoseMessage(x_m=pose.x_m, y_m=pose.y_m, yaw_rad=pose.yaw_rad),
             end=msg.PoseMessage(x_m=end.x_m, y_m=end.y_m, yaw_rad=end.yaw_rad),
             descriptor_m=(moved.x_m, moved.y_m),
@@ -329,16 +348,41 @@ async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator,
             end_s=trace.end_s, missed_ticks=trace.missed_ticks,
             max_lateness_s=trace.max_lateness_s, model_version=0,
         ))  # fmt: skip
-        if result.stop_reason == "collision":
+        if result.stop_reason == "collision" or result.fell:
             return
+
+
+# A blocked action's measured outcome predicts its controller from within
+# navigation.blocked_radius_m of where it started, if the robot is also turned within this of
+# its heading then (the wall is then where it was, in the robot's frame).
+BLOCKED_TURN_RAD = 0.5
+
+
+def _fall(estimator: KalmanPoseEstimator, t_s: float, fall_tilt_rad: float) -> str | None:
+    """Why the robot counts as fallen at ``t_s`` (its estimated tilt), or None."""
+    tilt = estimator.estimate(t_s).tilt_rad
+    return f"fell: tilt {tilt:.2f} rad > {fall_tilt_rad} rad" if tilt > fall_tilt_rad else None
+
+
+def _near(start: Pose2D, pose: Pose2D, radius_m: float) -> bool:
+    turn = abs(math.remainder(pose.yaw_rad - start.yaw_rad, math.tau))
+    return math.dist((start.x_m, start.y_m), (pose.x_m, pose.y_m)) <= radius_m and (
+        turn <= BLOCKED_TURN_RAD
+    )
 
 
 class _ActionTicks:
     """Every control tick of an action: /joints and /command, and whether a wall was hit."""
 
-    def __init__(self, bus: Bus, world: QuteeSimulation, action: int) -> None:
+    def __init__(
+        self, bus: Bus, world: QuteeSimulation, action: int,
+        fall: Callable[[float], str | None] = lambda t_s: None,
+    ) -> None:  # fmt: skip
         self.bus, self.world, self.action = bus, world, action
         self.touched = False
+        self._judge_fall = fall
+        self.fall: str | None = None  # why the robot counts as fallen, once it does
+        self.fallen = asyncio.Event()  # stops the action
         self._normals: list[tuple[float, float]] = []  # into the walls touched, world frame
 
     def into_walls(self, yaw_rad: float) -> np.ndarray:
@@ -356,6 +400,10 @@ class _ActionTicks:
         self.bus.publish(
             msg.CommandMessage(time_s=time_s, episode=self.action, targets_rad=targets.tolist())
         )
+        if self.fall is None:
+            self.fall = self._judge_fall(time_s)
+            if self.fall is not None:
+                self.fallen.set()
         if self.world.touching_walls():
             self.touched = True
             self._normals.extend(self.world.wall_contact_normals())
@@ -432,10 +480,13 @@ def _write_results(path: Path, results: Sequence[TrialResult]) -> None:
                 "actions",
                 "time_s",
                 "collisions",
+                "fell",
                 "distance_to_goal_m",
                 "stop_reason",
             ]
         )
         for r in results:
-            writer.writerow([r.trial, int(r.success), r.actions, f"{r.time_s:.1f}", r.collisions,
-                             f"{r.distance_to_goal_m:.3f}", r.stop_reason])  # fmt: skip
+            writer.writerow([
+                r.trial, int(r.success), r.actions, f"{r.time_s:.1f}", r.collisions, int(r.fell),
+                f"{r.distance_to_goal_m:.3f}", r.stop_reason,
+            ])  # fmt: skip

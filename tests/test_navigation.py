@@ -214,7 +214,7 @@ def test_when_the_mapped_prior_has_no_clear_move_the_records_are_asked(
     # A map that sends every move 10 m away, out of the arena: no move is clear of a wall.
     monkeypatch.setattr(RepertoireGP, "uses_mapped_prior", property(lambda gp: True))
     away = np.array([10.0, 10.0, 0.0, 0.0])
-    monkeypatch.setattr(RepertoireGP, "mean", lambda gp: gp.mean_over_records() + away)
+    monkeypatch.setattr(RepertoireGP, "mean", lambda gp, *_: gp.mean_over_records() + away)
     repertoire, _ = load_repertoire(small_run)
     record = RunDirectory.at(tmp_path / "fallback")
     result = run_trial(parse_config("", box_trial_overrides(3)), box_maze(1.5), repertoire,
@@ -263,3 +263,27 @@ def test_a_censored_collision_is_learned_nearer_its_prediction(
     assert any(np.linalg.norm(got - measured) > 1e-3 for _, measured, got in actions)
     for predicted, measured, got in actions:
         assert np.linalg.norm(got - predicted) <= np.linalg.norm(measured - predicted) + 1e-9
+
+
+def test_a_trial_ends_when_the_robot_falls(small_run: Path, tmp_path) -> None:
+    from scheduler.navigation import load_repertoire, run_trial
+
+    # Any gait tilts the body a little: with a fall limit of 0.005 rad the first action
+    # is a fall, stopped early, not learned, and the trial fails for it.
+    repertoire, _ = load_repertoire(small_run)
+    record = RunDirectory.at(tmp_path / "fall")
+    config = parse_config("", [*box_trial_overrides(5), "robot.fall_tilt_rad=0.005"])
+    result = run_trial(config, box_maze(1.5), repertoire, trial=0, record_in=record)
+    assert result.fell
+    assert not result.success
+    assert result.actions == 1
+    assert result.stop_reason.startswith("fell: tilt ")
+    assert result.stop_reason.endswith(" rad > 0.005 rad")
+    (episode,) = [json.loads(m.data) for m in read_recording(record.path / "run.mcap").messages
+                  if m.key.endswith("/episode")]  # fmt: skip
+    assert episode["outcome"] == "preempted"
+    assert episode["end_s"] - episode["start_s"] < config.controller.execution_s
+    upright = run_trial(parse_config("", box_trial_overrides(2)), box_maze(1.5), repertoire,
+                        trial=0)  # fmt: skip
+    assert not upright.fell
+    assert upright.actions == 2
