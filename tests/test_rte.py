@@ -197,6 +197,23 @@ def test_a_blocked_move_is_learned_only_where_the_wall_cannot_explain_it() -> No
     np.testing.assert_allclose(censored_outcome(outcome_vector(0.2, 0.1, 0), seen, no_wall), seen)
 
 
+def test_a_censored_observation_keeps_its_measurement_for_where_the_wall_still_is() -> None:
+    measured = outcome_vector(0.02, 0.0, 0.0)  # forward, stopped by a wall after 2 cm
+    learned = censored_outcome(OUTCOMES[0], measured, np.array([[1.0, 0.0]]))
+    model = gp()
+    model.observe(0, learned, measured=measured)
+    model.observe(2, OUTCOMES[2])  # uncensored: its measurement is what was learned
+    # Elsewhere the controller is its record (the wall explained the shortfall) ...
+    assert model.mean()[0, 0] == pytest.approx(0.2, abs=1e-3)
+    # ... where the wall still is, it is what it did there, and so is its neighbour (the
+    # short forward step, 0.15 m away in descriptor space) a little.
+    there = model.mean(measured_at=[0])
+    assert there[0, 0] == pytest.approx(0.02, abs=0.01)
+    assert there[4, 0] < model.mean()[4, 0] - 0.01
+    np.testing.assert_allclose(model.mean(measured_at=[1]), model.mean())
+    np.testing.assert_allclose(model.mean_over_records([0]), there)
+
+
 def test_contact_normals_collapse_to_one_direction_per_wall() -> None:
     tilt = math.radians(10)
     normals = np.array([[1.0, 0.0], [math.cos(tilt), math.sin(tilt)], [0.0, 1.0], [1.0, 0.0]])
