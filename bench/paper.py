@@ -469,7 +469,7 @@ def table(cells: list[Cell], args: argparse.Namespace, state: State) -> str:
         lines += [
             "",
             "Navigation: goals reached / trials over all seeds, median actions (failures count "
-            "their actions).",
+            "their actions), trials ended by a fall.",
             "",
             "| variant | " + " | ".join(cases) + " |",
             "|---" * (1 + len(cases)) + "|",
@@ -484,7 +484,9 @@ def table(cells: list[Cell], args: argparse.Namespace, state: State) -> str:
                 hits = sum(r["successes"] for r in results)
                 trials = sum(r["trials"] for r in results)
                 actions = [a for r in results for a in r["actions"]]
-                row.append(f"{hits}/{trials}, {statistics.median(actions):g} actions")
+                falls = sum(r.get("falls", 0) for r in results)
+                fell = f", {falls} fell" if falls else ""
+                row.append(f"{hits}/{trials}, {statistics.median(actions):g} actions{fell}")
             lines.append(f"| {v} | " + " | ".join(row) + " |")
     for v in variants:
         if v in MATCHED:

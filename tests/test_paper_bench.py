@@ -239,3 +239,17 @@ def test_the_table_gives_the_models_picks_per_variant(tmp_path: Path, monkeypatc
                       "2.75 (2.50-3.00) | 1.00 (0.98-1.02) |"]  # fmt: skip
     # no-da has no model: no row of picks.
     assert not any(line.startswith("| no-da |") and " cm |" in line for line in table.splitlines())
+
+
+def test_navigation_results_count_falls_with_or_without_the_column(tmp_path: Path) -> None:
+    paper = paper_module()
+    new = tmp_path / "new.csv"
+    new.write_text("trial,success,actions,time_s,collisions,fell,distance_to_goal_m,stop_reason\n"
+                   "0,1,12,60.0,3,0,0.040,goal\n"
+                   "1,0,35,170.2,30,1,0.900,fell: tilt 1.20 rad > 1.0 rad\n")  # fmt: skip
+    assert paper.read_navigation(new) == {"trials": 2, "successes": 1, "actions": [12, 35],
+                                          "falls": 1}  # fmt: skip
+    old = tmp_path / "old.csv"  # written before trials could end in a fall
+    old.write_text("trial,success,actions,time_s,collisions,distance_to_goal_m,stop_reason\n"
+                   "0,1,12,60.0,3,0.040,goal\n")  # fmt: skip
+    assert paper.read_navigation(old)["falls"] == 0
