@@ -15,10 +15,14 @@ actions have been taken, or no controller can move without crossing a wall:
    another floor. A touch of a wall during the action counts as a collision; the trial goes
    on (the walls are solid in the simulation) unless ``navigation.stop_on_collision``.
 
-A trial also ends, failed, when the robot falls: its estimated tilt past
-``robot.fall_tilt_rad`` during an action (the action is stopped within a control period), as
-the daemon's watchdog stops a run. A robot on its back still walks, mirrored, and was seen
-to wander 60 actions that way before a trial counted falls.
+The daemon's tilt rules hold in a trial too (:class:`scheduler.watchdog.Watchdog`, judged on
+every control tick): a body *tipping* (tilt above ``watchdog.tip_min_tilt_rad`` and, at its
+rate, past ``robot.fall_tilt_rad`` within ``watchdog.tip_horizon_s``) stops the action, the
+robot crouches for ``watchdog.tip_crouch_s`` and stands, and the trial goes on; that action
+is not learned, and its controller is not taken again from within
+``navigation.blocked_radius_m`` of where it tipped. A *fall* (tilt past the limit) ends the
+trial, failed. Why: in the mazes the robot climbs a wall and flips over, and a robot on its
+back still walks, mirrored (one trial wandered 60 actions that way before trials checked).
 
 Each trial is recorded as a run of its own under ``<run>/navigation/<id>/trial-<k>/``
 (``run.mcap`` with ``/mocap``, ``/state``, ``/joints``, ``/command`` and one ``/episode``
@@ -54,7 +58,7 @@ from rfqd_rt.config import (
     config_from_mapping,
     config_to_mapping,
 )
-from rfqd_rt.controller import JOINTS_PER_LEG, N_LEGS, PeriodicGaitController
+from rfqd_rt.controller import JOINTS_PER_LEG, N_LEGS, PeriodicGaitController, crouch_targets
 from rfqd_rt.maze import Maze
 from rfqd_rt.planning import NoPathError, OccupancyGrid, astar, waypoint_along
 from rfqd_rt.pose import Pose2D
@@ -74,6 +78,7 @@ from scheduler.estimator import KalmanPoseEstimator
 from scheduler.execution import execute_controller
 from scheduler.pose_tracking import PoseTracker
 from scheduler.recording import RunRecorder
+from scheduler.watchdog import SafetyCause, SafetyVerdict, Watchdog
 
 __all__ = ["Repertoire", "TrialResult", "load_repertoire", "navigate", "run_trial"]
 
@@ -169,6 +174,7 @@ class TrialResult:
     path_xy: list[tuple[float, float]] = field(default_factory=list)  # estimated, per frame
     action_ends_xy: list[tuple[float, float]] = field(default_factory=list)
     fell: bool = False  # the trial ended for a fall (robot.fall_tilt_rad)
+    tip_preemptions: int = 0  # actions stopped because the body was tipping
 
 
 def leg_joints(leg: int) -> list[int]:
@@ -259,7 +265,16 @@ async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator,
         return estimator.estimate(clock.now_s()).pose2d()
 
     blocked_starts: list[Pose2D | None] = []  # per GP observation: a censored one's start
-    fall = functools.partial(_fall, estimator, fall_tilt_rad=config.robot.fall_tilt_rad)
+    tipped: list[tuple[Pose2D, int]] = []  # where an action was stopped for tipping, and whose
+    watchdog = Watchdog(
+        exploration_radius_m=config.zones.exploration_radius_m,
+        recovery_radius_m=config.zones.recovery_radius_m,
+        fall_tilt_rad=config.robot.fall_tilt_rad, mocap_stale_s=config.watchdog.mocap_stale_s,
+        preempt_on_exploration_exit=False, max_coast_s=config.watchdog.max_coast_s,
+        tip_min_tilt_rad=config.watchdog.tip_min_tilt_rad,
+        tip_horizon_s=config.watchdog.tip_horizon_s,
+    )  # fmt: skip
+    judge = functools.partial(_tilt_verdict, watchdog, estimator)
 
     for action in range(nav.max_actions + 1):
         pose = pose_now()
@@ -296,29 +311,41 @@ async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator,
             k for k, start in enumerate(blocked_starts)
             if start is not None and _near(start, pose, nav.blocked_radius_m)
         ]  # fmt: skip
-        predicted = gp.mean(here_blocked)
+        # A controller that tipped the robot near here is taken not to move from here.
+        tipped_here = [i for start, i in tipped if _near(start, pose, nav.blocked_radius_m)]
+
+        def predict(mean: np.ndarray, tipped_here: list[int] = tipped_here) -> np.ndarray:
+            mean[tipped_here, :2] = 0.0
+            return mean
+
+        predicted = predict(gp.mean(here_blocked))
         choice = choose(predicted)
         mapped = ", mapped prior" if gp.uses_mapped_prior else ""  # what chose, for the record
         if choice is None and gp.uses_mapped_prior:
             # A map that shrinks every move can leave none that gets out of a wall's
             # collision band (a damaged trial stopped there, seed 0): ask the records.
-            predicted = gp.mean_over_records(here_blocked)
+            predicted = predict(gp.mean_over_records(here_blocked))
             choice = choose(predicted)
             mapped = ", records: the mapped prior had no clear move"
         if choice is None:
             result.stop_reason = "no controller moves without crossing a wall"
             return
-        ticks = _ActionTicks(bus, world, action, fall=fall)
+        ticks = _ActionTicks(bus, world, action, judge=judge)
         genotype = repertoire.genotypes[choice.index]
         trace = await execute_controller(
             robot, PeriodicGaitController(genotype, config.controller), clock,
             control_hz=config.robot.control_hz, duration_s=config.controller.execution_s,
-            on_tick=ticks, stop=ticks.fallen,
+            on_tick=ticks, stop=ticks.stopped,
         )  # fmt: skip
+        if ticks.tipped is not None and ticks.fall is None:
+            result.tip_preemptions += 1
+            tipped.append((pose, choice.index))
+            ticks.fall = await _crouch_then_stand(robot, clock, config, judge)
         end = pose_now()
         moved = end.relative_to(pose)
         guess = predicted[choice.index]
-        if nav.learning and ticks.fall is None and (nav.learn_from_collisions or not ticks.touched):
+        learnable = ticks.fall is None and ticks.tipped is None
+        if nav.learning and learnable and (nav.learn_from_collisions or not ticks.touched):
             doubted = ticks.touched and nav.collision_noise_var > 0
             measured = outcome_vector(moved.x_m, moved.y_m, moved.yaw_rad)
             censored = ticks.touched and nav.censor_collisions
@@ -358,10 +385,27 @@ async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator,
 BLOCKED_TURN_RAD = 0.5
 
 
-def _fall(estimator: KalmanPoseEstimator, t_s: float, fall_tilt_rad: float) -> str | None:
-    """Why the robot counts as fallen at ``t_s`` (its estimated tilt), or None."""
-    tilt = estimator.estimate(t_s).tilt_rad
-    return f"fell: tilt {tilt:.2f} rad > {fall_tilt_rad} rad" if tilt > fall_tilt_rad else None
+def _tilt_verdict(watchdog: Watchdog, estimator: KalmanPoseEstimator, t_s: float) -> SafetyVerdict:
+    """The watchdog's verdict on the estimated tilt at ``t_s`` (a fall, tipping, or fine; a
+    maze has no zones)."""
+    state = estimator.estimate(t_s)
+    return watchdog.judge_state(distance_from_centre_m=0.0, tilt_rad=state.tilt_rad,
+                                exploring=True, tilt_rate_rad_s=state.tilt_rate_rad_s)  # fmt: skip
+
+
+async def _crouch_then_stand(
+    robot: SimulatedQutee, clock: LoopClock, config: ExperimentConfig,
+    judge: Callable[[float], SafetyVerdict],
+) -> str | None:  # fmt: skip
+    """After a tipping stop, as the daemon does: crouch ``watchdog.tip_crouch_s``, then stand.
+    Returns why the robot counts as fallen by then, or None."""
+    watchdog = config.watchdog
+    if watchdog.tip_crouch_s > 0:
+        await robot.send_joint_targets(crouch_targets(watchdog.tip_crouch_elbow_rad))
+        await clock.sleep_until(clock.now_s() + watchdog.tip_crouch_s)
+    await robot.stand()
+    verdict = judge(clock.now_s())
+    return verdict.detail if verdict.cause is SafetyCause.FALL else None
 
 
 def _near(start: Pose2D, pose: Pose2D, radius_m: float) -> bool:
@@ -376,13 +420,14 @@ class _ActionTicks:
 
     def __init__(
         self, bus: Bus, world: QuteeSimulation, action: int,
-        fall: Callable[[float], str | None] = lambda t_s: None,
+        judge: Callable[[float], SafetyVerdict] | None = None,
     ) -> None:  # fmt: skip
         self.bus, self.world, self.action = bus, world, action
         self.touched = False
-        self._judge_fall = fall
+        self._judge = judge
         self.fall: str | None = None  # why the robot counts as fallen, once it does
-        self.fallen = asyncio.Event()  # stops the action
+        self.tipped: str | None = None  # why the action was stopped for tipping
+        self.stopped = asyncio.Event()  # stops the action (a fall or tipping)
         self._normals: list[tuple[float, float]] = []  # into the walls touched, world frame
 
     def into_walls(self, yaw_rad: float) -> np.ndarray:
@@ -400,10 +445,14 @@ class _ActionTicks:
         self.bus.publish(
             msg.CommandMessage(time_s=time_s, episode=self.action, targets_rad=targets.tolist())
         )
-        if self.fall is None:
-            self.fall = self._judge_fall(time_s)
-            if self.fall is not None:
-                self.fallen.set()
+        if self._judge is not None and not self.stopped.is_set():
+            verdict = self._judge(time_s)
+            if verdict.cause is SafetyCause.FALL:
+                self.fall = verdict.detail
+            elif verdict.cause is SafetyCause.TIPPING:
+                self.tipped = verdict.detail
+            if self.fall is not None or self.tipped is not None:
+                self.stopped.set()
         if self.world.touching_walls():
             self.touched = True
             self._normals.extend(self.world.wall_contact_normals())
@@ -481,6 +530,7 @@ def _write_results(path: Path, results: Sequence[TrialResult]) -> None:
                 "time_s",
                 "collisions",
                 "fell",
+                "tip_preemptions",
                 "distance_to_goal_m",
                 "stop_reason",
             ]
@@ -488,5 +538,6 @@ def _write_results(path: Path, results: Sequence[TrialResult]) -> None:
         for r in results:
             writer.writerow([
                 r.trial, int(r.success), r.actions, f"{r.time_s:.1f}", r.collisions, int(r.fell),
+                r.tip_preemptions,
                 f"{r.distance_to_goal_m:.3f}", r.stop_reason,
             ])  # fmt: skip

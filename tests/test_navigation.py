@@ -277,7 +277,7 @@ def test_a_trial_ends_when_the_robot_falls(small_run: Path, tmp_path) -> None:
     assert result.fell
     assert not result.success
     assert result.actions == 1
-    assert result.stop_reason.startswith("fell: tilt ")
+    assert result.stop_reason.startswith("fall: tilt ")
     assert result.stop_reason.endswith(" rad > 0.005 rad")
     (episode,) = [json.loads(m.data) for m in read_recording(record.path / "run.mcap").messages
                   if m.key.endswith("/episode")]  # fmt: skip
@@ -287,3 +287,27 @@ def test_a_trial_ends_when_the_robot_falls(small_run: Path, tmp_path) -> None:
                         trial=0)  # fmt: skip
     assert not upright.fell
     assert upright.actions == 2
+
+
+def test_a_tipping_action_is_stopped_and_the_trial_goes_on(small_run: Path, tmp_path) -> None:
+    from scheduler.navigation import load_repertoire, run_trial
+
+    # Any tilt counts as tipping here (above 0.001 rad and, at any rate, past the fall limit
+    # within 100 s), the fall limit stays: every action is stopped, crouched from, not
+    # learned, and the trial runs to its action limit.
+    repertoire, _ = load_repertoire(small_run)
+    record = RunDirectory.at(tmp_path / "tip")
+    config = parse_config("", [*box_trial_overrides(3), "watchdog.tip_min_tilt_rad=0.001",
+                               "watchdog.tip_horizon_s=100"])  # fmt: skip
+    result = run_trial(config, box_maze(1.5), repertoire, trial=0, record_in=record)
+    assert not result.fell
+    assert result.actions == result.tip_preemptions == 3
+    assert result.stop_reason == "3 actions"
+    episodes = [json.loads(m.data) for m in read_recording(record.path / "run.mcap").messages
+                if m.key.endswith("/episode")]  # fmt: skip
+    assert [e["outcome"] for e in episodes] == ["preempted"] * 3
+    for e in episodes:  # nothing learned: every prediction is the controller's record
+        i = int(np.flatnonzero((repertoire.genotypes == e["genotype"]).all(axis=1))[0])
+        recorded = repertoire.descriptors[i]
+        tipped_here = np.allclose(e["predicted_descriptor_m"], 0.0)
+        assert tipped_here or np.allclose(e["predicted_descriptor_m"], recorded)
