@@ -65,6 +65,19 @@ alike) moves the whole prior with the first few of them; the GP corrects what it
 explain. It is used only once the GP over the records has missed those actions by
 :data:`MAP_MISS_FACTOR` times what its own variance expects, and the mapped one by less:
 used at once, it made an intact robot's picks worse.
+
+*A blocked outcome, censored* (``navigation.censor_collisions``, :func:`censored_outcome`).
+Learned as it is, an action a wall stopped teaches the GP that its controller, and every
+controller near it in descriptor space, goes nowhere, everywhere: along a wall, forty such
+actions left nothing predicted to leave it (the wall trap). Ignored
+(``learn_from_collisions = false``), a damaged robot, whose every action touches a wall,
+learns nothing. Censored, the action teaches what the wall cannot explain: along each
+touched wall's normal the controller went at least as far as measured, so the prediction is
+kept where it says further; along the wall and away from it the measurement is learned.
+The wall is still there for the next pick from about the same place, so there the
+measurement itself predicts the controller (:meth:`RepertoireGP.mean`'s ``measured_at``):
+learned only as censored, one controller was picked 60 times in a corner, every time
+stopped by the same wall.
 """
 
 from __future__ import annotations
