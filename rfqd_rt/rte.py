@@ -386,6 +386,7 @@ def choose_action(
     displacement_var_m2: np.ndarray | None = None,
     uncertainty_weight: float = 0.0,
     clear_grid: OccupancyGrid | None = None,
+    allowed: np.ndarray | None = None,
 ) -> ActionChoice | None:
     """The controller expected to land nearest ``waypoint`` without crossing a wall.
 
@@ -399,9 +400,10 @@ def choose_action(
         clear_grid: if given, the best-scoring free move that also stays on free cells of
             this (more inflated) grid is taken, and only if there is none the best free move
             (module docstring).
+        allowed: (n,) bool, the controllers that may be chosen (None: all).
 
     Returns:
-        The choice, or None if every move would cross a blocked cell.
+        The choice, or None if every allowed move would cross a blocked cell.
     """
     if uncertainty_weight < 0.0:
         raise ValueError(f"uncertainty_weight = {uncertainty_weight!r}: must be >= 0")
@@ -417,7 +419,11 @@ def choose_action(
     free = 0
     best = None
     best_clear = None
+    if allowed is not None and np.shape(allowed) != distance.shape:
+        raise ValueError(f"allowed: shape {np.shape(allowed)}, need {distance.shape}")
     for i in np.argsort(score, kind="stable"):
+        if allowed is not None and not allowed[i]:
+            continue
         end_xy = (float(ex[i]), float(ey[i]))
         if not grid.segment_free(here, end_xy):
             continue

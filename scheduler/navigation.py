@@ -19,10 +19,11 @@ The daemon's tilt rules hold in a trial too (:class:`scheduler.watchdog.Watchdog
 every control tick): a body *tipping* (tilt above ``watchdog.tip_min_tilt_rad`` and, at its
 rate, past ``robot.fall_tilt_rad`` within ``watchdog.tip_horizon_s``) stops the action, the
 robot crouches for ``watchdog.tip_crouch_s`` and stands, and the trial goes on; that action
-is not learned, and its controller is not taken again from within
-``navigation.blocked_radius_m`` of where it tipped. A *fall* (tilt past the limit) ends the
-trial, failed. Why: in the mazes the robot climbs a wall and flips over, and a robot on its
-back still walks, mirrored (one trial wandered 60 actions that way before trials checked).
+is not learned, and neither its controller nor any within ``imagination.tip_ban_radius`` of
+its genotype is taken again in the trial (the daemon's ban). A *fall* (tilt past the limit)
+ends the trial, failed. Why: in the mazes the robot climbs a wall and flips over, a damaged
+one flips in the open, and a robot on its back still walks, mirrored (one trial wandered 60
+actions that way before trials checked).
 
 Each trial is recorded as a run of its own under ``<run>/navigation/<id>/trial-<k>/``
 (``run.mcap`` with ``/mocap``, ``/state``, ``/joints``, ``/command`` and one ``/episode``
@@ -59,6 +60,7 @@ from rfqd_rt.config import (
     config_to_mapping,
 )
 from rfqd_rt.controller import JOINTS_PER_LEG, N_LEGS, PeriodicGaitController, crouch_targets
+from rfqd_rt.imagination import near_any
 from rfqd_rt.maze import Maze
 from rfqd_rt.planning import NoPathError, OccupancyGrid, astar, waypoint_along
 from rfqd_rt.pose import Pose2D
@@ -265,7 +267,7 @@ async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator,
         return estimator.estimate(clock.now_s()).pose2d()
 
     blocked_starts: list[Pose2D | None] = []  # per GP observation: a censored one's start
-    tipped: list[tuple[Pose2D, int]] = []  # where an action was stopped for tipping, and whose
+    allowed = np.ones(len(repertoire), dtype=bool)  # not banned for tipping the robot
     watchdog = Watchdog(
         exploration_radius_m=config.zones.exploration_radius_m,
         recovery_radius_m=config.zones.recovery_radius_m,
@@ -299,11 +301,14 @@ async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator,
         waypoint = waypoint_along(path, nav.waypoint_distance_m)
 
         def choose(
-            predicted: np.ndarray, pose: Pose2D = pose, waypoint: tuple[float, float] = waypoint
+            predicted: np.ndarray,
+            pose: Pose2D = pose,
+            waypoint: tuple[float, float] = waypoint,
+            allowed: np.ndarray = allowed,
         ) -> ActionChoice | None:
             return choose_action(
                 pose, predicted, waypoint, moves, displacement_var_m2=gp.displacement_var_m2(),
-                uncertainty_weight=nav.uncertainty_weight, clear_grid=clear,
+                uncertainty_weight=nav.uncertainty_weight, clear_grid=clear, allowed=allowed,
             )  # fmt: skip
 
         # A censored action's wall is still there for a pick from about where it started.
@@ -311,24 +316,20 @@ async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator,
             k for k, start in enumerate(blocked_starts)
             if start is not None and _near(start, pose, nav.blocked_radius_m)
         ]  # fmt: skip
-        # A controller that tipped the robot near here is taken not to move from here.
-        tipped_here = [i for start, i in tipped if _near(start, pose, nav.blocked_radius_m)]
-
-        def predict(mean: np.ndarray, tipped_here: list[int] = tipped_here) -> np.ndarray:
-            mean[tipped_here, :2] = 0.0
-            return mean
-
-        predicted = predict(gp.mean(here_blocked))
+        predicted = gp.mean(here_blocked)
         choice = choose(predicted)
         mapped = ", mapped prior" if gp.uses_mapped_prior else ""  # what chose, for the record
         if choice is None and gp.uses_mapped_prior:
             # A map that shrinks every move can leave none that gets out of a wall's
             # collision band (a damaged trial stopped there, seed 0): ask the records.
-            predicted = predict(gp.mean_over_records(here_blocked))
+            predicted = gp.mean_over_records(here_blocked)
             choice = choose(predicted)
             mapped = ", records: the mapped prior had no clear move"
         if choice is None:
-            result.stop_reason = "no controller moves without crossing a wall"
+            result.stop_reason = (
+                "no controller moves without crossing a wall" if allowed.any()
+                else "every controller is banned for tipping the robot (or near one that did)"
+            )  # fmt: skip
             return
         ticks = _ActionTicks(bus, world, action, judge=judge)
         genotype = repertoire.genotypes[choice.index]
@@ -339,7 +340,10 @@ async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator,
         )  # fmt: skip
         if ticks.tipped is not None and ticks.fall is None:
             result.tip_preemptions += 1
-            tipped.append((pose, choice.index))
+            # The daemon's ban (imagination.tip_ban_radius): its close relatives tip too.
+            allowed[choice.index] = False
+            allowed &= ~near_any(repertoire.genotypes, genotype[None, :],
+                                 config.imagination.tip_ban_radius)  # fmt: skip
             ticks.fall = await _crouch_then_stand(robot, clock, config, judge)
         end = pose_now()
         moved = end.relative_to(pose)
@@ -409,6 +413,8 @@ async def _crouch_then_stand(
 
 
 def _near(start: Pose2D, pose: Pose2D, radius_m: float) -> bool:
+    """Whether ``pose`` is within ``radius_m`` of ``start`` and turned within
+    :data:`BLOCKED_TURN_RAD` of it: a wall met from ``start`` is where it was."""
     turn = abs(math.remainder(pose.yaw_rad - start.yaw_rad, math.tau))
     return math.dist((start.x_m, start.y_m), (pose.x_m, pose.y_m)) <= radius_m and (
         turn <= BLOCKED_TURN_RAD

@@ -289,16 +289,17 @@ def test_a_trial_ends_when_the_robot_falls(small_run: Path, tmp_path) -> None:
     assert upright.actions == 2
 
 
-def test_a_tipping_action_is_stopped_and_the_trial_goes_on(small_run: Path, tmp_path) -> None:
+def test_a_tipping_action_is_stopped_and_its_controller_banned(small_run: Path, tmp_path) -> None:
     from scheduler.navigation import load_repertoire, run_trial
 
     # Any tilt counts as tipping here (above 0.001 rad and, at any rate, past the fall limit
     # within 100 s), the fall limit stays: every action is stopped, crouched from, not
-    # learned, and the trial runs to its action limit.
+    # learned, and its controller is not taken again.
     repertoire, _ = load_repertoire(small_run)
+    assert len(repertoire) == 3
+    tipping = ["watchdog.tip_min_tilt_rad=0.001", "watchdog.tip_horizon_s=100"]
     record = RunDirectory.at(tmp_path / "tip")
-    config = parse_config("", [*box_trial_overrides(3), "watchdog.tip_min_tilt_rad=0.001",
-                               "watchdog.tip_horizon_s=100"])  # fmt: skip
+    config = parse_config("", [*box_trial_overrides(3), *tipping, "imagination.tip_ban_radius=0"])
     result = run_trial(config, box_maze(1.5), repertoire, trial=0, record_in=record)
     assert not result.fell
     assert result.actions == result.tip_preemptions == 3
@@ -306,8 +307,13 @@ def test_a_tipping_action_is_stopped_and_the_trial_goes_on(small_run: Path, tmp_
     episodes = [json.loads(m.data) for m in read_recording(record.path / "run.mcap").messages
                 if m.key.endswith("/episode")]  # fmt: skip
     assert [e["outcome"] for e in episodes] == ["preempted"] * 3
-    for e in episodes:  # nothing learned: every prediction is the controller's record
-        i = int(np.flatnonzero((repertoire.genotypes == e["genotype"]).all(axis=1))[0])
-        recorded = repertoire.descriptors[i]
-        tipped_here = np.allclose(e["predicted_descriptor_m"], 0.0)
-        assert tipped_here or np.allclose(e["predicted_descriptor_m"], recorded)
+    taken = [int(np.flatnonzero((repertoire.genotypes == e["genotype"]).all(axis=1))[0])
+             for e in episodes]  # fmt: skip
+    assert sorted(taken) == [0, 1, 2]  # each banned after it tipped
+    for e, i in zip(episodes, taken, strict=True):  # nothing learned: the records
+        np.testing.assert_allclose(e["predicted_descriptor_m"], repertoire.descriptors[i])
+    # With a ban as wide as the genotype space the first tip bans them all.
+    wide = parse_config("", [*box_trial_overrides(3), *tipping, "imagination.tip_ban_radius=5"])
+    result = run_trial(wide, box_maze(1.5), repertoire, trial=0)
+    assert result.actions == 1
+    assert result.stop_reason.startswith("every controller is banned for tipping the robot")

@@ -81,6 +81,21 @@ def test_a_move_through_a_wall_is_never_chosen() -> None:
     assert choose_action(Pose2D(0.0, 0.0, 0.0), OUTCOMES, (0.3, 0.0), tiny) is None
 
 
+def test_a_controller_not_allowed_is_never_chosen() -> None:
+    pose = Pose2D(0.0, 0.0, 0.0)
+    best = choose_action(pose, OUTCOMES, (0.2, 0.0), open_grid())
+    assert best is not None
+    allowed = np.ones(len(OUTCOMES), dtype=bool)
+    allowed[best.index] = False
+    other = choose_action(pose, OUTCOMES, (0.2, 0.0), open_grid(), allowed=allowed)
+    assert other is not None
+    assert other.index != best.index
+    none = np.zeros(len(OUTCOMES), dtype=bool)
+    assert choose_action(pose, OUTCOMES, (0.2, 0.0), open_grid(), allowed=none) is None
+    with pytest.raises(ValueError, match="allowed: shape"):
+        choose_action(pose, OUTCOMES, (0.2, 0.0), open_grid(), allowed=np.ones(2, dtype=bool))
+
+
 def test_bad_inputs_are_refused() -> None:
     with pytest.raises(ValueError, match="need \\(5, 4\\)"):
         RepertoireGP(DESCRIPTORS, OUTCOMES[:, :2], length_scale_m=0.1, signal_var_m2=0.01,
