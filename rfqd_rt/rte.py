@@ -64,7 +64,10 @@ fitted to the actions that touched no wall (every recorded move turned, scaled a
 alike) moves the whole prior with the first few of them; the GP corrects what it does not
 explain. It is used only once the GP over the records has missed those actions by
 :data:`MAP_MISS_FACTOR` times what its own variance expects, and the mapped one by less:
-used at once, it made an intact robot's picks worse.
+used at once, it made an intact robot's picks worse. (The damaged trials it was measured on
+were found, on 2026-12-20, to be of a robot that had flipped onto its back in its first
+actions: a turn by pi, which the similarity learns. It stays the default because the
+intact trials do not change wherever the gate stays shut; the README has the correction.)
 
 *A blocked outcome, censored* (``navigation.censor_collisions``, :func:`censored_outcome`).
 Learned as it is, an action a wall stopped teaches the GP that its controller, and every
