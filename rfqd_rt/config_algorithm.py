@@ -213,10 +213,12 @@ class NavigationConfig:
         "outcome is the wall's, not the controller's, and is not learned)",
     )
     censor_collisions: bool = key(
-        False,
+        True,
         "learn an action that touched a wall (learn_from_collisions) as censored: along each "
         "touched wall's normal the controller is taken to go as far as predicted where the "
-        "wall explains the shortfall; along the wall, and away from it, as observed",
+        "wall explains the shortfall; along the wall, and away from it, as observed (false: "
+        "as observed; true since 2026-12-20: seed 1's 2-hour repertoire 5/5 on each maze, "
+        "zigzag median 17 actions against 3/5 and 68)",
     )
     blocked_radius_m: float = key(
         0.1,
