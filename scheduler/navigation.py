@@ -317,12 +317,14 @@ async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator,
             if start is not None and _near(start, pose, nav.blocked_radius_m)
         ]  # fmt: skip
         predicted = gp.mean(here_blocked)
+        own = gp.mean  # the controllers' own predictions, with no wall met here
         choice = choose(predicted)
         mapped = ", mapped prior" if gp.uses_mapped_prior else ""  # what chose, for the record
         if choice is None and gp.uses_mapped_prior:
             # A map that shrinks every move can leave none that gets out of a wall's
             # collision band (a damaged trial stopped there, seed 0): ask the records.
             predicted = gp.mean_over_records(here_blocked)
+            own = gp.mean_over_records
             choice = choose(predicted)
             mapped = ", records: the mapped prior had no clear move"
         if choice is None:
@@ -353,7 +355,10 @@ async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator,
             doubted = ticks.touched and nav.collision_noise_var > 0
             measured = outcome_vector(moved.x_m, moved.y_m, moved.yaw_rad)
             censored = ticks.touched and nav.censor_collisions
-            outcome = (censored_outcome(guess, measured, ticks.into_walls(pose.yaw_rad))
+            # Censored against the controller's own prediction, not the one a wall met
+            # near here already shortened (what it would do with no wall in the way).
+            outcome = (censored_outcome(own()[choice.index], measured,
+                                        ticks.into_walls(pose.yaw_rad))
                        if censored else measured)  # fmt: skip
             gp.observe(choice.index, outcome,
                        noise_var=nav.collision_noise_var if doubted else None,

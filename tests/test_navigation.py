@@ -249,7 +249,10 @@ def test_a_censored_collision_is_learned_nearer_its_prediction(
         learned.clear()
         record = RunDirectory.at(tmp_path / f"censor-{censor}")
         censoring = f"navigation.censor_collisions={str(censor).lower()}"
-        config = parse_config("", [*box_trial_overrides(4), censoring])
+        # No blocked memory: each action's recorded prediction is then its controller's
+        # own, the one it is censored against.
+        config = parse_config("", [*box_trial_overrides(4), censoring,
+                                   "navigation.blocked_radius_m=0"])  # fmt: skip
         result = run_trial(config, box_maze(0.17), repertoire, trial=0, record_in=record)
         assert result.collisions == result.actions == 4
         episodes = [json.loads(m.data) for m in read_recording(record.path / "run.mcap").messages
