@@ -13,7 +13,10 @@ actions have been taken, or no controller can move without crossing a wall:
    displacement and turn, in the frame of its start pose, go into the GP (RTE; unless
    ``navigation.learning`` is off), so the repertoire corrects itself for a damaged leg or
    another floor. A touch of a wall during the action counts as a collision; the trial goes
-   on (the walls are solid in the simulation) unless ``navigation.stop_on_collision``.
+   on (the walls are solid in the simulation) unless ``navigation.stop_on_collision``. An
+   action that touched a wall is learned censored (``navigation.censor_collisions``,
+   :func:`rfqd_rt.rte.censored_outcome`), its measurement kept for picks from about where
+   it started (``navigation.blocked_radius_m``).
 
 The daemon's tilt rules hold in a trial too (:class:`scheduler.watchdog.Watchdog`, judged on
 every control tick): a body *tipping* (tilt above ``watchdog.tip_min_tilt_rad`` and, at its
