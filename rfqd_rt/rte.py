@@ -199,7 +199,7 @@ class RepertoireGP:
             raise ValueError(f"prior_map_ridge = {prior_map_ridge!r}: must be >= 0")
         self.prior_map_ridge = prior_map_ridge
         self._fits_prior: list[bool] = []
-        self._measured: list[np.ndarray] = []  # the same arrays as _values unless censored
+        self._measured: list[np.ndarray] = []  # the very arrays of _values unless censored
         self._prior_mapped: np.ndarray | None = None
         self._k_star = np.zeros((len(d), 0))
         self._factors: list[tuple[np.ndarray, bool]] = []

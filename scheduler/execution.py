@@ -15,7 +15,8 @@ from typing import Protocol
 import numpy as np
 
 from drivers.interface import JointState, RobotDriver
-from rfqd_rt.controller import PeriodicGaitController
+from rfqd_rt.config_runtime import WatchdogConfig
+from rfqd_rt.controller import PeriodicGaitController, crouch_targets
 from rfqd_rt.state import STATE_DIM, state_vector
 from scheduler.clock import LoopClock
 
@@ -131,3 +132,16 @@ async def execute_controller(
         missed_ticks=missed,
         max_lateness_s=max_late,
     )
+
+
+async def hold_crouch(robot: RobotDriver, clock: LoopClock, watchdog: WatchdogConfig) -> None:
+    """After a tipping stop: hold the crouch (``watchdog.tip_crouch_elbow_rad``) for
+    ``watchdog.tip_crouch_s`` (nothing when 0); the caller stands the robot after it.
+
+    Standing at once is what a tipping body is least able to take: it raises the centre of
+    mass while the body still turns (bench/tip_reaction.py: the controller a 2-hour run fell
+    from, 0.2 s after its tipping stop, peaks at 0.76 rad with a 0.5 s crouch).
+    """
+    if watchdog.tip_crouch_s > 0:
+        await robot.send_joint_targets(crouch_targets(watchdog.tip_crouch_elbow_rad))
+        await clock.sleep_until(clock.now_s() + watchdog.tip_crouch_s)

@@ -62,7 +62,7 @@ from rfqd_rt.config import (
     config_from_mapping,
     config_to_mapping,
 )
-from rfqd_rt.controller import JOINTS_PER_LEG, N_LEGS, PeriodicGaitController, crouch_targets
+from rfqd_rt.controller import JOINTS_PER_LEG, N_LEGS, PeriodicGaitController
 from rfqd_rt.imagination import near_any
 from rfqd_rt.maze import Maze
 from rfqd_rt.planning import NoPathError, OccupancyGrid, astar, waypoint_along
@@ -80,7 +80,7 @@ from rfqd_rt.task import arc_fitness
 from scheduler.bus import Bus
 from scheduler.clock import LoopClock, run_simulated
 from scheduler.estimator import KalmanPoseEstimator
-from scheduler.execution import execute_controller
+from scheduler.execution import execute_controller, hold_crouch
 from scheduler.pose_tracking import PoseTracker
 from scheduler.recording import RunRecorder
 from scheduler.watchdog import SafetyCause, SafetyVerdict, Watchdog
@@ -365,7 +365,8 @@ async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator,
                        if censored else measured)  # fmt: skip
             gp.observe(choice.index, outcome,
                        noise_var=nav.collision_noise_var if doubted else None,
-                       fits_prior=not ticks.touched, measured=measured)  # fmt: skip
+                       fits_prior=not ticks.touched,
+                       measured=measured if censored else None)  # fmt: skip
             blocked_starts.append(pose if censored else None)
         result.actions += 1
         result.collisions += int(ticks.touched)
@@ -411,10 +412,7 @@ async def _crouch_then_stand(
 ) -> str | None:  # fmt: skip
     """After a tipping stop, as the daemon does: crouch ``watchdog.tip_crouch_s``, then stand.
     Returns why the robot counts as fallen by then, or None."""
-    watchdog = config.watchdog
-    if watchdog.tip_crouch_s > 0:
-        await robot.send_joint_targets(crouch_targets(watchdog.tip_crouch_elbow_rad))
-        await clock.sleep_until(clock.now_s() + watchdog.tip_crouch_s)
+    await hold_crouch(robot, clock, config.watchdog)
     await robot.stand()
     verdict = judge(clock.now_s())
     return verdict.detail if verdict.cause is SafetyCause.FALL else None
@@ -430,11 +428,12 @@ def _near(start: Pose2D, pose: Pose2D, radius_m: float) -> bool:
 
 
 class _ActionTicks:
-    """Every control tick of an action: /joints and /command, and whether a wall was hit."""
+    """Every control tick of an action: /joints and /command, whether a wall was hit (and
+    which way), and the watchdog's tilt verdict, which stops the action on a fall or tipping."""
 
     def __init__(
         self, bus: Bus, world: QuteeSimulation, action: int,
-        judge: Callable[[float], SafetyVerdict] | None = None,
+        judge: Callable[[float], SafetyVerdict],
     ) -> None:  # fmt: skip
         self.bus, self.world, self.action = bus, world, action
         self.touched = False
@@ -459,7 +458,7 @@ class _ActionTicks:
         self.bus.publish(
             msg.CommandMessage(time_s=time_s, episode=self.action, targets_rad=targets.tolist())
         )
-        if self._judge is not None and not self.stopped.is_set():
+        if not self.stopped.is_set():
             verdict = self._judge(time_s)
             if verdict.cause is SafetyCause.FALL:
                 self.fall = verdict.detail

@@ -58,7 +58,7 @@ from replay.checkpoint import CheckpointWriteError, RunProgress
 from rfqd_rt import messages as msg
 from rfqd_rt.algorithm import RFQD, Context, Outcome, Plan, SelectionRequest, TellReport
 from rfqd_rt.config import ExperimentConfig
-from rfqd_rt.controller import PeriodicGaitController, crouch_targets
+from rfqd_rt.controller import PeriodicGaitController
 from rfqd_rt.pose import Pose2D
 from rfqd_rt.recovery import Mode
 from rfqd_rt.task import arc_fitness, descriptor
@@ -74,7 +74,7 @@ from scheduler.episode import (
     episode_messages,
 )
 from scheduler.estimator import KalmanPoseEstimator
-from scheduler.execution import execute_controller, full_state
+from scheduler.execution import execute_controller, full_state, hold_crouch
 from scheduler.learner_client import LearnerClient, LearnerState
 from scheduler.pose_tracking import PoseTracker, pose_message
 from scheduler.supervisor import Supervision, Supervisor
@@ -386,17 +386,11 @@ class Session:
                 await self.robot.set_torque(False)
 
     async def _crouch_then_stand(self) -> None:
-        """After a tipping preemption: crouch for ``watchdog.tip_crouch_s``, then stand.
-
-        Standing at once is what a tipping body is least able to take: it raises the centre
-        of mass while the body still turns (bench/tip_reaction.py: the controller a 2-hour
-        run fell from, 0.2 s after its tipping stop, peaks at 0.76 rad with a 0.5 s crouch)."""
-        watchdog = self.config.watchdog
-        if watchdog.tip_crouch_s > 0:
-            # A driver that cannot crouch: _safe_pose stands, or goes limp if it cannot either.
-            with contextlib.suppress(DriverError):
-                await self.robot.send_joint_targets(crouch_targets(watchdog.tip_crouch_elbow_rad))
-                await self.clock.sleep_until(self.clock.now_s() + watchdog.tip_crouch_s)
+        """After a tipping preemption: crouch for ``watchdog.tip_crouch_s``, then stand
+        (:func:`scheduler.execution.hold_crouch` says why)."""
+        # A driver that cannot crouch: _safe_pose stands, or goes limp if it cannot either.
+        with contextlib.suppress(DriverError):
+            await hold_crouch(self.robot, self.clock, self.config.watchdog)
         await self._safe_pose()
 
     async def _wait_for_operator(self) -> None:
