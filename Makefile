@@ -25,8 +25,13 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(BIN)/rfqd-rt run $(RUN_ARGS)
 
+# The suite on TEST_JOBS workers (pytest-xdist; "auto": one per core). Tests are
+# independent: each daemon a test starts has its own port and folder. TEST_JOBS=0 runs
+# it in one process (e.g. to debug a test with pdb).
+TEST_JOBS ?= auto
+
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_JOBS)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
