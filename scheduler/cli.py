@@ -159,7 +159,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--seed", type=int, help="seed of every random generator (run.seed)")
     run.add_argument(
-        "--evaluations", type=int, metavar="N", help="stop after N executions (run.evaluations)"
+        "--evaluations",
+        type=int,
+        metavar="N",
+        help="stop after N real evaluations: executions the watchdog did not preempt "
+        "(run.evaluations)",
     )
     run.add_argument(
         "--duration",

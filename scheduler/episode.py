@@ -66,6 +66,9 @@ class EpisodeReport:
     metrics: ArchiveMetrics
     model_version: int
     preempt_latency_s: float | None = None  # first outside state -> controller stopped
+    # Real evaluations so far, this one included if it completed (what run.evaluations
+    # counts; preempted executions are not evaluations). None: not known, count executions.
+    evaluations: int | None = None
 
     @property
     def genotype(self) -> np.ndarray:

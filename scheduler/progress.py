@@ -51,8 +51,11 @@ def format_training(report: TrainReport, version: int | None = None) -> str:
 
 def format_status(report: EpisodeReport) -> str:
     m = report.metrics
+    # Real evaluations, as run.evaluations counts them: fewer than the executions (the
+    # line's "eval N") once the watchdog has preempted some.
+    evaluations = report.index + 1 if report.evaluations is None else report.evaluations
     return (
-        f"evals {report.index + 1}  archive {m.size}  coverage {100 * m.coverage:.1f}%  "
+        f"evals {evaluations}  archive {m.size}  coverage {100 * m.coverage:.1f}%  "
         f"QD score {m.qd_score:.1f}  max fitness {m.max_fitness:+.3f}  "
         f"model v{report.model_version}  "
         f"{report.distance_from_centre_m:.3f} m from centre"

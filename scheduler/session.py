@@ -549,6 +549,7 @@ class Session:
             index=self.episodes, plan=plan, start=start, end=end, descriptor=bd, fitness=fitness,
             trace=trace, told=told, metrics=self.algorithm.metrics(),
             model_version=self.algorithm.model_version, preempt_latency_s=latency,
+            evaluations=self.algorithm.evaluations,
         )  # fmt: skip
 
     async def _checkpoint(self, pose: Pose2D) -> None:

@@ -14,7 +14,7 @@ from rfqd_rt.pose import Pose2D
 from rfqd_rt.recovery import Mode
 from scheduler.episode import EpisodeReport
 from scheduler.execution import ExecutionTrace
-from scheduler.progress import ProgressPrinter, format_episode
+from scheduler.progress import ProgressPrinter, format_episode, format_status
 
 
 def report(index: int) -> EpisodeReport:
@@ -109,3 +109,11 @@ def test_zone_exits_are_one_line_per_execution_other_events_at_once() -> None:
     assert lines[2].startswith("safety zone_exit t=9.00 s: outside the exploration zone")
     assert lines[3] == "safety stop t=10.00 s: fell over"
     assert len(lines) == 4
+
+
+def test_the_status_counts_real_evaluations_not_executions() -> None:
+    import dataclasses
+
+    # The 10th execution, after 3 the watchdog preempted: 7 real evaluations.
+    line = format_status(dataclasses.replace(report(9), evaluations=7))
+    assert line.startswith("evals 7  archive 3")

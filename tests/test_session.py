@@ -158,6 +158,9 @@ def test_map_elites_grows_its_archive_until_the_robot_leaves_the_recovery_zone()
     assert config.qd.initial_random < summary.evaluations < 60  # past the random phase
     assert len(lines) == summary.evaluations + summary.preempted
     assert summary.preempted == 1  # the last controller, stopped at the ring
+    # The status counts real evaluations (what run.evaluations stops at), not executions.
+    assert lines[-1].startswith(f"eval {len(lines):4d} ")
+    assert f"evals {summary.evaluations}  archive" in lines[-1]
     sizes = [int(line.split("archive ")[1].split()[0]) for line in lines]
     assert sizes == sorted(sizes)
     assert sizes[-1] >= 8
