@@ -16,6 +16,10 @@ estimator's), and counts per case:
   direction is still reachable by some controller; the maze needs several).
 
     .venv/bin/python bench/damage_survey.py RUN_DIR [--leg 1] [--jobs 2] [--limit N]
+        [--set SECTION.KEY=VALUE]
+
+Each execution ramps in from the stand as the run's config says (``controller.ramp_s``;
+a run recorded before the ramp existed jumps, ``--set controller.ramp_s=0.3`` ramps it).
 
 Measured 2026-12-20 on seed 1's 2-hour concurrent RF-QD repertoire (``bench/paper.py``'s
 cell at compute scale 2.95, 210 controllers), leg 1, 5-s executions: see the README's
@@ -38,7 +42,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from drivers.sim_qutee import QuteeSimulation  # noqa: E402
-from rfqd_rt.config import ExperimentConfig  # noqa: E402
+from rfqd_rt.config import (  # noqa: E402
+    ExperimentConfig,
+    apply_overrides,
+    config_from_mapping,
+    config_to_mapping,
+)
 from rfqd_rt.controller import N_JOINTS, PeriodicGaitController  # noqa: E402
 from scheduler.navigation import DAMAGE_KINDS, apply_damage, leg_joints, load_repertoire  # noqa: E402
 from scheduler.watchdog import SafetyCause, Watchdog  # noqa: E402
@@ -68,7 +77,10 @@ def run_one(config: ExperimentConfig, genotype: np.ndarray, case: str, leg: int)
         world.set_joint_targets(np.zeros(N_JOINTS))
         world.step(round(config.robot.stand_s * config.sim.physics_hz))
         start = world.base_pose()
-        controller = PeriodicGaitController(genotype, config.controller)
+        # Ramped in from the stand as an execution is (controller.ramp_s; the run's config).
+        controller = PeriodicGaitController(genotype, config.controller).starting_from(
+            world.joint_state().positions_rad
+        )
         tilts = [world.tilt_rad()]
         tipped_at, fell = None, False
         for tick in range(round(config.controller.execution_s / tick_s)):
@@ -157,17 +169,22 @@ def main() -> None:
     parser.add_argument("--leg", type=int, default=1, help="the damaged leg (1-4; default 1)")
     parser.add_argument("--jobs", type=int, default=2, help="processes (default 2)")
     parser.add_argument("--limit", type=int, default=0, help="only the first N controllers")
+    parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                        help="override a key of the run's config, e.g. controller.ramp_s=0.3 "
+                        "(repeatable)")  # fmt: skip
     args = parser.parse_args()
     if args.jobs < 1 or args.limit < 0:
         parser.error(f"--jobs {args.jobs} must be >= 1 and --limit {args.limit} >= 0")
     try:
         repertoire, config = load_repertoire(args.run)
+        config = config_from_mapping(apply_overrides(config_to_mapping(config), args.set))
         leg_joints(args.leg)
     except (FileNotFoundError, ValueError) as err:
         parser.error(str(err))
     genotypes = repertoire.genotypes[: args.limit or None]
     print(f"{len(genotypes)} controllers of {repertoire.source}, each once from standing "
-          f"for {config.controller.execution_s:g} s; leg {args.leg} as each row says")  # fmt: skip
+          f"for {config.controller.execution_s:g} s (ramped in over "
+          f"{config.controller.ramp_s:g} s); leg {args.leg} as each row says")  # fmt: skip
     print("| leg | untipped | stopped for tipping (median at) | falls "
           f"| untipped: median distance, sectors of {SECTORS} |")  # fmt: skip
     print("|---|---|---|---|---|")

@@ -181,6 +181,8 @@ ADDED_KEYS: Mapping[str, object] = MappingProxyType(
         # Before the calibration existed every pick's stated uncertainty was the raw spread.
         "imagination.calibration_window": 0,
         "imagination.calibration_min_picks": 10,
+        # Before the ramp every execution jumped to its controller's first targets.
+        "controller.ramp_s": 0.0,
     }
 )
 

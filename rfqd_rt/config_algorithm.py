@@ -43,6 +43,13 @@ class ControllerConfig:
         0.6, "largest elbow and wrist angle (rad); the joints allow +-pi/4", gt=0, le=0.7854
     )
     execution_s: float = key(5.0, "duration of one execution of a controller (s)", gt=0)
+    ramp_s: float = key(
+        0.3,
+        "an execution blends the joints from where they are into the controller's targets over "
+        "this long (s; 0: it jumps to them, as before 2026-12-20: from standing, 27 of a 2-hour "
+        "repertoire's 210 controllers tipped the robot within 0.12 s; none with 0.3)",
+        ge=0,
+    )
 
     def __post_init__(self) -> None:
         if 2 * self.smoothing_half_width + 1 > self.samples_per_period:

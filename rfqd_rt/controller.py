@@ -167,17 +167,48 @@ def step_actions(
 
 
 class PeriodicGaitController:
-    """One genotype turned into a function of time: ``targets_at(t_s)`` -> 12 angles (rad)."""
+    """One genotype turned into a function of time: ``targets_at(t_s)`` -> 12 angles (rad).
 
-    def __init__(self, genotype: np.ndarray, config: ControllerConfig) -> None:
+    Started from given joint angles (:meth:`starting_from`), the targets blend linearly
+    from those angles into the gait's over ``config.ramp_s``: at 0 s the target is where
+    the joints are, from ``ramp_s`` on the gait's own. Why: jumping to a gait's first
+    targets swings every servo at full speed at once; from standing, 27 of a 2-hour
+    repertoire's 210 controllers tipped the robot within 0.12 s that way (seed 1,
+    ``bench/damage_survey.py``, 2026-12-20), none over a 0.3 s ramp, and their median
+    displacement was the same (0.36 m). The model's actions (:func:`step_actions`) stay
+    the gait's own: every execution ramps the same way from the joint angles of its start
+    state, which the model sees.
+    """
+
+    def __init__(
+        self, genotype: np.ndarray, config: ControllerConfig, *, start_rad: np.ndarray | None = None
+    ) -> None:
         self.genotype = validate_genotypes(genotype)[0].copy()
         self.genotype.setflags(write=False)
         self.config = config
         self.table = joint_target_table(self.genotype, config)[0]
         self.table.setflags(write=False)
+        self.start_rad: np.ndarray | None = None
+        if start_rad is not None:
+            start = np.asarray(start_rad, dtype=np.float64)
+            if start.shape != (N_JOINTS,) or not np.all(np.isfinite(start)):
+                raise ValueError(
+                    f"start_rad: shape {start.shape}, need ({N_JOINTS},) finite joint angles"
+                )
+            self.start_rad = start.copy()
+            self.start_rad.setflags(write=False)
+
+    def starting_from(self, positions_rad: np.ndarray) -> PeriodicGaitController:
+        """This controller, ramped in from the joint angles ``positions_rad`` (12,) (rad):
+        where the joints are when its execution starts."""
+        return PeriodicGaitController(self.genotype, self.config, start_rad=positions_rad)
 
     def targets_at(self, t_s: float) -> np.ndarray:
         """Joint targets (rad, shape (12,)) at ``t_s`` seconds after the controller started."""
         if not math.isfinite(t_s) or t_s < 0.0:
             raise ValueError(f"targets_at: t_s = {t_s!r}: must be finite and >= 0")
-        return self.table[sample_index(t_s, self.config)].copy()
+        target = self.table[sample_index(t_s, self.config)].copy()
+        ramp_s = self.config.ramp_s
+        if self.start_rad is not None and t_s < ramp_s:
+            return self.start_rad + (t_s / ramp_s) * (target - self.start_rad)
+        return target

@@ -88,7 +88,10 @@ async def execute_controller(
     """Run ``controller`` for ``duration_s`` seconds, or until ``stop`` is set (checked
     every tick, so a stop takes effect within one control period).
 
-    Without ``observe_body`` the trace holds no states (``states`` has no rows).
+    The targets ramp in from the joint angles read at the first tick over
+    ``controller.config.ramp_s`` (:meth:`PeriodicGaitController.starting_from`), so an
+    execution never jumps the servos to its first targets. Without ``observe_body`` the
+    trace holds no states (``states`` has no rows).
     ``on_tick(time_s, joints, targets_rad)`` sees every tick (the bus's /joints, /command).
     """
     period = 1.0 / control_hz
@@ -109,6 +112,8 @@ async def execute_controller(
         joints = await robot.read_joint_state()
         if observe_body is not None:
             states.append(full_state(observe_body(), joints))
+        if not times:  # the first tick: ramp in from where the joints are (controller.ramp_s)
+            controller = controller.starting_from(joints.positions_rad)
         target = controller.targets_at(tick.deadline_s - start)
         await robot.send_joint_targets(target)
         if on_tick is not None:

@@ -112,6 +112,12 @@ LATE_TIPPER = [
 ]  # fmt: skip
 
 
+# The three above tip (and FALLER falls, LATE_TIPPER falls caught late) as recorded, jumping
+# to their first targets: the watchdog tests that replay them run without the ramp
+# (controller.ramp_s, since 2026-12-20), as the runs they come from did.
+JUMP = "controller.ramp_s=0"
+
+
 def small_rfqd_config(*extra: str):  # type: ignore[no-untyped-def]
     """:data:`SMALL_RFQD` with ``extra`` overrides."""
     return parse_config("", [*SMALL_RFQD, *extra])

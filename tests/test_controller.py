@@ -172,3 +172,40 @@ def test_a_crouch_raises_the_feet_with_the_lower_legs_vertical() -> None:
     assert np.all(per_leg[:, 2] == 0.5)
     with pytest.raises(ValueError, match="elbow_rad = nan: must be finite"):
         crouch_targets(math.nan)
+
+
+def test_a_controller_started_from_joint_angles_ramps_into_its_gait() -> None:
+    gait = PeriodicGaitController(np.random.default_rng(1).random(GENOTYPE_DIM), CONFIG)
+    start = np.linspace(-0.3, 0.3, 12)
+    ramped = gait.starting_from(start)
+    ramp_s = CONFIG.ramp_s
+    assert ramp_s == 0.3
+    np.testing.assert_allclose(ramped.targets_at(0.0), start)  # no jump: where the joints are
+    half = ramped.targets_at(0.5 * ramp_s)
+    np.testing.assert_allclose(half, 0.5 * (start + gait.targets_at(0.5 * ramp_s)))
+    for t in (ramp_s, 1.0, 4.99):  # from ramp_s on, the gait's own
+        np.testing.assert_array_equal(ramped.targets_at(t), gait.targets_at(t))
+    np.testing.assert_array_equal(ramped.genotype, gait.genotype)
+    # Without a start (as the model sees it) or with no ramp, the gait's own from 0 s.
+    assert gait.start_rad is None
+    jumping = PeriodicGaitController(gait.genotype, ControllerConfig(ramp_s=0.0))
+    np.testing.assert_array_equal(jumping.starting_from(start).targets_at(0.0),
+                                  gait.targets_at(0.0))  # fmt: skip
+    with pytest.raises(ValueError, match=r"start_rad: shape \(3,\), need \(12,\)"):
+        gait.starting_from(np.zeros(3))
+    with pytest.raises(ValueError, match="need"):
+        gait.starting_from(np.full(12, np.nan))
+
+
+def test_a_negative_ramp_is_refused_in_one_line_and_a_long_one_ramps_throughout() -> None:
+    from rfqd_rt.config import ConfigError, parse_config
+
+    with pytest.raises(ConfigError, match=r"controller.ramp_s = -0.1: must be >= 0"):
+        parse_config("[controller]\nramp_s = -0.1\n")
+    # A ramp longer than an execution (short test executions): still blending at its end.
+    config = parse_config("[controller]\nexecution_s = 0.3\nramp_s = 0.6\n").controller
+    gait = PeriodicGaitController(np.random.default_rng(1).random(GENOTYPE_DIM), config)
+    start = np.zeros(12)
+    np.testing.assert_allclose(
+        gait.starting_from(start).targets_at(0.29), 0.29 / 0.6 * gait.targets_at(0.29)
+    )

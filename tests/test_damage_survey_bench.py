@@ -37,7 +37,7 @@ def test_summarise_counts_the_untipped_their_reach_and_the_stops() -> None:
 
 def test_a_gait_walks_intact_and_locked_but_tips_the_robot_limp() -> None:
     config = parse_config("", ["controller.execution_s=2.0"])
-    gait = np.random.default_rng(3).uniform(size=(3, 24))[2:]  # a gait that a limp leg 2 tips
+    gait = np.random.default_rng(5).uniform(size=(2, 24))[1:]  # a gait that a limp leg 2 tips
     intact, limp, locked = survey.survey(config, gait, leg=2)
     assert (intact.untipped, limp.tipped, locked.untipped) == (1, 1, 1)
     assert 0.5 < limp.median_stop_s < 2.0
@@ -49,3 +49,23 @@ def test_a_gait_walks_intact_and_locked_but_tips_the_robot_limp() -> None:
         survey.survey(config, gait, cases=("broken",))
     with pytest.raises(ValueError, match="leg 0: must be 1-4"):
         survey.survey(config, gait, leg=0)
+
+
+# Controller 8 of seed 1's 2-hour RF-QD repertoire (2026-12-20), rounded: jumped to from
+# standing it tips the robot in 0.12 s; one of 27 of 210 that did.
+JUMPER = [
+    0.962, 0.281, 0.574, 0.466, 0.121, 0.105, 0.962, 0.751, 0.226, 0.959, 0.504, 0.654,
+    0.955, 0.759, 0.495, 0.991, 0.125, 0.547, 0.993, 0.55, 0.843, 0.823, 0.474, 0.846,
+]  # fmt: skip
+
+
+def test_a_gait_that_tips_the_robot_when_jumped_to_walks_when_ramped_in() -> None:
+    jumped = parse_config("", ["controller.execution_s=1.0", "controller.ramp_s=0"])
+    ramped = parse_config("", ["controller.execution_s=1.0"])  # the default 0.3 s ramp
+    first = survey.run_one(jumped, np.array(JUMPER), "intact", 1)
+    assert first.tipped_at_s is not None
+    assert first.tipped_at_s < 0.3
+    after = survey.run_one(ramped, np.array(JUMPER), "intact", 1)
+    assert after.tipped_at_s is None
+    assert not after.fell
+    assert math.hypot(*after.displacement_m) > 0.05  # and it still walks

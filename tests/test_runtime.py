@@ -7,7 +7,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from conftest import FALLER, FLIPPER
+from conftest import FALLER, FLIPPER, JUMP
 
 from drivers.interface import DriverError
 from drivers.sim_mocap import SimulatedMocap
@@ -365,7 +365,7 @@ def test_after_a_tipping_preemption_the_robot_crouches_then_stands(crouch_s: flo
     """The controller a 2-hour run fell from, 0.2 s after the watchdog stopped it, standing at
     once (bench/tip_reaction.py): the crouch catches it."""
     config = parse_config(
-        "", ["run.variant=random", "run.evaluations=1", f"watchdog.tip_crouch_s={crouch_s}"]
+        "", ["run.variant=random", "run.evaluations=1", f"watchdog.tip_crouch_s={crouch_s}", JUMP]
     )
 
     class FallsThenWalks(RFQD):
@@ -405,3 +405,42 @@ def test_after_a_tipping_preemption_the_robot_crouches_then_stands(crouch_s: flo
     else:
         assert not crouched
         assert summary.stop_reason == StopReason.FALL  # standing at once: this one fell
+
+
+@pytest.mark.parametrize("ramp_s", [0.3, 0.0])
+def test_an_execution_ramps_in_from_where_the_joints_are(ramp_s: float) -> None:
+    from rfqd_rt.controller import PeriodicGaitController
+    from scheduler.execution import execute_controller
+
+    config = parse_config("", [f"controller.ramp_s={ramp_s}", "controller.execution_s=1.0"])
+    rng = np.random.default_rng(7)
+    first, second = (PeriodicGaitController(rng.random(24), config.controller) for _ in "ab")
+    ticks: list[tuple[float, np.ndarray, np.ndarray]] = []
+    with QuteeSimulation(config.sim) as world:
+        robot = SimulatedQutee(world, config.robot)
+
+        async def main() -> None:
+            await robot.stand()
+            clock = LoopClock()
+            for controller in (first, second):  # the second starts where the first left the legs
+                ticks.clear()
+                trace = await execute_controller(
+                    robot, controller, clock, control_hz=config.robot.control_hz,
+                    duration_s=config.controller.execution_s,
+                    on_tick=lambda t, joints, target: ticks.append(
+                        (t, joints.positions_rad.copy(), target.copy())),
+                )  # fmt: skip
+
+            start_s = trace.start_s
+            _, joints0, target0 = ticks[0]
+            if ramp_s > 0:
+                np.testing.assert_allclose(target0, joints0)  # no jump: where the joints are
+                assert np.abs(second.targets_at(0.0) - joints0).max() > 0.1  # the jump it avoids
+            else:
+                np.testing.assert_array_equal(target0, second.targets_at(0.0))
+            for t, _, target in ticks:
+                if t - start_s >= ramp_s:  # from ramp_s on, the gait's own
+                    np.testing.assert_array_equal(target, second.targets_at(t - start_s))
+            np.testing.assert_array_equal(trace.targets_rad[0], target0)  # what the trace keeps
+
+        run_simulated(main, world)

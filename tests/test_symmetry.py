@@ -61,6 +61,12 @@ class _Mirrored:
     def targets_at(self, t_s: float) -> np.ndarray:
         return mirror_joints(self.inner.targets_at(t_s)) * self.sign
 
+    def starting_from(self, positions_rad: np.ndarray) -> _Mirrored:
+        """Ramped in from ``positions_rad``: the inner controller from their mirror image."""
+        ramped = _Mirrored(self.inner.starting_from(mirror_joints(positions_rad * self.sign)))
+        ramped.sign = self.sign
+        return ramped
+
 
 def test_the_simulated_qutee_runs_the_mirrored_controller_as_the_mirror_image() -> None:
     from drivers.sim_qutee import QuteeSimulation, SimulatedQutee

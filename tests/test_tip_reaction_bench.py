@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from conftest import FALLER, FLIPPER, LATE_TIPPER, bench_module
+from conftest import FALLER, FLIPPER, JUMP, LATE_TIPPER, bench_module
 
 from rfqd_rt.config import parse_config
 
@@ -17,7 +17,7 @@ def _outcome(trial) -> tuple[bool, bool]:  # type: ignore[no-untyped-def]
 
 def test_a_stopped_tip_a_fall_and_a_walk_are_told_apart() -> None:
     tip = bench_module("tip_reaction")
-    stand = tip.with_crouch(parse_config("", []), 0.0, -0.785)  # the reaction before the crouch
+    stand = tip.with_crouch(parse_config("", [JUMP]), 0.0, -0.785)  # the reaction before the crouch
     assert _outcome(tip.replay_one(stand, np.array(FLIPPER))) == (True, False)  # caught, stood
     fell = tip.replay_one(stand, np.array(FALLER))
     assert _outcome(fell) == (True, True)
@@ -37,7 +37,7 @@ def test_a_stopped_tip_a_fall_and_a_walk_are_told_apart() -> None:
 
 def test_the_default_crouch_saves_the_controller_standing_fell_from() -> None:
     tip = bench_module("tip_reaction")
-    config = parse_config("", [])
+    config = parse_config("", [JUMP])
     assert config.watchdog.tip_crouch_s > 0
     saved = tip.replay_one(config, np.array(FALLER))
     assert _outcome(saved) == (True, False)
@@ -48,7 +48,7 @@ def test_the_default_crouch_saves_the_controller_standing_fell_from() -> None:
 
 def test_the_default_horizon_catches_a_tip_the_crouch_could_not_save_from_a_shorter_one() -> None:
     tip = bench_module("tip_reaction")
-    config = parse_config("", [])
+    config = parse_config("", [JUMP])
     saved = tip.replay_one(config, np.array(LATE_TIPPER))
     assert _outcome(saved) == (True, False)
     assert saved.peak_tilt_rad < 0.8
