@@ -18,8 +18,8 @@ estimator's), and counts per case:
     .venv/bin/python bench/damage_survey.py RUN_DIR [--leg 1] [--jobs 2] [--limit N]
         [--set SECTION.KEY=VALUE]
 
-Each execution ramps in from the stand as the run's config says (``controller.ramp_s``;
-a run recorded before the ramp existed jumps, ``--set controller.ramp_s=0.3`` ramps it).
+Each execution starts as the run's config says: jumping to the first targets, or ramped in
+from the stand (``--set controller.ramp_s=0.3``).
 
 Measured 2026-12-20 on seed 1's 2-hour concurrent RF-QD repertoire (``bench/paper.py``'s
 cell at compute scale 2.95, 210 controllers), leg 1, 5-s executions: see the README's

@@ -44,10 +44,10 @@ class ControllerConfig:
     )
     execution_s: float = key(5.0, "duration of one execution of a controller (s)", gt=0)
     ramp_s: float = key(
-        0.3,
+        0.0,
         "an execution blends the joints from where they are into the controller's targets over "
-        "this long (s; 0: it jumps to them, as before 2026-12-20: from standing, 27 of a 2-hour "
-        "repertoire's 210 controllers tipped the robot within 0.12 s; none with 0.3)",
+        "this long (s; 0: it jumps to them, as the paper's; 0.3 measured: no tip at a start, "
+        "but a repertoire learned so tipped the robot 10x as often in the mazes)",
         ge=0,
     )
 

@@ -113,8 +113,8 @@ LATE_TIPPER = [
 
 
 # The three above tip (and FALLER falls, LATE_TIPPER falls caught late) as recorded, jumping
-# to their first targets: the watchdog tests that replay them run without the ramp
-# (controller.ramp_s, since 2026-12-20), as the runs they come from did.
+# to their first targets: the watchdog tests that replay them say so, whatever the default
+# of controller.ramp_s (ramped in, FALLER does not fall standing at once).
 JUMP = "controller.ramp_s=0"
 
 

@@ -175,11 +175,12 @@ def test_a_crouch_raises_the_feet_with_the_lower_legs_vertical() -> None:
 
 
 def test_a_controller_started_from_joint_angles_ramps_into_its_gait() -> None:
-    gait = PeriodicGaitController(np.random.default_rng(1).random(GENOTYPE_DIM), CONFIG)
+    assert CONFIG.ramp_s == 0.0  # off by default: the gait's own targets from 0 s
+    ramp_s = 0.3
+    config = ControllerConfig(ramp_s=ramp_s)
+    gait = PeriodicGaitController(np.random.default_rng(1).random(GENOTYPE_DIM), config)
     start = np.linspace(-0.3, 0.3, 12)
     ramped = gait.starting_from(start)
-    ramp_s = CONFIG.ramp_s
-    assert ramp_s == 0.3
     np.testing.assert_allclose(ramped.targets_at(0.0), start)  # no jump: where the joints are
     half = ramped.targets_at(0.5 * ramp_s)
     np.testing.assert_allclose(half, 0.5 * (start + gait.targets_at(0.5 * ramp_s)))
@@ -188,7 +189,7 @@ def test_a_controller_started_from_joint_angles_ramps_into_its_gait() -> None:
     np.testing.assert_array_equal(ramped.genotype, gait.genotype)
     # Without a start (as the model sees it) or with no ramp, the gait's own from 0 s.
     assert gait.start_rad is None
-    jumping = PeriodicGaitController(gait.genotype, ControllerConfig(ramp_s=0.0))
+    jumping = PeriodicGaitController(gait.genotype, CONFIG)
     np.testing.assert_array_equal(jumping.starting_from(start).targets_at(0.0),
                                   gait.targets_at(0.0))  # fmt: skip
     with pytest.raises(ValueError, match=r"start_rad: shape \(3,\), need \(12,\)"):

@@ -37,7 +37,7 @@ def test_summarise_counts_the_untipped_their_reach_and_the_stops() -> None:
 
 def test_a_gait_walks_intact_and_locked_but_tips_the_robot_limp() -> None:
     config = parse_config("", ["controller.execution_s=2.0"])
-    gait = np.random.default_rng(5).uniform(size=(2, 24))[1:]  # a gait that a limp leg 2 tips
+    gait = np.random.default_rng(3).uniform(size=(3, 24))[2:]  # a gait that a limp leg 2 tips
     intact, limp, locked = survey.survey(config, gait, leg=2)
     assert (intact.untipped, limp.tipped, locked.untipped) == (1, 1, 1)
     assert 0.5 < limp.median_stop_s < 2.0
@@ -60,8 +60,8 @@ JUMPER = [
 
 
 def test_a_gait_that_tips_the_robot_when_jumped_to_walks_when_ramped_in() -> None:
-    jumped = parse_config("", ["controller.execution_s=1.0", "controller.ramp_s=0"])
-    ramped = parse_config("", ["controller.execution_s=1.0"])  # the default 0.3 s ramp
+    jumped = parse_config("", ["controller.execution_s=1.0"])  # the default: no ramp
+    ramped = parse_config("", ["controller.execution_s=1.0", "controller.ramp_s=0.3"])
     first = survey.run_one(jumped, np.array(JUMPER), "intact", 1)
     assert first.tipped_at_s is not None
     assert first.tipped_at_s < 0.3
