@@ -22,6 +22,7 @@ clockwise seen from above), and in each leg shoulder, elbow, wrist.
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -166,6 +167,15 @@ def step_actions(
     return np.concatenate([targets[:, :, 0], targets.mean(axis=2)], axis=-1)
 
 
+def _joint_angles(positions_rad: np.ndarray) -> np.ndarray:
+    """A read-only copy of 12 finite joint angles (rad); ValueError naming the problem."""
+    start = np.array(positions_rad, dtype=np.float64)
+    if start.shape != (N_JOINTS,) or not np.all(np.isfinite(start)):
+        raise ValueError(f"start_rad: shape {start.shape}, need ({N_JOINTS},) finite joint angles")
+    start.setflags(write=False)
+    return start
+
+
 class PeriodicGaitController:
     """One genotype turned into a function of time: ``targets_at(t_s)`` -> 12 angles (rad).
 
@@ -190,20 +200,18 @@ class PeriodicGaitController:
         self.config = config
         self.table = joint_target_table(self.genotype, config)[0]
         self.table.setflags(write=False)
-        self.start_rad: np.ndarray | None = None
-        if start_rad is not None:
-            start = np.asarray(start_rad, dtype=np.float64)
-            if start.shape != (N_JOINTS,) or not np.all(np.isfinite(start)):
-                raise ValueError(
-                    f"start_rad: shape {start.shape}, need ({N_JOINTS},) finite joint angles"
-                )
-            self.start_rad = start.copy()
-            self.start_rad.setflags(write=False)
+        self.start_rad = None if start_rad is None else _joint_angles(start_rad)
 
     def starting_from(self, positions_rad: np.ndarray) -> PeriodicGaitController:
         """This controller, ramped in from the joint angles ``positions_rad`` (12,) (rad):
-        where the joints are when its execution starts."""
-        return PeriodicGaitController(self.genotype, self.config, start_rad=positions_rad)
+        where the joints are when its execution starts. It shares this one's target table
+        (nothing is recomputed on the control loop's first tick)."""
+        start = _joint_angles(positions_rad)
+        if self.config.ramp_s <= 0.0:
+            return self  # no ramp: the gait's own targets from 0 s
+        ramped = copy.copy(self)
+        ramped.start_rad = start
+        return ramped
 
     def targets_at(self, t_s: float) -> np.ndarray:
         """Joint targets (rad, shape (12,)) at ``t_s`` seconds after the controller started."""

@@ -337,7 +337,7 @@ def test_a_tipping_action_is_stopped_and_its_controller_banned(small_run: Path, 
     # within 100 s), the fall limit stays: every action is stopped, crouched from, not
     # learned, and its controller is not taken again.
     repertoire, _ = load_repertoire(small_run)
-    assert len(repertoire) >= 3
+    assert len(repertoire) == 3
     tipping = ["watchdog.tip_min_tilt_rad=0.001", "watchdog.tip_horizon_s=100"]
     record = RunDirectory.at(tmp_path / "tip")
     config = parse_config("", [*box_trial_overrides(3), *tipping, "imagination.tip_ban_radius=0"])
@@ -350,7 +350,7 @@ def test_a_tipping_action_is_stopped_and_its_controller_banned(small_run: Path, 
     assert [e["outcome"] for e in episodes] == ["preempted"] * 3
     taken = [int(np.flatnonzero((repertoire.genotypes == e["genotype"]).all(axis=1))[0])
              for e in episodes]  # fmt: skip
-    assert len(set(taken)) == 3  # each banned after it tipped
+    assert sorted(taken) == [0, 1, 2]  # each banned after it tipped
     for e, i in zip(episodes, taken, strict=True):  # nothing learned: the records
         np.testing.assert_allclose(e["predicted_descriptor_m"], repertoire.descriptors[i])
     # With a ban as wide as the genotype space the first tip bans them all.
