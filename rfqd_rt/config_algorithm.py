@@ -234,6 +234,13 @@ class NavigationConfig:
         "turned within 0.5 rad of its heading then: the wall is still in the way (m; 0: never)",
         ge=0,
     )
+    move_check: Literal["line", "path"] = key(
+        "line",
+        "what is checked against the walls for a move: line, the straight line to the "
+        "predicted end; path, the controller's body path as its run recorded it (its last "
+        "completed execution), and once executed in the trial as measured there, brought to "
+        "the predicted end (a controller without one: the line)",
+    )
     clearance_m: float = key(
         0.0,
         "prefer the best controller whose straight move to its predicted end stays this far "

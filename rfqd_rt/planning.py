@@ -6,7 +6,8 @@ distance transform, so that a free cell is one the robot's centre may occupy wit
 touching a wall. :func:`astar` finds the shortest 8-connected path between two free cells
 (octile distance as the heuristic, which is exact on an empty grid, so A* returns optimal
 paths); :func:`waypoint_along` walks a distance along it; :meth:`OccupancyGrid.segment_free`
-checks a straight move.
+checks a straight move and :meth:`OccupancyGrid.path_free` a move along a polyline (a
+controller's recorded body path).
 """
 
 from __future__ import annotations
@@ -92,13 +93,32 @@ class OccupancyGrid:
         """True if the straight move from ``a`` to ``b`` never enters a blocked cell (sampled
         at half a cell). A start already in a blocked cell (the robot stands too close to a
         wall) may move out of it: only entering counts."""
-        length = math.dist(a, b)
-        steps = max(1, math.ceil(length / (0.5 * self.resolution_m)))
-        t = np.linspace(0.0, 1.0, steps + 1)
-        xs, ys = a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])
-        free = [self.free(float(x), float(y)) for x, y in zip(xs, ys, strict=True)]
-        out = next((k for k, f in enumerate(free) if f), None)  # leaves the blocked start
-        return out is not None and all(free[out:])
+        return self.path_free(np.array([a, b], dtype=float))
+
+    def path_free(self, points: np.ndarray) -> bool:
+        """True if the move along the polyline ``points`` never enters a blocked cell.
+
+        Args:
+            points: (k >= 2, 2) the move's points (m), its start first; each segment is
+                sampled at half a cell. As :meth:`segment_free`, a start in a blocked cell
+                may move out of it: only entering counts.
+        """
+        p = np.asarray(points, dtype=float)
+        if p.ndim != 2 or p.shape[1] != 2 or len(p) < 2:
+            raise ValueError(f"path_free: points of shape {p.shape}, need (k >= 2, 2)")
+        xs, ys = [p[:1, 0]], [p[:1, 1]]
+        for a, b in itertools.pairwise(p):
+            steps = max(1, math.ceil(math.dist(a, b) / (0.5 * self.resolution_m)))
+            t = np.linspace(0.0, 1.0, steps + 1)[1:]
+            xs.append(a[0] + t * (b[0] - a[0]))
+            ys.append(a[1] + t * (b[1] - a[1]))
+        i = np.floor((np.concatenate(xs) - self.x0) / self.resolution_m).astype(int)
+        j = np.floor((np.concatenate(ys) - self.y0) / self.resolution_m).astype(int)
+        inside = (i >= 0) & (i < self.blocked.shape[0]) & (j >= 0) & (j < self.blocked.shape[1])
+        free = inside.copy()
+        free[inside] = ~self.blocked[i[inside], j[inside]]
+        out = np.flatnonzero(free)  # the first free sample: the move has left a blocked start
+        return len(out) > 0 and bool(free[out[0] :].all())
 
 
 _MOVES = [(di, dj, math.hypot(di, dj)) for di in (-1, 0, 1) for dj in (-1, 0, 1) if di or dj]

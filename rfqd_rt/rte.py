@@ -15,7 +15,9 @@ kernel stays fixed (``[navigation]`` gives length scale, signal and noise varian
 than refitted, as in the RTE paper. scikit-learn would be a new dependency for a 3-line solve.
 
 :func:`choose_action` picks the controller whose predicted end point, applied from the
-robot's pose, lands nearest the next waypoint without its straight move crossing a wall,
+robot's pose, lands nearest the next waypoint without its move crossing a wall (the straight
+line to that end point, or with ``paths_m`` the controller's recorded body path brought to
+it by :func:`path_to_end`: ``navigation.move_check``),
 the distance optionally counted with the GP's uncertainty about that end point: the root
 of the expected squared distance, ``sqrt(d^2 + w (var_dx + var_dy))``. The idea: with
 ``w = 0`` (the RTE paper) a larger repertoire offers more controllers whose *recorded*
@@ -102,6 +104,7 @@ __all__ = [
     "choose_action",
     "distinct_directions",
     "outcome_vector",
+    "path_to_end",
 ]
 
 OUTPUTS = ("dx_m", "dy_m", "cos_turn", "sin_turn")
@@ -371,12 +374,32 @@ class RepertoireGP:
         return self._displacement_var.copy()
 
 
+def path_to_end(path_m: np.ndarray, end_m: np.ndarray) -> np.ndarray:
+    """A recorded body path brought to another end point: each point shifted by the end's
+    correction times the share of the path's points up to it (time-linear), (k, 2).
+
+    Why a shift and not a turn and scale (a similarity) about the start: it is defined for a
+    controller that ends near where it started, and on the 2-hour seed-1 repertoire's maze
+    actions (64 controllers executed twice or more), another execution's path brought to
+    this one's end either way lies within a median 4.7 cm of it (90th percentile 9.4 cm
+    shifted, 9.8 cm turned), against 7.4 cm (15.0 cm) for the straight line.
+
+    Args:
+        path_m: (k, 2) points of the body's path in the frame of its start pose, equally
+            spaced in time, the start itself left out and the end last (m).
+        end_m: (2,) where the path should end instead, in the same frame (m).
+    """
+    path = np.asarray(path_m, dtype=float)
+    share = np.arange(1, len(path) + 1)[:, None] / len(path)
+    return path + share * (np.asarray(end_m, dtype=float) - path[-1])
+
+
 @dataclass(frozen=True, slots=True)
 class ActionChoice:
     index: int  # the controller
     predicted_end: Pose2D  # world frame
     distance_to_waypoint_m: float  # of the predicted (mean) end point
-    free_candidates: int  # controllers whose straight move stays clear of the walls
+    free_candidates: int  # controllers whose move (straight, or its path) keeps clear of walls
     end_std_m: float = 0.0  # the GP's standard deviation of that end point (sqrt(var_dx + var_dy))
 
 
@@ -390,6 +413,7 @@ def choose_action(
     uncertainty_weight: float = 0.0,
     clear_grid: OccupancyGrid | None = None,
     allowed: np.ndarray | None = None,
+    paths_m: np.ndarray | None = None,
 ) -> ActionChoice | None:
     """The controller expected to land nearest ``waypoint`` without crossing a wall.
 
@@ -404,6 +428,10 @@ def choose_action(
             this (more inflated) grid is taken, and only if there is none the best free move
             (module docstring).
         allowed: (n,) bool, the controllers that may be chosen (None: all).
+        paths_m: (n, k, 2) each controller's body path in the frame of its start pose
+            (:func:`path_to_end`'s ``path_m``), NaN rows for one whose path is unknown; the
+            move checked against the walls is that path brought to the predicted end, not
+            the straight line (None, or a NaN row: the straight line).
 
     Returns:
         The choice, or None if every allowed move would cross a blocked cell.
@@ -424,16 +452,23 @@ def choose_action(
     best_clear = None
     if allowed is not None and np.shape(allowed) != distance.shape:
         raise ValueError(f"allowed: shape {np.shape(allowed)}, need {distance.shape}")
+    if paths_m is not None and (paths_m.ndim != 3 or paths_m.shape[::2] != (len(predicted), 2)):
+        raise ValueError(f"paths_m: shape {paths_m.shape}, need ({len(predicted)}, k, 2)")
+    rotation = np.array([[c, -s], [s, c]])
     for i in np.argsort(score, kind="stable"):
         if allowed is not None and not allowed[i]:
             continue
-        end_xy = (float(ex[i]), float(ey[i]))
-        if not grid.segment_free(here, end_xy):
+        if paths_m is None or np.isnan(paths_m[i]).any():
+            move = np.array([here, (ex[i], ey[i])])
+        else:
+            local = path_to_end(paths_m[i], predicted[i, :2])
+            move = np.vstack([here, np.asarray(here) + local @ rotation.T])
+        if not grid.path_free(move):
             continue
         free += 1
         if best is None:
             best = int(i)
-        if best_clear is None and clear_grid is not None and clear_grid.segment_free(here, end_xy):
+        if best_clear is None and clear_grid is not None and clear_grid.path_free(move):
             best_clear = int(i)
     if best is None:
         return None

@@ -9,7 +9,10 @@ actions have been taken, or no controller can move without crossing a wall:
 1. A* on the occupancy grid inflated by ``navigation.robot_radius_m``, from the estimated
    pose to the goal; the waypoint ``navigation.waypoint_distance_m`` along the path;
 2. the controller whose GP-predicted end point lands nearest the waypoint without crossing
-   a wall (:func:`rfqd_rt.rte.choose_action`);
+   a wall (:func:`rfqd_rt.rte.choose_action`): along the straight line, or with
+   ``navigation.move_check = "path"`` along the controller's body path, first as its run
+   recorded it (:mod:`replay.controller_paths`), then as measured in the trial once it has
+   moved there without touching a wall;
 3. that controller executed for one execution (``controller.execution_s``); its observed
    displacement and turn, in the frame of its start pose, go into the GP (RTE; unless
    ``navigation.learning`` is off), so the repertoire corrects itself for a damaged leg or
@@ -54,6 +57,7 @@ import numpy as np
 from drivers.sim_mocap import SimulatedMocap
 from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
 from replay.checkpoint import read_checkpoint
+from replay.controller_paths import ControllerPaths, path_in_start_frame, recorded_paths
 from replay.run_directory import RunDirectory
 from rfqd_rt import messages as msg
 from rfqd_rt.archive import UnstructuredArchive
@@ -105,6 +109,9 @@ class Repertoire:
     descriptors: np.ndarray  # (n, 2): displacement in the start frame (m)
     turns_rad: np.ndarray  # (n,)
     source: str
+    # (n, k, 2) body paths in the start frame as the run recorded them, NaN rows where it
+    # did not (replay.controller_paths); None: not read (navigation.move_check = "line").
+    paths_m: np.ndarray | None = None
 
     @classmethod
     def from_archive(cls, archive: UnstructuredArchive, source: str) -> Repertoire:
@@ -125,7 +132,23 @@ class Repertoire:
             )
         keep = np.sort(rng.choice(len(self), size=n, replace=False))
         return Repertoire(self.genotypes[keep], self.descriptors[keep], self.turns_rad[keep],
-                          f"{self.source} ({n} of {len(self)})")  # fmt: skip
+                          f"{self.source} ({n} of {len(self)})",
+                          None if self.paths_m is None else self.paths_m[keep])  # fmt: skip
+
+    def with_recorded_paths(self, run_path: Path) -> tuple[Repertoire, ControllerPaths]:
+        """This repertoire with the body paths its run (or every robot of its fleet)
+        recorded, and what was found."""
+        from scheduler.fleet import FleetPlan
+
+        run_path = Path(run_path)
+        folders = (
+            [run_path / robot for robot in FleetPlan.load(run_path).robot_names]
+            if (run_path / "fleet.json").is_file()
+            else [run_path]
+        )
+        recordings = [p for f in folders for p in RunDirectory.existing(f).segments()]
+        found = recorded_paths(recordings, self.genotypes)
+        return dataclasses.replace(self, paths_m=found.paths_m), found
 
     def outcomes(self) -> np.ndarray:
         pairs = zip(self.descriptors, self.turns_rad, strict=True)
@@ -186,6 +209,7 @@ class TrialResult:
     distance_to_goal_m: float
     stop_reason: str
     path_xy: list[tuple[float, float]] = field(default_factory=list)  # estimated, per frame
+    path_time_s: list[float] = field(default_factory=list)  # when each of path_xy was
     action_ends_xy: list[tuple[float, float]] = field(default_factory=list)
     fell: bool = False  # the trial ended for a fall (robot.fall_tilt_rad)
     tip_preemptions: int = 0  # actions stopped because the body was tipping
@@ -265,7 +289,8 @@ def run_trial(
             poses = PoseTracker(
                 estimator, bus, clock, origin=Pose2D(0.0, 0.0, 0.0),
                 distance_m=lambda pose: math.dist((pose.x_m, pose.y_m), maze.goal),
-                on_pose=lambda pose: result.path_xy.append((pose.x_m, pose.y_m)),
+                on_pose=lambda pose: (result.path_xy.append((pose.x_m, pose.y_m)),
+                                      result.path_time_s.append(clock.now_s())),
             )  # fmt: skip
             ready = poses.ready
 
@@ -301,6 +326,13 @@ async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator,
         return estimator.estimate(clock.now_s()).pose2d()
 
     blocked_starts: list[Pose2D | None] = []  # per GP observation: a censored one's start
+    # The paths moves are checked along (navigation.move_check): the run's, then each
+    # controller's as measured here once it has moved without touching a wall.
+    paths = (
+        repertoire.paths_m.copy()
+        if nav.move_check == "path" and repertoire.paths_m is not None
+        else None
+    )
     allowed = np.ones(len(repertoire), dtype=bool)  # not banned for tipping the robot
     judge = functools.partial(_tilt_verdict, Watchdog.tilt_rules(config), estimator)
 
@@ -335,6 +367,7 @@ async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator,
             return choose_action(
                 pose, predicted, waypoint, moves, displacement_var_m2=gp.displacement_var_m2(),
                 uncertainty_weight=nav.uncertainty_weight, clear_grid=clear, allowed=allowed,
+                paths_m=paths,
             )  # fmt: skip
 
         # A censored action's wall is still there for a pick from about where it started.
@@ -361,6 +394,7 @@ async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator,
             return
         ticks = _ActionTicks(bus, world, action, judge=judge)
         genotype = repertoire.genotypes[choice.index]
+        first_frame = len(result.path_xy)
         trace = await execute_controller(
             robot, PeriodicGaitController(genotype, config.controller), clock,
             control_hz=config.robot.control_hz, duration_s=config.controller.execution_s,
@@ -377,6 +411,14 @@ async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator,
         moved = end.relative_to(pose)
         guess = predicted[choice.index]
         learnable = ticks.fall is None and ticks.tipped is None
+        if paths is not None and learnable and not ticks.touched and trace.completed:
+            measured_path = path_in_start_frame(
+                np.array(result.path_time_s[first_frame:]), np.array(result.path_xy[first_frame:]),
+                (pose.x_m, pose.y_m, pose.yaw_rad), trace.start_s, trace.end_s,
+                points=paths.shape[1],
+            )  # fmt: skip
+            if measured_path is not None:
+                paths[choice.index] = measured_path
         if nav.learning and learnable and (nav.learn_from_collisions or not ticks.touched):
             doubted = ticks.touched and nav.collision_noise_var > 0
             measured = outcome_vector(moved.x_m, moved.y_m, moved.yaw_rad)
@@ -511,6 +553,9 @@ def navigate(
     if trials < 1:
         raise ValueError(f"trials = {trials}: must be >= 1")
     check_damage(damage_leg, damage_kind)  # a wrong leg fails before anything runs
+    paths_found: ControllerPaths | None = None
+    if config.navigation.move_check == "path":
+        repertoire, paths_found = repertoire.with_recorded_paths(Path(run_path))
     if controllers is not None:
         repertoire = repertoire.subset(controllers, rng_for(config.run.seed, "navigation/subset"))
     stamp = datetime.datetime.now(datetime.UTC).strftime("%Y%m%d-%H%M%S")
@@ -527,6 +572,11 @@ def navigate(
         print(f"navigating {maze.name} with {len(repertoire)} controllers of "
               f"{repertoire.source} (learning {learning_text}{damage}): {folder}",
               file=out, flush=True)  # fmt: skip
+        if paths_found is not None:
+            print(f"moves checked along the body paths the run recorded: found for "
+                  f"{paths_found.found} of {len(paths_found.paths_m)} controllers in "
+                  f"{paths_found.seconds:.0f} s (the others: the straight line)",
+                  file=out, flush=True)  # fmt: skip
     results = []
     for k in range(trials):
         record = RunDirectory.at(folder / f"trial-{k}")

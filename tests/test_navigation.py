@@ -358,3 +358,61 @@ def test_a_tipping_action_is_stopped_and_its_controller_banned(small_run: Path, 
     result = run_trial(wide, box_maze(1.5), repertoire, trial=0)
     assert result.actions == 1
     assert result.stop_reason.startswith("every controller is banned for tipping the robot")
+
+
+def test_moves_are_checked_along_recorded_paths_and_then_measured_ones(
+    small_run: Path, tmp_path, monkeypatch, capsys
+) -> None:
+    # choose_action's use of the paths is tested in test_rte, reading them in
+    # test_controller_paths: here, that navigation.move_check = "path" gives the trial the
+    # run's recorded paths, and that an executed controller's path becomes the one
+    # measured in the trial.
+    import dataclasses
+
+    import scheduler.navigation as navigation
+    from replay.controller_paths import PATH_POINTS
+
+    seen: list[np.ndarray | None] = []
+    choose = navigation.choose_action
+
+    def spy(*args, paths_m=None, **kwargs):  # type: ignore[no-untyped-def]
+        seen.append(None if paths_m is None else paths_m.copy())
+        return choose(*args, paths_m=paths_m, **kwargs)
+
+    monkeypatch.setattr(navigation, "choose_action", spy)
+    repertoire, _ = navigation.load_repertoire(small_run)
+    with_paths, found = repertoire.with_recorded_paths(small_run)
+    assert found.found == len(repertoire)
+
+    def trial(check: str, name: str) -> list[dict]:
+        seen.clear()
+        record = RunDirectory.at(tmp_path / name)
+        config = parse_config("", [*box_trial_overrides(3), f"navigation.move_check={check}"])
+        navigation.run_trial(config, box_maze(1.5), with_paths, trial=0, record_in=record)
+        return [json.loads(m.data) for m in read_recording(record.path / "run.mcap").messages
+                if m.key.endswith("/episode")]  # fmt: skip
+
+    trial("line", "line")
+    assert seen
+    assert all(p is None for p in seen)
+    episodes = trial("path", "path")
+    assert len(seen) == len(episodes) == 3
+    np.testing.assert_array_equal(seen[0], with_paths.paths_m)
+    index = next(i for i, g in enumerate(with_paths.genotypes)
+                 if np.array_equal(g, episodes[0]["genotype"]))  # fmt: skip
+    measured = seen[1][index]
+    assert measured.shape == (PATH_POINTS, 2)
+    assert not np.allclose(measured, with_paths.paths_m[index])
+    np.testing.assert_allclose(measured[-1], episodes[0]["descriptor_m"], atol=0.01)
+    # A repertoire without paths (read with move_check = "line") is checked as lines.
+    seen.clear()
+    config = parse_config("", [*box_trial_overrides(1), "navigation.move_check=path"])
+    navigation.run_trial(config, box_maze(1.5), dataclasses.replace(with_paths, paths_m=None),
+                         trial=0)  # fmt: skip
+    assert seen == [None]
+    # The command says what it found.
+    code = main(["navigate", str(small_run), "--trials", "1", "--set", "navigation.max_actions=1",
+                 "--set", "navigation.move_check=path"])  # fmt: skip
+    assert code == 0
+    out = capsys.readouterr().out
+    assert f"found for {len(repertoire)} of {len(repertoire)} controllers" in out

@@ -6,6 +6,7 @@ import itertools
 import math
 import re
 
+import numpy as np
 import pytest
 
 from rfqd_rt.maze import (
@@ -89,6 +90,24 @@ def test_segments_may_leave_a_blocked_start_but_never_enter_a_wall() -> None:
     assert not grid.segment_free((0.1, 0.5), (0.9, 0.5))  # through the wall
     assert grid.segment_free((0.38, 0.5), (0.1, 0.5))  # from too close, away from it
     assert not grid.segment_free((0.38, 0.5), (0.42, 0.5))  # from too close, into it
+
+
+def test_a_path_is_checked_along_every_segment_not_its_chord() -> None:
+    # A wall from y = 0.4 to 0.6 at x = 0.45-0.55: the chord from (0.1, 0.5) to (0.9, 0.5)
+    # crosses it, a path round its end does not; a path that bulges into it does.
+    grid = grid_of(maze((Box(0.45, 0.4, 0.55, 0.6),)))
+    around = np.array([[0.1, 0.5], [0.3, 0.8], [0.7, 0.8], [0.9, 0.5]])
+    assert not grid.segment_free((0.1, 0.5), (0.9, 0.5))
+    assert grid.path_free(around)
+    bulge = np.array([[0.1, 0.2], [0.5, 0.5], [0.9, 0.2]])
+    assert grid.segment_free((0.1, 0.2), (0.9, 0.2))
+    assert not grid.path_free(bulge)
+    # The start rule is the segment's: out of a blocked start, never back in.
+    assert grid.path_free(np.array([[0.44, 0.5], [0.3, 0.5], [0.2, 0.3]]))
+    assert not grid.path_free(np.array([[0.44, 0.5], [0.3, 0.5], [0.5, 0.5]]))
+    assert not grid.path_free(np.array([[0.1, 0.5], [1.5, 0.5]]))  # out of the arena
+    with pytest.raises(ValueError, match="need \\(k >= 2, 2\\)"):
+        grid.path_free(np.array([[0.1, 0.5]]))
 
 
 def test_the_default_maze_is_solvable_for_the_qutee() -> None:

@@ -16,6 +16,7 @@ from rfqd_rt.rte import (
     choose_action,
     distinct_directions,
     outcome_vector,
+    path_to_end,
 )
 
 # A hand-made repertoire: forward, backward, left, right 0.2 m, and a short forward step.
@@ -94,6 +95,60 @@ def test_a_controller_not_allowed_is_never_chosen() -> None:
     assert choose_action(pose, OUTCOMES, (0.2, 0.0), open_grid(), allowed=none) is None
     with pytest.raises(ValueError, match="allowed: shape"):
         choose_action(pose, OUTCOMES, (0.2, 0.0), open_grid(), allowed=np.ones(2, dtype=bool))
+
+
+def test_a_path_is_brought_to_its_predicted_end_by_a_shift_growing_with_time() -> None:
+    path = np.array([[0.05, 0.05], [0.1, 0.05], [0.2, 0.0]])
+    moved = path_to_end(path, np.array([0.2, 0.3]))
+    np.testing.assert_allclose(moved[-1], [0.2, 0.3])
+    np.testing.assert_allclose(moved[0], [0.05, 0.05 + 0.3 / 3])
+    np.testing.assert_allclose(path_to_end(path, path[-1]), path)
+
+
+def curved_paths() -> np.ndarray:
+    """Each hand-made controller's path, (5, 8, 2): forward bows 0.15 m to the left on the
+    way (the others straight)."""
+    share = np.linspace(1 / 8, 1.0, 8)[:, None]
+    paths = share[None] * DESCRIPTORS[:, None, :]
+    paths[0, :, 1] += 0.15 * np.sin(np.pi * share[:, 0])
+    return paths
+
+
+def test_a_move_is_checked_along_its_path_brought_to_the_predicted_end() -> None:
+    # A wall to the left of the forward move, clear of its chord but not of its bow.
+    m = Maze(name="t", x_min=-1, x_max=1, y_min=-1, y_max=1, start=Pose2D(0, 0, 0),
+             goal=(0.5, 0.0), walls=(Box(0.05, 0.08, 0.15, 0.12),))  # fmt: skip
+    grid = OccupancyGrid.from_maze(m, resolution_m=0.01, inflate_m=0.0)
+    pose = Pose2D(0.0, 0.0, 0.0)
+    line = choose_action(pose, OUTCOMES, (0.2, 0.0), grid)
+    assert line is not None
+    assert line.index == 0
+    along = choose_action(pose, OUTCOMES, (0.2, 0.0), grid, paths_m=curved_paths())
+    assert along is not None
+    assert along.index == 4
+    assert along.free_candidates == line.free_candidates - 1
+    # Turned a half turn, the same bow goes to the right in the world: the wall is then
+    # to the left of a move to -x, so it is the wall at y = -0.1 that the bow meets.
+    turned = Pose2D(0.0, 0.0, math.pi)
+    assert choose_action(turned, OUTCOMES, (-0.2, 0.0), grid, paths_m=curved_paths()).index == 0
+    mirrored = Maze(name="t", x_min=-1, x_max=1, y_min=-1, y_max=1, start=Pose2D(0, 0, 0),
+                    goal=(0.5, 0.0), walls=(Box(-0.15, -0.12, -0.05, -0.08),))  # fmt: skip
+    mirror_grid = OccupancyGrid.from_maze(mirrored, resolution_m=0.01, inflate_m=0.0)
+    assert choose_action(turned, OUTCOMES, (-0.2, 0.0), mirror_grid,
+                         paths_m=curved_paths()).index == 4  # fmt: skip
+    # Predicted (the GP) to end 0.2 m to the right, the path is shifted with it, and its
+    # bow passes below the wall.
+    lower = OUTCOMES.copy()
+    lower[0, 1] = -0.2
+    low = choose_action(pose, lower, (0.2, -0.2), grid, paths_m=curved_paths())
+    assert low is not None
+    assert low.index == 0
+    # Unknown paths (NaN) are checked as lines.
+    unknown = curved_paths()
+    unknown[0] = np.nan
+    assert choose_action(pose, OUTCOMES, (0.2, 0.0), grid, paths_m=unknown).index == 0
+    with pytest.raises(ValueError, match="paths_m: shape"):
+        choose_action(pose, OUTCOMES, (0.2, 0.0), grid, paths_m=np.zeros((5, 8)))
 
 
 def test_bad_inputs_are_refused() -> None:
