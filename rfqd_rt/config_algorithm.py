@@ -243,9 +243,10 @@ class NavigationConfig:
     )
     clearance_m: float = key(
         0.0,
-        "prefer the best controller whose straight move to its predicted end stays this far "
-        "from every wall, and take one that only keeps collision_radius_m if none does (m; 0: "
-        "no preference; 0.18 measured better for an intact robot, worse with a damaged leg)",
+        "prefer the best controller whose move to its predicted end (as move_check says) stays "
+        "this far from every wall, and take one that only keeps collision_radius_m if none "
+        "does (m; 0: no preference; 0.18 measured better for an intact robot, worse with a "
+        "damaged leg)",
         ge=0,
     )
     collision_noise_var: float = key(
