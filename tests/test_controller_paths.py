@@ -55,8 +55,9 @@ def test_every_elite_gets_the_path_of_its_last_completed_execution(recorded_run:
     assert found.paths_m.shape == (len(repertoire), PATH_POINTS, 2)
     assert found.found == len(repertoire)
     # Each path ends where its execution ended: the elite's descriptor (map-elites keeps
-    # the measurement as it is).
-    np.testing.assert_allclose(found.paths_m[:, -1], repertoire.descriptors, atol=0.01)
+    # the measurement as it is), within the recorded /state's 25 Hz and the estimate's own
+    # smoothing at the end (1-2 cm).
+    np.testing.assert_allclose(found.paths_m[:, -1], repertoire.descriptors, atol=0.02)
     # And it is the body's path in its start frame: every point lies on the polyline of the
     # /state poses of the elite's last completed execution.
     messages = read_recording(recording[0]).messages
@@ -82,3 +83,28 @@ def test_every_elite_gets_the_path_of_its_last_completed_execution(recorded_run:
     never = recorded_paths([*recording, recorded_run / "run-9.mcap"], np.full((1, 24), 0.5))
     assert never.found == 0
     assert np.isnan(never.paths_m).all()
+
+
+def test_a_fleets_repertoire_gets_every_robots_recorded_paths(
+    recorded_run: Path, tmp_path: Path
+) -> None:
+    import shutil
+
+    from scheduler.fleet import FleetPlan
+
+    fleet = tmp_path / "fleet"
+    fleet.mkdir()
+    shutil.copytree(recorded_run, fleet / "f-1")
+    other = RunDirectory.at(fleet / "f-2")
+    run_simulated_session(
+        small_rfqd_config("run.variant=map-elites", "run.evaluations=6", "run.seed=5"),
+        run_dir=other,
+    )
+    FleetPlan(robots=2, name="f", listen="tcp/127.0.0.1:7999", run_dir=fleet).save()
+    repertoire, _ = load_repertoire(fleet)
+    own = [len(load_repertoire(fleet / name)[0]) for name in ("f-1", "f-2")]
+    assert len(repertoire) > max(own)  # both robots' elites are in it
+    with_paths, found = repertoire.with_recorded_paths(fleet)
+    assert found.found == len(repertoire)
+    assert with_paths.paths_m is not None
+    np.testing.assert_allclose(with_paths.paths_m[:, -1], repertoire.descriptors, atol=0.02)
