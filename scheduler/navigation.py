@@ -57,7 +57,12 @@ import numpy as np
 from drivers.sim_mocap import SimulatedMocap
 from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
 from replay.checkpoint import read_checkpoint
-from replay.controller_paths import ControllerPaths, path_in_start_frame, recorded_paths
+from replay.controller_paths import (
+    PATH_POINTS,
+    ControllerPaths,
+    path_in_start_frame,
+    recorded_paths,
+)
 from replay.run_directory import RunDirectory
 from rfqd_rt import messages as msg
 from rfqd_rt.archive import UnstructuredArchive
@@ -326,13 +331,16 @@ async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator,
         return estimator.estimate(clock.now_s()).pose2d()
 
     blocked_starts: list[Pose2D | None] = []  # per GP observation: a censored one's start
-    # The paths moves are checked along (navigation.move_check): the run's, then each
-    # controller's as measured here once it has moved without touching a wall.
-    paths = (
-        repertoire.paths_m.copy()
-        if nav.move_check == "path" and repertoire.paths_m is not None
-        else None
-    )
+    # The paths moves are checked along (navigation.move_check): the run's (none read: all
+    # unknown, checked as lines), then each controller's as measured here once it has moved
+    # without touching a wall.
+    paths = None
+    if nav.move_check == "path":
+        paths = (
+            repertoire.paths_m.copy()
+            if repertoire.paths_m is not None
+            else np.full((len(repertoire), PATH_POINTS, 2), np.nan)
+        )
     allowed = np.ones(len(repertoire), dtype=bool)  # not banned for tipping the robot
     judge = functools.partial(_tilt_verdict, Watchdog.tilt_rules(config), estimator)
 

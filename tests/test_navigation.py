@@ -404,12 +404,14 @@ def test_moves_are_checked_along_recorded_paths_and_then_measured_ones(
     assert measured.shape == (PATH_POINTS, 2)
     assert not np.allclose(measured, with_paths.paths_m[index])
     np.testing.assert_allclose(measured[-1], episodes[0]["descriptor_m"], atol=0.01)
-    # A repertoire without paths (read with move_check = "line") is checked as lines.
+    # A repertoire without recorded paths starts with none known (lines), and learns them.
     seen.clear()
-    config = parse_config("", [*box_trial_overrides(1), "navigation.move_check=path"])
+    config = parse_config("", [*box_trial_overrides(2), "navigation.move_check=path"])
     navigation.run_trial(config, box_maze(1.5), dataclasses.replace(with_paths, paths_m=None),
                          trial=0)  # fmt: skip
-    assert seen == [None]
+    assert len(seen) == 2
+    assert np.isnan(seen[0]).all()
+    assert (~np.isnan(seen[1]).any(axis=(1, 2))).sum() == 1
     # The command says what it found.
     code = main(["navigate", str(small_run), "--trials", "1", "--set", "navigation.max_actions=1",
                  "--set", "navigation.move_check=path"])  # fmt: skip
