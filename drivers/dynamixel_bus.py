@@ -234,10 +234,9 @@ class DynamixelBus:
             # holds back all: ask each suspect on its own.
             silent = self.silent_among(list(err.servo_ids) or list(ids))
             if silent and len(silent) <= len(ids) // 2:
-                raise ServoBusError(
-                    f"{err}; servo {', '.join(map(str, silent))} does not answer a ping",
-                    tuple(silent),
-                ) from None
+                who = (f"servo {silent[0]} does not" if len(silent) == 1
+                       else f"servos {', '.join(map(str, silent))} do not")  # fmt: skip
+                raise ServoBusError(f"{err}; {who} answer a ping", tuple(silent)) from None
             # Most of them silent is the bus's trouble (power, cable, a servo holding the
             # line), not theirs: naming them all would point at the wrong thing.
             said = (

@@ -137,7 +137,13 @@ def test_a_transient_fault_is_retried(sim_bus: SimulatedServoBus, fault: Fault) 
 
 
 NAMED_22 = r"after 3 attempts\); servo 22 does not answer a ping$"
-SLOW_ANY = r"after 3 attempts\); \d+ of 12 servos do not answer a ping: the bus"
+# How many pings a slow servo's held line swallows depends on the wall clock (each attempt
+# holds it 2 s): most of them on an idle machine (the bus is blamed), on a loaded one only
+# those up to and including the slow servo (they are named).
+SLOW_ANY = (
+    r"after 3 attempts\); (\d+ of 12 servos do not answer a ping: the bus"
+    r"|servos (\d+, )*22(, \d+)* do not answer a ping$)"
+)
 
 
 @pytest.mark.parametrize(
@@ -165,6 +171,16 @@ def test_a_lasting_fault_becomes_a_driver_fault_after_the_retries(
         assert raised.value.servo_ids == (22,)
     assert bus.stats.failures == 1
     assert bus.stats.retries == 2
+    bus.close()
+
+
+def test_two_silent_servos_are_both_named(sim_bus: SimulatedServoBus) -> None:
+    bus = DynamixelBus.open(sim_bus.port, 3_000_000, timeout_s=0.2, retries=2)
+    sim_bus.inject(21, Fault.NO_ANSWER)
+    sim_bus.inject(32, Fault.NO_ANSWER)
+    with pytest.raises(ServoBusError, match=r"servos 21, 32 do not answer a ping$") as raised:
+        bus.sync_read(XL330.PRESENT_VELOCITY, 8, IDS)
+    assert raised.value.servo_ids == (21, 32)
     bus.close()
 
 
