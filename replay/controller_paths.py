@@ -18,6 +18,7 @@ from __future__ import annotations
 import collections
 import json
 import math
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -104,8 +105,6 @@ def recorded_paths(
     Returns:
         Their paths; a genotype with no completed execution recorded gets a NaN row.
     """
-    import time
-
     started = time.perf_counter()
     g = np.asarray(genotypes, dtype=float)
     wanted = {genotype_key(row): i for i, row in enumerate(g)}

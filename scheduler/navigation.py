@@ -143,15 +143,8 @@ class Repertoire:
     def with_recorded_paths(self, run_path: Path) -> tuple[Repertoire, ControllerPaths]:
         """This repertoire with the body paths its run (or every robot of its fleet)
         recorded, and what was found."""
-        from scheduler.fleet import FleetPlan
-
-        run_path = Path(run_path)
-        folders = (
-            [run_path / robot for robot in FleetPlan.load(run_path).robot_names]
-            if (run_path / "fleet.json").is_file()
-            else [run_path]
-        )
-        recordings = [p for f in folders for p in RunDirectory.existing(f).segments()]
+        recordings = [p for f in run_folders(Path(run_path))
+                      for p in RunDirectory.existing(f).segments()]  # fmt: skip
         found = recorded_paths(recordings, self.genotypes)
         return dataclasses.replace(self, paths_m=found.paths_m), found
 
@@ -160,10 +153,26 @@ class Repertoire:
         return np.stack([outcome_vector(d[0], d[1], t) for d, t in pairs])
 
 
+def _is_fleet(path: Path) -> bool:
+    from scheduler.fleet import PLAN_FILE
+
+    return (Path(path) / PLAN_FILE).is_file()
+
+
+def run_folders(path: Path) -> list[Path]:
+    """The run folders behind a navigation's ``path``: each robot's for a fleet's folder
+    (``rfqd-rt fleet``), else the run's own."""
+    if not _is_fleet(path):
+        return [Path(path)]
+    from scheduler.fleet import FleetPlan
+
+    return [Path(path) / robot for robot in FleetPlan.load(Path(path)).robot_names]
+
+
 def load_repertoire(path: Path) -> tuple[Repertoire, ExperimentConfig]:
     """The archive of the run at ``path`` (from its checkpoint) and the run's config; for a
     fleet's folder (``rfqd-rt fleet``), the fleet's repertoire (:func:`fleet_archive`)."""
-    if (Path(path) / "fleet.json").is_file():
+    if _is_fleet(path):
         archive, config, name = fleet_archive(Path(path))
         return Repertoire.from_archive(archive, f"fleet {name}"), config
     archive, config, run_id = _run_archive(Path(path))
@@ -193,8 +202,8 @@ def fleet_archive(path: Path) -> tuple[UnstructuredArchive, ExperimentConfig, st
     plan = FleetPlan.load(path)
     merged: UnstructuredArchive | None = None
     config: ExperimentConfig | None = None
-    for robot in plan.robot_names:
-        archive, robot_config, _ = _run_archive(path / robot)
+    for folder in run_folders(path):
+        archive, robot_config, _ = _run_archive(folder)
         if merged is None:
             merged, config = make_archive(robot_config, REAL_EXTRAS), robot_config
         oldest_first = np.argsort(archive.ids, kind="stable")

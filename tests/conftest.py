@@ -123,6 +123,18 @@ def small_rfqd_config(*extra: str):  # type: ignore[no-untyped-def]
     return parse_config("", [*SMALL_RFQD, *extra])
 
 
+def small_recorded_run(path: Path, evaluations: int, *extra: str) -> Path:
+    """A short MAP-Elites run on the simulated robot in ``path``, recorded and
+    checkpointed (a repertoire to navigate with, a recording to read)."""
+    from replay.run_directory import RunDirectory
+    from scheduler.simulated_run import run_simulated_session
+
+    run = RunDirectory.at(path)
+    config = small_rfqd_config("run.variant=map-elites", f"run.evaluations={evaluations}", *extra)
+    run_simulated_session(config, run_dir=run)
+    return run.path
+
+
 def wait_until(condition, what: str, timeout_s: float, *, poll_s: float = 0.05) -> None:  # type: ignore[no-untyped-def]
     """Until ``condition()`` holds, failing the test after ``timeout_s`` naming ``what``:
     for tests of real processes on real sockets, the one place they wait on the wall clock."""

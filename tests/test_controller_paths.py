@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import small_rfqd_config
+from conftest import small_recorded_run
 
 from replay.controller_paths import (
     PATH_POINTS,
@@ -19,7 +19,6 @@ from replay.controller_paths import (
 from replay.recorder import read_recording
 from replay.run_directory import RunDirectory
 from scheduler.navigation import load_repertoire
-from scheduler.simulated_run import run_simulated_session
 
 
 def test_a_path_is_resampled_in_time_in_its_start_frame() -> None:
@@ -41,11 +40,7 @@ def test_a_genotype_keeps_its_key_through_json() -> None:
 
 @pytest.fixture(scope="module")
 def recorded_run(tmp_path_factory) -> Path:
-    run = RunDirectory.at(tmp_path_factory.mktemp("paths") / "run")
-    run_simulated_session(
-        small_rfqd_config("run.variant=map-elites", "run.evaluations=6"), run_dir=run
-    )
-    return run.path
+    return small_recorded_run(tmp_path_factory.mktemp("paths") / "run", 6)
 
 
 def test_every_elite_gets_the_path_of_its_last_completed_execution(recorded_run: Path) -> None:
@@ -62,10 +57,10 @@ def test_every_elite_gets_the_path_of_its_last_completed_execution(recorded_run:
     # /state poses of the elite's last completed execution.
     messages = read_recording(recording[0]).messages
     states = [json.loads(m.data) for m in messages if m.key.endswith("/state")]
-    last = [json.loads(m.data) for m in messages if m.key.endswith("/episode")
-            and json.loads(m.data)["outcome"] == "completed"
-            and genotype_key(json.loads(m.data)["genotype"]) == genotype_key(
-                repertoire.genotypes[0])][-1]  # fmt: skip
+    episodes = [json.loads(m.data) for m in messages if m.key.endswith("/episode")]
+    first = genotype_key(repertoire.genotypes[0])
+    done = [e for e in episodes if e["outcome"] == "completed"]
+    last = [e for e in done if genotype_key(e["genotype"]) == first][-1]
     start = last["start"]
     c, s = math.cos(start["yaw_rad"]), math.sin(start["yaw_rad"])
     poses = np.array([
@@ -95,11 +90,7 @@ def test_a_fleets_repertoire_gets_every_robots_recorded_paths(
     fleet = tmp_path / "fleet"
     fleet.mkdir()
     shutil.copytree(recorded_run, fleet / "f-1")
-    other = RunDirectory.at(fleet / "f-2")
-    run_simulated_session(
-        small_rfqd_config("run.variant=map-elites", "run.evaluations=6", "run.seed=5"),
-        run_dir=other,
-    )
+    small_recorded_run(fleet / "f-2", 6, "run.seed=5")
     FleetPlan(robots=2, name="f", listen="tcp/127.0.0.1:7999", run_dir=fleet).save()
     repertoire, _ = load_repertoire(fleet)
     own = [len(load_repertoire(fleet / name)[0]) for name in ("f-1", "f-2")]

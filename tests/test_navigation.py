@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import small_rfqd_config
+from conftest import small_recorded_run
 
 from drivers.sim_qutee import QuteeSimulation
 from replay.recorder import read_recording
@@ -18,7 +18,6 @@ from rfqd_rt.maze import Box
 from rfqd_rt.pose import Pose2D
 from scheduler.cli import main
 from scheduler.navigation import leg_joints
-from scheduler.simulated_run import run_simulated_session
 
 SIM = parse_config("", []).sim
 
@@ -85,11 +84,7 @@ def test_a_locked_leg_holds_its_stand_angles_whatever_it_is_commanded() -> None:
 
 @pytest.fixture(scope="module")
 def small_run(tmp_path_factory) -> Path:
-    run = RunDirectory.at(tmp_path_factory.mktemp("nav") / "run")
-    run_simulated_session(
-        small_rfqd_config("run.variant=map-elites", "run.evaluations=8"), run_dir=run
-    )
-    return run.path
+    return small_recorded_run(tmp_path_factory.mktemp("nav") / "run", 8)
 
 
 def test_navigate_runs_trials_and_records_them(small_run: Path, capsys) -> None:
