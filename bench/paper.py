@@ -59,6 +59,7 @@ import argparse
 import concurrent.futures
 import csv
 import json
+import math
 import os
 import re
 import shutil
@@ -353,6 +354,13 @@ def _median_range(values: list[float], fmt: str = "{:.0f}") -> str:
     )
 
 
+def _spread_ratios(picks: list[dict]) -> str:
+    """Error / predictive spread over the cells whose picks carry the spread (a recording
+    from before ``predicted_std_m`` was published has none: NaN, left out)."""
+    values = [p.get("error_per_predictive_spread", math.nan) for p in picks]
+    return _median_range([v for v in values if math.isfinite(v)], "{:.2f}")
+
+
 def cell_figures(run_dir: Path) -> dict:
     """What the table reads off one finished run (its metrics, recording and checkpoint)."""
     import numpy as np
@@ -375,8 +383,10 @@ def cell_figures(run_dir: Path) -> dict:
 
     rates = safety_rates(run)
     # The model's picks from the 100th execution on (the issue's figure): their error, its
-    # ratio to the raw disagreement and to the calibrated expected error (replayed for a
-    # recording made before the calibration; rfqd_rt.calibration).
+    # ratio to the raw disagreement, to the predictive spread (the disagreement and the
+    # noise the members predict: the model's whole stated uncertainty, before any
+    # calibration) and to the calibrated expected error (replayed for a recording made
+    # before the calibration; rfqd_rt.calibration).
     defaults = parse_config("").imagination
     picks = picks_from(
         [e.model_dump() for e in run.episodes], 100,
@@ -389,6 +399,7 @@ def cell_figures(run_dir: Path) -> dict:
             "picks": picks.picks,
             "median_error_m": picks.median_error_m,
             "error_per_disagreement": picks.median_ratio,
+            "error_per_predictive_spread": picks.median_predictive_ratio,
             "error_per_expected_error": picks.median_calibrated_ratio,
         },
         "executions": len(evaluations),
@@ -456,12 +467,13 @@ def table(cells: list[Cell], args: argparse.Namespace, state: State) -> str:
         lines += [
             "",
             "The model's picks (BSP and imagined homing) from the 100th execution on: median "
-            "error, error / disagreement and error / expected error (the disagreement times "
-            "the calibration's factor), median over seeds (min-max).",
+            "error, error / disagreement, error / predictive spread (the disagreement and "
+            "the noise the members predict) and error / expected error (the disagreement "
+            "times the calibration's factor), median over seeds (min-max).",
             "",
             "| variant | picks | median error [target <= 6 cm] | error / disagreement "
-            "[0.5-2] | error / expected error [0.5-2] |",
-            "|---|---|---|---|---|",
+            "[0.5-2] | error / predictive spread | error / expected error [0.5-2] |",
+            "|---|---|---|---|---|---|",
         ]  # fmt: skip
         for v in with_picks:
             ps = [f["picks"] for f in figures[v] if f.get("picks")]
@@ -469,6 +481,7 @@ def table(cells: list[Cell], args: argparse.Namespace, state: State) -> str:
                 f"| {v} | {_median_range([p['picks'] for p in ps])} | "
                 f"{_median_range([100 * p['median_error_m'] for p in ps], '{:.1f}')} cm | "
                 f"{_median_range([p['error_per_disagreement'] for p in ps], '{:.2f}')} | "
+                f"{_spread_ratios(ps)} | "
                 f"{_median_range([p['error_per_expected_error'] for p in ps], '{:.2f}')} |"
             )
     cases = list(dict.fromkeys(c for v in variants for c in navigation[v]))

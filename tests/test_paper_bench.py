@@ -239,9 +239,13 @@ def test_the_table_gives_the_models_picks_per_variant(tmp_path: Path, monkeypatc
     }  # fmt: skip
     picks = {
         "rfqd-concurrent-s0": {"picks": 900, "median_error_m": 0.10,
-                               "error_per_disagreement": 3.0, "error_per_expected_error": 0.98},
+                               "error_per_disagreement": 3.0, "error_per_predictive_spread": 1.8,
+                               "error_per_expected_error": 0.98},
+        # recorded before the predictive spread was published: no ratio to it
         "rfqd-concurrent-s1": {"picks": 1100, "median_error_m": 0.08,
-                               "error_per_disagreement": 2.5, "error_per_expected_error": 1.02},
+                               "error_per_disagreement": 2.5,
+                               "error_per_predictive_spread": float("nan"),
+                               "error_per_expected_error": 1.02},
     }  # fmt: skip
     monkeypatch.setattr(
         paper, "cell_figures", lambda run_dir: {**base, "picks": picks.get(run_dir.name)}
@@ -252,7 +256,7 @@ def test_the_table_gives_the_models_picks_per_variant(tmp_path: Path, monkeypatc
     assert len(rows) == 1  # the picks' table, once
     picked = [line for line in table.splitlines() if line.startswith("| rfqd-concurrent | 1000")]
     assert picked == ["| rfqd-concurrent | 1000 (900-1100) | 9.0 (8.0-10.0) cm | "
-                      "2.75 (2.50-3.00) | 1.00 (0.98-1.02) |"]  # fmt: skip
+                      "2.75 (2.50-3.00) | 1.80 | 1.00 (0.98-1.02) |"]  # fmt: skip
     # no-da has no model: no row of picks.
     assert not any(line.startswith("| no-da |") and " cm |" in line for line in table.splitlines())
 
