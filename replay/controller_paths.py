@@ -1,4 +1,4 @@
-"""Each controller's body path as a run recorded it: for navigation's wall checks.
+"""What a run recorded of each controller's executions: its body path and largest tilt.
 
 A controller's end point (its descriptor) says where an execution ends, not how it gets
 there: the body sways and curves on the way. :func:`recorded_paths` reads a run's
@@ -6,6 +6,12 @@ recordings (``run.mcap`` and its resumed segments) and gives, for each genotype 
 the body path of the last completed execution of that genotype, in the frame of that
 execution's start pose, as :data:`PATH_POINTS` points equally spaced in time (the start
 left out, the end last): what :func:`rfqd_rt.rte.choose_action` checks a move along.
+
+It also gives the largest body tilt the estimator measured in any completed execution of
+each genotype: how near the robot came to tipping. A controller that came near once tips it
+more often later: in the mazes, the 25-49 % of a 2-hour repertoire's walked controllers
+whose recorded tilt passed 0.4 rad made 87-91 % of its tipping stops (seeds 0 and 2,
+2026-12-21); ``navigation.max_recorded_tilt_rad`` can leave them out.
 
 One pass over each file, keeping the estimator's ``/state`` messages of the last
 :data:`_KEEP_S` seconds of log time unparsed; when an ``/episode`` of a wanted genotype
@@ -81,9 +87,11 @@ def path_in_start_frame(
 
 @dataclass(frozen=True)
 class ControllerPaths:
-    """The paths found for the genotypes asked for."""
+    """The paths and largest tilts found for the genotypes asked for."""
 
     paths_m: np.ndarray  # (n, PATH_POINTS, 2); NaN rows where none was recorded
+    # (n,) the largest estimated tilt over all completed executions (rad); NaN where none
+    max_tilt_rad: np.ndarray
     seconds: float  # wall time taken to read them
 
     @property
@@ -103,12 +111,14 @@ def recorded_paths(
         genotypes: (n, d) the controllers.
 
     Returns:
-        Their paths; a genotype with no completed execution recorded gets a NaN row.
+        Their paths (of the last completed execution) and largest tilts (of all completed
+        executions); a genotype with no completed execution recorded gets NaN.
     """
     started = time.perf_counter()
     g = np.asarray(genotypes, dtype=float)
     wanted = {genotype_key(row): i for i, row in enumerate(g)}
     paths = np.full((len(g), points, 2), np.nan)
+    tilts = np.full(len(g), np.nan)
     for path in recordings:
         if not Path(path).is_file():
             continue
@@ -123,17 +133,19 @@ def recorded_paths(
                 index = wanted.get(genotype_key(episode["genotype"]))
                 if index is None or episode["outcome"] != "completed":
                     continue
-                found = _episode_path(episode, states, points)
+                found, tilt_rad = _episode_motion(episode, states, points)
                 if found is not None:
                     paths[index] = found
-    return ControllerPaths(paths, time.perf_counter() - started)
+                    tilts[index] = np.fmax(tilts[index], tilt_rad)
+    return ControllerPaths(paths, tilts, time.perf_counter() - started)
 
 
-def _episode_path(
+def _episode_motion(
     episode: dict, states: collections.deque[tuple[float, bytes]], points: int
-) -> np.ndarray | None:
+) -> tuple[np.ndarray | None, float]:
+    """An execution's path (None without a state) and its largest tilt (rad)."""
     start_s, end_s = float(episode["start_s"]), float(episode["end_s"])
-    times, xy = [], []
+    times, xy, tilt_rad = [], [], math.nan
     for log_time_s, data in states:
         if log_time_s < start_s - 1.0 or log_time_s > end_s + 1.0:
             continue  # log time is about the state's own: parse only those near
@@ -141,7 +153,9 @@ def _episode_path(
         if start_s < state["time_s"] <= end_s:
             times.append(state["time_s"])
             xy.append((state["pose"]["x_m"], state["pose"]["y_m"]))
+            tilt_rad = float(np.fmax(tilt_rad, state["tilt_rad"]))
     start = episode["start"]
-    return path_in_start_frame(np.array(times), np.array(xy),
+    path = path_in_start_frame(np.array(times), np.array(xy),
                                (start["x_m"], start["y_m"], start["yaw_rad"]), start_s, end_s,
                                points=points)  # fmt: skip
+    return path, tilt_rad

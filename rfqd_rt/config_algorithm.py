@@ -241,6 +241,13 @@ class NavigationConfig:
         "completed execution), and once executed in the trial as measured there, brought to "
         "the predicted end (a controller without one: the line)",
     )
+    max_recorded_tilt_rad: float = key(
+        0.0,
+        "leave out the controllers whose largest tilt in their run's recorded completed "
+        "executions passed this: they came near tipping the robot there (rad; 0: keep "
+        "all; a controller never recorded is kept, and if none is left all are)",
+        ge=0,
+    )
     clearance_m: float = key(
         0.0,
         "prefer the best controller whose move to its predicted end (as move_check says) stays "

@@ -117,6 +117,9 @@ class Repertoire:
     # (n, k, 2) body paths in the start frame as the run recorded them, NaN rows where it
     # did not (replay.controller_paths); None: not read (navigation.move_check = "line").
     paths_m: np.ndarray | None = None
+    # (n,) the largest tilt of each controller's recorded completed executions (rad), NaN
+    # where none; None: not read (replay.controller_paths).
+    max_tilt_rad: np.ndarray | None = None
 
     @classmethod
     def from_archive(cls, archive: UnstructuredArchive, source: str) -> Repertoire:
@@ -136,17 +139,28 @@ class Repertoire:
                 f"controllers = {n}: the repertoire has {len(self)} (need 1-{len(self)})"
             )
         keep = np.sort(rng.choice(len(self), size=n, replace=False))
+        paths, tilts = self.paths_m, self.max_tilt_rad
         return Repertoire(self.genotypes[keep], self.descriptors[keep], self.turns_rad[keep],
                           f"{self.source} ({n} of {len(self)})",
-                          None if self.paths_m is None else self.paths_m[keep])  # fmt: skip
+                          None if paths is None else paths[keep],
+                          None if tilts is None else tilts[keep])  # fmt: skip
 
     def with_recorded_paths(self, run_path: Path) -> tuple[Repertoire, ControllerPaths]:
-        """This repertoire with the body paths its run (or every robot of its fleet)
-        recorded, and what was found."""
+        """This repertoire with the body paths and largest tilts its run (or every robot of
+        its fleet) recorded, and what was found."""
         recordings = [p for f in run_folders(Path(run_path))
                       for p in RunDirectory.existing(f).segments()]  # fmt: skip
         found = recorded_paths(recordings, self.genotypes)
-        return dataclasses.replace(self, paths_m=found.paths_m), found
+        return dataclasses.replace(
+            self, paths_m=found.paths_m, max_tilt_rad=found.max_tilt_rad
+        ), found
+
+    def near_tipping(self, max_tilt_rad: float) -> np.ndarray:
+        """(n,) bool: the controllers whose recorded tilt passed ``max_tilt_rad`` (none
+        when it is 0 or nothing was read; a controller never recorded is not)."""
+        if max_tilt_rad <= 0 or self.max_tilt_rad is None:
+            return np.zeros(len(self), dtype=bool)
+        return np.nan_to_num(self.max_tilt_rad, nan=0.0) > max_tilt_rad
 
     def outcomes(self) -> np.ndarray:
         pairs = zip(self.descriptors, self.turns_rad, strict=True)
@@ -350,7 +364,11 @@ async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator,
             if repertoire.paths_m is not None
             else np.full((len(repertoire), PATH_POINTS, 2), np.nan)
         )
-    allowed = np.ones(len(repertoire), dtype=bool)  # not banned for tipping the robot
+    # Not banned for tipping the robot: here, or near it in the run (navigation.
+    # max_recorded_tilt_rad; if that leaves out all, none is).
+    allowed = ~repertoire.near_tipping(nav.max_recorded_tilt_rad)
+    if not allowed.any():
+        allowed[:] = True
     judge = functools.partial(_tilt_verdict, Watchdog.tilt_rules(config), estimator)
 
     for action in range(nav.max_actions + 1):
@@ -571,7 +589,7 @@ def navigate(
         raise ValueError(f"trials = {trials}: must be >= 1")
     check_damage(damage_leg, damage_kind)  # a wrong leg fails before anything runs
     paths_found: ControllerPaths | None = None
-    if config.navigation.move_check == "path":
+    if config.navigation.move_check == "path" or config.navigation.max_recorded_tilt_rad > 0:
         repertoire, paths_found = repertoire.with_recorded_paths(Path(run_path))
     if controllers is not None:
         repertoire = repertoire.subset(controllers, rng_for(config.run.seed, "navigation/subset"))
@@ -589,11 +607,18 @@ def navigate(
         print(f"navigating {maze.name} with {len(repertoire)} controllers of "
               f"{repertoire.source} (learning {learning_text}{damage}): {folder}",
               file=out, flush=True)  # fmt: skip
-        if paths_found is not None:
+        if paths_found is not None and config.navigation.move_check == "path":
             print(f"moves checked along the body paths the run recorded: found for "
                   f"{paths_found.found} of {len(paths_found.paths_m)} controllers in "
                   f"{paths_found.seconds:.0f} s (the others: the straight line)",
                   file=out, flush=True)  # fmt: skip
+        limit = config.navigation.max_recorded_tilt_rad
+        if paths_found is not None and limit > 0:
+            left_out = int(repertoire.near_tipping(limit).sum())
+            print(f"left out: {left_out} of {len(repertoire)} controllers tilted the robot "
+                  f"past {limit:g} rad in the run's recording (navigation."
+                  f"max_recorded_tilt_rad)" + (": that is all, so none is" if
+                  left_out == len(repertoire) else ""), file=out, flush=True)  # fmt: skip
     results = []
     for k in range(trials):
         record = RunDirectory.at(folder / f"trial-{k}")

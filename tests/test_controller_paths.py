@@ -1,4 +1,5 @@
-"""replay.controller_paths: each controller's body path from a run's recording."""
+"""replay.controller_paths: each controller's body path and largest tilt from a run's
+recording."""
 
 from __future__ import annotations
 
@@ -78,6 +79,27 @@ def test_every_elite_gets_the_path_of_its_last_completed_execution(recorded_run:
     never = recorded_paths([*recording, recorded_run / "run-9.mcap"], np.full((1, 24), 0.5))
     assert never.found == 0
     assert np.isnan(never.paths_m).all()
+    assert np.isnan(never.max_tilt_rad).all()
+
+
+def test_every_elite_gets_the_largest_tilt_of_its_completed_executions(
+    recorded_run: Path,
+) -> None:
+    repertoire, _ = load_repertoire(recorded_run)
+    recording = RunDirectory.existing(recorded_run).segments()
+    found = recorded_paths(recording, repertoire.genotypes)
+    assert found.max_tilt_rad.shape == (len(repertoire),)
+    messages = read_recording(recording[0]).messages
+    states = [json.loads(m.data) for m in messages if m.key.endswith("/state")]
+    episodes = [json.loads(m.data) for m in messages if m.key.endswith("/episode")]
+    for genotype, tilt_rad in zip(repertoire.genotypes, found.max_tilt_rad, strict=True):
+        # Over every completed execution of it (a preempted one is left out).
+        runs = [e for e in episodes if e["outcome"] == "completed"
+                and genotype_key(e["genotype"]) == genotype_key(genotype)]  # fmt: skip
+        expected = max(st["tilt_rad"] for e in runs for st in states
+                       if e["start_s"] < st["time_s"] <= e["end_s"])  # fmt: skip
+        assert tilt_rad == pytest.approx(expected, abs=1e-12)
+    assert (found.max_tilt_rad > 0).all()  # a walking body rocks
 
 
 def test_a_fleets_repertoire_gets_every_robots_recorded_paths(

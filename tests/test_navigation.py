@@ -13,7 +13,7 @@ from conftest import small_recorded_run
 from drivers.sim_qutee import QuteeSimulation
 from replay.recorder import read_recording
 from replay.run_directory import RunDirectory
-from rfqd_rt.config import parse_config
+from rfqd_rt.config import ConfigError, parse_config
 from rfqd_rt.maze import Box
 from rfqd_rt.pose import Pose2D
 from scheduler.cli import main
@@ -353,6 +353,61 @@ def test_a_tipping_action_is_stopped_and_its_controller_banned(small_run: Path, 
     result = run_trial(wide, box_maze(1.5), repertoire, trial=0)
     assert result.actions == 1
     assert result.stop_reason.startswith("every controller is banned for tipping the robot")
+
+
+def test_controllers_that_came_near_tipping_in_the_run_are_left_out(
+    small_run: Path, monkeypatch, capsys
+) -> None:
+    import dataclasses
+
+    import scheduler.navigation as navigation
+
+    offered: list[np.ndarray] = []
+    choose = navigation.choose_action
+
+    def spy(*args, allowed=None, **kwargs):  # type: ignore[no-untyped-def]
+        offered.append(allowed.copy())
+        return choose(*args, allowed=allowed, **kwargs)
+
+    monkeypatch.setattr(navigation, "choose_action", spy)
+    repertoire, _ = navigation.load_repertoire(small_run)
+    with_tilts, _ = repertoire.with_recorded_paths(small_run)
+    tilts = with_tilts.max_tilt_rad
+    assert tilts is not None
+    assert np.isfinite(tilts).all()
+    limit = float(np.median(tilts))
+    near = tilts > limit
+    assert 0 < near.sum() < len(repertoire)
+    np.testing.assert_array_equal(with_tilts.near_tipping(limit), near)
+    assert not with_tilts.near_tipping(0.0).any()  # 0: off
+    assert not repertoire.near_tipping(limit).any()  # nothing read: nothing known
+    sub = with_tilts.subset(2, np.random.default_rng(0))  # each keeps its own tilt
+    rows = [int(np.flatnonzero((with_tilts.genotypes == g).all(axis=1))[0]) for g in sub.genotypes]
+    np.testing.assert_array_equal(sub.max_tilt_rad, tilts[rows])
+    # A controller never recorded is kept.
+    unknown = dataclasses.replace(with_tilts, max_tilt_rad=np.where(near, np.nan, tilts))
+    assert not unknown.near_tipping(limit).any()
+
+    def first_offer(rep, value: float) -> np.ndarray:
+        offered.clear()
+        config = parse_config("", [*box_trial_overrides(1),
+                                   f"navigation.max_recorded_tilt_rad={value}"])  # fmt: skip
+        navigation.run_trial(config, box_maze(1.5), rep, trial=0)
+        return offered[0]
+
+    np.testing.assert_array_equal(first_offer(with_tilts, limit), ~near)
+    assert first_offer(with_tilts, 0.0).all()
+    # A limit that leaves out every controller leaves out none.
+    assert first_offer(with_tilts, float(tilts.min()) / 2).all()
+    # The command reads the recording for it, and says how many it left out.
+    code = main(["navigate", str(small_run), "--trials", "1", "--set", "navigation.max_actions=1",
+                 "--set", f"navigation.max_recorded_tilt_rad={limit}"])  # fmt: skip
+    assert code == 0
+    out = capsys.readouterr().out
+    assert f"left out: {near.sum()} of {len(repertoire)} controllers tilted the robot" in out
+    assert "body paths" not in out  # moves are still checked as lines
+    with pytest.raises(ConfigError, match="max_recorded_tilt_rad"):
+        parse_config("", ["navigation.max_recorded_tilt_rad=-0.1"])
 
 
 def test_moves_are_checked_along_recorded_paths_and_then_measured_ones(
