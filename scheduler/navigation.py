@@ -27,7 +27,10 @@ every control tick): a body *tipping* (tilt above ``watchdog.tip_min_tilt_rad`` 
 rate, past ``robot.fall_tilt_rad`` within ``watchdog.tip_horizon_s``) stops the action, the
 robot crouches for ``watchdog.tip_crouch_s`` and stands, and the trial goes on; that action
 is not learned, and neither its controller nor any within ``imagination.tip_ban_radius`` of
-its genotype is taken again in the trial (the daemon's ban). A *fall* (tilt past the limit)
+its genotype is taken again in the trial (the daemon's ban). With
+``navigation.max_recorded_tilt_rad`` the controllers whose recorded executions in the run
+tilted the robot past it are left out from the start (:mod:`replay.controller_paths`).
+A *fall* (tilt past the limit)
 ends the trial, failed. Why: in the mazes the robot climbs a wall and flips over, a damaged
 one flips in the open, and a robot on its back still walks, mirrored (one trial wandered 60
 actions that way before trials checked).
