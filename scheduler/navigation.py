@@ -29,11 +29,10 @@ robot crouches for ``watchdog.tip_crouch_s`` and stands, and the trial goes on; 
 is not learned, and neither its controller nor any within ``imagination.tip_ban_radius`` of
 its genotype is taken again in the trial (the daemon's ban). With
 ``navigation.max_recorded_tilt_rad`` the controllers whose recorded executions in the run
-tilted the robot past it are left out from the start (:mod:`replay.controller_paths`).
-A *fall* (tilt past the limit)
-ends the trial, failed. Why: in the mazes the robot climbs a wall and flips over, a damaged
-one flips in the open, and a robot on its back still walks, mirrored (one trial wandered 60
-actions that way before trials checked).
+tilted the robot past it are left out from the start (:mod:`replay.controller_paths`). A
+*fall* (tilt past the limit) ends the trial, failed. Why: in the mazes the robot climbs a
+wall and flips over, a damaged one flips in the open, and a robot on its back still walks,
+mirrored (one trial wandered 60 actions that way before trials checked).
 
 Each trial is recorded as a run of its own under ``<run>/navigation/<id>/trial-<k>/``
 (``run.mcap`` with ``/mocap``, ``/state``, ``/joints``, ``/command`` and one ``/episode``
@@ -164,6 +163,12 @@ class Repertoire:
         if max_tilt_rad <= 0 or self.max_tilt_rad is None:
             return np.zeros(len(self), dtype=bool)
         return np.nan_to_num(self.max_tilt_rad, nan=0.0) > max_tilt_rad
+
+    def left_out(self, max_tilt_rad: float) -> np.ndarray:
+        """(n,) bool: the controllers a trial does not offer for ``max_tilt_rad``: those
+        :meth:`near_tipping`, unless that is all of them (then none)."""
+        near = self.near_tipping(max_tilt_rad)
+        return np.zeros_like(near) if near.all() else near
 
     def outcomes(self) -> np.ndarray:
         pairs = zip(self.descriptors, self.turns_rad, strict=True)
@@ -368,10 +373,8 @@ async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator,
             else np.full((len(repertoire), PATH_POINTS, 2), np.nan)
         )
     # Not banned for tipping the robot: here, or near it in the run (navigation.
-    # max_recorded_tilt_rad; if that leaves out all, none is).
-    allowed = ~repertoire.near_tipping(nav.max_recorded_tilt_rad)
-    if not allowed.any():
-        allowed[:] = True
+    # max_recorded_tilt_rad).
+    allowed = ~repertoire.left_out(nav.max_recorded_tilt_rad)
     judge = functools.partial(_tilt_verdict, Watchdog.tilt_rules(config), estimator)
 
     for action in range(nav.max_actions + 1):
@@ -616,12 +619,13 @@ def navigate(
                   f"{paths_found.seconds:.0f} s (the others: the straight line)",
                   file=out, flush=True)  # fmt: skip
         limit = config.navigation.max_recorded_tilt_rad
-        if paths_found is not None and limit > 0:
-            left_out = int(repertoire.near_tipping(limit).sum())
-            print(f"left out: {left_out} of {len(repertoire)} controllers tilted the robot "
+        if limit > 0:
+            near = int(repertoire.near_tipping(limit).sum())
+            none = not repertoire.left_out(limit).any() and near > 0
+            print(f"left out: {near} of {len(repertoire)} controllers tilted the robot "
                   f"past {limit:g} rad in the run's recording (navigation."
-                  f"max_recorded_tilt_rad)" + (": that is all, so none is" if
-                  left_out == len(repertoire) else ""), file=out, flush=True)  # fmt: skip
+                  f"max_recorded_tilt_rad)" + (": that is all, so none is" if none else ""),
+                  file=out, flush=True)  # fmt: skip
     results = []
     for k in range(trials):
         record = RunDirectory.at(folder / f"trial-{k}")
