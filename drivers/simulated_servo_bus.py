@@ -148,6 +148,11 @@ class SimulatedServoBus:
         with self._lock:
             return self.servos[servo_id].get_int(XL330.PRESENT_POSITION)
 
+    @property
+    def serving(self) -> bool:
+        """Whether the thread answering the bus is still running (False after close)."""
+        return self._thread.is_alive()
+
     def torque(self, servo_id: int) -> bool:
         with self._lock:
             return bool(self.servos[servo_id].table[XL330.TORQUE_ENABLE])
@@ -165,7 +170,7 @@ class SimulatedServoBus:
                 buffer += os.read(self._master, 4096)
             except OSError:
                 return
-            while True:
+            while not self._stop.is_set():
                 packet = self._take_packet(buffer)
                 if packet is None:
                     break
@@ -197,7 +202,8 @@ class SimulatedServoBus:
         return packet
 
     def _send(self, data: bytes) -> None:
-        os.write(self._master, data)
+        if not self._stop.is_set():  # once closing, the fds may be gone (see close)
+            os.write(self._master, data)
 
     def _take_fault(self, servo_id: int) -> _Injected | None:
         """The fault of ``servo_id`` for this answer (one fewer left); under the lock."""
@@ -221,7 +227,7 @@ class SimulatedServoBus:
         if injected is not None and injected.fault is Fault.BAD_CRC:
             packet[-1] ^= 0xFF
         if injected is not None and injected.fault is Fault.SLOW:
-            time.sleep(injected.delay_s)
+            self._stop.wait(injected.delay_s)  # a close ends the wait
         self._send(bytes(packet))
 
     def _handle(self, packet: bytes) -> None:
@@ -303,14 +309,20 @@ class SimulatedServoBus:
         if corrupt:
             packet[-1] ^= 0xFF
         if slow:
-            time.sleep(delay)
+            self._stop.wait(delay)
         self._send(bytes(packet))
 
     # -- lifetime ------------------------------------------------------------------------------
 
     def close(self) -> None:
+        """Stop serving, then close the pty. The thread is joined first: a thread still
+        answering after its fds are closed writes into whatever the next pty reuses their
+        numbers for (seen: the next test's silent servo 'answering' a ping). Slow answers
+        wait on the stop event, so the join takes at most one select period (50 ms)."""
         self._stop.set()
-        self._thread.join(timeout=2.0)
+        self._thread.join(timeout=10.0)
+        if self._thread.is_alive():
+            raise RuntimeError("simulated servo bus thread did not stop within 10 s")
         for fd in (self._master, self._slave):
             with contextlib.suppress(OSError):
                 os.close(fd)

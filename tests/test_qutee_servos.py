@@ -9,6 +9,7 @@ from collections.abc import AsyncIterator
 
 import numpy as np
 import pytest
+from conftest import wait_until
 from dynamixel_sdk import COMM_RX_TIMEOUT, GroupSyncRead, PacketHandler, PortHandler
 
 from drivers.dynamixel_bus import DynamixelBus, ServoBusError, ServoStatusError
@@ -172,6 +173,18 @@ def test_a_lasting_fault_becomes_a_driver_fault_after_the_retries(
     assert bus.stats.failures == 1
     assert bus.stats.retries == 2
     bus.close()
+
+
+def test_closing_mid_slow_answer_stops_the_servos_before_the_pty_closes() -> None:
+    # A thread outliving close() wrote its late answers into the next test's pty (the fd
+    # numbers are reused): a servo made silent there seemed to answer its ping.
+    with SimulatedServoBus(IDS) as sim:
+        sim.inject(11, Fault.SLOW, delay_s=600.0)
+        bus = DynamixelBus.open(sim.port, 3_000_000, timeout_s=0.01, retries=0)
+        assert not bus.answers_ping(11)
+        wait_until(lambda: sim.instructions == 1, "the simulated servo to take the ping", 10.0)
+        bus.close()
+    assert not sim.serving
 
 
 def test_two_silent_servos_are_both_named(sim_bus: SimulatedServoBus) -> None:
