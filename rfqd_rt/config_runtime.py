@@ -280,7 +280,9 @@ class LearnerConfig:
     )
     connect_timeout_s: float = key(
         60.0,
-        "how long a run waits (wall s) for its learner to come up before going on without",
+        "how long a run waits (wall s) for its learner to come up, and for its answer to a "
+        "sync, before going on without (each unanswered sync doubles the next one's wait, up "
+        "to 16x)",
         gt=0,
     )
     fallback_candidates: int = key(

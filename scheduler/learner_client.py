@@ -32,12 +32,16 @@ when the sequential robot stands for it.
 **Presence.** The learner announces itself with a zenoh liveliness token; the client then
 sends it a sync (the whole state to start from, in a new session) and the jobs follow. If
 it vanishes (its process died, its host left the bus), stays silent for
-``learner.timeout_s``, never comes up within ``learner.connect_timeout_s``, or says it is
+``learner.timeout_s``, does not come up or answer its sync within
+``learner.connect_timeout_s``, or says it is
 idle for ``learner.timeout_s`` while a job of ours is unanswered (a job it never got: it
 is then synced again at once), the learner is *lost*: jobs in flight are dropped, the
 robot goes on with the last model, selecting from the last candidates the learner sent
 (then as no-DA does, from Iso+LineDD offspring), and a learner that comes back is synced
-from the daemon's archive, buffer and last model and adopted at its next retraining.
+from the daemon's archive, buffer and last model and adopted at its next retraining. One
+that is up but unused while lost (it came up after the timeout, its sync went unanswered,
+it fell silent) is sent a new sync at most once per ``learner.connect_timeout_s``, and a
+spawned learner whose process died meanwhile is started again.
 
 Why ~970 lines, the largest module: it is the daemon's side of one protocol with one
 ordering invariant (jobs numbered and served in order, results held until their simulated
@@ -102,6 +106,7 @@ class LearnerLostError(RuntimeError):
 _IMAGINATION, _SERVICE, _TRAINING, _NONE = "imagination", "service", "training", "none"
 _WATCH_PERIOD_S = 0.25  # how often the wall-clock watchdog looks at the learner
 _MAX_RESPAWNS = 3  # a local learner that keeps dying is not started a fourth time
+_MAX_SYNC_DOUBLINGS = 4  # a learner's sync waits at most 16 x learner.connect_timeout_s
 
 
 @dataclass(eq=False)
@@ -223,6 +228,9 @@ class LearnerClient:
         self._in_process = False
         self._baseline: _Baseline | None = None
         self._present: set[str] = set()  # learners whose liveliness token is up
+        self._tried_wall: dict[str, float] = {}  # when each learner was last sent a sync
+        self._sync_misses: dict[str, int] = {}  # its syncs in a row that went unanswered
+        self._sync_timeout_s = config.learner.connect_timeout_s  # for the sync out now
         self._syncing = False
         self._sync_started_wall = 0.0
         self._last_heard_wall = time.monotonic()
@@ -313,15 +321,40 @@ class LearnerClient:
             self._sync_another()
 
     def _sync_another(self) -> None:
-        """Give the session to another learner that is up, if there is one."""
+        """Give the session to a learner that is up, if there is one: the one sent a sync
+        longest ago (never, first), so that several present learners take turns."""
         if self._present and not self._syncing and not self._closing.is_set():
-            self._found(sorted(self._present)[0])
+            self._found(min(sorted(self._present), key=lambda n: self._tried_wall.get(n, 0.0)))
 
     def _abandon_sync(self) -> None:
-        """A sync nobody answered: let the next learner have a go."""
-        if self._syncing:
-            self._syncing = False
-            self._present.discard(self.learner or "")
+        """A sync unanswered for ``learner.connect_timeout_s``: while starting, the run goes
+        on without a learner (lost); then the next learner up has a go, this one included
+        (:meth:`_retry_present`): abandoning it for good left a learner that was merely
+        slow, e.g. on a loaded machine, unused for the rest of the run."""
+        if not self._syncing:
+            return
+        name = self.learner or "?"
+        self._syncing = False
+        self._sync_misses[name] = self._sync_misses.get(name, 0) + 1
+        if self.state is LearnerState.STARTING:
+            self._lose(
+                f"learner {name} did not answer its sync within {self._sync_timeout_s:.0f} s"
+            )
+        else:
+            self._sync_another()
+
+    def _retry_present(self, now_wall: float) -> None:
+        """While lost: sync a learner that is up but unused (its sync was dropped by the
+        loss or abandoned), at most once per ``learner.connect_timeout_s``; start our own
+        learner again if its process has died since (a loss only respawns one that was
+        already dead). On the loop; the watchdog calls it."""
+        if self.state is not LearnerState.LOST or self._syncing or self._closing.is_set():
+            return
+        process = self._process
+        if process is not None and not process.is_alive() and self._respawns < _MAX_RESPAWNS:
+            self._respawns += 1
+            self._spawn()
+        if now_wall - self._sync_started_wall >= self.config.learner.connect_timeout_s:
             self._sync_another()
 
     def _found(self, name: str) -> None:
@@ -331,6 +364,12 @@ class LearnerClient:
         self._idle_since_wall = None
         self._syncing = True
         self._sync_started_wall = time.monotonic()
+        self._tried_wall[name] = self._sync_started_wall
+        # Each unanswered sync doubles the next one's wait (up to 16x): a learner slower to
+        # answer than the timeout (15 s measured beside a test suite, most of it its first
+        # torch work) is still adopted, not superseded by a new sync forever.
+        misses = min(self._sync_misses.get(name, 0), _MAX_SYNC_DOUBLINGS)
+        self._sync_timeout_s = self.config.learner.connect_timeout_s * 2**misses
         self._heard()
         payload = self._sync_payload()
         self._baseline = None  # later syncs (after a loss) start from the state then
@@ -385,6 +424,7 @@ class LearnerClient:
             self._lose(f"learner {name} refused the sync: {delivered.outcome.message}")
             return
         self.stats.syncs += 1
+        self._sync_misses.pop(name, None)
         self._set_state(LearnerState.READY, f"learner {name} ready")
         queued, self._queued = self._queued, []
         for message in queued:
@@ -443,11 +483,14 @@ class LearnerClient:
             if why is not None and self._loop is not None:
                 with contextlib.suppress(RuntimeError):
                     self._loop.call_soon_threadsafe(self._lost_by_watchdog, why)
-            stuck = self._syncing and self.state is LearnerState.LOST
-            timeout = self.config.learner.connect_timeout_s
-            if stuck and time.monotonic() - self._sync_started_wall > timeout and self._loop:
+            now = time.monotonic()
+            stuck = self._syncing and now - self._sync_started_wall > self._sync_timeout_s
+            if self._loop is not None and (stuck or self.state is LearnerState.LOST):
                 with contextlib.suppress(RuntimeError):
-                    self._loop.call_soon_threadsafe(self._abandon_sync)
+                    if stuck:
+                        self._loop.call_soon_threadsafe(self._abandon_sync)
+                    else:
+                        self._loop.call_soon_threadsafe(self._retry_present, now)
 
     def _lost_by_watchdog(self, why: str) -> None:
         name = self.learner if why.startswith("learner out of step") else None
@@ -471,7 +514,9 @@ class LearnerClient:
                           and j.issued_wall_s < idle]  # fmt: skip
             if unanswered:
                 return f"learner out of step: job {min(j.seq for j in unanswered)} unanswered"
-        starting = self.state is LearnerState.STARTING and (waiting or self._syncing)
+        # Once one has come up (its sync is out) the sync's own timeout applies (_watch):
+        # counted from the spawn, this lost a learner that came up late in its sync.
+        starting = self.state is LearnerState.STARTING and waiting and not self._syncing
         if starting and now - self._started_wall > c.connect_timeout_s:
             return f"no learner came up within {c.connect_timeout_s:.0f} s"
         process = self._process

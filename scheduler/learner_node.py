@@ -325,6 +325,8 @@ class LearnerNode:
         return buffer
 
     def _apply_sync(self, config: ExperimentConfig, sync: SyncPayload) -> None:
+        if sync.session != self._session:  # a newer sync came meanwhile: answer that one
+            return
         started = time.perf_counter()
         try:
             import torch
@@ -711,6 +713,10 @@ def run_learner_process(
     if parent_pid is not None:  # spawned: Ctrl-C to the group is the daemon's to handle
         signal.signal(signal.SIGINT, signal.SIG_IGN)
     robots = list(fleet_robots) if fleet is not None else [robot]
+
+    # torch before the liveliness token: "up" then means ready to answer a sync, which
+    # otherwise pays for the import (8 of a first sync's 15 s, measured beside a test suite).
+    import torch  # noqa: F401
 
     async def main() -> int:
         loop = asyncio.get_running_loop()

@@ -350,6 +350,89 @@ def test_a_learner_lost_before_its_sync_leaves_no_gap_for_the_next_one(robot_tra
     assert sent == [next_seq]  # the one job sent is the one the learner waits for
 
 
+def test_a_learner_that_comes_up_late_is_synced_again_until_it_answers(robot_transitions) -> None:
+    # Counted from the spawn, "no learner came up" fired while the learner that had come up
+    # was answering its sync (15 s on a loaded machine): the loss dropped the sync and the
+    # learner, present all along, was never synced again (139 executions without a model).
+    # The watchdog thread's calls (_why_lost, _abandon_sync, _retry_present) are made here.
+    import asyncio
+    import time
+
+    from scheduler.learner_client import LearnerState
+
+    async def main() -> None:
+        played = PlayedLearner(robot_transitions)
+        client = played.client
+        timeout = client.config.learner.connect_timeout_s
+        client.start()
+        client._issue(msg.ImagineJob(), "imagination", 0.01)  # queued: the robot waits
+        late = time.monotonic() + timeout + 1
+        assert client._why_lost(late) == f"no learner came up within {timeout:.0f} s"
+        client._on_presence("rfqd/qutee/learner/alive/slow", True)  # up: its sync is out
+        assert len(played.syncs) == 1
+        assert client._why_lost(late) is None  # answering its sync is not "never came up"
+        client._abandon_sync()  # its sync unanswered for the timeout: go on without
+        assert client.state is LearnerState.LOST
+        assert client.why == f"learner slow did not answer its sync within {timeout:.0f} s"
+        client._retry_present(time.monotonic())  # too soon after the last sync
+        assert len(played.syncs) == 1
+        client._retry_present(time.monotonic() + timeout)
+        assert len(played.syncs) == 2  # synced again, and given twice as long
+        assert client._sync_timeout_s == 2 * timeout
+        played.answer_sync()
+        await asyncio.sleep(0)
+        assert client.state is LearnerState.READY
+        client._issue(msg.ImagineJob(), "imagination", 0.01)
+        assert played.sent == [played.syncs[-1]]  # no gap: the job it waits for is sent
+        await client.close()
+
+    asyncio.run(main())
+
+
+def test_a_learner_answers_only_the_newest_of_the_syncs_waiting_for_it() -> None:
+    # A slow learner's unanswered syncs queue behind the one it is working on; each old one
+    # answered in turn would make it later still for the one its daemon now waits for.
+    import asyncio
+    import threading
+
+    from replay.buffer import TransitionBuffer
+    from scheduler.learner_client import LearnerClient
+    from scheduler.learner_node import LearnerNode
+
+    config = small_rfqd_config()
+
+    async def main() -> tuple[list[str], str | None]:
+        bus = Bus(config.run.name)
+        node = LearnerNode(bus, name="slow")
+        client = LearnerClient(
+            config=config, bus=bus, algorithm=RFQD(config), buffer=TransitionBuffer(100),
+            episodes=lambda: 0, reference_state=lambda: np.zeros(1),
+        )  # fmt: skip
+        answered: list[str] = []
+        bus.subscribe(msg.LearnerResultMessage, lambda m: answered.append(m.session),
+                      remote=False)  # fmt: skip
+        node.start()
+        client.start()
+        busy = threading.Event()
+        node._imagine_pool.submit(busy.wait, 60.0)  # the worker is busy with earlier work
+        client._present.add("slow")
+        client._found("slow")
+        first = client._session
+        client._abandon_sync()  # unanswered: lost, and synced again later
+        client._retry_present(float("inf"))
+        assert client._session != first
+        busy.set()
+        node.wait_idle()
+        for _ in range(5):  # the worker posted its answer to this loop before it was idle
+            await asyncio.sleep(0)
+        await client.close()
+        node.close()
+        return answered, client._session
+
+    answered, newest = asyncio.run(main())
+    assert answered == [newest]
+
+
 def test_a_controller_that_tipped_the_robot_bans_its_relatives_on_the_learner() -> None:
     # The robot's side discards a tipping controller; the learner must learn of it too, or
     # the BSP offers its close relatives, which the model predicts just as safe (in a
