@@ -389,6 +389,32 @@ def test_a_learner_that_comes_up_late_is_synced_again_until_it_answers(robot_tra
     asyncio.run(main())
 
 
+def test_a_spawned_learner_that_dies_while_lost_is_started_again(robot_transitions) -> None:
+    # A loss respawns only a process already dead when it happens: one lost for silence
+    # that died afterwards was never replaced.
+    import asyncio
+
+    class DeadProcess:
+        def is_alive(self) -> bool:
+            return False
+
+    async def main() -> list[str]:
+        played = PlayedLearner(robot_transitions)
+        client = played.client
+        spawned: list[str] = []
+        client._spawn = lambda: spawned.append("learner")  # type: ignore[method-assign]
+        client.start()
+        client._lose("learner silent for 30 s")  # its process still alive then
+        assert spawned == []
+        client._process = DeadProcess()  # type: ignore[assignment]
+        for _ in range(5):  # the watchdog's ticks; at most 3 respawns in a run
+            client._retry_present(0.0)
+        await client.close()
+        return spawned
+
+    assert asyncio.run(main()) == ["learner"] * 3
+
+
 def test_a_learner_answers_only_the_newest_of_the_syncs_waiting_for_it() -> None:
     # A slow learner's unanswered syncs queue behind the one it is working on; each old one
     # answered in turn would make it later still for the one its daemon now waits for.
