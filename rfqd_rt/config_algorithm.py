@@ -180,6 +180,17 @@ class ImaginationConfig:
         ge=0,
         le=5,
     )
+    tip_risk_share: float = key(
+        0.0,
+        "no candidate is offered whose imagination.tip_risk_neighbours nearest executed "
+        "controllers hold this share of tippers or more (0: off; 0.5 over the 2-hour cells' "
+        "picks: those withheld tipped 49-70 %, all picks 6-28 %)",
+        ge=0,
+        le=1,
+    )
+    tip_risk_neighbours: int = key(
+        10, "how many nearest executed controllers imagination.tip_risk_share counts", ge=1
+    )
     calibration_window: int = key(
         30,
         "the model's expected error of a pick is its disagreement times the median error / "

@@ -24,6 +24,14 @@ predicted it safe, and it predicts its close relatives safe too: in a concurrent
 at compute scale 2.95 with the tipping rule on (225 executions, 74 preempted as tipping),
 76 % of the picks within 0.2 of an earlier tipper tipped too, against 24 % of the others
 (``bench/tip_rule.py --neighbours``).
+
+Picks of a run that tips often land just outside that ball (seed 3's 2-hour cell: 454
+tipping stops, 17 of 1615 picks within 0.2 of an earlier tipper): ``tip_risk_share``
+(off by default) offers no candidate whose ``tip_risk_neighbours`` nearest executed
+genotypes hold that share of tippers or more (:func:`tip_risk`). Replayed on the four
+2-hour concurrent cells (k = 10, share 0.5), the picks it would have withheld tipped 49-70 %
+of the time, against 6-28 % for all picks; it would have withheld 3-25 % of them, more
+where tipping was common.
 """
 
 from __future__ import annotations
@@ -44,7 +52,7 @@ from rfqd_rt.variation import iso_line_dd
 if TYPE_CHECKING:  # torch: only where a model runs (Candidates need none)
     from rfqd_rt.model import ProbabilisticEnsemble, Rollout
 
-__all__ = ["Candidates", "ImaginedQD", "near_any", "predicted_tipping"]
+__all__ = ["Candidates", "ImaginedQD", "near_any", "predicted_tipping", "tip_risk"]
 
 # Added to the ids of the candidates offered from before a resync (see ImaginedQD.candidates).
 _PREVIOUS_IDS = 1 << 40
@@ -105,6 +113,41 @@ def near_any(genotypes: np.ndarray, banned: np.ndarray, radius: float) -> np.nda
     return squared.min(axis=1) < radius * radius
 
 
+def tip_risk(
+    genotypes: np.ndarray, executed: np.ndarray, tipped: np.ndarray, neighbours: int
+) -> np.ndarray:
+    """The share of tippers among each genotype's nearest executed genotypes.
+
+    Args:
+        genotypes: (n, 24) the genotypes to judge.
+        executed: (m, 24) the genotypes the robot ran (repeats count once).
+        tipped: (t, 24) those of them the watchdog stopped for tipping the robot.
+        neighbours: how many nearest executed genotypes (Euclidean) to count over.
+
+    Returns:
+        (n,) in [0, 1]; all 0 while fewer than ``neighbours`` distinct genotypes were run.
+
+    Raises:
+        ValueError: ``neighbours`` < 1.
+    """
+    if neighbours < 1:
+        raise ValueError(f"neighbours = {neighbours!r}: must be >= 1")
+    genotypes = np.asarray(genotypes, dtype=np.float64)
+    dim = genotypes.shape[-1]
+    executed = np.unique(np.asarray(executed, dtype=np.float64).reshape(-1, dim), axis=0)
+    if len(executed) < neighbours or len(genotypes) == 0:
+        return np.zeros(len(genotypes))
+    tippers = {row.tobytes() for row in np.asarray(tipped, dtype=np.float64).reshape(-1, dim)}
+    is_tipper = np.array([row.tobytes() in tippers for row in executed])
+    squared = (
+        np.einsum("nd,nd->n", genotypes, genotypes)[:, None]
+        + np.einsum("md,md->m", executed, executed)[None, :]
+        - 2.0 * genotypes @ executed.T
+    )
+    nearest = np.argpartition(squared, neighbours - 1, axis=1)[:, :neighbours]
+    return is_tipper[nearest].mean(axis=1)
+
+
 def predicted_tipping(rollout: Rollout, max_tilt_rad: float) -> np.ndarray:
     """(n,) bool: the rollout predicts a tilt past ``max_tilt_rad`` (a fall in the making)."""
     if rollout.max_tilt_rad is None or math.isinf(max_tilt_rad):
@@ -126,11 +169,17 @@ class ImaginedQD:
         sigma_line: float = 0.2,
         max_tilt_rad: float = math.inf,
         tip_ban_radius: float = 0.0,
+        tip_risk_share: float = 0.0,
+        tip_risk_neighbours: int = 10,
     ) -> None:
         if batch_size < 1:
             raise ValueError(f"batch_size = {batch_size!r}: must be >= 1")
         if tip_ban_radius < 0:
             raise ValueError(f"tip_ban_radius = {tip_ban_radius!r}: must be >= 0")
+        if not 0 <= tip_risk_share <= 1:
+            raise ValueError(f"tip_risk_share = {tip_risk_share!r}: must be in [0, 1]")
+        if tip_risk_neighbours < 1:
+            raise ValueError(f"tip_risk_neighbours = {tip_risk_neighbours!r}: must be >= 1")
         self.archive = archive
         self.model = model
         self._rng = rng
@@ -152,6 +201,10 @@ class ImaginedQD:
         self.tip_ban_radius = tip_ban_radius
         self._tipped_genotypes = np.empty((0, archive.genotype_dim))
         self.rejected_near_tipped = 0  # offspring rejected for that
+        # Candidates among whose nearest executed genotypes tippers are this common are
+        # not offered (0: off).
+        self.tip_risk_share = tip_risk_share
+        self.tip_risk_neighbours = tip_risk_neighbours
 
     # -- syncing -------------------------------------------------------------------------------
 
@@ -308,6 +361,14 @@ class ImaginedQD:
 
     # -- candidates ----------------------------------------------------------------------------
 
+    def _risky(self, genotypes: np.ndarray) -> np.ndarray:
+        """(n,) bool: too many tippers among the nearest executed (``tip_risk_share``)."""
+        if self.tip_risk_share <= 0 or len(genotypes) == 0:
+            return np.zeros(len(genotypes), dtype=bool)
+        share = tip_risk(genotypes, self.executed_genotypes, self._tipped_genotypes,
+                         self.tip_risk_neighbours)  # fmt: skip
+        return share >= self.tip_risk_share - 1e-9  # 5 of 10 is 0.5, not 0.4999...
+
     def candidates(self) -> Candidates:
         """Imagined elites the robot has not executed (right after a resync, before any
         slice landed, the previous archive's)."""
@@ -315,10 +376,12 @@ class ImaginedQD:
             previous = self._previous
             for genotype in self._executed_genotypes[-len(previous) :]:
                 previous = previous.without(genotype)
-            return previous.away_from(self._tipped_genotypes, self.tip_ban_radius)
+            previous = previous.away_from(self._tipped_genotypes, self.tip_ban_radius)
+            return previous.take(np.flatnonzero(~self._risky(previous.genotypes)))
         ids = self.archive.ids
         offer = np.array([int(i) not in self._executed for i in ids], dtype=bool)
         offer &= ~near_any(self.archive.genotypes, self._tipped_genotypes, self.tip_ban_radius)
+        offer[offer] = ~self._risky(self.archive.genotypes[offer])
         return Candidates(
             ids=ids[offer].copy(),
             genotypes=self.archive.genotypes[offer].copy(),

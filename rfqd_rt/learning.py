@@ -231,6 +231,8 @@ class ModelLearner:
             sigma_iso=config.variation.sigma_iso, sigma_line=config.variation.sigma_line,
             max_tilt_rad=config.robot.fall_tilt_rad - config.imagination.tip_margin_rad,
             tip_ban_radius=config.imagination.tip_ban_radius,
+            tip_risk_share=config.imagination.tip_risk_share,
+            tip_risk_neighbours=config.imagination.tip_risk_neighbours,
         )  # fmt: skip
 
     @property

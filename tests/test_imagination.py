@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from rfqd_rt.config import parse_config
-from rfqd_rt.imagination import ImaginedQD, near_any
+from rfqd_rt.imagination import ImaginedQD, near_any, tip_risk
 from rfqd_rt.model import ProbabilisticEnsemble
 from rfqd_rt.qd import IMAGINED_EXTRAS, make_archive
 
@@ -159,6 +159,51 @@ def test_relatives_of_a_tipping_controller_are_offered_no_more(model, robot_tran
     del state["tipped_genotypes"]
     restored.load_state(state)
     assert len(restored.tipped_genotypes) == 0
+
+
+def test_tip_risk_is_the_share_of_tippers_among_the_nearest_distinct_executed() -> None:
+    rng = np.random.default_rng(5)
+    executed = rng.random((30, 24))
+    tipped = executed[::3]  # 10 of the 30
+    genotypes = rng.random((7, 24))
+    # A repeat counts once: recovery runs the same elites again and again.
+    repeated = np.concatenate([executed, executed[:5], tipped[:2]])
+    share = tip_risk(genotypes, repeated, tipped, 6)
+    is_tipper = np.array([any(np.array_equal(e, t) for t in tipped) for e in executed])
+    for g, got in zip(genotypes, share, strict=True):
+        nearest = np.argsort(np.linalg.norm(executed - g, axis=1))[:6]
+        assert got == pytest.approx(is_tipper[nearest].mean())
+    assert not tip_risk(genotypes, executed[:5], tipped[:2], 6).any()  # fewer than 6 run
+    with pytest.raises(ValueError, match="neighbours = 0: must be >= 1"):
+        tip_risk(genotypes, executed, tipped, 0)
+
+
+def test_candidates_among_tippers_are_withheld_with_tip_risk_share(
+    model, robot_transitions
+) -> None:
+    imagined = imagination(model, batch_size=64)
+    imagined.resync(real_archive(12), robot_transitions.states[0])
+    for _ in range(4):
+        imagined.step()
+    before = imagined.candidates()
+    # The robot ran 8 controllers: 2 close to the first candidate, which tipped, and 6
+    # others (uniform genes).
+    first = before.genotypes[0]
+    far = [np.full(24, v) for v in (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)]
+    ran = [np.clip(first + 0.01 * (i + 1), 0, 1) for i in range(2)] + far
+    for genotype in ran[2:]:
+        imagined.mark_executed(genotype)
+    for genotype in ran[:2]:
+        imagined.mark_tipped(genotype)
+    assert len(imagined.candidates()) == len(before)  # tip_risk_share 0: off
+    imagined.tip_risk_share, imagined.tip_risk_neighbours = 0.5, 4
+    share = tip_risk(before.genotypes, np.array(ran), np.array(ran[:2]), 4)
+    after = imagined.candidates()
+    assert 0 < (share >= 0.5).sum() < len(before)  # some withheld, some kept
+    assert set(after.ids.tolist()) == set(before.ids[share < 0.5].tolist())
+    with pytest.raises(ValueError, match=r"tip_risk_share = 1.5: must be in \[0, 1\]"):
+        ImaginedQD(archive=make_archive(CONFIG, IMAGINED_EXTRAS), model=model,
+                   rng=np.random.default_rng(1), tip_risk_share=1.5)  # fmt: skip
 
 
 def test_without_a_ban_radius_only_the_tipping_controller_is_withheld(
