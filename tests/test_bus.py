@@ -97,7 +97,13 @@ def test_remote_messages_cross_sessions_and_malformed_ones_are_counted() -> None
             daemon.publish(status)
             daemon.publish_bytes(msg.WEIGHTS_TOPIC, b"\x00\x01")
             a.put("rfqd/q/nonsense", b"{}")
-            await until(lambda: len(everything) >= 2 and own, "the status")
+
+            # Wait for what is asserted: a count of 2 was met by the earlier /control and the
+            # status, before the weights (seen failing under load).
+            def topics() -> set[str]:
+                return {topic for topic, _ in everything}
+
+            await until(lambda: own and {"status", "model/weights"} <= topics(), "the status")
             await asyncio.sleep(0)
             assert own == ["explore"]
             assert ("status", status) in everything
