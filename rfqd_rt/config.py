@@ -183,6 +183,9 @@ ADDED_KEYS: Mapping[str, object] = MappingProxyType(
         "imagination.calibration_min_picks": 10,
         # Before the ramp every execution jumped to its controller's first targets.
         "controller.ramp_s": 0.0,
+        # Before the tip-risk rule no candidate was withheld for its neighbours' tipping.
+        "imagination.tip_risk_share": 0.0,
+        "imagination.tip_risk_neighbours": 10,
     }
 )
 

@@ -20,6 +20,7 @@ from rfqd_rt.config import (
     field_docs,
     parse_config,
     parse_recorded_config,
+    resume_frozen_keys,
 )
 
 SHIPPED = Path(__file__).resolve().parents[1] / "config.toml"
@@ -72,6 +73,17 @@ def test_a_recorded_config_without_an_added_key_takes_its_value_from_before() ->
     # A recorded config that names the key keeps it; an override still applies.
     assert parse_recorded_config("[model]\nmirror_augment = true\n").model.mirror_augment
     assert parse_recorded_config("", ["model.mirror_augment=true"]).model.mirror_augment
+
+
+def test_every_key_added_since_a_recorded_run_is_registered_with_its_value_from_before() -> None:
+    # A resume-frozen key added without an ADDED_KEYS entry makes every run recorded before
+    # it refuse --resume and navigate ("checkpoint ... was taken under another
+    # configuration"), as imagination.tip_risk_share did to the runs of the paper's table.
+    # The fixture is the config.toml of a 2-hour cell recorded on 2026-12-21.
+    recorded_toml = Path(__file__).parent / "data" / "recorded-config-2026-12-21.toml"
+    recorded = dotted_keys(tomllib.loads(recorded_toml.read_text(encoding="utf-8")))
+    unregistered = sorted(resume_frozen_keys() - set(recorded) - set(ADDED_KEYS))
+    assert unregistered == [], "add them to rfqd_rt.config.ADDED_KEYS"
 
 
 @pytest.mark.parametrize(
