@@ -295,8 +295,8 @@ def run_cell(
         state.update(cell.name, run=finished, failed=None)
     navigation = state.get(cell.name).get("navigation", {})
     for case, flags in navigation_cases(cell, args):
-        if case in navigation:
-            continue
+        if case in navigation and "error" not in navigation[case]:
+            continue  # done (a case that ended in an error is tried again)
         if stopping.requested():
             progress.finished(cell.name, "navigation not finished: the table was stopped")
             return
@@ -516,6 +516,15 @@ def table(cells: list[Cell], args: argparse.Namespace, state: State) -> str:
     failed = [c.name for c in cells if state.get(c.name).get("failed")]
     if failed:
         lines += ["", f"failed cells (see {args.out}/logs/): {', '.join(failed)}"]
+    errors = [
+        f"{c.name} {case}: {r['error']}"
+        for c in cells
+        for case, r in state.get(c.name).get("navigation", {}).items()
+        if "error" in r
+    ]
+    if errors:
+        lines += ["", "navigation cases that ended in an error (run the command again to retry "
+                  "them):", *(f"- {e}" for e in errors)]  # fmt: skip
     return "\n".join(lines) + "\n"
 
 
@@ -628,10 +637,12 @@ def started_with_other_set(cells: list[Cell], args: argparse.Namespace, state: S
 
 
 def finished(cell: Cell, args: argparse.Namespace, state: State) -> bool:
-    """Run and every navigation case done."""
+    """Run and every navigation case done (not ended in an error)."""
     done = state.get(cell.name)
     cases = {case for case, _ in navigation_cases(cell, args)}
-    return bool(done.get("run")) and cases <= set(done.get("navigation", {}))
+    results = done.get("navigation", {})
+    ok = {case for case, result in results.items() if "error" not in result}
+    return bool(done.get("run")) and cases <= ok
 
 
 def run_cells(

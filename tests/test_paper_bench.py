@@ -69,7 +69,18 @@ def test_cells_run_resume_and_fill_the_table(tmp_path: Path, capsys) -> None:
     del state["random-recovery-s0"]
     (out / "cells.json").write_text(json.dumps(state))
 
-    # Run again: nothing is redone.
+    # Run again: nothing is redone, but a navigation case that ended in an error (e.g. the
+    # checkpoint refused) is tried again, and named under the table until it is done.
+    state["map-elites-s0"]["navigation"]["default"] = {"error": "rfqd-rt: error: refused"}
+    (out / "cells.json").write_text(json.dumps(state))
+    assert "map-elites-s0 default: rfqd-rt: error: refused" in paper.table(
+        [paper.Cell("map-elites", 0)], paper.parse_args(argv), paper.State(out / "cells.json")
+    )
+    capsys.readouterr()
+    assert paper.main([*argv, "--hours", "0.004"]) == 0
+    assert "2 cells, 1 done already" in capsys.readouterr().out
+    state = json.loads((out / "cells.json").read_text())
+    assert state["map-elites-s0"]["navigation"]["default"]["trials"] == 1
     capsys.readouterr()
     assert paper.main([*argv, "--hours", "0.004"]) == 0
     assert "2 cells, 2 done already" in capsys.readouterr().out
