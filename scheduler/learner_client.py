@@ -33,15 +33,16 @@ when the sequential robot stands for it.
 sends it a sync (the whole state to start from, in a new session) and the jobs follow. If
 it vanishes (its process died, its host left the bus), stays silent for
 ``learner.timeout_s``, does not come up or answer its sync within
-``learner.connect_timeout_s``, or says it is
-idle for ``learner.timeout_s`` while a job of ours is unanswered (a job it never got: it
-is then synced again at once), the learner is *lost*: jobs in flight are dropped, the
-robot goes on with the last model, selecting from the last candidates the learner sent
-(then as no-DA does, from Iso+LineDD offspring), and a learner that comes back is synced
-from the daemon's archive, buffer and last model and adopted at its next retraining. One
+``learner.connect_timeout_s``, or says it is idle for ``learner.timeout_s`` while a job of
+ours is unanswered (a job it never got: it is then synced again at once), the learner is
+*lost*: jobs in flight are dropped, the robot goes on with the last model, selecting from
+the last candidates the learner sent (then as no-DA does, from Iso+LineDD offspring), and
+a learner that comes back is synced from the daemon's archive, buffer and last model and
+adopted at its next retraining. One
 that is up but unused while lost (it came up after the timeout, its sync went unanswered,
-it fell silent) is sent a new sync at most once per ``learner.connect_timeout_s``, and a
-spawned learner whose process died meanwhile is started again.
+it fell silent) is sent a new sync at most once per ``learner.connect_timeout_s``, each
+unanswered sync doubling the next one's wait (up to 16x), and a spawned learner whose
+process died meanwhile is started again.
 
 Why ~970 lines, the largest module: it is the daemon's side of one protocol with one
 ordering invariant (jobs numbered and served in order, results held until their simulated
@@ -327,7 +328,8 @@ class LearnerClient:
             self._found(min(sorted(self._present), key=lambda n: self._tried_wall.get(n, 0.0)))
 
     def _abandon_sync(self) -> None:
-        """A sync unanswered for ``learner.connect_timeout_s``: while starting, the run goes
+        """A sync unanswered for its wait (``learner.connect_timeout_s``, doubled for each
+        of this learner's syncs unanswered before): while starting, the run goes
         on without a learner (lost); then the next learner up has a go, this one included
         (:meth:`_retry_present`): abandoning it for good left a learner that was merely
         slow, e.g. on a loaded machine, unused for the rest of the run."""
