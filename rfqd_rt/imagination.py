@@ -103,14 +103,17 @@ def near_any(genotypes: np.ndarray, banned: np.ndarray, radius: float) -> np.nda
     banned = np.asarray(banned, dtype=np.float64).reshape(-1, genotypes.shape[-1])
     if radius <= 0 or len(banned) == 0 or len(genotypes) == 0:
         return np.zeros(len(genotypes), dtype=bool)
-    # |g - b|^2 expanded: an (n, m) matrix, not the (n, m, 24) differences (a 2-hour run
-    # has thousands of imagined elites and some hundred tipped genotypes).
-    squared = (
-        np.einsum("nd,nd->n", genotypes, genotypes)[:, None]
-        + np.einsum("md,md->m", banned, banned)[None, :]
-        - 2.0 * genotypes @ banned.T
+    return _squared_distances(genotypes, banned).min(axis=1) < radius * radius
+
+
+def _squared_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(n, m) squared Euclidean distances between the rows of ``a`` (n, d) and ``b`` (m, d).
+
+    |a - b|^2 expanded: an (n, m) matrix, not the (n, m, d) differences (a 2-hour run has
+    thousands of imagined elites and some thousand executed genotypes)."""
+    return (
+        np.einsum("nd,nd->n", a, a)[:, None] + np.einsum("md,md->m", b, b)[None, :] - 2.0 * a @ b.T
     )
-    return squared.min(axis=1) < radius * radius
 
 
 def tip_risk(
@@ -139,11 +142,7 @@ def tip_risk(
         return np.zeros(len(genotypes))
     tippers = {row.tobytes() for row in np.asarray(tipped, dtype=np.float64).reshape(-1, dim)}
     is_tipper = np.array([row.tobytes() in tippers for row in executed])
-    squared = (
-        np.einsum("nd,nd->n", genotypes, genotypes)[:, None]
-        + np.einsum("md,md->m", executed, executed)[None, :]
-        - 2.0 * genotypes @ executed.T
-    )
+    squared = _squared_distances(genotypes, executed)
     nearest = np.argpartition(squared, neighbours - 1, axis=1)[:, :neighbours]
     return is_tipper[nearest].mean(axis=1)
 

@@ -352,10 +352,7 @@ class LearnerClient:
         already dead). On the loop; the watchdog calls it."""
         if self.state is not LearnerState.LOST or self._syncing or self._closing.is_set():
             return
-        process = self._process
-        if process is not None and not process.is_alive() and self._respawns < _MAX_RESPAWNS:
-            self._respawns += 1
-            self._spawn()
+        self._respawn_if_dead()
         if now_wall - self._sync_started_wall >= self.config.learner.connect_timeout_s:
             self._sync_another()
 
@@ -450,9 +447,13 @@ class LearnerClient:
         self._queued.clear()
         self._trained = None
         self._wake.set()
+        self._respawn_if_dead()
+
+    def _respawn_if_dead(self) -> None:
+        """Our own learner's process died: start another (at most _MAX_RESPAWNS a run)."""
         process = self._process
         died = process is not None and not process.is_alive() and not self._closing.is_set()
-        if died and self._respawns < _MAX_RESPAWNS:  # its own learner died: start another
+        if died and self._respawns < _MAX_RESPAWNS:
             self._respawns += 1
             self._spawn()
 

@@ -38,6 +38,15 @@ def imagination(model, batch_size: int = 8) -> ImaginedQD:
     )
 
 
+def stepped_imagination(model, robot_transitions) -> ImaginedQD:  # type: ignore[no-untyped-def]
+    """Resynced on 12 real elites and 4 slices of 64 imagined: candidates to withhold."""
+    imagined = imagination(model, batch_size=64)
+    imagined.resync(real_archive(12), robot_transitions.states[0])
+    for _ in range(4):
+        imagined.step()
+    return imagined
+
+
 def test_needs_a_trained_model_and_a_resync(model, robot_transitions) -> None:
     untrained = ProbabilisticEnsemble(CONFIG.model, CONFIG.controller, control_hz=50.0)
     with pytest.raises(RuntimeError, match="trained model"):
@@ -129,10 +138,7 @@ def test_near_any_is_a_euclidean_ball_and_off_at_radius_zero() -> None:
 
 
 def test_relatives_of_a_tipping_controller_are_offered_no_more(model, robot_transitions) -> None:
-    imagined = imagination(model, batch_size=64)
-    imagined.resync(real_archive(12), robot_transitions.states[0])
-    for _ in range(4):
-        imagined.step()
+    imagined = stepped_imagination(model, robot_transitions)
     before = imagined.candidates()
     tipper = before.genotypes[0]
     # A radius that takes in its three nearest relatives (the first is itself).
@@ -181,10 +187,7 @@ def test_tip_risk_is_the_share_of_tippers_among_the_nearest_distinct_executed() 
 def test_candidates_among_tippers_are_withheld_with_tip_risk_share(
     model, robot_transitions
 ) -> None:
-    imagined = imagination(model, batch_size=64)
-    imagined.resync(real_archive(12), robot_transitions.states[0])
-    for _ in range(4):
-        imagined.step()
+    imagined = stepped_imagination(model, robot_transitions)
     before = imagined.candidates()
     # The robot ran 8 controllers: 2 close to the first candidate, which tipped, and 6
     # others (uniform genes).
@@ -209,10 +212,7 @@ def test_candidates_among_tippers_are_withheld_with_tip_risk_share(
 def test_without_a_ban_radius_only_the_tipping_controller_is_withheld(
     model, robot_transitions
 ) -> None:
-    imagined = imagination(model, batch_size=64)  # tip_ban_radius 0
-    imagined.resync(real_archive(12), robot_transitions.states[0])
-    for _ in range(4):
-        imagined.step()
+    imagined = stepped_imagination(model, robot_transitions)  # tip_ban_radius 0
     before = imagined.candidates()
     imagined.mark_tipped(before.genotypes[0], int(before.ids[0]))
     assert len(imagined.candidates()) == len(before) - 1
