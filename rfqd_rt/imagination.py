@@ -52,7 +52,14 @@ from rfqd_rt.variation import iso_line_dd
 if TYPE_CHECKING:  # torch: only where a model runs (Candidates need none)
     from rfqd_rt.model import ProbabilisticEnsemble, Rollout
 
-__all__ = ["Candidates", "ImaginedQD", "near_any", "predicted_tipping", "tip_risk"]
+__all__ = [
+    "Candidates",
+    "ImaginedQD",
+    "near_any",
+    "predicted_tipping",
+    "tip_risk",
+    "too_risky",
+]
 
 # Added to the ids of the candidates offered from before a resync (see ImaginedQD.candidates).
 _PREVIOUS_IDS = 1 << 40
@@ -94,6 +101,13 @@ class Candidates:
     def away_from(self, banned: np.ndarray, radius: float) -> Candidates:
         """These candidates less any within ``radius`` of a genotype of ``banned`` (m, 24)."""
         return self.take(np.flatnonzero(~near_any(self.genotypes, banned, radius)))
+
+    def less_risky(
+        self, executed: np.ndarray, tipped: np.ndarray, share: float, neighbours: int
+    ) -> Candidates:
+        """These candidates less any :func:`too_risky` against ``executed`` and ``tipped``."""
+        risky = too_risky(self.genotypes, executed, tipped, share, neighbours)
+        return self.take(np.flatnonzero(~risky))
 
 
 def near_any(genotypes: np.ndarray, banned: np.ndarray, radius: float) -> np.ndarray:
@@ -145,6 +159,17 @@ def tip_risk(
     squared = _squared_distances(genotypes, executed)
     nearest = np.argpartition(squared, neighbours - 1, axis=1)[:, :neighbours]
     return is_tipper[nearest].mean(axis=1)
+
+
+def too_risky(
+    genotypes: np.ndarray, executed: np.ndarray, tipped: np.ndarray, share: float, neighbours: int
+) -> np.ndarray:
+    """(n,) bool: the :func:`tip_risk` of each genotype (n, 24) is ``share`` or more; all
+    False when ``share`` is 0 (the rule off). The one test both the imagination's candidates
+    and a daemon's fallback candidates (its learner lost) pass through."""
+    if share <= 0 or len(genotypes) == 0:
+        return np.zeros(len(genotypes), dtype=bool)
+    return tip_risk(genotypes, executed, tipped, neighbours) >= share - 1e-9  # 5/10 is 0.5
 
 
 def predicted_tipping(rollout: Rollout, max_tilt_rad: float) -> np.ndarray:
@@ -362,11 +387,8 @@ class ImaginedQD:
 
     def _risky(self, genotypes: np.ndarray) -> np.ndarray:
         """(n,) bool: too many tippers among the nearest executed (``tip_risk_share``)."""
-        if self.tip_risk_share <= 0 or len(genotypes) == 0:
-            return np.zeros(len(genotypes), dtype=bool)
-        share = tip_risk(genotypes, self.executed_genotypes, self._tipped_genotypes,
-                         self.tip_risk_neighbours)  # fmt: skip
-        return share >= self.tip_risk_share - 1e-9  # 5 of 10 is 0.5, not 0.4999...
+        return too_risky(genotypes, self.executed_genotypes, self._tipped_genotypes,
+                         self.tip_risk_share, self.tip_risk_neighbours)  # fmt: skip
 
     def candidates(self) -> Candidates:
         """Imagined elites the robot has not executed (right after a resync, before any

@@ -695,10 +695,18 @@ class LearnerClient:
             executed = self.algorithm.executed
             for genotype in executed[-64:]:  # judged since the learner picked them
                 candidates = candidates.without(genotype)
-            self._stale = candidates.away_from(
-                np.array(self.algorithm.tipped).reshape(-1, 24),
-                self.config.imagination.tip_ban_radius,
-            )
+            self._stale = self._without_tippers(candidates)
+
+    def _without_tippers(self, candidates: Candidates) -> Candidates:
+        """``candidates`` less those the imagination would no longer offer for the tipping
+        stops so far: the ban ball, then the tip risk (imagination.tip_risk_share). The
+        fallback is the learner's offer from before; stops since then must still count
+        (a lost learner hears of none)."""
+        c = self.config.imagination
+        tipped = np.array(self.algorithm.tipped).reshape(-1, 24)
+        candidates = candidates.away_from(tipped, c.tip_ban_radius)
+        executed = np.array(self.algorithm.executed).reshape(-1, 24)
+        return candidates.less_risky(executed, tipped, c.tip_risk_share, c.tip_risk_neighbours)
 
     # -- what the executor calls -----------------------------------------------------------
 
@@ -792,8 +800,9 @@ class LearnerClient:
         archive's change and the executed genotype to the learner."""
         self._stale = self._stale.without(plan.genotype)
         if tipped:
-            banned = np.asarray(plan.genotype, dtype=np.float64).reshape(1, -1)
-            self._stale = self._stale.away_from(banned, self.config.imagination.tip_ban_radius)
+            # Only a stop can raise a candidate's tip risk: a judged execution adds a
+            # non-tipper, which can only push a tipper out of the nearest.
+            self._stale = self._without_tippers(self._stale)
         self._allowance = self.config.imagination.batches_per_evaluation
         self._wake.set()
         if not self.usable:

@@ -269,13 +269,13 @@ class PlayedLearner:
     """A learner client on an in-process bus, with the test playing the learner: the syncs'
     ``next_seq`` and the numbers of the jobs sent are kept."""
 
-    def __init__(self, robot_transitions) -> None:  # type: ignore[no-untyped-def]
+    def __init__(self, robot_transitions, *settings: str) -> None:  # type: ignore[no-untyped-def]
         from replay.buffer import TransitionBuffer
         from scheduler.bus import Bus
         from scheduler.learner_client import LearnerClient
         from scheduler.learner_payloads import unpack_sync
 
-        config = small_rfqd_config()
+        config = small_rfqd_config(*settings)
         buffer = TransitionBuffer(1000)
         buffer.add(robot_transitions, execution=0)
         self.bus = Bus(config.run.name)
@@ -497,6 +497,56 @@ def test_a_controller_that_tipped_the_robot_bans_its_relatives_on_the_learner() 
     after = [r.plan.genotype for r in reports if r.index > ran_it[0].index]
     assert after
     assert all(np.linalg.norm(np.asarray(g) - FLIPPER) >= radius for g in after)
+
+
+def test_a_lost_learners_fallback_withholds_what_the_tipping_stops_since_make_risky(
+    robot_transitions,
+) -> None:
+    # The fallback is the learner's offer from before it was lost; the tipping stops since
+    # must count against it as they would on the learner: the ban ball (always did) and the
+    # tip risk (imagination.tip_risk_share; before, the fallback ignored it).
+    import asyncio
+
+    from rfqd_rt.algorithm import Plan
+    from rfqd_rt.imagination import Candidates
+    from rfqd_rt.recovery import Mode
+    from scheduler.learner_payloads import pack_candidates
+
+    near, far = np.full(24, 0.5), np.full(24, 0.1)
+    step = np.eye(24)[:2] * 0.3  # 0.3 apart: outside the ban ball (0.05 here)
+    ran_near, tips_near = near + step[0], near + step[1]
+    executed = [ran_near, far + step[0], far + step[1], far - step[0]]
+
+    def offer() -> Candidates:
+        return Candidates(
+            ids=np.array([1, 2]), genotypes=np.stack([near, far]), descriptors=np.zeros((2, 2)),
+            fitness=np.zeros(2), heading_change=np.zeros(2), disagreement=np.zeros(2),
+        )  # fmt: skip
+
+    async def main() -> tuple[list[int], list[int], list[int]]:
+        played = PlayedLearner(
+            robot_transitions, "imagination.tip_risk_share=0.5",
+            "imagination.tip_risk_neighbours=2", "imagination.tip_ban_radius=0.05",
+        )  # fmt: skip
+        client, algorithm = played.client, played.client.algorithm
+        algorithm.executed = [g.copy() for g in executed]
+        client.start()
+        client._lose("gone")
+        client._on_fallback(pack_candidates(offer(), session=client._session, model_version=1))
+        before = client._stale.ids.tolist()  # no tipper yet: both kept
+        stop = Plan(genotype=tips_near, mode=Mode.EXPLORE, reason="bsp: stale candidates")
+        algorithm.discard(stop)
+        client.told(stop, 5, tipped=True)
+        after_stop = client._stale.ids.tolist()  # near's 2 nearest: ran_near, tips_near
+        client._on_fallback(pack_candidates(offer(), session=client._session, model_version=1))
+        arriving = client._stale.ids.tolist()  # an offer arriving after the stop: the same
+        await client.close()
+        return before, after_stop, arriving
+
+    before, after_stop, arriving = asyncio.run(main())
+    assert before == [1, 2]
+    assert after_stop == [2]
+    assert arriving == [2]
 
 
 def test_a_new_learner_is_synced_with_the_controllers_that_tipped_the_robot(
