@@ -693,6 +693,17 @@ def _select_outcome(selection: Selection) -> msg.SelectOutcome:
     return msg.SelectOutcome(offered=selection.offered, safe=selection.safe, chosen=chosen)
 
 
+def _warm_torch() -> None:
+    """Do torch's one-time work before the liveliness token goes up, so that "up" means
+    ready to answer a sync at once. Measured beside a test suite (2026-12-21): importing
+    torch took 8 s of a first sync's 15 s, and the first ``torch.optim.Adam`` 8.4 s more
+    (it imports ``torch._dynamo``); a second LearnerCore builds in 0.25 s. A throwaway
+    optimiser does that work whatever torch loads lazily in a later version."""
+    import torch
+
+    torch.optim.Adam([torch.zeros(1, requires_grad=True)])
+
+
 def run_learner_process(
     robot: str,
     bus_config: Any,
@@ -714,9 +725,7 @@ def run_learner_process(
         signal.signal(signal.SIGINT, signal.SIG_IGN)
     robots = list(fleet_robots) if fleet is not None else [robot]
 
-    # torch before the liveliness token: "up" then means ready to answer a sync, which
-    # otherwise pays for the import (8 of a first sync's 15 s, measured beside a test suite).
-    import torch  # noqa: F401
+    _warm_torch()
 
     async def main() -> int:
         loop = asyncio.get_running_loop()

@@ -127,3 +127,38 @@ def test_a_learner_refuses_keys_that_are_its_daemons() -> None:
     (line,) = result.stderr.strip().splitlines()
     assert "zones.beta_m" in line
     assert "model.device" in line
+
+
+WARMED_THEN_BUILT = """
+import sys
+from scheduler.learner_node import _warm_torch
+_warm_torch()
+before = set(sys.modules)
+import numpy as np
+from replay.buffer import TransitionBuffer
+from rfqd_rt.algorithm import RFQD
+from rfqd_rt.config import parse_config
+from scheduler.bus import Bus
+from scheduler.learner_client import LearnerClient
+from scheduler.learner_core import LearnerCore
+from scheduler.learner_payloads import pack_sync, unpack_sync
+config = parse_config("", [])
+client = LearnerClient(
+    config=config, bus=Bus(config.run.name), algorithm=RFQD(config),
+    buffer=TransitionBuffer(10), episodes=lambda: 1, reference_state=lambda: np.zeros(10),
+)
+LearnerCore(config, unpack_sync(pack_sync(client._sync_payload())), shared=False)
+print(sorted(m for m in set(sys.modules) - before if m.split(".")[0] == "torch"))
+"""
+
+
+def test_a_learner_does_torchs_one_time_work_before_it_goes_up() -> None:
+    # "Up" (the liveliness token) must mean ready to answer a sync: the first Adam imports
+    # torch._dynamo (8.4 s on this machine beside a suite), which a first sync used to pay
+    # and a daemon counted as a late learner.
+    done = subprocess.run(
+        [sys.executable, "-c", WARMED_THEN_BUILT], cwd=ROOT, capture_output=True, text=True,
+        timeout=WAIT_S,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip().splitlines()[-1] == "[]"  # nothing of torch's left to load
