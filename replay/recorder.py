@@ -16,6 +16,7 @@ file ended properly.
 
 from __future__ import annotations
 
+import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -239,7 +240,8 @@ def read_recording(
                     )  # fmt: skip
                 elif isinstance(record, Footer):
                     complete = True
-        except (McapError, EOFError, ValueError, KeyError) as error:
-            # A torn record at the end of a killed recording; what came before is intact.
+        except (McapError, EOFError, ValueError, KeyError, struct.error) as error:
+            # A torn record at the end of a killed recording; what came before is intact
+            # (struct.error: torn within the magic, which mcap unpacks without a check).
             problem = f"{type(error).__name__}: {error}".strip()
     return Recording(messages=messages, attachments=found, complete=complete, problem=problem)

@@ -588,7 +588,7 @@ def _command_replay(args: argparse.Namespace) -> int:
     for path in paths:
         try:
             recording, chosen = load_for_replay(path, args.topics)
-        except FileNotFoundError as err:
+        except (FileNotFoundError, ValueError) as err:
             raise CommandError(str(err)) from None
         if not recording.complete:
             print(f"rfqd-rt: {path} was not finished ({recording.problem or 'no footer'}): "

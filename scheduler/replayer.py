@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import TextIO
 
 import zenoh
+from mcap.writer import MCAP0_MAGIC
 
 from replay.recorder import RecordedMessage, Recording, read_recording
 
@@ -33,6 +34,10 @@ def load_for_replay(
     """The recording and its messages (only ``topics`` if given), in log-time order."""
     if not path.is_file():
         raise FileNotFoundError(f"no recording at {path}")
+    with path.open("rb") as stream:
+        head = stream.read(len(MCAP0_MAGIC))
+    if not MCAP0_MAGIC.startswith(head):  # not torn (that starts as MCAP): another file
+        raise ValueError(f"{path} is not an MCAP recording: give a run folder or its run.mcap")
     recording = read_recording(path)
     wanted = set(topics)
     chosen = [m for m in recording.messages if not wanted or _topic(m.key) in wanted]

@@ -62,6 +62,21 @@ def test_a_missing_recording_is_a_clear_error(tmp_path: Path, capsys) -> None:
     )
 
 
+def test_a_file_that_is_not_a_recording_is_a_clear_error(tmp_path: Path, capsys) -> None:
+    # A run's metrics.csv given for its run.mcap was "replayed" as a torn recording: 0
+    # messages and a note, exit 0. A recording torn before its header is still torn.
+    csv = tmp_path / "metrics.csv"
+    csv.write_text("episode,evaluations\n1,1\n")
+    assert main(["replay", str(csv), "--print"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        f"rfqd-rt: error: {csv} is not an MCAP recording: give a run folder or its run.mcap"
+    )
+    torn = tmp_path / "torn.mcap"
+    torn.write_bytes(b"\x89MCA")
+    assert main(["replay", str(torn), "--print"]) == 0
+    assert "was not finished" in capsys.readouterr().err
+
+
 def test_republish_keeps_the_spacing_divided_by_speed() -> None:
     messages = [
         RecordedMessage(key="rfqd/q/control", schema_name="", log_time_s=t, publish_time_s=t,
