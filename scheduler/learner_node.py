@@ -695,10 +695,11 @@ def _select_outcome(selection: Selection) -> msg.SelectOutcome:
 
 def _warm_torch() -> None:
     """Do torch's one-time work before the liveliness token goes up, so that "up" means
-    ready to answer a sync at once. Measured beside a test suite (2026-12-21): importing
-    torch took 8 s of a first sync's 15 s, and the first ``torch.optim.Adam`` 8.4 s more
-    (it imports ``torch._dynamo``); a second LearnerCore builds in 0.25 s. A throwaway
-    optimiser does that work whatever torch loads lazily in a later version."""
+    ready to answer a sync at once. Measured beside a test suite (2026-12-21): a first sync
+    took 15 s, 8 of them importing torch and most of the other 7 the first
+    ``torch.optim.Adam``, which imports ``torch._dynamo`` (8.4 s beside two runs); a second
+    LearnerCore builds in 0.25 s. A throwaway optimiser does that work whatever torch loads
+    lazily in a later version."""
     import torch
 
     torch.optim.Adam([torch.zeros(1, requires_grad=True)])
