@@ -16,7 +16,7 @@ from conftest import FLIPPER, small_rfqd_config
 from drivers.sim_mocap import SimulatedMocap
 from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
 from rfqd_rt import messages as msg
-from rfqd_rt.algorithm import RFQD
+from rfqd_rt.algorithm import RFQD, Plan
 from rfqd_rt.calibration import is_model_pick
 from rfqd_rt.compute_cost import selection_cost_s, training_cost_s
 from rfqd_rt.recovery import Mode
@@ -507,9 +507,7 @@ def test_a_lost_learners_fallback_withholds_what_the_tipping_stops_since_make_ri
     # tip risk (imagination.tip_risk_share; before, the fallback ignored it).
     import asyncio
 
-    from rfqd_rt.algorithm import Plan
     from rfqd_rt.imagination import Candidates
-    from rfqd_rt.recovery import Mode
     from scheduler.learner_payloads import pack_candidates
 
     near, far = np.full(24, 0.5), np.full(24, 0.1)
