@@ -326,7 +326,10 @@ def summary_text(run: RunData) -> str:
         )
     kinds: dict[str, int] = {}
     for event in run.safety:
-        kinds[event.event] = kinds.get(event.event, 0) + 1
+        # A zone_exit is the exploration zone's (recovery follows), never a stop: named so
+        # beside the per-hour line's recovery-zone exits (a stop's cause).
+        kind = f"{event.event} ({event.cause})" if event.event == "zone_exit" else event.event
+        kinds[kind] = kinds.get(kind, 0) + 1
     lines.append("safety events: " + (", ".join(f"{k} {v}" for k, v in sorted(kinds.items()))
                                       or "none"))  # fmt: skip
     lines.append(safety_rates_text(run))

@@ -117,3 +117,23 @@ def test_falls_and_zone_exits_are_reported_per_robot_hour(two_runs) -> None:
         assert rates["hours"] == pytest.approx(np.nanmax(run.metrics["run_time_s"]) / 3600)
         assert rates["zone exits per hour"] == pytest.approx(rates["zone exits"] / rates["hours"])
         assert "per robot-hour" in summary_text(run)
+
+
+def test_the_summary_names_an_exploration_zone_exit_apart_from_a_recovery_zone_one(
+    two_runs,
+) -> None:
+    # "safety events: zone_exit 41" beside "recovery-zone exits 0.00" read as a contradiction
+    # (a 2-hour cell): a zone_exit event is the exploration zone's, after which recovery runs.
+    import dataclasses
+
+    from replay.run_data import SafetyEvent
+
+    run = load_run(two_runs[0])
+    run = dataclasses.replace(run, safety=[
+        SafetyEvent(run_time_s=1.0, event="zone_exit", cause="left the exploration zone"),
+        SafetyEvent(run_time_s=2.0, event="zone_exit", cause="left the exploration zone"),
+        SafetyEvent(run_time_s=3.0, event="stop", cause="left the recovery zone: 0.9 m"),
+    ])  # fmt: skip
+    text = summary_text(run)
+    assert "safety events: stop 1, zone_exit (left the exploration zone) 2" in text
+    assert "(0, 1, 0 in all)" in text  # falls, recovery-zone exits, tip preemptions
