@@ -294,9 +294,10 @@ def run_cell(
         finished = {"stop_reason": stopped.group(3), "wall_s": time.monotonic() - started}
         state.update(cell.name, run=finished, failed=None)
     navigation = state.get(cell.name).get("navigation", {})
+    done = navigation_done(state.get(cell.name))
     for case, flags in navigation_cases(cell, args):
-        if case in navigation and "error" not in navigation[case]:
-            continue  # done (a case that ended in an error is tried again)
+        if case in done:
+            continue
         if stopping.requested():
             progress.finished(cell.name, "navigation not finished: the table was stopped")
             return
@@ -636,13 +637,18 @@ def started_with_other_set(cells: list[Cell], args: argparse.Namespace, state: S
     return None
 
 
+def navigation_done(entry: dict) -> set[str]:
+    """A cell's navigation cases that are done: a case that ended in an error is not (the
+    next call tries it again)."""
+    results = entry.get("navigation", {})
+    return {case for case, result in results.items() if "error" not in result}
+
+
 def finished(cell: Cell, args: argparse.Namespace, state: State) -> bool:
     """Run and every navigation case done (not ended in an error)."""
     done = state.get(cell.name)
     cases = {case for case, _ in navigation_cases(cell, args)}
-    results = done.get("navigation", {})
-    ok = {case for case, result in results.items() if "error" not in result}
-    return bool(done.get("run")) and cases <= ok
+    return bool(done.get("run")) and cases <= navigation_done(done)
 
 
 def run_cells(

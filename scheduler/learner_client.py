@@ -77,6 +77,7 @@ from rfqd_rt.archive import knn_novelty
 from rfqd_rt.archive_mirror import ArchiveDelta, ArchiveDeltaTracker
 from rfqd_rt.compute_cost import selection_cost_s, slice_cost_s, training_cost_s, unit_cost_s
 from rfqd_rt.config import ExperimentConfig, config_to_mapping
+from rfqd_rt.controller import GENOTYPE_DIM
 from rfqd_rt.imagination import Candidates
 from rfqd_rt.learning import Purpose, Selection, select_candidate
 from scheduler.bus import Bus, Subscription
@@ -394,8 +395,8 @@ class LearnerClient:
             weights=snapshot.weights if snapshot is not None else None,
             model_version=a.model_version,
             imagination=snapshot.imagination if snapshot is not None else None,
-            executed=np.array(a.executed).reshape(-1, 24),
-            tipped=np.array(a.tipped).reshape(-1, 24),
+            executed=np.array(a.executed).reshape(-1, GENOTYPE_DIM),
+            tipped=np.array(a.tipped).reshape(-1, GENOTYPE_DIM),
         )  # fmt: skip
 
     def _sync_payload(self) -> SyncPayload:
@@ -703,9 +704,9 @@ class LearnerClient:
         fallback is the learner's offer from before; stops since then must still count
         (a lost learner hears of none)."""
         c = self.config.imagination
-        tipped = np.array(self.algorithm.tipped).reshape(-1, 24)
+        tipped = np.array(self.algorithm.tipped).reshape(-1, GENOTYPE_DIM)
         candidates = candidates.away_from(tipped, c.tip_ban_radius)
-        executed = np.array(self.algorithm.executed).reshape(-1, 24)
+        executed = np.array(self.algorithm.executed).reshape(-1, GENOTYPE_DIM)
         return candidates.less_risky(executed, tipped, c.tip_risk_share, c.tip_risk_neighbours)
 
     # -- what the executor calls -----------------------------------------------------------
