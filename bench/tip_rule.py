@@ -50,7 +50,7 @@ tilt 0.88 rad) and the concurrent cell at 2.95 that flipped over at its 126th ex
 So ``imagination.tip_ban_radius`` is 0.2: it would have withheld half the tippers for 10
 archive additions.
 
-Only 0.5 rad with 0.25 s preempts ``tests/test_runtime.py``'s flipping controller (it tips
+Only 0.5 rad with 0.25 s preempts ``tests/scheduler/test_runtime.py``'s flipping controller (it tips
 over from standing 2.6 s in) before it falls; 0.6 or 0.7 with 0.25 s, and 0.5 with 0.15 s,
 let it fall. So the default is 0.5 rad and 0.25 s (0.4 s since 2026-12-18: with it none of the 216
 controllers the two 2-hour concurrent cells with the crouch stopped for tipping falls when

@@ -219,7 +219,7 @@ class WatchdogConfig:
         0.4,
         "preempt (and stand) when the tilt, at its rate, would pass the fall limit within this "
         "(s; 0: off; 0.4 since 2026-12-18: with tip_min_tilt_rad 0.5 it catches "
-        "tests/test_runtime.py's flipping controller, and of 216 controllers two 2-hour "
+        "tests/scheduler/test_runtime.py's flipping controller, and of 216 controllers two 2-hour "
         "concurrent runs stopped for tipping, replayed (bench/tip_reaction.py), none falls "
         "(0.25: 1); it preempts 7-9 % of those runs' exploring executions, 0.25 4-6 % "
         "(bench/tip_rule.py))",

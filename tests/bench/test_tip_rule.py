@@ -1,0 +1,63 @@
+"""bench/tip_rule.py: the watchdog's tipping rule replayed over recorded states."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rfqd_rt.config import ExperimentConfig
+from tests.helpers import bench_module
+
+
+def tip_rule_module():  # type: ignore[no-untyped-def]
+    return bench_module("tip_rule")
+
+
+def states(t0_s: float, tilts: list[float], rates: list[float]) -> list[dict]:
+    """``/state`` messages 0.04 s apart (25 Hz, as recorded) from ``t0_s``."""
+    return [
+        {"time_s": t0_s + 0.04 * i, "tilt_rad": tilt, "tilt_rate_rad_s": rate, "coasting_s": 0.0}
+        for i, (tilt, rate) in enumerate(zip(tilts, rates, strict=True))
+    ]
+
+
+def test_falls_wobbles_and_steady_walks_are_told_apart() -> None:
+    tip = tip_rule_module()
+    recorded = (
+        states(0.0, [0.1, 0.2, 0.3], [0.0, 0.5, 0.5])  # steady: never preempted
+        + states(10.0, [0.3, 0.55, 0.4], [1.0, 2.5, -3.0])  # a wobble it would preempt
+        + states(20.0, [0.3, 0.6, 0.9, 1.2], [2.0, 3.0, 3.0, 3.0])  # a fall, caught first
+        + states(30.0, [0.2, 1.1], [0.0, 25.0])  # a fall too fast for it
+        + states(40.0, [0.3, 0.8, 0.9], [0.0, 3.0, 3.0])  # not exploring: not counted
+    )  # fmt: skip
+    explorations = [(0.0, 5.0), (10.0, 15.0), (20.0, 25.0), (30.0, 35.0)]
+    config = ExperimentConfig()
+    on = tip.replay(config, recorded, explorations, min_tilt_rad=0.5, horizon_s=0.25)
+    assert (on.explorations, on.preempted, on.falls, on.caught) == (4, 2, 2, 1)
+    # A higher threshold lets the wobble pass, and catches the first fall later (0.9 rad).
+    high = tip.replay(config, recorded, explorations, min_tilt_rad=0.7, horizon_s=0.25)
+    assert (high.preempted, high.falls, high.caught) == (1, 2, 1)
+    # Off (horizon 0): nothing is preempted, the falls are only counted.
+    off = tip.replay(config, recorded, explorations, min_tilt_rad=0.5, horizon_s=0.0)
+    assert (off.preempted, off.falls, off.caught) == (0, 2, 0)
+
+
+def test_executions_near_an_earlier_tipper_are_counted_apart() -> None:
+    tip = tip_rule_module()
+
+    def record(first_gene: float, tipped: bool, added: bool = False) -> dict:
+        genotype = np.full(24, 0.5)
+        genotype[0] = first_gene
+        return {"genotype": genotype, "tipped": tipped, "added": added}
+
+    records = [
+        record(0.50, False, added=True),  # before any tipper: counted with the others
+        record(0.10, True),  # the first tipper
+        record(0.15, True),  # 0.05 from it: near, tipped
+        record(0.25, False, added=True),  # 0.10 from the second: near, added
+        record(0.90, False),  # far from both
+    ]
+    n = tip.neighbourhood(records, 0.12)
+    assert (n.near, n.near_tipped, n.near_added, n.others, n.others_tipped) == (2, 1, 1, 3, 1)
+    # A smaller radius: the third is 0.10 from the second tipper, no longer near.
+    small = tip.neighbourhood(records, 0.08)
+    assert (small.near, small.near_tipped, small.near_added) == (1, 1, 0)

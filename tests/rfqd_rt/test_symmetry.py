@@ -1,0 +1,107 @@
+"""rfqd_rt.symmetry: the Qutee's mirror image of states, actions and transitions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rfqd_rt.config import parse_config
+from rfqd_rt.controller import JOINT_NAMES, PeriodicGaitController
+from rfqd_rt.model import Transitions, model_targets
+from rfqd_rt.symmetry import mirror_actions, mirror_joints, mirror_states, mirrored
+from tests.helpers import bench_module
+
+
+def test_the_mirror_swaps_left_and_right_legs_and_turns_shoulders_the_other_way() -> None:
+    q = np.arange(1.0, 13.0)  # a distinct angle per joint
+    image = dict(zip(JOINT_NAMES, mirror_joints(q), strict=True))
+    source = dict(zip(JOINT_NAMES, q, strict=True))
+    for leg, other in ((1, 4), (2, 3), (3, 2), (4, 1)):
+        assert image[f"leg{leg}_shoulder"] == -source[f"leg{other}_shoulder"]
+        assert image[f"leg{leg}_elbow"] == source[f"leg{other}_elbow"]
+        assert image[f"leg{leg}_wrist"] == source[f"leg{other}_wrist"]
+
+
+def test_each_map_is_its_own_inverse_and_keeps_shapes() -> None:
+    rng = np.random.default_rng(0)
+    states, actions = rng.normal(size=(5, 7, 37)), rng.normal(size=(5, 7, 24))
+    assert mirror_states(states).shape == states.shape
+    np.testing.assert_array_equal(mirror_states(mirror_states(states)), states)
+    np.testing.assert_array_equal(mirror_actions(mirror_actions(actions)), actions)
+    assert not np.allclose(mirror_states(states), states)
+    with pytest.raises(ValueError, match="must be 37"):
+        mirror_states(np.zeros((2, 36)))
+    with pytest.raises(ValueError, match="must be 24"):
+        mirror_actions(np.zeros((2, 12)))
+
+
+def test_a_mirrored_transition_moves_to_the_other_side_and_turns_the_other_way() -> None:
+    s = np.zeros((1, 37))
+    s[0, 3] = 1.0  # heading +x
+    moved = s.copy()
+    moved[0, :2] = (0.1, 0.05)  # forward and to the left
+    yaw = 0.2
+    moved[0, 3:5] = (np.cos(yaw), np.sin(yaw))  # turning left
+    moved[0, 5] = 0.1  # rolling
+    t = Transitions(s, np.zeros((1, 24)), moved)
+    original, image = model_targets(t.states, t.next_states), mirrored(t)
+    flipped = model_targets(image.states, image.next_states)
+    np.testing.assert_allclose(flipped[0, :3], original[0, :3] * (1, -1, -1))  # dx, -dy, -turn
+    np.testing.assert_allclose(image.next_states[0, 5], -0.1)
+
+
+class _Mirrored:
+    """A controller whose every joint target is the mirror image of another's."""
+
+    def __init__(self, inner: PeriodicGaitController, *, turn_shoulders: bool = True) -> None:
+        self.inner = inner
+        # Without turning the shoulders the other way: the legs swapped, nothing else.
+        self.sign = np.tile([1.0 if turn_shoulders else -1.0, 1.0, 1.0], 4)
+
+    def targets_at(self, t_s: float) -> np.ndarray:
+        return mirror_joints(self.inner.targets_at(t_s)) * self.sign
+
+    def starting_from(self, positions_rad: np.ndarray) -> _Mirrored:
+        """Ramped in from ``positions_rad``: the inner controller from their mirror image."""
+        ramped = _Mirrored(self.inner.starting_from(mirror_joints(positions_rad * self.sign)))
+        ramped.sign = self.sign
+        return ramped
+
+
+def test_the_simulated_qutee_runs_the_mirrored_controller_as_the_mirror_image() -> None:
+    from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
+    from scheduler.clock import LoopClock, run_simulated
+    from scheduler.execution import execute_controller
+    from scheduler.pose_tracking import RunFrame
+
+    truth = bench_module("model_accuracy").simulator_estimate  # the simulator's body state
+    config = parse_config("", [])
+
+    def states(controller) -> np.ndarray:  # type: ignore[no-untyped-def]
+        with QuteeSimulation(config.sim) as world:
+            robot = SimulatedQutee(world, config.robot)
+            trace = []
+
+            async def main() -> None:
+                await robot.stand()
+                frame = RunFrame(truth(world).pose2d())
+                run = await execute_controller(
+                    robot, controller, LoopClock(), control_hz=config.robot.control_hz,
+                    duration_s=config.controller.execution_s,
+                    observe_body=lambda: frame.body(truth(world)),
+                )  # fmt: skip
+                trace.append(run.states)
+
+            run_simulated(main, world)
+            return trace[0]
+
+    gait = PeriodicGaitController(np.random.default_rng(0).random(24), config.controller)
+    walked, image = states(gait), mirror_states(states(_Mirrored(gait)))
+    assert np.linalg.norm(walked[-1, :2]) > 0.1  # it goes somewhere, off the x axis
+    assert abs(walked[-1, 1]) > 0.1
+    # Contacts differ by a hair (the repeatability floor of the same controller is ~2 cm).
+    assert np.abs(walked[:, :2] - image[:, :2]).max() < 0.02
+    assert np.abs(walked[:, 5:7] - image[:, 5:7]).max() < 0.05  # roll, pitch
+    # Legs swapped but shoulders not turned the other way: not the mirror image.
+    wrong = mirror_states(states(_Mirrored(gait, turn_shoulders=False)))
+    assert np.abs(walked[-1, :2] - wrong[-1, :2]).max() > 0.05
