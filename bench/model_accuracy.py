@@ -51,6 +51,17 @@ ratio 2.91-4.34; afresh on the same data 8.8-15.7 cm, 4.4-6.0 cm, 1.91-2.69. See
 from 200: ratio 1.82 over the 200 executions (afresh 2.30, the run's 3.00): not the warm
 start.
 
+With ``--direct`` too (``--seeds`` with no value skips the fresh ensembles) one more judge
+of the same picks: a surrogate from the genotype straight to the descriptor
+(:class:`DirectSurrogate`, one example per completed execution before K), what a QD method
+without a dynamics model would predict with. Measured 2026-12-21 on the 4 seeds' 2-hour
+concurrent cells at today's defaults, K = 200, 400 and 800 (12 cases, 124-194 picks each):
+it errs 14.6-22.5 cm where the run's own models err 8.3-13.2 cm on the picks they chose
+(1.3-2.3x, median 1.7x), and it is no better calibrated (error / disagreement 2.26-4.87,
+rank correlation 0.02-0.18 in 11 cases of 12, 0.62 in one). The 50 transitions an execution
+gives the dynamics model are worth more than its one descriptor, even judged on the picks
+that model's own choice made hardest for it.
+
 It also gives the error's ratio to the *expected* error the run stated for each pick (the
 disagreement times the online calibration's factor, :mod:`rfqd_rt.calibration`), replayed
 with ``--calibration-window`` for a recording made before the calibration, and one line for
@@ -112,6 +123,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from drivers.sim_mocap import SimulatedMocap
 from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
@@ -456,8 +468,82 @@ def rank_correlation(x: np.ndarray, y: np.ndarray) -> float:
     return float(np.corrcoef(rx, ry)[0, 1])
 
 
+@dataclass(frozen=True)
+class DirectSurrogate:
+    """An ensemble of MLPs from a controller's genotype straight to its descriptor: the
+    surrogate a QD method without a dynamics model would use (SAIL's kind), trained on one
+    example per execution where the dynamics model has one per step. Its predictions ignore
+    the start state (the descriptor is in the start's frame, and the same controller run
+    again lands within a median 2.1 cm)."""
+
+    members: tuple[torch.nn.Module, ...]
+    descriptor_mean: torch.Tensor  # (2,)
+    descriptor_std: torch.Tensor  # (2,)
+
+    def predict(self, genotypes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The members' mean descriptor (n, 2) of genotypes (n, 24) and their disagreement
+        (n,): the RMS distance of the members' descriptors to that mean, as the dynamics
+        model's (m)."""
+        x = torch.as_tensor(np.asarray(genotypes), dtype=torch.float32)
+        with torch.no_grad():
+            each = torch.stack([m(x)[:, :2] for m in self.members])
+        each = each * self.descriptor_std + self.descriptor_mean  # (members, n, 2)
+        mean = each.mean(0)
+        spread = ((each - mean) ** 2).sum(-1).mean(0).sqrt()
+        return mean.numpy().astype(np.float64), spread.numpy().astype(np.float64)
+
+
+def train_direct_surrogate(
+    genotypes: np.ndarray, descriptors: np.ndarray, seed: int, *, members: int = 5,
+    hidden_units: int = 64, epochs: int = 300,
+) -> DirectSurrogate:  # fmt: skip
+    """A :class:`DirectSurrogate` fitted to executions: genotypes (m, 24), their measured
+    descriptors (m, 2). Each member: two hidden layers, a Gaussian NLL on the normalised
+    descriptor, one bootstrap resample, full-batch Adam (lr 3e-3, weight decay 1e-4).
+
+    Raises:
+        ValueError: fewer than 2 executions, or shapes that do not match.
+    """
+    genotypes = np.asarray(genotypes, dtype=np.float32)
+    descriptors = np.asarray(descriptors, dtype=np.float32)
+    if len(genotypes) < 2 or descriptors.shape != (len(genotypes), 2):
+        raise ValueError(
+            f"direct surrogate: {len(genotypes)} genotypes and descriptors of shape "
+            f"{descriptors.shape}: needs at least 2 executions, descriptors (m, 2)"
+        )
+    generator = torch.Generator().manual_seed(seed)
+    x, y = torch.from_numpy(genotypes), torch.from_numpy(descriptors)
+    mean, std = y.mean(0), y.std(0) + 1e-6
+    y = (y - mean) / std
+    nets = []
+    for _ in range(members):
+        rows = torch.randint(0, len(x), (len(x),), generator=generator)
+        torch.manual_seed(int(torch.randint(0, 2**31 - 1, (1,), generator=generator)))
+        net = torch.nn.Sequential(
+            torch.nn.Linear(x.shape[1], hidden_units), torch.nn.SiLU(),
+            torch.nn.Linear(hidden_units, hidden_units), torch.nn.SiLU(),
+            torch.nn.Linear(hidden_units, 4),
+        )  # fmt: skip
+        optimiser = torch.optim.Adam(net.parameters(), lr=3e-3, weight_decay=1e-4)
+        for _ in range(epochs):
+            out = net(x[rows])
+            log_var = out[:, 2:].clamp(-8.0, 4.0)
+            loss = (((out[:, :2] - y[rows]) ** 2) * torch.exp(-log_var) + log_var).mean()
+            optimiser.zero_grad()
+            loss.backward()
+            optimiser.step()
+        nets.append(net.eval())
+    return DirectSurrogate(tuple(nets), mean, std)
+
+
 def judge_independently(
-    learning: RecordedLearning, at: int, horizon: int, seeds: list[int], warm_chain: int = 0
+    learning: RecordedLearning,
+    at: int,
+    horizon: int,
+    seeds: list[int],
+    warm_chain: int = 0,
+    *,
+    direct: bool = False,
 ) -> list[dict]:
     """The run's model on its own picks against ensembles that did not choose them.
 
@@ -468,7 +554,8 @@ def judge_independently(
     as a run does) and judged, rolled out from each pick's real start state, on the model
     picks of executions ``at`` to ``at + horizon - 1``; so are the run's own predictions,
     overall and on the picks of the versions trained on about the same data (the live one
-    and the next three).
+    and the next three). With ``direct``, one more judge: a :class:`DirectSurrogate`
+    trained on the descriptors of the executions before ``at`` that ran to the end.
 
     Returns:
         One dict per judge: ``name``, ``picks``, ``error_m``, ``disagreement_m``, ``ratio``
@@ -476,7 +563,8 @@ def judge_independently(
         the run's rows also on ``near`` (the picks of the four versions).
 
     Raises:
-        ValueError: no model live at ``at``, or no pick in the horizon.
+        ValueError: no model live at ``at``, or no pick in the horizon (or, with
+            ``direct``, fewer than 2 completed executions before ``at``).
     """
     if at not in learning.episodes:
         raise ValueError(f"execution {at}: not in the recording (0-{max(learning.episodes)})")
@@ -536,12 +624,31 @@ def judge_independently(
             rows_upto = int(counts[max(np.searchsorted(indices, upto) - 1, 0)])
             model.train(learning.data(rows_upto), rng)
         rows.append(judged(f"warm from execution {max(at - warm_chain, 1)}", model))
+    if direct:
+        before = [
+            e for i, e in sorted(learning.episodes.items())
+            if i < at and e["outcome"] == "completed" and e.get("descriptor_m") is not None
+        ]  # fmt: skip
+        surrogate = train_direct_surrogate(
+            np.stack([np.asarray(e["genotype"]) for e in before]),
+            np.stack([np.asarray(e["descriptor_m"]) for e in before]),
+            seed=seeds[0] if seeds else 0,
+        )
+        predicted, spread = surrogate.predict(genotypes)
+        error = np.linalg.norm(predicted - truth, axis=1)
+        result = row(f"direct genotype -> descriptor ({len(before)} executions)", error, spread)
+        result["near"] = row(result["name"], error[near], spread[near])
+        rows.append(result)
     return rows
 
 
-def print_independent(run: Path, at: int, horizon: int, seeds: list[int], warm_chain: int) -> None:
+def print_independent(
+    run: Path, at: int, horizon: int, seeds: list[int], warm_chain: int, direct: bool = False
+) -> None:
     """:func:`judge_independently` as a table."""
-    rows = judge_independently(recorded_learning(run), at, horizon, seeds, warm_chain)
+    rows = judge_independently(
+        recorded_learning(run), at, horizon, seeds, warm_chain, direct=direct
+    )
     print(f"{run}: the model picks of executions {at + 1}-{at + horizon}, judged by the run's "
           "models and by ensembles trained on the data of the model live at the first")  # fmt: skip
     print("| judge | picks | median error (cm) | median disagreement (cm) | error / "
@@ -599,8 +706,14 @@ def main() -> None:
         "--horizon", type=int, default=200, help="--independent-at: picks of this many executions"
     )
     parser.add_argument(
-        "--seeds", type=int, nargs="+", default=[0], help="--independent-at: one ensemble per seed"
-    )
+        "--seeds", type=int, nargs="*", default=[0],
+        help="--independent-at: one ensemble per seed (none: only the run's and --direct)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--direct", action="store_true",
+        help="--independent-at: also a surrogate from genotype straight to descriptor, "
+        "trained on the executions before K (above)",
+    )  # fmt: skip
     parser.add_argument(
         "--warm-chain",
         type=int,
@@ -616,7 +729,12 @@ def main() -> None:
                 parser.error("--independent-at >= 0, --horizon >= 1, --warm-chain >= 0")
             try:
                 print_independent(
-                    args.run, args.independent_at, args.horizon, args.seeds, args.warm_chain
+                    args.run,
+                    args.independent_at,
+                    args.horizon,
+                    args.seeds,
+                    args.warm_chain,
+                    direct=args.direct,
                 )
             except ValueError as err:
                 parser.exit(2, f"model_accuracy: {err}\n")

@@ -67,3 +67,46 @@ def test_rank_correlation() -> None:
     x = np.array([0.1, 0.4, 0.2, 0.3])
     assert bench.rank_correlation(x, 2 * x + 1) == pytest.approx(1.0)
     assert bench.rank_correlation(x, -x) == pytest.approx(-1.0)
+
+
+def test_the_direct_surrogate_learns_a_descriptor_from_the_genotype() -> None:
+    bench = bench_module("model_accuracy")
+    rng = np.random.default_rng(0)
+    genotypes = rng.random((240, 24))
+
+    def descriptor(g: np.ndarray) -> np.ndarray:  # two genes decide where it walks
+        return np.stack([0.3 * g[:, 0] - 0.15, 0.2 * g[:, 5] - 0.1], axis=1)
+
+    surrogate = bench.train_direct_surrogate(genotypes[:200], descriptor(genotypes[:200]), seed=0)
+    predicted, spread = surrogate.predict(genotypes[200:])
+    assert predicted.shape == (40, 2)
+    assert spread.shape == (40,)
+    assert np.all(spread > 0)
+    error = np.linalg.norm(predicted - descriptor(genotypes[200:]), axis=1)
+    constant = np.linalg.norm(
+        descriptor(genotypes[:200]).mean(0) - descriptor(genotypes[200:]), axis=1
+    )
+    assert np.median(error) < 0.3 * np.median(constant)
+
+
+def test_the_direct_surrogate_refuses_too_little_data_by_name() -> None:
+    bench = bench_module("model_accuracy")
+    with pytest.raises(ValueError, match="needs at least 2 executions"):
+        bench.train_direct_surrogate(np.zeros((1, 24)), np.zeros((1, 2)), seed=0)
+    with pytest.raises(ValueError, match=r"descriptors \(m, 2\)"):
+        bench.train_direct_surrogate(np.zeros((5, 24)), np.zeros((5, 3)), seed=0)
+
+
+def test_the_picks_are_judged_by_the_direct_surrogate_too(recorded) -> None:  # type: ignore[no-untyped-def]
+    bench, learning = recorded
+    picks = model_picks(learning.episodes[i] for i in sorted(learning.episodes))
+    at = int(picks[0]["index"])
+    run, direct = bench.judge_independently(learning, at, 100, [], direct=True)
+    completed = sum(
+        1 for i, e in learning.episodes.items() if i < at and e["outcome"] == "completed"
+    )
+    assert direct["name"] == f"direct genotype -> descriptor ({completed} executions)"
+    assert direct["picks"] == run["picks"] == len(picks)
+    assert direct["error_m"] > 0
+    assert direct["disagreement_m"] > 0
+    assert np.isfinite(direct["ratio"])
