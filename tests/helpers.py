@@ -163,7 +163,7 @@ def bench_module(name: str) -> ModuleType:
     return module
 
 
-class Run:
+class LoggedSession:
     """One simulated session with every bus message logged, and an optional operator."""
 
     def __init__(

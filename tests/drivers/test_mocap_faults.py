@@ -12,7 +12,7 @@ from drivers.sim_mocap import SimulatedMocap
 from rfqd_rt import messages as msg
 from rfqd_rt.config import parse_config
 from scheduler.episode import StopReason
-from tests.helpers import Run
+from tests.helpers import LoggedSession
 
 RANDOM = ["run.variant=random", "run.evaluations=4"]
 
@@ -30,9 +30,9 @@ class Faulty:
             yield self._change(frame) if frame.receive_time_s >= self._from_s else frame
 
 
-def session(change, from_s: float = 7.0, *extra: str) -> Run:  # type: ignore[no-untyped-def]
+def session(change, from_s: float = 7.0, *extra: str) -> LoggedSession:  # type: ignore[no-untyped-def]
     config = parse_config("", [*RANDOM, *extra])
-    return Run(
+    return LoggedSession(
         config,
         mocap_factory=lambda w: Faulty(
             SimulatedMocap(w, config.mocap, np.random.default_rng(0)), from_s, change

@@ -20,7 +20,7 @@ from scheduler.bus import Bus
 from scheduler.clock import LoopClock, run_simulated
 from scheduler.episode import StopReason
 from scheduler.session import Session
-from tests.helpers import FALLER, FLIPPER, JUMP, Run
+from tests.helpers import FALLER, FLIPPER, JUMP, LoggedSession
 
 CONTROL_PERIOD_S = 1.0 / 50.0
 
@@ -33,7 +33,7 @@ def test_leaving_the_exploration_zone_preempts_within_one_control_period() -> No
             "zones.exploration_radius_m=0.06", "zones.recovery_radius_m=5.0", "zones.beta_m=0.0",
         ],
     )  # fmt: skip
-    run = Run(config)
+    run = LoggedSession(config)
     preemptions = [m for m in run.of(msg.SafetyMessage) if m.event == "preemption"]
     exits = [m for m in run.of(msg.SafetyMessage) if m.event == "zone_exit"]
     # Every preemption comes with or after a zone exit (with, unless the robot started
@@ -92,7 +92,7 @@ class MocapThatDies:
 
 def test_stale_mocap_stops_the_robot() -> None:
     config = parse_config("", ["run.variant=random", "run.evaluations=5"])
-    run = Run(
+    run = LoggedSession(
         config,
         mocap_factory=lambda w: MocapThatDies(
             SimulatedMocap(w, config.mocap, np.random.default_rng(0)), cutoff_s=4.0
@@ -124,7 +124,9 @@ def operator_script(*commands: tuple[float, str]):
 
 def test_operator_pause_resume_stop() -> None:
     config = parse_config("", ["run.variant=random", "run.evaluations=50"])
-    run = Run(config, operator=operator_script((3.0, "pause"), (9.0, "resume"), (20.0, "stop")))
+    run = LoggedSession(
+        config, operator=operator_script((3.0, "pause"), (9.0, "resume"), (20.0, "stop"))
+    )
     assert run.summary.stop_reason == StopReason.OPERATOR
     first = run.reports[0]
     assert not first.completed  # paused mid-controller (started at 1 s, after standing)
@@ -147,7 +149,7 @@ def test_halt_waits_for_an_operator_resume() -> None:
             "zones.exploration_radius_m=0.005", "zones.recovery_radius_m=0.01", "zones.beta_m=0",
         ],
     )  # fmt: skip
-    run = Run(config, operator=operator_script((30.0, "resume"), (40.0, "stop")))
+    run = LoggedSession(config, operator=operator_script((30.0, "resume"), (40.0, "stop")))
     safety = [
         (m.event, round(m.time_s)) for m in run.of(msg.SafetyMessage) if m.event != "zone_exit"
     ]
@@ -164,7 +166,7 @@ def test_halt_waits_for_an_operator_resume() -> None:
 
 def test_heartbeat_every_status_period() -> None:
     config = parse_config("", ["run.variant=random", "run.evaluations=2"])
-    run = Run(config)
+    run = LoggedSession(config)
     statuses = run.of(msg.StatusMessage)
     beats = [s for s in statuses if s.heartbeat > 0]
     times = np.diff([s.time_s for s in beats])
@@ -205,7 +207,7 @@ class RobotThatFaults:
 
 def test_a_driver_fault_stops_the_robot_in_a_safe_pose() -> None:
     config = parse_config("", ["run.variant=random", "run.evaluations=5"])
-    run = Run(config, robot_factory=lambda inner: RobotThatFaults(inner, fail_at=300))
+    run = LoggedSession(config, robot_factory=lambda inner: RobotThatFaults(inner, fail_at=300))
     summary, robot, messages = run.summary, run.robot, run.of(msg.SafetyMessage)
     assert summary.stop_reason == StopReason.DRIVER_FAULT
     assert summary.evaluations == 1  # the second execution died at its 50th tick
