@@ -40,7 +40,7 @@ import copy
 import dataclasses
 import math
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -55,6 +55,7 @@ if TYPE_CHECKING:  # torch: only where a model runs (Candidates need none)
 __all__ = [
     "Candidates",
     "ImaginedQD",
+    "RiskMemo",
     "near_any",
     "predicted_tipping",
     "tip_risk",
@@ -172,6 +173,49 @@ def too_risky(
     return tip_risk(genotypes, executed, tipped, neighbours) >= share - 1e-9  # 5/10 is 0.5
 
 
+class RiskMemo:
+    """:func:`too_risky` per genotype, remembered until the executed or tipped genotypes
+    change (:meth:`forget`): between two executions the candidates are asked for at every
+    imagination commit, every shortlist and every fallback offer, and most of them are the
+    same imagined elites each time.
+
+    Why: on seed 3's 2-hour tip-risk cell's checkpoint (836 imagined elites, 1,535 executed
+    genotypes) ``candidates()`` took 74 ms with the rule on, against 14 ms off, and a
+    learner asks about seven times per execution (about four commits of 256 imagined
+    evaluations, the shortlist twice, a fallback offer every eighth commit). Replaying one
+    execution's asks on that checkpoint (four slices landing, then the shortlist's two):
+    592 ms per execution without the memo, 212 ms with it (the rule off: about 85 ms).
+    """
+
+    def __init__(self) -> None:
+        self._known: dict[bytes, bool] = {}
+
+    def forget(self) -> None:
+        """The executed or tipped genotypes changed: every remembered answer is stale."""
+        self._known.clear()
+
+    def risky(self, genotypes: np.ndarray, judge: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+        """(n,) bool for genotypes (n, 24): remembered answers, and ``judge`` (the
+        :func:`too_risky` of a batch) asked once about the rest.
+
+        Only the asked genotypes' answers are kept once the memo outgrows them fourfold, so
+        that a learner imagining for long without an execution does not grow it for ever.
+        """
+        genotypes = np.ascontiguousarray(genotypes, dtype=np.float64)
+        keys = [row.tobytes() for row in genotypes]
+        unknown = [i for i, key in enumerate(keys) if key not in self._known]
+        if unknown:
+            answers = judge(genotypes[unknown])
+            self._known.update((keys[i], bool(a)) for i, a in zip(unknown, answers, strict=True))
+        result = np.array([self._known[key] for key in keys], dtype=bool)
+        if len(self._known) > 4 * len(keys) + 1024:
+            self._known = {key: self._known[key] for key in keys}
+        return result
+
+    def __len__(self) -> int:
+        return len(self._known)
+
+
 def predicted_tipping(rollout: Rollout, max_tilt_rad: float) -> np.ndarray:
     """(n,) bool: the rollout predicts a tilt past ``max_tilt_rad`` (a fall in the making)."""
     if rollout.max_tilt_rad is None or math.isinf(max_tilt_rad):
@@ -229,6 +273,7 @@ class ImaginedQD:
         # not offered (0: off).
         self.tip_risk_share = tip_risk_share
         self.tip_risk_neighbours = tip_risk_neighbours
+        self._risk = RiskMemo()
 
     # -- syncing -------------------------------------------------------------------------------
 
@@ -253,6 +298,7 @@ class ImaginedQD:
         ``candidate_id``, every imagined entry with that genotype is marked."""
         g = np.asarray(genotype, dtype=np.float64)
         self._executed_genotypes.append(g.copy())
+        self._risk.forget()
         if candidate_id is not None:
             self._executed.add(int(candidate_id))
         elif len(self.archive) > 0:
@@ -266,6 +312,7 @@ class ImaginedQD:
         self.mark_executed(genotype, candidate_id)
         g = np.asarray(genotype, dtype=np.float64).reshape(1, -1)
         self._tipped_genotypes = np.concatenate([self._tipped_genotypes, g])
+        self._risk.forget()
 
     @property
     def executed_genotypes(self) -> np.ndarray:
@@ -373,6 +420,7 @@ class ImaginedQD:
         self._pending = deque(np.array(g) for g in np.asarray(state["pending"]))
         self._executed = {int(i) for i in np.asarray(state["executed_ids"])}
         self._executed_genotypes = [np.array(g) for g in np.asarray(state["executed_genotypes"])]
+        self._risk.forget()
         # A checkpoint from before tipped genotypes were kept has none.
         tipped = state.get("tipped_genotypes", np.empty(0))
         self._tipped_genotypes = np.asarray(tipped, dtype=np.float64).reshape(
@@ -386,9 +434,17 @@ class ImaginedQD:
     # -- candidates ----------------------------------------------------------------------------
 
     def _risky(self, genotypes: np.ndarray) -> np.ndarray:
-        """(n,) bool: too many tippers among the nearest executed (``tip_risk_share``)."""
-        return too_risky(genotypes, self.executed_genotypes, self._tipped_genotypes,
-                         self.tip_risk_share, self.tip_risk_neighbours)  # fmt: skip
+        """(n,) bool: too many tippers among the nearest executed (``tip_risk_share``);
+        each genotype judged once per execution (:class:`RiskMemo`)."""
+        if self.tip_risk_share <= 0 or len(genotypes) == 0:
+            return np.zeros(len(genotypes), dtype=bool)
+        executed = self.executed_genotypes
+
+        def judge(batch: np.ndarray) -> np.ndarray:
+            return too_risky(batch, executed, self._tipped_genotypes,
+                             self.tip_risk_share, self.tip_risk_neighbours)  # fmt: skip
+
+        return self._risk.risky(genotypes, judge)
 
     def candidates(self) -> Candidates:
         """Imagined elites the robot has not executed (right after a resync, before any

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from rfqd_rt import imagination as imagination_module
 from rfqd_rt.config import parse_config
-from rfqd_rt.imagination import ImaginedQD, near_any, tip_risk
+from rfqd_rt.imagination import ImaginedQD, RiskMemo, near_any, tip_risk, too_risky
 from rfqd_rt.model import ProbabilisticEnsemble
 from rfqd_rt.qd import IMAGINED_EXTRAS, make_archive
 
@@ -207,6 +208,75 @@ def test_candidates_among_tippers_are_withheld_with_tip_risk_share(
     with pytest.raises(ValueError, match=r"tip_risk_share = 1.5: must be in \[0, 1\]"):
         ImaginedQD(archive=make_archive(CONFIG, IMAGINED_EXTRAS), model=model,
                    rng=np.random.default_rng(1), tip_risk_share=1.5)  # fmt: skip
+
+
+def test_the_risk_memo_judges_each_genotype_once_until_told_to_forget() -> None:
+    asked: list[int] = []
+
+    def judge(batch: np.ndarray) -> np.ndarray:
+        asked.append(len(batch))
+        return batch[:, 0] > 0.5
+
+    memo = RiskMemo()
+    rows = np.random.default_rng(0).random((20, 24))
+    np.testing.assert_array_equal(memo.risky(rows, judge), rows[:, 0] > 0.5)
+    np.testing.assert_array_equal(memo.risky(rows[5:], judge), rows[5:, 0] > 0.5)
+    assert asked == [20]  # the second question was answered from memory
+    more = np.concatenate([rows[:3], np.random.default_rng(1).random((4, 24))])
+    np.testing.assert_array_equal(memo.risky(more, judge), more[:, 0] > 0.5)
+    assert asked == [20, 4]  # only the new ones
+    memo.forget()
+    memo.risky(rows[:2], judge)
+    assert asked == [20, 4, 2]
+    # Asked about ever new genotypes (imagining long without an execution), it keeps a
+    # bounded number: the last question's, once it outgrows them.
+    for seed in range(2, 40):
+        memo.risky(np.random.default_rng(seed).random((100, 24)), judge)
+    assert len(memo) <= 4 * 100 + 1024
+
+
+def test_tip_risk_is_judged_once_per_execution_and_answers_as_if_judged_afresh(
+    model, robot_transitions, monkeypatch
+) -> None:
+    judged: list[int] = []
+
+    def counting(genotypes, *args):  # type: ignore[no-untyped-def]
+        judged.append(len(genotypes))
+        return too_risky(genotypes, *args)
+
+    monkeypatch.setattr(imagination_module, "too_risky", counting)
+    imagined = stepped_imagination(model, robot_transitions)
+    imagined.tip_risk_share, imagined.tip_risk_neighbours = 0.5, 4
+    first, first_id = imagined.candidates().genotypes[0], int(imagined.candidates().ids[0])
+    far = [np.full(24, v) for v in (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)]
+    for genotype in far:
+        imagined.mark_executed(genotype)
+
+    def afresh() -> set[int]:
+        """The candidates' ids as the rule decides them with nothing remembered."""
+        a = imagined.archive
+        executed = imagined.executed_genotypes
+        offer = np.array([int(i) not in imagined._executed for i in a.ids], dtype=bool)
+        offer &= ~too_risky(a.genotypes, executed, imagined.tipped_genotypes, 0.5, 4)
+        return set(a.ids[offer].tolist())
+
+    for step in range(3):
+        if step == 1:
+            imagined.mark_tipped(np.clip(first + 0.01, 0, 1))
+            imagined.mark_tipped(np.clip(first + 0.02, 0, 1))
+        judged.clear()
+        offered = set(imagined.candidates().ids.tolist())
+        assert offered == afresh()
+        assert sum(judged) > 0  # an execution since: judged again
+        if step == 1:  # beside two tippers of its 4 nearest: withheld
+            assert first_id not in offered
+        judged.clear()
+        assert set(imagined.candidates().ids.tolist()) == offered
+        assert judged == []  # asked again at once: nothing judged
+        imagined.step()  # a slice lands: only its new entries are judged
+        imagined.candidates()
+        assert sum(judged) <= imagined.batch_size
+        imagined.mark_executed(np.full(24, 0.1 * step + 0.05))
 
 
 def test_without_a_ban_radius_only_the_tipping_controller_is_withheld(
