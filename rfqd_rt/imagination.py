@@ -274,6 +274,7 @@ class ImaginedQD:
         self.tip_risk_share = tip_risk_share
         self.tip_risk_neighbours = tip_risk_neighbours
         self._risk = RiskMemo()
+        self._risk_rule = (tip_risk_share, tip_risk_neighbours)  # what its answers are of
 
     # -- syncing -------------------------------------------------------------------------------
 
@@ -438,11 +439,13 @@ class ImaginedQD:
         each genotype judged once per execution (:class:`RiskMemo`)."""
         if self.tip_risk_share <= 0 or len(genotypes) == 0:
             return np.zeros(len(genotypes), dtype=bool)
-        executed = self.executed_genotypes
+        rule = (self.tip_risk_share, self.tip_risk_neighbours)
+        if rule != self._risk_rule:  # the rule's keys were changed: its answers too
+            self._risk.forget()
+            self._risk_rule = rule
 
         def judge(batch: np.ndarray) -> np.ndarray:
-            return too_risky(batch, executed, self._tipped_genotypes,
-                             self.tip_risk_share, self.tip_risk_neighbours)  # fmt: skip
+            return too_risky(batch, self.executed_genotypes, self._tipped_genotypes, *rule)
 
         return self._risk.risky(genotypes, judge)
 

@@ -252,12 +252,12 @@ def test_tip_risk_is_judged_once_per_execution_and_answers_as_if_judged_afresh(
     for genotype in far:
         imagined.mark_executed(genotype)
 
-    def afresh() -> set[int]:
+    def afresh(share: float = 0.5) -> set[int]:
         """The candidates' ids as the rule decides them with nothing remembered."""
         a = imagined.archive
         executed = imagined.executed_genotypes
         offer = np.array([int(i) not in imagined._executed for i in a.ids], dtype=bool)
-        offer &= ~too_risky(a.genotypes, executed, imagined.tipped_genotypes, 0.5, 4)
+        offer &= ~too_risky(a.genotypes, executed, imagined.tipped_genotypes, share, 4)
         return set(a.ids[offer].tolist())
 
     for step in range(3):
@@ -277,6 +277,11 @@ def test_tip_risk_is_judged_once_per_execution_and_answers_as_if_judged_afresh(
         imagined.candidates()
         assert sum(judged) <= imagined.batch_size
         imagined.mark_executed(np.full(24, 0.1 * step + 0.05))
+    # The rule's keys changed (share 0.5 to 0.75): answered afresh under the new ones.
+    imagined.tip_risk_share = 0.75
+    judged.clear()
+    assert set(imagined.candidates().ids.tolist()) == afresh(0.75)
+    assert sum(judged) > 0
 
 
 def test_without_a_ban_radius_only_the_tipping_controller_is_withheld(
