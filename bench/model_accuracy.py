@@ -138,7 +138,7 @@ from replay.prediction_accuracy import (
 from replay.recorder import read_recording
 from replay.run_directory import RunDirectory
 from rfqd_rt.config import ExperimentConfig, parse_config, parse_recorded_config
-from rfqd_rt.controller import PeriodicGaitController
+from rfqd_rt.controller import GENOTYPE_DIM, PeriodicGaitController
 from rfqd_rt.model import ProbabilisticEnsemble, TrainReport, Transitions, execution_transitions
 from rfqd_rt.pose import euler_from_quaternion
 from rfqd_rt.qd import MapElites
@@ -629,9 +629,9 @@ def judge_independently(
             e for i, e in sorted(learning.episodes.items())
             if i < at and e["outcome"] == "completed" and e.get("descriptor_m") is not None
         ]  # fmt: skip
-        surrogate = train_direct_surrogate(
-            np.stack([np.asarray(e["genotype"]) for e in before]),
-            np.stack([np.asarray(e["descriptor_m"]) for e in before]),
+        surrogate = train_direct_surrogate(  # too few: its one-line error names how many
+            np.array([e["genotype"] for e in before]).reshape(-1, GENOTYPE_DIM),
+            np.array([e["descriptor_m"] for e in before]).reshape(-1, 2),
             seed=seeds[0] if seeds else 0,
         )
         predicted, spread = surrogate.predict(genotypes)

@@ -93,6 +93,8 @@ def test_the_direct_surrogate_refuses_too_little_data_by_name() -> None:
     bench = bench_module("model_accuracy")
     with pytest.raises(ValueError, match="needs at least 2 executions"):
         bench.train_direct_surrogate(np.zeros((1, 24)), np.zeros((1, 2)), seed=0)
+    with pytest.raises(ValueError, match="0 genotypes"):  # what a run's first pick has
+        bench.train_direct_surrogate(np.zeros((0, 24)), np.zeros((0, 2)), seed=0)
     with pytest.raises(ValueError, match=r"descriptors \(m, 2\)"):
         bench.train_direct_surrogate(np.zeros((5, 24)), np.zeros((5, 3)), seed=0)
 
