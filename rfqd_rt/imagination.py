@@ -189,18 +189,26 @@ class RiskMemo:
 
     def __init__(self) -> None:
         self._known: dict[bytes, bool] = {}
+        self._rule: tuple[float, int] | None = None  # the (share, neighbours) answered
 
     def forget(self) -> None:
         """The executed or tipped genotypes changed: every remembered answer is stale."""
         self._known.clear()
 
-    def risky(self, genotypes: np.ndarray, judge: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+    def risky(
+        self, genotypes: np.ndarray, judge: Callable[[np.ndarray], np.ndarray],
+        rule: tuple[float, int],
+    ) -> np.ndarray:  # fmt: skip
         """(n,) bool for genotypes (n, 24): remembered answers, and ``judge`` (the
-        :func:`too_risky` of a batch) asked once about the rest.
+        :func:`too_risky` of a batch under ``rule``, its share and neighbours) asked once
+        about the rest. Answers of another rule are forgotten first.
 
         Only the asked genotypes' answers are kept once the memo outgrows them fourfold, so
         that a learner imagining for long without an execution does not grow it for ever.
         """
+        if rule != self._rule:
+            self.forget()
+            self._rule = rule
         genotypes = np.ascontiguousarray(genotypes, dtype=np.float64)
         keys = [row.tobytes() for row in genotypes]
         unknown = [i for i, key in enumerate(keys) if key not in self._known]
@@ -274,7 +282,6 @@ class ImaginedQD:
         self.tip_risk_share = tip_risk_share
         self.tip_risk_neighbours = tip_risk_neighbours
         self._risk = RiskMemo()
-        self._risk_rule = (tip_risk_share, tip_risk_neighbours)  # what its answers are of
 
     # -- syncing -------------------------------------------------------------------------------
 
@@ -440,14 +447,11 @@ class ImaginedQD:
         if self.tip_risk_share <= 0 or len(genotypes) == 0:
             return np.zeros(len(genotypes), dtype=bool)
         rule = (self.tip_risk_share, self.tip_risk_neighbours)
-        if rule != self._risk_rule:  # the rule's keys were changed: its answers too
-            self._risk.forget()
-            self._risk_rule = rule
 
         def judge(batch: np.ndarray) -> np.ndarray:
             return too_risky(batch, self.executed_genotypes, self._tipped_genotypes, *rule)
 
-        return self._risk.risky(genotypes, judge)
+        return self._risk.risky(genotypes, judge, rule)
 
     def candidates(self) -> Candidates:
         """Imagined elites the robot has not executed (right after a resync, before any

@@ -211,6 +211,7 @@ def test_candidates_among_tippers_are_withheld_with_tip_risk_share(
 
 
 def test_the_risk_memo_judges_each_genotype_once_until_told_to_forget() -> None:
+    rule = (0.5, 4)  # (share, neighbours): what the answers are of
     asked: list[int] = []
 
     def judge(batch: np.ndarray) -> np.ndarray:
@@ -219,19 +220,19 @@ def test_the_risk_memo_judges_each_genotype_once_until_told_to_forget() -> None:
 
     memo = RiskMemo()
     rows = np.random.default_rng(0).random((20, 24))
-    np.testing.assert_array_equal(memo.risky(rows, judge), rows[:, 0] > 0.5)
-    np.testing.assert_array_equal(memo.risky(rows[5:], judge), rows[5:, 0] > 0.5)
+    np.testing.assert_array_equal(memo.risky(rows, judge, rule), rows[:, 0] > 0.5)
+    np.testing.assert_array_equal(memo.risky(rows[5:], judge, rule), rows[5:, 0] > 0.5)
     assert asked == [20]  # the second question was answered from memory
     more = np.concatenate([rows[:3], np.random.default_rng(1).random((4, 24))])
-    np.testing.assert_array_equal(memo.risky(more, judge), more[:, 0] > 0.5)
+    np.testing.assert_array_equal(memo.risky(more, judge, rule), more[:, 0] > 0.5)
     assert asked == [20, 4]  # only the new ones
     memo.forget()
-    memo.risky(rows[:2], judge)
+    memo.risky(rows[:2], judge, rule)
     assert asked == [20, 4, 2]
     # Asked about ever new genotypes (imagining long without an execution), it keeps a
     # bounded number: the last question's, once it outgrows them.
     for seed in range(2, 40):
-        memo.risky(np.random.default_rng(seed).random((100, 24)), judge)
+        memo.risky(np.random.default_rng(seed).random((100, 24)), judge, rule)
     assert len(memo) <= 4 * 100 + 1024
 
 
