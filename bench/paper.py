@@ -33,7 +33,8 @@ fitness against evaluations and against time, every cell overlaid), ``navigation
     .venv/bin/python bench/paper.py [--out runs/paper] [--seeds 4] [--hours 2] [--jobs N]
         [--variants rfqd-sequential rfqd-concurrent no-da no-recovery map-elites
                     random-recovery]
-        [--compute-scale 2.95] [--trials 5] [--set SECTION.KEY=VALUE] [--table-only]
+        [--compute-scale 2.95] [--trials 5] [--set SECTION.KEY=VALUE] [--only-seeds S ...]
+        [--table-only]
 
 ``learner.compute_scale`` should make sequential RF-QD stand for its training as the
 paper's robot did (duty cycle about 0.42, 600 executions in 2 h): the table prints each
@@ -529,6 +530,21 @@ def table(cells: list[Cell], args: argparse.Namespace, state: State) -> str:
     return "\n".join(lines) + "\n"
 
 
+def navigation_success(cells: list[Cell], state: State) -> dict[str, dict[str, float]]:
+    """Per variant and navigation case, the mean share of trials that reached the goal over
+    the cells that have done that case (a table half done is not read as failures)."""
+    shares: dict[str, dict[str, list[float]]] = {}
+    for c in cells:
+        for case, r in state.get(c.name).get("navigation", {}).items():
+            if "error" not in r:
+                by_case = shares.setdefault(c.variant, {})
+                by_case.setdefault(case, []).append(r["successes"] / max(1, r["trials"]))
+    return {
+        v: {case: statistics.fmean(s) for case, s in by_case.items()}
+        for v, by_case in shares.items()
+    }
+
+
 def figures(cells: list[Cell], args: argparse.Namespace, state: State) -> list[Path]:
     """progress.png (every finished cell overlaid), navigation.png, each cell's report."""
     import matplotlib
@@ -543,21 +559,15 @@ def figures(cells: list[Cell], args: argparse.Namespace, state: State) -> list[P
     written = [p for run in runs for p in write_report(run)]
     if len(runs) >= 2:
         written.append(write_comparison(runs, args.out / "progress.png"))
-    bars: dict[str, dict[str, float]] = {}
-    for c in cells:
-        for case, r in state.get(c.name).get("navigation", {}).items():
-            if "error" not in r:
-                hit = bars.setdefault(c.variant, {})
-                hit[case] = hit.get(case, 0.0) + r["successes"] / max(1, r["trials"])
+    bars = navigation_success(cells, state)
     if bars:
         figure = Figure(figsize=(10, 4), layout="constrained")
         ax = figure.subplots()
         cases = sorted({case for b in bars.values() for case in b})
         width = 0.8 / len(bars)
-        seeds = {v: sum(1 for c in cells if c.variant == v) for v in bars}
         for i, (v, hit) in enumerate(bars.items()):
             xs = [j + i * width for j in range(len(cases))]
-            ax.bar(xs, [100 * hit.get(case, 0.0) / seeds[v] for case in cases], width, label=v)
+            ax.bar(xs, [100 * hit.get(case, 0.0) for case in cases], width, label=v)
         ax.set_xticks([j + 0.4 - width / 2 for j in range(len(cases))], cases)
         ax.set_ylabel("goals reached (% of trials)")
         ax.legend()
@@ -571,6 +581,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "paper")
     parser.add_argument("--seeds", type=int, default=4, help="seeds 0..N-1 (default 4)")
+    parser.add_argument(
+        "--only-seeds", type=int, nargs="+", metavar="S",
+        help="run only these of the seeds 0..N-1 (one seed per machine, or one seed more "
+        "of a table); the table is still of every cell done",
+    )  # fmt: skip
     parser.add_argument("--hours", type=float, default=2.0, help="simulated time per cell")
     parser.add_argument("--variants", nargs="+", default=DEFAULT_VARIANTS, choices=VARIANTS)
     parser.add_argument("--jobs", type=int, default=max(1, (os.cpu_count() or 2) // 2))
@@ -611,6 +626,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                              ("--trials", args.trials, 1)):  # fmt: skip
         if value < low:
             parser.error(f"{name} {value}: must be at least {low}")
+    outside = sorted(set(args.only_seeds or []) - set(range(args.seeds)))
+    if outside:
+        parser.error(f"--only-seeds {outside[0]}: must be one of the seeds 0-{args.seeds - 1}")
     if not args.hours > 0 or not args.compute_scale > 0:
         parser.error("--hours and --compute-scale must be > 0")
     if not 0 <= args.damage <= 4:
@@ -678,9 +696,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"paper.py: error: {mismatch}", file=sys.stderr)
         return 2
     if not args.table_only:
-        todo = [c for c in cells if not finished(c, args, state)]
+        chosen = [c for c in cells if args.only_seeds is None or c.seed in args.only_seeds]
+        todo = [c for c in chosen if not finished(c, args, state)]
         progress = Progress(args.progress_s, len(todo))
-        progress.say(f"{len(cells)} cells, {len(cells) - len(todo)} done already; "
+        progress.say(f"{len(chosen)} cells, {len(chosen) - len(todo)} done already; "
                      f"{args.jobs} at a time; state in {state.path}")  # fmt: skip
         stopping = Stopping()
         handled = (signal.SIGINT, signal.SIGTERM)
@@ -691,8 +710,8 @@ def main(argv: list[str] | None = None) -> int:
             for signum, handler in before.items():
                 signal.signal(signum, handler)
         if stopping.requested():
-            unfinished = sum(not finished(c, args, state) for c in cells)
-            print(f"stopped: {unfinished} of {len(cells)} cells not finished; run the same "
+            unfinished = sum(not finished(c, args, state) for c in chosen)
+            print(f"stopped: {unfinished} of {len(chosen)} cells not finished; run the same "
                   "command again to go on (cut cells continue from their checkpoints)")  # fmt: skip
             return 130
         for path in figures(cells, args, state):

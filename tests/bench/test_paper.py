@@ -190,6 +190,41 @@ def test_bad_arguments_are_one_line_errors(capsys) -> None:
     assert "--set:" in capsys.readouterr().err
 
 
+def test_only_seeds_runs_those_cells_and_refuses_a_seed_outside_the_table(
+    tmp_path: Path, capsys
+) -> None:
+    paper = paper_module()
+    out = tmp_path / "paper"
+    launched: list[list[str]] = []
+    real_stream, paper._stream = paper._stream, refusing(launched)
+    argv = ["--out", str(out), "--seeds", "4", "--variants", "random", "--mazes", "--damage", "0"]
+    try:
+        assert paper.main([*argv, "--only-seeds", "3", "1"]) == 1  # the stand-in fails them
+    finally:
+        paper._stream = real_stream
+    seeds = sorted(run_argv[run_argv.index("--seed") + 1] for run_argv in launched)
+    assert seeds == ["1", "3"]
+    assert "2 cells, 0 done already" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        paper.parse_args(["--seeds", "4", "--only-seeds", "1", "4"])
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "--only-seeds 4: must be one of the seeds 0-3" in err
+
+
+def test_navigation_bars_are_over_the_cells_that_navigated() -> None:
+    paper = paper_module()
+
+    class Done:  # a table half done: seed 1 has run, seed 0 has not navigated yet
+        def get(self, name: str) -> dict:
+            trials = {"rfqd-concurrent-s1": {"maze": {"successes": 5, "trials": 5}},
+                      "rfqd-concurrent-s2": {"maze": {"successes": 2, "trials": 5},
+                                             "other": {"error": "crashed"}}}  # fmt: skip
+            return {"navigation": trials[name]} if name in trials else {}
+
+    cells = [paper.Cell("rfqd-concurrent", s) for s in range(4)]
+    assert paper.navigation_success(cells, Done()) == {"rfqd-concurrent": {"maze": 0.7}}
+
+
 def test_the_damaged_leg_is_navigated_once_per_kind_by_rfqd_only() -> None:
     paper = paper_module()
     args = paper.parse_args(["--mazes", "--damage", "2"])
