@@ -19,9 +19,10 @@ import pytest
 
 from replay.integrity import check_run
 from replay.run_directory import read_metrics
-from tests.helpers import ROOT, SMALL_RUN_FLAGS, free_tcp_endpoint
+from tests.helpers import ROOT, SMALL_RUN_FLAGS, bench_module, free_tcp_endpoint
 
 WAIT_S = 300.0
+learner_of = bench_module("chaos").learner_of  # the bench's, so both find it the same way
 SMALL = SMALL_RUN_FLAGS
 
 
@@ -50,20 +51,6 @@ def executions(run_dir: Path) -> int:
         return len(read_metrics(run_dir / "metrics.csv"))
     except (OSError, ValueError):
         return 0
-
-
-def learner_of(pid: int) -> int | None:
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            status = (entry / "status").read_text()
-            cmdline = (entry / "cmdline").read_bytes()
-        except OSError:
-            continue
-        if f"PPid:\t{pid}\n" in status and b"spawn_main" in cmdline:
-            return int(entry.name)
-    return None
 
 
 @pytest.mark.slow
