@@ -426,6 +426,11 @@ class Session:
         )  # fmt: skip
 
     def _learner_changed(self, state: LearnerState, why: str) -> None:
+        stopping = self.supervisor.stop_reason
+        if state is LearnerState.LOST and stopping is not None:
+            # A SIGTERM to the process group (systemd, timeout, kill -TERM -PGID) reaches
+            # the spawned learner as well as the daemon: it leaves while the run stops.
+            why = f"{why} (the run is stopping: {stopping})"
         self.on_learner(state.value, why)
         self.publish_status()  # now, not at the next heartbeat
 

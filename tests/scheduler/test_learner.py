@@ -173,6 +173,27 @@ def test_after_losing_its_learner_a_session_selects_from_the_last_candidates() -
     assert {r.model_version for r in reports if r.index > 8} == {reports[8].model_version}
 
 
+def test_a_learner_leaving_while_the_run_stops_is_said_to_be_expected() -> None:
+    config = small_rfqd_config("run.schedule=concurrent", "run.evaluations=20")
+    sessions: list[Session] = []
+    changes: list[tuple[str, str]] = []
+
+    def started(session: Session) -> None:
+        sessions.append(session)
+        session.on_learner = lambda state, why: changes.append((state, why))
+
+    def on_episode(report: EpisodeReport) -> None:
+        session = sessions[0]
+        if report.index == 4:  # a SIGTERM to the group: the daemon stops, its learner leaves
+            assert session.learner is not None
+            session.request_stop("SIGTERM received")
+            session.learner._lose("learner x left the bus")
+
+    summary = run_simulated_session(config, on_episode=on_episode, on_start=started)
+    assert summary.evaluations < 20
+    assert ("lost", "learner x left the bus (the run is stopping: SIGTERM received)") in changes
+
+
 def test_the_client_on_a_wall_clock_loop_uses_results_as_they_arrive(robot_transitions) -> None:
     import asyncio
 
