@@ -576,7 +576,13 @@ def _command_send(args: argparse.Namespace) -> int:
 
 def _command_replay(args: argparse.Namespace) -> int:
     from scheduler.bus import open_zenoh
-    from scheduler.replayer import load_for_replay, print_recording, republish
+    from scheduler.replayer import (
+        load_for_replay,
+        missing_topics,
+        print_recording,
+        republish,
+        topics_of,
+    )
 
     if args.recording.is_dir():  # a run folder: every segment, in order
         from replay.run_directory import RunDirectory
@@ -585,15 +591,20 @@ def _command_replay(args: argparse.Namespace) -> int:
     else:
         paths = [args.recording]
     messages = []
+    recorded: set[str] = set()
     for path in paths:
         try:
             recording, chosen = load_for_replay(path, args.topics)
         except (FileNotFoundError, ValueError) as err:
             raise CommandError(str(err)) from None
+        recorded |= topics_of(recording)
         if not recording.complete:
             print(f"rfqd-rt: {path} was not finished ({recording.problem or 'no footer'}): "
                   "replaying its complete chunks", file=sys.stderr)  # fmt: skip
         messages.extend(chosen)
+    missing = missing_topics(args.topics, recorded)
+    if missing is not None:  # a typo replays nothing: say so rather than send nothing
+        raise CommandError(missing)
     path = args.recording
     if args.print:
         print_recording(messages, sys.stdout)

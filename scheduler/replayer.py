@@ -20,7 +20,7 @@ from mcap.writer import MCAP0_MAGIC
 
 from replay.recorder import RecordedMessage, Recording, read_recording
 
-__all__ = ["load_for_replay", "print_recording", "republish"]
+__all__ = ["load_for_replay", "missing_topics", "print_recording", "republish", "topics_of"]
 
 
 def _topic(key: str) -> str:
@@ -43,6 +43,20 @@ def load_for_replay(
     chosen = [m for m in recording.messages if not wanted or _topic(m.key) in wanted]
     chosen.sort(key=lambda m: m.log_time_s)
     return recording, chosen
+
+
+def topics_of(recording: Recording) -> set[str]:
+    """The topic names (below ``rfqd/<robot>/``) that ``recording`` holds messages of."""
+    return {_topic(m.key) for m in recording.messages}
+
+
+def missing_topics(wanted: Sequence[str], recorded: set[str]) -> str | None:
+    """A one-line error for the ``wanted`` topics that no segment recorded, or None."""
+    missing = sorted(set(wanted) - recorded)
+    if not missing:
+        return None
+    return (f"no messages of topic {', '.join(repr(t) for t in missing)} in the recording; "
+            f"it has {', '.join(sorted(recorded)) or 'none'}")  # fmt: skip
 
 
 def print_recording(messages: Sequence[RecordedMessage], out: TextIO) -> int:

@@ -46,6 +46,16 @@ def test_print_dumps_json_lines_filtered_by_topic(tmp_path: Path, capsys) -> Non
     assert [line["log_time_s"] for line in lines] == [10.0, 11.0, 12.0]
 
 
+def test_a_topic_no_segment_recorded_is_a_clear_error(tmp_path: Path, capsys) -> None:
+    write_recording(tmp_path / "run.mcap")
+    assert main(["replay", str(tmp_path), "--print", "--topics", "control", "sttaus"]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""  # nothing printed of the topics that are there either
+    assert captured.err.strip() == (
+        "rfqd-rt: error: no messages of topic 'sttaus' in the recording; it has control, status"
+    )
+
+
 def test_a_killed_recording_replays_its_complete_chunks(tmp_path: Path, capsys) -> None:
     write_recording(tmp_path / "run.mcap", finish=False)
     assert main(["replay", str(tmp_path / "run.mcap"), "--print"]) == 0
