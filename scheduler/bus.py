@@ -139,6 +139,13 @@ def router_zenoh_config(bus: BusConfig, router: RouterConfig) -> zenoh.Config:
     return z
 
 
+def _open_hint(error: str) -> str:
+    """What to check for zenoh's refusal: a connect that found no one is not a taken port."""
+    if "Unable to connect" in error:
+        return "is a daemon or router up at that endpoint? set bus.connect"
+    return "is another daemon on that port? set bus.listen / bus.connect"
+
+
 @contextlib.contextmanager
 def open_zenoh(config: BusConfig) -> Iterator[zenoh.Session]:
     """A zenoh session for ``[bus]``, closed on exit whatever happens."""
@@ -148,8 +155,7 @@ def open_zenoh(config: BusConfig) -> Iterator[zenoh.Session]:
         first = str(error).split(" at /", 1)[0]
         raise BusError(
             f"bus: cannot open zenoh with listen={list(config.listen)} "
-            f"connect={list(config.connect)}: {first} (is another daemon on that port? "
-            "set bus.listen / bus.connect)"
+            f"connect={list(config.connect)}: {first} ({_open_hint(first)})"
         ) from None
     try:
         yield session

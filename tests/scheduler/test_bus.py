@@ -125,6 +125,19 @@ def test_a_busy_port_is_a_one_line_error() -> None:
     assert f"listen=['{endpoint}']" in text
     assert "Address already in use" in text
     assert "bus.listen" in text
+    assert "another daemon on that port" in text
+
+
+def test_a_client_that_finds_no_one_is_told_to_check_the_endpoint() -> None:
+    endpoint = free_tcp_endpoint()  # nobody listens there
+    config = BusConfig(mode="client", listen=(), connect=(endpoint,))
+    with pytest.raises(BusError) as error:
+        open_zenoh(config).__enter__()
+    text = str(error.value)
+    assert "\n" not in text
+    assert f"connect=['{endpoint}']" in text
+    assert "is a daemon or router up at that endpoint? set bus.connect" in text
+    assert "another daemon on that port" not in text  # no port was taken
 
 
 def test_sessions_are_closed_on_error() -> None:
