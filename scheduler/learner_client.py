@@ -44,7 +44,7 @@ it fell silent) is sent a new sync at most once per ``learner.connect_timeout_s`
 unanswered sync doubling the next one's wait (up to 16x), and a spawned learner whose
 process died meanwhile is started again.
 
-Why ~970 lines, the largest module: it is the daemon's side of one protocol with one
+Why ~1050 lines, the largest module: it is the daemon's side of one protocol with one
 ordering invariant (jobs numbered and served in order, results held until their simulated
 cost has passed), and the schedules, the cost holds and the loss handling all read and move
 the same job sequence. The next split, when it is needed: the loss handling (watchdog
