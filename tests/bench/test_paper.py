@@ -191,17 +191,14 @@ def test_bad_arguments_are_one_line_errors(capsys) -> None:
 
 
 def test_only_seeds_runs_those_cells_and_refuses_a_seed_outside_the_table(
-    tmp_path: Path, capsys
+    tmp_path: Path, capsys, monkeypatch
 ) -> None:
     paper = paper_module()
-    out = tmp_path / "paper"
     launched: list[list[str]] = []
-    real_stream, paper._stream = paper._stream, refusing(launched)
-    argv = ["--out", str(out), "--seeds", "4", "--variants", "random", "--mazes", "--damage", "0"]
-    try:
-        assert paper.main([*argv, "--only-seeds", "3", "1"]) == 1  # the stand-in fails them
-    finally:
-        paper._stream = real_stream
+    monkeypatch.setattr(paper, "_stream", refusing(launched))
+    argv = ["--out", str(tmp_path / "paper"), "--seeds", "4", "--variants", "random",
+            "--mazes", "--damage", "0", "--only-seeds", "3", "1"]  # fmt: skip
+    assert paper.main(argv) == 1  # the stand-in fails the cells it is given
     seeds = sorted(run_argv[run_argv.index("--seed") + 1] for run_argv in launched)
     assert seeds == ["1", "3"]
     assert "2 cells, 0 done already" in capsys.readouterr().out
