@@ -102,7 +102,7 @@ QD_AT = (50, 100, 200, 400, 600, 1000, 1400)  # real evaluations at which the QD
 # What the paper reports (DESIGN.md section 1, the issue): evaluations in 2 h, and that its
 # recovery variants never left the zone. Empty where it gives no number.
 PAPER = {
-    "rfqd-sequential": {"executions": "~600", "zone exits": "0"},
+    "rfqd-sequential": {"executions": "~600", "zone exits": "0", "duty cycle": "0.42"},
     "no-da": {"executions": "~1400", "zone exits": "0"},
 }
 # A run that ended for one of these was interrupted, not finished: it is continued next time.
@@ -459,7 +459,9 @@ def table(cells: list[Cell], args: argparse.Namespace, state: State) -> str:
             + f"{sum(f['falls'] for f in fs):.0f} | {exits}"
             + (f" [{paper['zone exits']}]" if "zone exits" in paper else "")
             + f" | {_median_range([f['tip_preemptions'] for f in fs], '{:.0f}')}"
-            + f" | {_median_range([f['duty_cycle'] for f in fs], '{:.2f}')} | "
+            + f" | {_median_range([f['duty_cycle'] for f in fs], '{:.2f}')}"
+            + (f" [{paper['duty cycle']}]" if "duty cycle" in paper else "")
+            + " | "
             + f"{_median_range([100 * f['recovering'] for f in fs], '{:.1f}')} % | "
             + " | ".join(qd_cells)
             + f" | {_median_range([100 * f['final_coverage'] for f in fs], '{:.1f}')} % |"

@@ -315,3 +315,25 @@ def test_navigation_results_count_falls_with_or_without_the_column(tmp_path: Pat
     old.write_text("trial,success,actions,time_s,collisions,distance_to_goal_m,stop_reason\n"
                    "0,1,12,60.0,3,0.040,goal\n")  # fmt: skip
     assert paper.read_navigation(old)["falls"] == 0
+
+
+def test_the_table_puts_the_papers_duty_cycle_beside_sequential_rfqds(
+    tmp_path: Path, monkeypatch
+) -> None:
+    paper = paper_module()
+    cells = [paper.Cell("rfqd-sequential", 0), paper.Cell("no-da", 0)]
+    state = paper.State(tmp_path / "cells.json")
+    for cell in cells:
+        state.update(cell.name, run={"stop_reason": "time budget reached"})
+    figures = {
+        "executions": 526, "evaluations": 484, "run_time_s": 7200.0, "duty_cycle": 0.344,
+        "recovering": 0.006, "qd_at": {str(k): None for k in paper.QD_AT},
+        "final_qd_score": 443.0, "final_coverage": 0.36, "falls": 0, "zone_exits": 0,
+        "tip_preemptions": 37, "picks": None,
+    }  # fmt: skip
+    monkeypatch.setattr(paper, "cell_figures", lambda run_dir: figures)
+    table = paper.table(cells, paper.parse_args(["--out", str(tmp_path), "--seeds", "1"]), state)
+    (sequential,) = [line for line in table.splitlines() if line.startswith("| rfqd-sequential")]
+    assert "| 37 | 0.34 [0.42] | 0.6 % |" in sequential
+    (no_da,) = [line for line in table.splitlines() if line.startswith("| no-da")]
+    assert "| 0.34 | " in no_da  # the paper gives no duty cycle for no-DA
