@@ -60,7 +60,9 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures
+import contextlib
 import csv
+import fcntl
 import json
 import math
 import os
@@ -690,9 +692,42 @@ def run_cells(
             future.result()
 
 
+@contextlib.contextmanager
+def table_lock(out: Path):  # type: ignore[no-untyped-def]
+    """Hold ``OUT/paper.lock`` while this call runs cells: yields None, or, if another
+    paper.py holds it, that one's pid as a string. Two on one folder would each rewrite
+    ``cells.json`` from what they read at their start (losing the other's cells) and could
+    run the same cell in the same run folder; the lock goes with the process, even killed."""
+    with (out / "paper.lock").open("a+") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            lock.seek(0)
+            yield lock.read().strip() or "?"
+            return
+        lock.seek(0)
+        lock.truncate()
+        lock.write(str(os.getpid()))
+        lock.flush()
+        yield None
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     (args.out / "logs").mkdir(parents=True, exist_ok=True)
+    if args.table_only:
+        return _main(args)
+    with table_lock(args.out) as holder:
+        if holder is not None:
+            print(f"paper.py: error: {args.out} is in use by another paper.py (pid {holder}): "
+                  "one call per folder; run more cells at once with --jobs, or give another "
+                  "--out", file=sys.stderr)  # fmt: skip
+            return 2
+        return _main(args)
+
+
+def _main(args: argparse.Namespace) -> int:
+    """Run what is not done (unless --table-only), then write and print the table."""
     state = State(args.out / "cells.json")
     cells = [Cell(v, s) for v in args.variants for s in range(args.seeds)]
     mismatch = started_with_other_set(cells, args, state)

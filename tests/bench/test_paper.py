@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -140,7 +141,6 @@ while True:
 def test_a_stop_of_the_table_stops_its_cell_once_and_starts_no_other(
     tmp_path: Path, capsys, monkeypatch
 ) -> None:
-    import os
     import signal
     import sys
     import threading
@@ -337,3 +337,27 @@ def test_the_table_puts_the_papers_duty_cycle_beside_sequential_rfqds(
     assert "| 37 | 0.34 [0.42] | 0.6 % |" in sequential
     (no_da,) = [line for line in table.splitlines() if line.startswith("| no-da")]
     assert "| 0.34 | " in no_da  # the paper gives no duty cycle for no-DA
+
+
+def test_a_second_call_on_a_folder_in_use_is_refused_and_runs_nothing(
+    tmp_path: Path, capsys, monkeypatch
+) -> None:
+    paper = paper_module()
+    launched: list[list[str]] = []
+    monkeypatch.setattr(paper, "_stream", refusing(launched))
+    out = tmp_path / "paper"
+    out.mkdir()
+    argv = ["--out", str(out), "--seeds", "1", "--variants", "random", "--mazes", "--damage", "0"]
+    with paper.table_lock(out) as holder:  # another paper.py running on the folder
+        assert holder is None
+        assert paper.main([*argv, "--only-seeds", "0"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err == (
+            f"paper.py: error: {out} is in use by another paper.py (pid {os.getpid()}): one call "
+            "per folder; run more cells at once with --jobs, or give another --out"
+        )
+        assert launched == []
+        assert not (out / "cells.json").exists()
+        assert paper.main([*argv, "--table-only"]) == 0  # reading the table is not running
+    assert paper.main(argv) == 1  # free again: it runs (the stand-in fails the cell)
+    assert len(launched) == 1
