@@ -284,7 +284,7 @@ def run_cell(
                     "--run-dir", str(run_dir), *common,
                     "--set", f"learner.compute_scale={args.compute_scale}",
                     *(f for kv in args.run_set for f in ("--set", kv))]  # fmt: skip
-            state.update(cell.name, set=args.run_set)
+            state.update(cell.name, set=args.run_set, compute_scale=args.compute_scale)
         started = time.monotonic()
         code, tail = _stream(argv, log, lambda line: progress.seen(cell.name, line)
                              if _EVAL.match(line) else None, stopping)  # fmt: skip
@@ -647,7 +647,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def started_with_other_set(cells: list[Cell], args: argparse.Namespace, state: State) -> str | None:
-    """The first cell already started with another ``--set`` than this call's, as a line."""
+    """The first cell already started with another ``--set`` or ``--compute-scale`` than
+    this call's, as a line (a table's cells share both: its first line names them)."""
     for cell in cells:
         done = state.get(cell.name)
         if not done and not (args.out / "runs" / cell.name).exists():
@@ -657,6 +658,12 @@ def started_with_other_set(cells: list[Cell], args: argparse.Namespace, state: S
             return (
                 f"{cell.name} in {state.path} was started with --set {recorded or 'none'}, "
                 f"this call gives {args.run_set or 'none'}: give the same, or another --out"
+            )
+        scale = done.get("compute_scale")  # not recorded before 2026-12-21: not checked
+        if scale is not None and scale != args.compute_scale:
+            return (
+                f"{cell.name} in {state.path} was started with --compute-scale {scale}, "
+                f"this call gives {args.compute_scale}: give the same, or another --out"
             )
     return None
 

@@ -361,3 +361,25 @@ def test_a_second_call_on_a_folder_in_use_is_refused_and_runs_nothing(
         assert paper.main([*argv, "--table-only"]) == 0  # reading the table is not running
     assert paper.main(argv) == 1  # free again: it runs (the stand-in fails the cell)
     assert len(launched) == 1
+
+
+def test_a_table_keeps_one_compute_scale(tmp_path: Path, capsys, monkeypatch) -> None:
+    paper = paper_module()
+    launched: list[list[str]] = []
+    monkeypatch.setattr(paper, "_stream", refusing(launched))
+    out = tmp_path / "paper"
+    argv = ["--out", str(out), "--seeds", "2", "--variants", "random", "--mazes", "--damage", "0"]
+    assert paper.main([*argv, "--only-seeds", "0", "--compute-scale", "2.0"]) == 1
+    assert "learner.compute_scale=2.0" in launched[0]
+    assert json.loads((out / "cells.json").read_text())["random-s0"]["compute_scale"] == 2.0
+    capsys.readouterr()
+    # Seed 1 at the default scale would make a table of two calibrations: refused.
+    assert paper.main([*argv, "--only-seeds", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (
+        f"paper.py: error: random-s0 in {out / 'cells.json'} was started with --compute-scale "
+        "2.0, this call gives 2.95: give the same, or another --out"
+    )
+    assert len(launched) == 1
+    assert paper.main([*argv, "--only-seeds", "1", "--compute-scale", "2.0"]) == 1
+    assert len(launched) == 2
