@@ -103,8 +103,9 @@ DEFAULT_VARIANTS = [
 MATCHED = {"random-recovery": "rfqd-sequential"}
 RFQD = ("rfqd-sequential", "rfqd-concurrent")
 QD_AT = (50, 100, 200, 400, 600, 1000, 1400)  # real evaluations at which the QD score is read
-# What the paper reports (DESIGN.md section 1, the issue): evaluations in 2 h, and that its
-# recovery variants never left the zone. Empty where it gives no number.
+# What the paper reports (DESIGN.md section 1, the issue): evaluations in 2 h, sequential
+# RF-QD's duty cycle, and that its recovery variants never left the zone. Empty where it
+# gives no number.
 PAPER = {
     "rfqd-sequential": {"executions": "~600", "zone exits": "0", "duty cycle": "0.42"},
     "no-da": {"executions": "~1400", "zone exits": "0"},
