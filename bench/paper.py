@@ -139,9 +139,24 @@ class State:
     """``OUT/cells.json``: what is done, read and written by one thread at a time."""
 
     def __init__(self, path: Path) -> None:
+        """Read ``path`` if it is there (an empty table if not).
+
+        Raises:
+            ValueError: ``path`` is there but is not a table's state (one line naming it).
+        """
         self.path = path
         self._lock = threading.Lock()
-        self.data: dict[str, dict] = json.loads(path.read_text()) if path.exists() else {}
+        self.data: dict[str, dict] = {}
+        if path.exists():
+            try:
+                data = json.loads(path.read_text())
+            except (UnicodeDecodeError, json.JSONDecodeError) as err:
+                raise ValueError(f"{path} is not a table's state ({err}): move it away, or "
+                                 "give another --out") from None  # fmt: skip
+            if not isinstance(data, dict) or not all(isinstance(v, dict) for v in data.values()):
+                raise ValueError(f"{path} is not a table's state (an object of cells): move "
+                                 "it away, or give another --out")  # fmt: skip
+            self.data = data
 
     def get(self, name: str) -> dict:
         with self._lock:
@@ -736,7 +751,11 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(args: argparse.Namespace) -> int:
     """Run what is not done (unless --table-only), then write and print the table."""
-    state = State(args.out / "cells.json")
+    try:
+        state = State(args.out / "cells.json")
+    except ValueError as err:
+        print(f"paper.py: error: {err}", file=sys.stderr)
+        return 2
     cells = [Cell(v, s) for v in args.variants for s in range(args.seeds)]
     mismatch = started_with_other_set(cells, args, state)
     if mismatch is not None:

@@ -383,3 +383,19 @@ def test_a_table_keeps_one_compute_scale(tmp_path: Path, capsys, monkeypatch) ->
     assert len(launched) == 1
     assert paper.main([*argv, "--only-seeds", "1", "--compute-scale", "2.0"]) == 1
     assert len(launched) == 2
+
+
+@pytest.mark.parametrize("text", ['{"random-s0": {"run": ', "[1, 2]", "\xff\xfe"])
+def test_a_state_that_is_not_a_tables_is_a_one_line_error(
+    tmp_path: Path, capsys, text: str
+) -> None:
+    paper = paper_module()
+    out = tmp_path / "paper"
+    out.mkdir()
+    (out / "cells.json").write_bytes(text.encode("latin-1"))
+    argv = ["--out", str(out), "--variants", "random", "--mazes", "--damage", "0"]
+    assert paper.main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert err.startswith(f"paper.py: error: {out / 'cells.json'} is not a table's state (")
+    assert (out / "cells.json").read_bytes() == text.encode("latin-1")  # left as it was
