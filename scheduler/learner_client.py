@@ -44,7 +44,7 @@ it fell silent) is sent a new sync at most once per ``learner.connect_timeout_s`
 unanswered sync doubling the next one's wait (up to 16x), and a spawned learner whose
 process died meanwhile is started again.
 
-Why ~1050 lines, the largest module: it is the daemon's side of one protocol with one
+Why ~1010 lines, the largest module: it is the daemon's side of one protocol with one
 ordering invariant (jobs numbered and served in order, results held until their simulated
 cost has passed), and the schedules, the cost holds and the loss handling all read and move
 the same job sequence. The next split, when it is needed: the loss handling (watchdog
@@ -82,6 +82,13 @@ from rfqd_rt.imagination import Candidates
 from rfqd_rt.learning import Purpose, Selection, select_candidate
 from scheduler.bus import Bus, Subscription
 from scheduler.clock import Hold, SimulatedTimeEventLoop
+from scheduler.learner_messages import (
+    candidates_from_block,
+    delta_message,
+    empty_candidates,
+    pose_message,
+    selection_from_outcome,
+)
 from scheduler.learner_payloads import (
     SyncPayload,
     Tagged,
@@ -219,7 +226,7 @@ class LearnerClient:
         self._track_free = {_IMAGINATION: -math.inf}
         self._tracker = ArchiveDeltaTracker()
         self._weights: dict[int, bytes] = {}  # trained, by version (until adopted)
-        self._stale = _empty_candidates()  # what to select from when the learner is lost
+        self._stale = empty_candidates()  # what to select from when the learner is lost
         self._allowance = 0  # slices of imagination left for this evaluation (concurrent)
         self._trained: tuple[msg.TrainOutcome, bytes] | None = None  # delivered, not adopted
         self._training: _Job | None = None
@@ -733,7 +740,7 @@ class LearnerClient:
         self._prefetched = None
         if not (self.usable and self.algorithm.model_ready):
             return
-        job = msg.ShortlistJob(pose=_pose(context), state=context.state.tolist())
+        job = msg.ShortlistJob(pose=pose_message(context), state=context.state.tolist())
         entry = self._issue(job, _SERVICE, selection_cost_s(self.config))
         self._prefetched = (entry, np.asarray(running).copy(), self.algorithm.model_version)
 
@@ -752,7 +759,7 @@ class LearnerClient:
             return None  # a new model since: its candidates are not these
         if outcome.offered == 0:
             return Selection(offered=0, safe=0)
-        pool = _candidates(outcome.shortlist).without(running)
+        pool = candidates_from_block(outcome.shortlist).without(running)
         if len(pool) == 0:
             return None
         self.stats.selections += 1
@@ -778,7 +785,9 @@ class LearnerClient:
                 return selection
         self._prefetched = None
         if self.usable:
-            job = msg.SelectJob(purpose=purpose, pose=_pose(context), state=context.state.tolist())
+            job = msg.SelectJob(
+                purpose=purpose, pose=pose_message(context), state=context.state.tolist()
+            )
             entry = self._issue(job, _SERVICE, selection_cost_s(self.config))
             try:
                 delivered = await entry.future
@@ -786,7 +795,7 @@ class LearnerClient:
                 pass
             else:
                 self.stats.selections += 1
-                return _selection(delivered.outcome)
+                return selection_from_outcome(delivered.outcome)
         if len(self._stale) == 0:
             return None
         self.stats.fallback_selections += 1
@@ -811,7 +820,7 @@ class LearnerClient:
         delta = self._tracker.delta(self.algorithm.archive)
         job = msg.TellJob(
             episode=episode, genotype=np.asarray(plan.genotype).tolist(),
-            candidate_id=plan.candidate_id, archive=_delta_message(delta),
+            candidate_id=plan.candidate_id, archive=delta_message(delta),
             time_s=self._loop.time() if self._loop is not None else None, tipped=tipped,
         )  # fmt: skip
         self._issue(job, _NONE, None, timed=False)
@@ -986,57 +995,6 @@ class LearnerClient:
         if _IMAGINATION in busy:
             return "imagining"
         return "idle"
-
-
-def _selection(outcome: Any) -> Selection | None:
-    if not isinstance(outcome, msg.SelectOutcome):
-        return None
-    c = outcome.chosen
-    if c is None:
-        return Selection(offered=outcome.offered, safe=outcome.safe)
-    return Selection(
-        offered=outcome.offered, safe=outcome.safe, candidate_id=c.candidate_id,
-        genotype=np.array(c.genotype), predicted_descriptor=np.array(c.predicted_descriptor_m),
-        predicted_fitness=c.predicted_fitness, disagreement=c.disagreement_m,
-        predicted_std=c.predicted_std_m, exploration=c.exploration, is_safe=c.is_safe,
-    )  # fmt: skip
-
-
-def _pose(context: Context) -> msg.PoseMessage:
-    p = context.pose
-    return msg.PoseMessage(x_m=p.x_m, y_m=p.y_m, yaw_rad=p.yaw_rad)
-
-
-def _candidates(block: msg.CandidatesBlock) -> Candidates:
-    return Candidates(
-        ids=np.array(block.ids, dtype=np.int64),
-        genotypes=np.array(block.genotypes, dtype=np.float64).reshape(-1, 24),
-        descriptors=np.array(block.descriptors_m, dtype=np.float64).reshape(-1, 2),
-        fitness=np.array(block.fitness, dtype=np.float64),
-        heading_change=np.array(block.heading_change_rad, dtype=np.float64),
-        disagreement=np.array(block.disagreement_m, dtype=np.float64),
-        predicted_std=(
-            None if block.predicted_std_m is None
-            else np.array(block.predicted_std_m, dtype=np.float64)
-        ),
-    )  # fmt: skip
-
-
-def _delta_message(delta: ArchiveDelta) -> msg.ArchiveDeltaMessage:
-    return msg.ArchiveDeltaMessage(
-        removed_ids=delta.removed_ids.tolist(), ids=delta.ids.tolist(),
-        genotypes=delta.genotypes.tolist(), fitnesses=delta.fitnesses.tolist(),
-        descriptors_m=[tuple(d) for d in delta.descriptors.tolist()],
-        extras=delta.extras.tolist(), size=delta.size,
-    )  # fmt: skip
-
-
-def _empty_candidates() -> Candidates:
-    empty = np.empty(0)
-    return Candidates(
-        ids=np.empty(0, dtype=np.int64), genotypes=np.empty((0, 24)),
-        descriptors=np.empty((0, 2)), fitness=empty, heading_change=empty, disagreement=empty,
-    )  # fmt: skip
 
 
 def _local_overrides(config: ExperimentConfig) -> list[tuple[str, object]]:

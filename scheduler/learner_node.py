@@ -73,16 +73,15 @@ import numpy as np
 from replay.buffer import TransitionBuffer
 from rfqd_rt import messages as msg
 from rfqd_rt.archive import UnstructuredArchive
-from rfqd_rt.archive_mirror import ArchiveDelta, MirrorError
+from rfqd_rt.archive_mirror import MirrorError
 from rfqd_rt.compute_cost import selection_cost_s, slice_cost_s, training_cost_s, unit_cost_s
 from rfqd_rt.config import ExperimentConfig, Override, parse_config
-from rfqd_rt.imagination import Candidates
-from rfqd_rt.learning import Selection, TrainingJob, run_training_job
+from rfqd_rt.learning import TrainingJob, run_training_job
 from rfqd_rt.pose import Pose2D
-from rfqd_rt.qd import REAL_EXTRAS
 from rfqd_rt.transitions import Transitions
 from scheduler.bus import Bus, Subscription
 from scheduler.learner_core import FleetShare, LearnerCore, judge_into
+from scheduler.learner_messages import candidates_block, delta_from_message, select_outcome
 from scheduler.learner_payloads import (
     SyncPayload,
     pack_candidates,
@@ -529,11 +528,11 @@ class LearnerNode:
         if isinstance(job, msg.TellJob):
             core = state.core
             if isinstance(core.mirror, UnstructuredArchive):  # the fleet's shared archive
-                judge_into(core.mirror, _delta(job.archive))
+                judge_into(core.mirror, delta_from_message(job.archive))
                 assert self._fleet is not None
                 self._fleet.told(self.bus.robot, job, core.mirror)
             else:
-                core.mirror.apply(_delta(job.archive))
+                core.mirror.apply(delta_from_message(job.archive))
             if job.tipped:
                 learner.mark_tipped(np.array(job.genotype), job.candidate_id)
             else:
@@ -574,7 +573,7 @@ class LearnerNode:
             selection = learner.select(pose, np.array(job.state), job.purpose)
             if self._fleet is not None and selection.predicted_descriptor is not None:
                 self._fleet.picked(self.bus.robot, selection.predicted_descriptor)
-            return _select_outcome(selection), selection_cost_s(config)
+            return select_outcome(selection), selection_cost_s(config)
         if isinstance(job, msg.PickJob):
             if self._fleet is None:  # a single robot's learner has no one to tell
                 return msg.PickOutcome(in_flight=0), 0.0
@@ -593,7 +592,7 @@ class LearnerNode:
             outcome = msg.ShortlistOutcome(
                 offered=offered,
                 model_version=state.core.model_version,
-                shortlist=_block(pool),
+                shortlist=candidates_block(pool),
                 archive_descriptors_m=(
                     None if elites is None else [tuple(d) for d in elites.tolist()]
                 ),
@@ -649,48 +648,6 @@ class LearnerNode:
             if candidates is not None else [],
             disagreement_m=candidates.disagreement[best].tolist() if candidates is not None else [],
         )  # fmt: skip
-
-
-def _delta(message: msg.ArchiveDeltaMessage) -> ArchiveDelta:
-    extra_dim = len(REAL_EXTRAS)
-    return ArchiveDelta(
-        removed_ids=np.array(message.removed_ids, dtype=np.int64),
-        ids=np.array(message.ids, dtype=np.int64),
-        genotypes=np.array(message.genotypes, dtype=np.float64).reshape(-1, 24),
-        fitnesses=np.array(message.fitnesses, dtype=np.float64),
-        descriptors=np.array(message.descriptors_m, dtype=np.float64).reshape(-1, 2),
-        extras=np.array(message.extras, dtype=np.float64).reshape(-1, extra_dim),
-        size=message.size,
-    )
-
-
-def _block(candidates: Candidates) -> msg.CandidatesBlock:
-    return msg.CandidatesBlock(
-        ids=candidates.ids.tolist(), genotypes=candidates.genotypes.tolist(),
-        descriptors_m=[tuple(d) for d in candidates.descriptors.tolist()],
-        fitness=candidates.fitness.tolist(), heading_change_rad=candidates.heading_change.tolist(),
-        disagreement_m=candidates.disagreement.tolist(),
-        predicted_std_m=(
-            None if candidates.predicted_std is None else candidates.predicted_std.tolist()
-        ),
-    )  # fmt: skip
-
-
-def _select_outcome(selection: Selection) -> msg.SelectOutcome:
-    chosen = None
-    if selection.chosen:
-        assert selection.genotype is not None
-        assert selection.predicted_descriptor is not None
-        chosen = msg.ChosenCandidate(
-            candidate_id=int(selection.candidate_id or 0),
-            genotype=selection.genotype.tolist(),
-            predicted_descriptor_m=tuple(selection.predicted_descriptor.tolist()),
-            predicted_fitness=float(selection.predicted_fitness or 0.0),
-            disagreement_m=float(selection.disagreement or 0.0),
-            predicted_std_m=selection.predicted_std,
-            exploration=float(selection.exploration or 0.0), is_safe=selection.is_safe,
-        )  # fmt: skip
-    return msg.SelectOutcome(offered=selection.offered, safe=selection.safe, chosen=chosen)
 
 
 def _warm_torch() -> None:

@@ -153,13 +153,14 @@ def test_a_local_learner_trains_imagines_and_selects(robot_transitions) -> None:
     assert s.predicted_std is not None
     assert s.disagreement is not None
     assert s.predicted_std >= s.disagreement
-    from scheduler.learner_client import _candidates
-    from scheduler.learner_node import _block
+    from scheduler.learner_messages import candidates_block, candidates_from_block
     from scheduler.learner_payloads import pack_candidates, unpack_candidates
 
     pool = learner.shortlist(Pose2D(0.0, 0.0, 0.0), robot_transitions.states[0])
     assert pool.predicted_std is not None
-    np.testing.assert_array_equal(_candidates(_block(pool)).predicted_std, pool.predicted_std)
+    np.testing.assert_array_equal(
+        candidates_from_block(candidates_block(pool)).predicted_std, pool.predicted_std
+    )
     unpacked, _ = unpack_candidates(pack_candidates(pool, session="s", model_version=1))
     np.testing.assert_array_equal(unpacked.predicted_std, pool.predicted_std)
 
