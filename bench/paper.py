@@ -457,7 +457,8 @@ def table(cells: list[Cell], args: argparse.Namespace, state: State) -> str:
     overridden = "".join(f", {kv}" for kv in args.run_set)
     lines = [f"Simulated, {args.hours} h per cell, seeds {seeds}, learner.compute_scale "
              f"{args.compute_scale}{overridden}; median over seeds (min-max); paper's number "
-             "in [brackets].",
+             "in [brackets]; falls and zone exits summed over the cells (per hour of their "
+             "robot time).",
              "", "| variant | cells | executions | ended by | falls | zone exits | tip preemptions "
              "| duty cycle | time recovering | " + " | ".join(f"QD@{k}" for k in QD_AT)
              + " | final coverage |", "|---" * (10 + len(QD_AT)) + "|"]  # fmt: skip
@@ -471,12 +472,17 @@ def table(cells: list[Cell], args: argparse.Namespace, state: State) -> str:
             values = [f["qd_at"][str(k)] for f in fs if f["qd_at"][str(k)] is not None]
             qd_cells.append(_median_range(values, "{:.1f}") if values else "-")
         executions = _median_range([f["executions"] for f in fs])
-        exits = f"{sum(f['zone_exits'] for f in fs):.0f}"
+        hours = sum(f["run_time_s"] for f in fs) / 3600.0  # the variant's robot time
+
+        def per_hour(count: float, hours: float = hours) -> str:
+            return f"{count:.0f} ({count / hours:.2f}/h)" if hours > 0 else f"{count:.0f}"
+
+        exits = per_hour(sum(f["zone_exits"] for f in fs))
         lines.append(
             f"| {v} | {len(fs)} | {executions}"
             + (f" [{paper['executions']}]" if "executions" in paper else "")
             + f" | {'; '.join(f'{n}x {r}' for r, n in ended.items()) or '-'} | "
-            + f"{sum(f['falls'] for f in fs):.0f} | {exits}"
+            + f"{per_hour(sum(f['falls'] for f in fs))} | {exits}"
             + (f" [{paper['zone exits']}]" if "zone exits" in paper else "")
             + f" | {_median_range([f['tip_preemptions'] for f in fs], '{:.0f}')}"
             + f" | {_median_range([f['duty_cycle'] for f in fs], '{:.2f}')}"

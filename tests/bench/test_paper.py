@@ -335,6 +335,8 @@ def test_the_table_puts_the_papers_duty_cycle_beside_sequential_rfqds(
     table = paper.table(cells, paper.parse_args(["--out", str(tmp_path), "--seeds", "1"]), state)
     (sequential,) = [line for line in table.splitlines() if line.startswith("| rfqd-sequential")]
     assert "| 37 | 0.34 [0.42] | 0.6 % |" in sequential
+    # falls and zone exits per hour of robot time (2 h here), the paper's 0 exits beside
+    assert "| 0 (0.00/h) | 0 (0.00/h) [0] | 37 |" in sequential
     (no_da,) = [line for line in table.splitlines() if line.startswith("| no-da")]
     assert "| 0.34 | " in no_da  # the paper gives no duty cycle for no-DA
 
@@ -399,3 +401,23 @@ def test_a_state_that_is_not_a_tables_is_a_one_line_error(
     assert len(err.splitlines()) == 1
     assert err.startswith(f"paper.py: error: {out / 'cells.json'} is not a table's state (")
     assert (out / "cells.json").read_bytes() == text.encode("latin-1")  # left as it was
+
+
+def test_falls_and_zone_exits_are_per_hour_of_the_variants_robot_time(
+    tmp_path: Path, monkeypatch
+) -> None:
+    paper = paper_module()
+    cells = [paper.Cell("map-elites", 0), paper.Cell("map-elites", 1)]
+    state = paper.State(tmp_path / "cells.json")
+    for cell in cells:
+        state.update(cell.name, run={"stop_reason": "left the recovery zone"})
+    left_early = {  # each cell left the zone after 6 minutes: 2 exits in 0.2 robot-hours
+        "executions": 70, "evaluations": 60, "run_time_s": 360.0, "duty_cycle": 0.97,
+        "recovering": 0.0, "qd_at": {str(k): None for k in paper.QD_AT},
+        "final_qd_score": 40.0, "final_coverage": 0.02, "falls": 0, "zone_exits": 1,
+        "tip_preemptions": 0, "picks": None,
+    }  # fmt: skip
+    monkeypatch.setattr(paper, "cell_figures", lambda run_dir: left_early)
+    table = paper.table(cells, paper.parse_args(["--out", str(tmp_path), "--seeds", "2"]), state)
+    (row,) = [line for line in table.splitlines() if line.startswith("| map-elites")]
+    assert "| 2x left the recovery zone | 0 (0.00/h) | 2 (10.00/h) | 0 (0-0) |" in row
