@@ -656,7 +656,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
             parser.error(f"{name} {value}: must be at least {low}")
     outside = sorted(set(args.only_seeds or []) - set(range(args.seeds)))
     if outside:
-        parser.error(f"--only-seeds {outside[0]}: must be one of the seeds 0-{args.seeds - 1}")
+        seeds = "0" if args.seeds == 1 else f"0-{args.seeds - 1}"
+        parser.error(
+            f"--only-seeds {outside[0]}: the table's seeds are {seeds} (--seeds {args.seeds})"
+        )
     if not args.hours > 0 or not args.compute_scale > 0:
         parser.error("--hours and --compute-scale must be > 0")
     if not 0 <= args.damage <= 4:

@@ -205,7 +205,10 @@ def test_only_seeds_runs_those_cells_and_refuses_a_seed_outside_the_table(
     with pytest.raises(SystemExit):
         paper.parse_args(["--seeds", "4", "--only-seeds", "1", "4"])
     err = capsys.readouterr().err.strip().splitlines()[-1]
-    assert "--only-seeds 4: must be one of the seeds 0-3" in err
+    assert "--only-seeds 4: the table's seeds are 0-3 (--seeds 4)" in err
+    with pytest.raises(SystemExit):
+        paper.parse_args(["--seeds", "1", "--only-seeds", "1"])
+    assert "--only-seeds 1: the table's seeds are 0 (--seeds 1)" in capsys.readouterr().err
 
 
 def test_navigation_bars_are_over_the_cells_that_navigated() -> None:
