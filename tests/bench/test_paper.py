@@ -320,22 +320,29 @@ def test_navigation_results_count_falls_with_or_without_the_column(tmp_path: Pat
     assert paper.read_navigation(old)["falls"] == 0
 
 
+def table_of(paper, cells, figures: dict, stop_reason: str, tmp_path: Path, monkeypatch) -> str:  # type: ignore[no-untyped-def]
+    """The table of ``cells``, each run and ended by ``stop_reason``, every one with
+    ``figures`` (what ``cell_figures`` would have read from its run folder)."""
+    state = paper.State(tmp_path / "cells.json")
+    for cell in cells:
+        state.update(cell.name, run={"stop_reason": stop_reason})
+    monkeypatch.setattr(paper, "cell_figures", lambda run_dir: figures)
+    seeds = str(1 + max(c.seed for c in cells))
+    return paper.table(cells, paper.parse_args(["--out", str(tmp_path), "--seeds", seeds]), state)
+
+
 def test_the_table_puts_the_papers_duty_cycle_beside_sequential_rfqds(
     tmp_path: Path, monkeypatch
 ) -> None:
     paper = paper_module()
     cells = [paper.Cell("rfqd-sequential", 0), paper.Cell("no-da", 0)]
-    state = paper.State(tmp_path / "cells.json")
-    for cell in cells:
-        state.update(cell.name, run={"stop_reason": "time budget reached"})
     figures = {
         "executions": 526, "evaluations": 484, "run_time_s": 7200.0, "duty_cycle": 0.344,
         "recovering": 0.006, "qd_at": {str(k): None for k in paper.QD_AT},
         "final_qd_score": 443.0, "final_coverage": 0.36, "falls": 0, "zone_exits": 0,
         "tip_preemptions": 37, "picks": None,
     }  # fmt: skip
-    monkeypatch.setattr(paper, "cell_figures", lambda run_dir: figures)
-    table = paper.table(cells, paper.parse_args(["--out", str(tmp_path), "--seeds", "1"]), state)
+    table = table_of(paper, cells, figures, "time budget reached", tmp_path, monkeypatch)
     (sequential,) = [line for line in table.splitlines() if line.startswith("| rfqd-sequential")]
     assert "| 37 | 0.34 [0.42] | 0.6 % |" in sequential
     # falls and zone exits per hour of robot time (2 h here), the paper's 0 exits beside
@@ -411,16 +418,12 @@ def test_falls_and_zone_exits_are_per_hour_of_the_variants_robot_time(
 ) -> None:
     paper = paper_module()
     cells = [paper.Cell("map-elites", 0), paper.Cell("map-elites", 1)]
-    state = paper.State(tmp_path / "cells.json")
-    for cell in cells:
-        state.update(cell.name, run={"stop_reason": "left the recovery zone"})
     left_early = {  # each cell left the zone after 6 minutes: 2 exits in 0.2 robot-hours
         "executions": 70, "evaluations": 60, "run_time_s": 360.0, "duty_cycle": 0.97,
         "recovering": 0.0, "qd_at": {str(k): None for k in paper.QD_AT},
         "final_qd_score": 40.0, "final_coverage": 0.02, "falls": 0, "zone_exits": 1,
         "tip_preemptions": 0, "picks": None,
     }  # fmt: skip
-    monkeypatch.setattr(paper, "cell_figures", lambda run_dir: left_early)
-    table = paper.table(cells, paper.parse_args(["--out", str(tmp_path), "--seeds", "2"]), state)
+    table = table_of(paper, cells, left_early, "left the recovery zone", tmp_path, monkeypatch)
     (row,) = [line for line in table.splitlines() if line.startswith("| map-elites")]
     assert "| 2x left the recovery zone | 0 (0.00/h) | 2 (10.00/h) | 0 (0-0) |" in row
