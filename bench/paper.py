@@ -367,6 +367,11 @@ def read_navigation(path: Path) -> dict:
 # -- the table --------------------------------------------------------------------------------
 
 
+def _count_per_hour(count: float, hours: float) -> str:
+    """``count`` and its rate per hour of robot time, e.g. ``2 (10.00/h)``."""
+    return f"{count:.0f} ({count / hours:.2f}/h)" if hours > 0 else f"{count:.0f}"
+
+
 def _median_range(values: list[float], fmt: str = "{:.0f}") -> str:
     if not values:
         return "-"
@@ -473,16 +478,12 @@ def table(cells: list[Cell], args: argparse.Namespace, state: State) -> str:
             qd_cells.append(_median_range(values, "{:.1f}") if values else "-")
         executions = _median_range([f["executions"] for f in fs])
         hours = sum(f["run_time_s"] for f in fs) / 3600.0  # the variant's robot time
-
-        def per_hour(count: float, hours: float = hours) -> str:
-            return f"{count:.0f} ({count / hours:.2f}/h)" if hours > 0 else f"{count:.0f}"
-
-        exits = per_hour(sum(f["zone_exits"] for f in fs))
+        exits = _count_per_hour(sum(f["zone_exits"] for f in fs), hours)
         lines.append(
             f"| {v} | {len(fs)} | {executions}"
             + (f" [{paper['executions']}]" if "executions" in paper else "")
             + f" | {'; '.join(f'{n}x {r}' for r, n in ended.items()) or '-'} | "
-            + f"{per_hour(sum(f['falls'] for f in fs))} | {exits}"
+            + f"{_count_per_hour(sum(f['falls'] for f in fs), hours)} | {exits}"
             + (f" [{paper['zone exits']}]" if "zone exits" in paper else "")
             + f" | {_median_range([f['tip_preemptions'] for f in fs], '{:.0f}')}"
             + f" | {_median_range([f['duty_cycle'] for f in fs], '{:.2f}')}"

@@ -270,6 +270,19 @@ def test_set_reaches_every_cell_and_a_table_keeps_one(tmp_path: Path, capsys) ->
         paper._stream = real_stream
 
 
+def figures_of(paper, **changes: object) -> dict:  # type: ignore[no-untyped-def]
+    """What ``cell_figures`` reads from a run folder, for a small finished cell, with
+    ``changes``."""
+    figures = {
+        "executions": 10, "evaluations": 10, "run_time_s": 60.0, "duty_cycle": 1.0,
+        "recovering": 0.0, "qd_at": {str(k): None for k in paper.QD_AT}, "final_qd_score": 0.0,
+        "final_coverage": 0.1, "falls": 0, "zone_exits": 0, "tip_preemptions": 0, "picks": None,
+    }  # fmt: skip
+    unknown = set(changes) - set(figures)
+    assert not unknown, f"not a cell figure: {unknown}"
+    return {**figures, **changes}
+
+
 def test_the_table_gives_the_models_picks_per_variant(tmp_path: Path, monkeypatch) -> None:
     paper = paper_module()
     cells = [paper.Cell("rfqd-concurrent", 0), paper.Cell("rfqd-concurrent", 1),
@@ -277,11 +290,7 @@ def test_the_table_gives_the_models_picks_per_variant(tmp_path: Path, monkeypatc
     state = paper.State(tmp_path / "cells.json")
     for cell in cells:
         state.update(cell.name, run={"stop_reason": "time budget reached"})
-    base = {
-        "executions": 10, "evaluations": 10, "run_time_s": 60.0, "duty_cycle": 1.0,
-        "recovering": 0.0, "qd_at": {str(k): None for k in paper.QD_AT}, "final_qd_score": 0.0,
-        "final_coverage": 0.1, "falls": 0, "zone_exits": 0, "tip_preemptions": 0, "picks": None,
-    }  # fmt: skip
+    base = figures_of(paper)
     picks = {
         "rfqd-concurrent-s0": {"picks": 900, "median_error_m": 0.10,
                                "error_per_disagreement": 3.0, "error_per_predictive_spread": 1.8,
@@ -336,12 +345,10 @@ def test_the_table_puts_the_papers_duty_cycle_beside_sequential_rfqds(
 ) -> None:
     paper = paper_module()
     cells = [paper.Cell("rfqd-sequential", 0), paper.Cell("no-da", 0)]
-    figures = {
-        "executions": 526, "evaluations": 484, "run_time_s": 7200.0, "duty_cycle": 0.344,
-        "recovering": 0.006, "qd_at": {str(k): None for k in paper.QD_AT},
-        "final_qd_score": 443.0, "final_coverage": 0.36, "falls": 0, "zone_exits": 0,
-        "tip_preemptions": 37, "picks": None,
-    }  # fmt: skip
+    figures = figures_of(
+        paper, executions=526, evaluations=484, run_time_s=7200.0, duty_cycle=0.344,
+        recovering=0.006, final_qd_score=443.0, final_coverage=0.36, tip_preemptions=37,
+    )  # fmt: skip
     table = table_of(paper, cells, figures, "time budget reached", tmp_path, monkeypatch)
     (sequential,) = [line for line in table.splitlines() if line.startswith("| rfqd-sequential")]
     assert "| 37 | 0.34 [0.42] | 0.6 % |" in sequential
@@ -418,12 +425,10 @@ def test_falls_and_zone_exits_are_per_hour_of_the_variants_robot_time(
 ) -> None:
     paper = paper_module()
     cells = [paper.Cell("map-elites", 0), paper.Cell("map-elites", 1)]
-    left_early = {  # each cell left the zone after 6 minutes: 2 exits in 0.2 robot-hours
-        "executions": 70, "evaluations": 60, "run_time_s": 360.0, "duty_cycle": 0.97,
-        "recovering": 0.0, "qd_at": {str(k): None for k in paper.QD_AT},
-        "final_qd_score": 40.0, "final_coverage": 0.02, "falls": 0, "zone_exits": 1,
-        "tip_preemptions": 0, "picks": None,
-    }  # fmt: skip
+    left_early = figures_of(  # each cell left the zone after 6 minutes: 0.2 robot-hours
+        paper, executions=70, evaluations=60, run_time_s=360.0, duty_cycle=0.97,
+        final_qd_score=40.0, final_coverage=0.02, zone_exits=1,
+    )  # fmt: skip
     table = table_of(paper, cells, left_early, "left the recovery zone", tmp_path, monkeypatch)
     (row,) = [line for line in table.splitlines() if line.startswith("| map-elites")]
     assert "| 2x left the recovery zone | 0 (0.00/h) | 2 (10.00/h) | 0 (0-0) |" in row
