@@ -44,11 +44,13 @@ it fell silent) is sent a new sync at most once per ``learner.connect_timeout_s`
 unanswered sync doubling the next one's wait (up to 16x), and a spawned learner whose
 process died meanwhile is started again.
 
-Why ~1010 lines, the largest module: it is the daemon's side of one protocol with one
-ordering invariant (jobs numbered and served in order, results held until their simulated
-cost has passed), and the schedules, the cost holds and the loss handling all read and move
-the same job sequence. The next split, when it is needed: the loss handling (watchdog
-thread, respawn, resync) into a module of its own behind a small interface.
+Which learner to sync next and how long its sync is waited for is the roster's
+(:mod:`scheduler.learner_roster`, plain bookkeeping on the wall clock); this module acts on
+it. Why ~1000 lines, still the largest module: it is the daemon's side of one protocol with
+one ordering invariant (jobs numbered and served in order, results held until their
+simulated cost has passed), and the schedules, the cost holds and the loss handling all
+read and move the same job sequence. The next split, when it is needed: the watchdog
+thread's loss rules (:meth:`LearnerClient._why_lost`) behind a view of the jobs in flight.
 """
 
 from __future__ import annotations
@@ -97,6 +99,7 @@ from scheduler.learner_payloads import (
     unpack_candidates,
     unpack_tagged,
 )
+from scheduler.learner_roster import LearnerRoster
 
 __all__ = ["LearnerClient", "LearnerLostError", "LearnerState"]
 
@@ -115,7 +118,6 @@ class LearnerLostError(RuntimeError):
 _IMAGINATION, _SERVICE, _TRAINING, _NONE = "imagination", "service", "training", "none"
 _WATCH_PERIOD_S = 0.25  # how often the wall-clock watchdog looks at the learner
 _MAX_RESPAWNS = 3  # a local learner that keeps dying is not started a fourth time
-_MAX_SYNC_DOUBLINGS = 4  # a learner's sync waits at most 16 x learner.connect_timeout_s
 
 
 @dataclass(eq=False)
@@ -236,12 +238,7 @@ class LearnerClient:
         self._respawns = 0
         self._in_process = False
         self._baseline: _Baseline | None = None
-        self._present: set[str] = set()  # learners whose liveliness token is up
-        self._tried_wall: dict[str, float] = {}  # when each learner was last sent a sync
-        self._sync_misses: dict[str, int] = {}  # its syncs in a row that went unanswered
-        self._sync_timeout_s = config.learner.connect_timeout_s  # for the sync out now
-        self._syncing = False
-        self._sync_started_wall = 0.0
+        self.roster = LearnerRoster(config.learner.connect_timeout_s)
         self._last_heard_wall = time.monotonic()
         self._started_wall = time.monotonic()
         self._watchdog: threading.Thread | None = None
@@ -320,11 +317,11 @@ class LearnerClient:
     def _on_presence(self, key: str, alive: bool) -> None:
         name = key.rsplit("/", 1)[-1]
         if alive:
-            self._present.add(name)
-            if self.state is not LearnerState.READY and not self._syncing:
+            self.roster.came_up(name)
+            if self.state is not LearnerState.READY and self.roster.syncing is None:
                 self._found(name)
             return
-        self._present.discard(name)
+        self.roster.went(name)
         if name == self.learner:
             self._lose(f"learner {name} left the bus")
             self._sync_another()
@@ -332,8 +329,9 @@ class LearnerClient:
     def _sync_another(self) -> None:
         """Give the session to a learner that is up, if there is one: the one sent a sync
         longest ago (never, first), so that several present learners take turns."""
-        if self._present and not self._syncing and not self._closing.is_set():
-            self._found(min(sorted(self._present), key=lambda n: self._tried_wall.get(n, 0.0)))
+        name = self.roster.next_to_try()
+        if name is not None and not self._closing.is_set():
+            self._found(name)
 
     def _abandon_sync(self) -> None:
         """A sync unanswered for its wait (``learner.connect_timeout_s``, doubled for each
@@ -341,15 +339,12 @@ class LearnerClient:
         on without a learner (lost); then the next learner up has a go, this one included
         (:meth:`_retry_present`): abandoning it for good left a learner that was merely
         slow, e.g. on a loaded machine, unused for the rest of the run."""
-        if not self._syncing:
+        waited_s = self.roster.sync_timeout_s
+        name = self.roster.sync_missed()
+        if name is None:
             return
-        name = self.learner or "?"
-        self._syncing = False
-        self._sync_misses[name] = self._sync_misses.get(name, 0) + 1
         if self.state is LearnerState.STARTING:
-            self._lose(
-                f"learner {name} did not answer its sync within {self._sync_timeout_s:.0f} s"
-            )
+            self._lose(f"learner {name} did not answer its sync within {waited_s:.0f} s")
         else:
             self._sync_another()
 
@@ -358,10 +353,11 @@ class LearnerClient:
         loss or abandoned), at most once per ``learner.connect_timeout_s``; start our own
         learner again if its process has died since (a loss only respawns one that was
         already dead). On the loop; the watchdog calls it."""
-        if self.state is not LearnerState.LOST or self._syncing or self._closing.is_set():
+        lost = self.state is LearnerState.LOST
+        if not lost or self.roster.syncing is not None or self._closing.is_set():
             return
         self._respawn_if_dead()
-        if now_wall - self._sync_started_wall >= self.config.learner.connect_timeout_s:
+        if self.roster.retry_due(now_wall):
             self._sync_another()
 
     def _found(self, name: str) -> None:
@@ -369,14 +365,7 @@ class LearnerClient:
         self.learner = name
         self._session = uuid.uuid4().hex[:16]
         self._idle_since_wall = None
-        self._syncing = True
-        self._sync_started_wall = time.monotonic()
-        self._tried_wall[name] = self._sync_started_wall
-        # Each unanswered sync doubles the next one's wait (up to 16x): a learner slower to
-        # answer than the timeout (15 s measured beside a test suite, most of it its first
-        # torch work) is still adopted, not superseded by a new sync forever.
-        misses = min(self._sync_misses.get(name, 0), _MAX_SYNC_DOUBLINGS)
-        self._sync_timeout_s = self.config.learner.connect_timeout_s * 2**misses
+        self.roster.sync_sent(name, time.monotonic())  # its wait: doubled per miss (roster)
         self._heard()
         payload = self._sync_payload()
         self._baseline = None  # later syncs (after a loss) start from the state then
@@ -423,7 +412,7 @@ class LearnerClient:
         )  # fmt: skip
 
     def _synced(self, future: asyncio.Future, name: str) -> None:
-        self._syncing = False
+        self.roster.sync_dropped()  # answered or dropped, this sync is no longer out
         if future.cancelled() or future.exception() is not None:
             return
         delivered = future.result()
@@ -431,7 +420,7 @@ class LearnerClient:
             self._lose(f"learner {name} refused the sync: {delivered.outcome.message}")
             return
         self.stats.syncs += 1
-        self._sync_misses.pop(name, None)
+        self.roster.sync_answered(name)
         self._set_state(LearnerState.READY, f"learner {name} ready")
         queued, self._queued = self._queued, []
         for message in queued:
@@ -449,7 +438,7 @@ class LearnerClient:
         if self.state is LearnerState.LOST:
             return
         self.stats.losses += 1
-        self._syncing = False
+        self.roster.sync_dropped()
         self._set_state(LearnerState.LOST, why)
         self._drop_jobs(why)
         self._queued.clear()
@@ -495,7 +484,7 @@ class LearnerClient:
                 with contextlib.suppress(RuntimeError):
                     self._loop.call_soon_threadsafe(self._lost_by_watchdog, why)
             now = time.monotonic()
-            stuck = self._syncing and now - self._sync_started_wall > self._sync_timeout_s
+            stuck = self.roster.stuck(now)
             if self._loop is not None and (stuck or self.state is LearnerState.LOST):
                 with contextlib.suppress(RuntimeError):
                     if stuck:
@@ -506,7 +495,7 @@ class LearnerClient:
     def _lost_by_watchdog(self, why: str) -> None:
         name = self.learner if why.startswith("learner out of step") else None
         self._lose(why)
-        if name is not None and name in self._present and not self._closing.is_set():
+        if name is not None and name in self.roster.present and not self._closing.is_set():
             self._found(name)  # still there and talking: start it again from the state now
 
     def _why_lost(self, now: float) -> str | None:
@@ -527,7 +516,7 @@ class LearnerClient:
                 return f"learner out of step: job {min(j.seq for j in unanswered)} unanswered"
         # Once one has come up (its sync is out) the sync's own timeout applies (_watch):
         # counted from the spawn, this lost a learner that came up late in its sync.
-        starting = self.state is LearnerState.STARTING and waiting and not self._syncing
+        starting = self.state is LearnerState.STARTING and waiting and self.roster.syncing is None
         if starting and now - self._started_wall > c.connect_timeout_s:
             return f"no learner came up within {c.connect_timeout_s:.0f} s"
         process = self._process
@@ -581,7 +570,7 @@ class LearnerClient:
 
     def _send(self, message: msg.LearnerJobMessage) -> None:
         """Publish a job, or keep it for when the learner has answered its sync."""
-        if self.state is not LearnerState.READY or self._syncing:
+        if self.state is not LearnerState.READY or self.roster.syncing is not None:
             self._queued.append(message)
             return
         if message.session != self._session:  # issued before the sync named the session

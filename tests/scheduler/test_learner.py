@@ -399,7 +399,7 @@ def test_a_learner_that_comes_up_late_is_synced_again_until_it_answers(robot_tra
         assert len(played.syncs) == 1
         client._retry_present(time.monotonic() + timeout)
         assert len(played.syncs) == 2  # synced again, and given twice as long
-        assert client._sync_timeout_s == 2 * timeout
+        assert client.roster.sync_timeout_s == 2 * timeout
         played.answer_sync()
         await asyncio.sleep(0)
         assert client.state is LearnerState.READY
@@ -462,7 +462,7 @@ def test_a_learner_answers_only_the_newest_of_the_syncs_waiting_for_it() -> None
         client.start()
         busy = threading.Event()
         node._imagine_pool.submit(busy.wait, 60.0)  # the worker is busy with earlier work
-        client._present.add("slow")
+        client.roster.came_up("slow")
         client._found("slow")
         first = client._session
         client._abandon_sync()  # unanswered: lost, and synced again later
