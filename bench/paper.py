@@ -300,7 +300,8 @@ def run_cell(
                     "--run-dir", str(run_dir), *common,
                     "--set", f"learner.compute_scale={args.compute_scale}",
                     *(f for kv in args.run_set for f in ("--set", kv))]  # fmt: skip
-            state.update(cell.name, set=args.run_set, compute_scale=args.compute_scale)
+            state.update(cell.name, set=args.run_set, compute_scale=args.compute_scale,
+                         hours=args.hours)  # fmt: skip
         started = time.monotonic()
         code, tail = _stream(argv, log, lambda line: progress.seen(cell.name, line)
                              if _EVAL.match(line) else None, stopping)  # fmt: skip
@@ -673,8 +674,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def started_with_other_set(cells: list[Cell], args: argparse.Namespace, state: State) -> str | None:
-    """The first cell already started with another ``--set`` or ``--compute-scale`` than
-    this call's, as a line (a table's cells share both: its first line names them)."""
+    """The first cell already started with another ``--set``, ``--compute-scale`` or
+    ``--hours`` than this call's, as a line (a table's cells share all three: its first line
+    names them). Another ``--hours`` would extend a cut cell but leave a finished one as it
+    was, so the table would mix durations under a header naming one."""
     for cell in cells:
         done = state.get(cell.name)
         if not done and not (args.out / "runs" / cell.name).exists():
@@ -685,12 +688,15 @@ def started_with_other_set(cells: list[Cell], args: argparse.Namespace, state: S
                 f"{cell.name} in {state.path} was started with --set {recorded or 'none'}, "
                 f"this call gives {args.run_set or 'none'}: give the same, or another --out"
             )
-        scale = done.get("compute_scale")  # not recorded before 2026-12-21: not checked
-        if scale is not None and scale != args.compute_scale:
-            return (
-                f"{cell.name} in {state.path} was started with --compute-scale {scale}, "
-                f"this call gives {args.compute_scale}: give the same, or another --out"
-            )
+        # Not recorded before 2026-12-21 (the scale) and 2026-12-22 (the hours): not checked.
+        for key, flag, given in (("compute_scale", "--compute-scale", args.compute_scale),
+                                 ("hours", "--hours", args.hours)):  # fmt: skip
+            recorded_value = done.get(key)
+            if recorded_value is not None and recorded_value != given:
+                return (
+                    f"{cell.name} in {state.path} was started with {flag} {recorded_value}, "
+                    f"this call gives {given}: give the same, or another --out"
+                )
     return None
 
 

@@ -404,6 +404,32 @@ def test_a_table_keeps_one_compute_scale(tmp_path: Path, capsys, monkeypatch) ->
     assert len(launched) == 2
 
 
+def test_a_table_keeps_one_duration(tmp_path: Path, capsys, monkeypatch) -> None:
+    # Another --hours would extend a cut cell and leave a finished one as it was.
+    paper = paper_module()
+    launched: list[list[str]] = []
+    monkeypatch.setattr(paper, "_stream", refusing(launched))
+    out = tmp_path / "paper"
+    argv = ["--out", str(out), "--seeds", "2", "--variants", "random", "--mazes", "--damage", "0"]
+    assert paper.main([*argv, "--only-seeds", "0", "--hours", "0.5"]) == 1
+    assert "0.5h" in launched[0]
+    assert json.loads((out / "cells.json").read_text())["random-s0"]["hours"] == 0.5
+    capsys.readouterr()
+    assert paper.main([*argv, "--only-seeds", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (
+        f"paper.py: error: random-s0 in {out / 'cells.json'} was started with --hours 0.5, "
+        "this call gives 2.0: give the same, or another --out"
+    )
+    assert len(launched) == 1
+    # A cell recorded before the hours were (no "hours" in its entry) is not checked.
+    state = json.loads((out / "cells.json").read_text())
+    del state["random-s0"]["hours"]
+    (out / "cells.json").write_text(json.dumps(state))
+    assert paper.main([*argv, "--only-seeds", "1"]) == 1
+    assert len(launched) == 2
+
+
 @pytest.mark.parametrize("text", ['{"random-s0": {"run": ', "[1, 2]", "\xff\xfe"])
 def test_a_state_that_is_not_a_tables_is_a_one_line_error(
     tmp_path: Path, capsys, text: str
