@@ -170,15 +170,72 @@ class State:
             tmp.replace(self.path)  # a Ctrl-C never leaves half a file
 
 
-class Progress:
-    """The last execution line of every running cell, printed every ``period_s``."""
+_EVALS_AND_QD = re.compile(r"\|\s+evals (\d+)\b.*?\bQD score (-?[\d.]+)")
 
-    def __init__(self, period_s: float, total: int) -> None:
+
+def last_run_time_s(run_dir: Path) -> float | None:
+    """The simulated run time of a run's latest ``metrics.csv`` row (None: no row yet).
+
+    Reads the header and the file's last few kilobytes only: called every progress period
+    on a file that grows for hours."""
+    path = run_dir / "metrics.csv"
+    try:
+        with path.open("rb") as f:
+            header = f.readline().decode().strip().split(",")
+            f.seek(0, os.SEEK_END)
+            f.seek(max(0, f.tell() - 4096))
+            lines = f.read().decode(errors="replace").splitlines()
+    except OSError:
+        return None
+    if "run_time_s" not in header or len(lines) < 2:
+        return None
+    row = lines[-1].split(",")  # the header's own line is never the last once rows exist
+    column = header.index("run_time_s")
+    try:
+        return float(row[column]) if len(row) == len(header) else None
+    except ValueError:
+        return None
+
+
+class Progress:
+    """Every running cell's progress, printed every ``period_s``: its simulated time against
+    the budget, evaluations and QD score, and the wall time left at its pace (from its run's
+    ``metrics.csv`` under ``runs_dir``); without a row yet, its last execution line.
+
+    Args:
+        period_s: wall seconds between two prints.
+        total: cells this call runs.
+        runs_dir: where the cells' run folders are (None: execution lines only).
+        budget_s: a cell's simulated time budget (``--hours``).
+    """
+
+    def __init__(
+        self, period_s: float, total: int, runs_dir: Path | None = None, budget_s: float = 0.0
+    ) -> None:
         self.period_s, self.total = period_s, total
+        self.runs_dir, self.budget_s = runs_dir, budget_s
         self.done = 0
         self.running: dict[str, str] = {}
+        self._first: dict[str, tuple[float, float]] = {}  # (wall, simulated) first seen
         self._lock = threading.Lock()
         self._last = time.monotonic()
+
+    def summary(self, name: str, line: str, now_wall_s: float) -> str:
+        """One cell's progress line (see the class)."""
+        run_s = None if self.runs_dir is None else last_run_time_s(self.runs_dir / name)
+        found = _EVALS_AND_QD.search(line)
+        if run_s is None or found is None or not self.budget_s > 0:
+            return line[:110]
+        wall0, run0 = self._first.setdefault(name, (now_wall_s, run_s))
+        text = (f"{run_s / 3600:.2f} h of {self.budget_s / 3600:g} h simulated "
+                f"({100 * run_s / self.budget_s:.0f} %), {found.group(1)} evaluations, "
+                f"QD score {found.group(2)}")  # fmt: skip
+        pace = (run_s - run0) / (now_wall_s - wall0) if now_wall_s - wall0 >= 60 else 0.0
+        if pace > 0:  # simulated seconds per wall second, since this call first saw it
+            left_min = max(0.0, self.budget_s - run_s) / pace / 60
+            budget_h = self.budget_s / 3600
+            text += f"; {pace:.2f}x real time, about {left_min:.0f} min to its {budget_h:g} h"
+        return text
 
     def say(self, text: str) -> None:
         with self._lock:
@@ -191,7 +248,8 @@ class Progress:
                 return
             self._last = time.monotonic()
             for cell, last in sorted(self.running.items()):
-                print(f"[{self.done}/{self.total}]   {cell}: {last[:110]}", flush=True)
+                summary = self.summary(cell, last, self._last)
+                print(f"[{self.done}/{self.total}]   {cell}: {summary}", flush=True)
 
     def finished(self, name: str, text: str) -> None:
         with self._lock:
@@ -780,7 +838,7 @@ def _main(args: argparse.Namespace) -> int:
     if not args.table_only:
         chosen = [c for c in cells if args.only_seeds is None or c.seed in args.only_seeds]
         todo = [c for c in chosen if not finished(c, args, state)]
-        progress = Progress(args.progress_s, len(todo))
+        progress = Progress(args.progress_s, len(todo), args.out / "runs", args.hours * 3600)
         progress.say(f"{len(chosen)} cells, {len(chosen) - len(todo)} done already; "
                      f"{args.jobs} at a time; state in {state.path}")  # fmt: skip
         stopping = Stopping()

@@ -458,3 +458,31 @@ def test_falls_and_zone_exits_are_per_hour_of_the_variants_robot_time(
     table = table_of(paper, cells, left_early, "left the recovery zone", tmp_path, monkeypatch)
     (row,) = [line for line in table.splitlines() if line.startswith("| map-elites")]
     assert "| 2x left the recovery zone | 0 (0.00/h) | 2 (10.00/h) | 0 (0-0) |" in row
+
+
+def test_progress_gives_each_cells_simulated_time_and_the_wall_time_left(tmp_path: Path) -> None:
+    # The truncated execution line showed a descriptor, not how far a 2-hour cell was.
+    paper = paper_module()
+    run = tmp_path / "runs" / "rfqd-sequential-s2"
+    run.mkdir(parents=True)
+    header = "episode,evaluations,end_s,run_time_s,qd_score\n"
+    (run / "metrics.csv").write_text(header + "0,1,6.0,6.0,1.3\n1,2,1800.0,1800.0,20.5\n")
+    line = (
+        "eval  139  explore bsp   descriptor (-0.217, +0.179) m  fitness -0.124  replaced  |  "
+        "evals 132  archive 80  coverage 18.2%  QD score 184.3  max fitness -0.004  model v13"
+    )
+    progress = paper.Progress(0.0, 2, tmp_path / "runs", budget_s=7200.0)
+    first = progress.summary("rfqd-sequential-s2", line, now_wall_s=1000.0)
+    assert first == "0.50 h of 2 h simulated (25 %), 132 evaluations, QD score 184.3"
+    with (run / "metrics.csv").open("a") as f:
+        f.write("2,3,2400.0,2400.0,21.0\n")  # 600 simulated seconds in 300 wall seconds
+    later = progress.summary("rfqd-sequential-s2", line, now_wall_s=1300.0)
+    assert later == (
+        "0.67 h of 2 h simulated (33 %), 132 evaluations, QD score 184.3; "
+        "2.00x real time, about 40 min to its 2 h"
+    )
+    with (run / "metrics.csv").open("a") as f:
+        f.write("3,4,24")  # a row being written: the execution line meanwhile
+    assert progress.summary("rfqd-sequential-s2", line, 1400.0) == line[:110]
+    assert progress.summary("no-da-s0", line, 1400.0) == line[:110]  # no run folder yet
+    assert paper.last_run_time_s(tmp_path / "nowhere") is None
