@@ -85,16 +85,18 @@ def test_cells_run_resume_and_fill_the_table(tmp_path: Path, capsys) -> None:
     assert paper.main([*argv, "--hours", "0.004"]) == 0
     assert "2 cells, 2 done already" in capsys.readouterr().out
 
-    # A cell cut short (its run not marked done) continues from its checkpoint, to the new budget.
+    # A cell cut short (its run not marked done) continues from its checkpoint. At another
+    # --hours it is refused: the finished map-elites cell would stay at the old budget.
     state["random-s0"].pop("run")
     (out / "cells.json").write_text(json.dumps(state))
-    assert paper.main([*argv, "--hours", "0.008"]) == 0
+    assert paper.main([*argv, "--hours", "0.008"]) == 2
+    assert "was started with --hours 0.004, this call gives 0.008" in capsys.readouterr().err
+    assert paper.main([*argv, "--hours", "0.004"]) == 0
     printed = capsys.readouterr().out
     assert "random-s0: continuing from its checkpoint" in printed
     assert "map-elites-s0: starting" not in printed
     resumed = paper.cell_figures(out / "runs" / "random-s0")
-    assert resumed["run_time_s"] > 0.004 * 3600 + 6
-    assert resumed["executions"] > first["executions"]
+    assert resumed["executions"] == first["executions"]  # at its budget already: nothing lost
 
     # The table: a row per variant with its numbers, the navigation row, the figures.
     table = (out / "paper.md").read_text()
