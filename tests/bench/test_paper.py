@@ -384,52 +384,45 @@ def test_a_second_call_on_a_folder_in_use_is_refused_and_runs_nothing(
     assert len(launched) == 1
 
 
-def test_a_table_keeps_one_compute_scale(tmp_path: Path, capsys, monkeypatch) -> None:
+# A table's cells share one calibration and one duration: another --hours would extend a
+# cut cell and leave a finished one as it was.
+@pytest.mark.parametrize(
+    ("flag", "key", "given", "default", "in_argv"),
+    [
+        ("--compute-scale", "compute_scale", 2.0, 2.95, "learner.compute_scale=2.0"),
+        ("--hours", "hours", 0.5, 2.0, "0.5h"),
+    ],
+)
+def test_a_table_keeps_one_compute_scale_and_duration(
+    tmp_path: Path, capsys, monkeypatch, flag: str, key: str, given: float, default: float,
+    in_argv: str,
+) -> None:  # fmt: skip
     paper = paper_module()
     launched: list[list[str]] = []
     monkeypatch.setattr(paper, "_stream", refusing(launched))
     out = tmp_path / "paper"
-    argv = ["--out", str(out), "--seeds", "2", "--variants", "random", "--mazes", "--damage", "0"]
-    assert paper.main([*argv, "--only-seeds", "0", "--compute-scale", "2.0"]) == 1
-    assert "learner.compute_scale=2.0" in launched[0]
-    assert json.loads((out / "cells.json").read_text())["random-s0"]["compute_scale"] == 2.0
+    argv = ["--out", str(out), "--seeds", "3", "--variants", "random", "--mazes", "--damage", "0"]
+    assert paper.main([*argv, "--only-seeds", "0", flag, str(given)]) == 1
+    assert in_argv in launched[0]
+    assert json.loads((out / "cells.json").read_text())["random-s0"][key] == given
     capsys.readouterr()
-    # Seed 1 at the default scale would make a table of two calibrations: refused.
+    # Seed 1 at the default would make a table of two: refused, nothing launched.
     assert paper.main([*argv, "--only-seeds", "1"]) == 2
     err = capsys.readouterr().err.strip()
     assert err == (
-        f"paper.py: error: random-s0 in {out / 'cells.json'} was started with --compute-scale "
-        "2.0, this call gives 2.95: give the same, or another --out"
+        f"paper.py: error: random-s0 in {out / 'cells.json'} was started with {flag} {given}, "
+        f"this call gives {default}: give the same, or another --out"
     )
     assert len(launched) == 1
-    assert paper.main([*argv, "--only-seeds", "1", "--compute-scale", "2.0"]) == 1
+    assert paper.main([*argv, "--only-seeds", "1", flag, str(given)]) == 1
     assert len(launched) == 2
-
-
-def test_a_table_keeps_one_duration(tmp_path: Path, capsys, monkeypatch) -> None:
-    # Another --hours would extend a cut cell and leave a finished one as it was.
-    paper = paper_module()
-    launched: list[list[str]] = []
-    monkeypatch.setattr(paper, "_stream", refusing(launched))
-    out = tmp_path / "paper"
-    argv = ["--out", str(out), "--seeds", "2", "--variants", "random", "--mazes", "--damage", "0"]
-    assert paper.main([*argv, "--only-seeds", "0", "--hours", "0.5"]) == 1
-    assert "0.5h" in launched[0]
-    assert json.loads((out / "cells.json").read_text())["random-s0"]["hours"] == 0.5
-    capsys.readouterr()
-    assert paper.main([*argv, "--only-seeds", "1"]) == 2
-    err = capsys.readouterr().err.strip()
-    assert err == (
-        f"paper.py: error: random-s0 in {out / 'cells.json'} was started with --hours 0.5, "
-        "this call gives 2.0: give the same, or another --out"
-    )
-    assert len(launched) == 1
-    # A cell recorded before the hours were (no "hours" in its entry) is not checked.
+    # A cell recorded before the key was (no entry for it) is not checked.
     state = json.loads((out / "cells.json").read_text())
-    del state["random-s0"]["hours"]
+    for cell in state.values():
+        del cell[key]
     (out / "cells.json").write_text(json.dumps(state))
-    assert paper.main([*argv, "--only-seeds", "1"]) == 1
-    assert len(launched) == 2
+    assert paper.main([*argv, "--only-seeds", "2"]) == 1
+    assert len(launched) == 3
 
 
 @pytest.mark.parametrize("text", ['{"random-s0": {"run": ', "[1, 2]", "\xff\xfe"])
