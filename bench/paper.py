@@ -46,9 +46,9 @@ cost makes the jobs the same at any scale, so stretching that time to fit 608 ex
 minutes because a retraining's cost grows with the buffer while the early runs are
 dominated by imagination. (Measured with ``model.mirror_augment`` off, the default until
 2026-12-18: with it every retraining is charged twice the transitions, so sequential
-RF-QD's duty cycle at 2.95 is lower: 0.34 over 2 h, seed 1, 2026-12-21. The default stays
-the paper's computer, calibrated on the paper's method; about 2.0 would give 0.42 with the
-mirror images, by rescaling that cell's time between executions.) It prints
+RF-QD's duty cycle at 2.95 is lower: 0.32-0.35 over 2 h in seeds 0-3, 2026-12-21. The
+default stays the paper's computer, calibrated on the paper's method; about 2.0 would give
+0.42 with the mirror images, by rescaling seed 1's time between executions.) It prints
 the share of run time spent executing recovery controllers too (the issue's target for
 RF-QD: at most 20 % over the 2 h).
 
@@ -746,7 +746,7 @@ def started_with_other_set(cells: list[Cell], args: argparse.Namespace, state: S
                 f"{cell.name} in {state.path} was started with --set {recorded or 'none'}, "
                 f"this call gives {args.run_set or 'none'}: give the same, or another --out"
             )
-        # Not recorded before 2026-12-21 (the scale) and 2026-12-22 (the hours): not checked.
+        # Neither was recorded before 2026-12-21: an entry without it is not checked.
         for key, flag, given in (("compute_scale", "--compute-scale", args.compute_scale),
                                  ("hours", "--hours", args.hours)):  # fmt: skip
             recorded_value = done.get(key)

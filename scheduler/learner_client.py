@@ -88,7 +88,6 @@ from scheduler.learner_messages import (
     candidates_from_block,
     delta_message,
     empty_candidates,
-    pose_message,
     selection_from_outcome,
 )
 from scheduler.learner_payloads import (
@@ -100,6 +99,7 @@ from scheduler.learner_payloads import (
     unpack_tagged,
 )
 from scheduler.learner_roster import LearnerRoster
+from scheduler.pose_tracking import pose_message
 
 __all__ = ["LearnerClient", "LearnerLostError", "LearnerState"]
 
@@ -729,7 +729,7 @@ class LearnerClient:
         self._prefetched = None
         if not (self.usable and self.algorithm.model_ready):
             return
-        job = msg.ShortlistJob(pose=pose_message(context), state=context.state.tolist())
+        job = msg.ShortlistJob(pose=pose_message(context.pose), state=context.state.tolist())
         entry = self._issue(job, _SERVICE, selection_cost_s(self.config))
         self._prefetched = (entry, np.asarray(running).copy(), self.algorithm.model_version)
 
@@ -775,7 +775,7 @@ class LearnerClient:
         self._prefetched = None
         if self.usable:
             job = msg.SelectJob(
-                purpose=purpose, pose=pose_message(context), state=context.state.tolist()
+                purpose=purpose, pose=pose_message(context.pose), state=context.state.tolist()
             )
             entry = self._issue(job, _SERVICE, selection_cost_s(self.config))
             try:

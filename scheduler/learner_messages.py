@@ -11,7 +11,6 @@ from __future__ import annotations
 import numpy as np
 
 from rfqd_rt import messages as msg
-from rfqd_rt.algorithm import Context
 from rfqd_rt.archive_mirror import ArchiveDelta
 from rfqd_rt.controller import GENOTYPE_DIM
 from rfqd_rt.imagination import Candidates
@@ -24,7 +23,6 @@ __all__ = [
     "delta_from_message",
     "delta_message",
     "empty_candidates",
-    "pose_message",
     "select_outcome",
     "selection_from_outcome",
 ]
@@ -123,9 +121,3 @@ def delta_from_message(message: msg.ArchiveDeltaMessage) -> ArchiveDelta:
         extras=np.array(message.extras, dtype=np.float64).reshape(-1, len(REAL_EXTRAS)),
         size=message.size,
     )
-
-
-def pose_message(context: Context) -> msg.PoseMessage:
-    """The robot's pose of ``context`` as the pose a select or shortlist job carries."""
-    p = context.pose
-    return msg.PoseMessage(x_m=p.x_m, y_m=p.y_m, yaw_rad=p.yaw_rad)

@@ -25,6 +25,14 @@ def refusing(launched: list[list[str]]):  # type: ignore[no-untyped-def]
     return refuse
 
 
+def paper_refusing(monkeypatch):  # type: ignore[no-untyped-def]
+    """The bench module with its cells refused (:func:`refusing`), and the commands list."""
+    paper = paper_module()
+    launched: list[list[str]] = []
+    monkeypatch.setattr(paper, "_stream", refusing(launched))
+    return paper, launched
+
+
 @pytest.mark.slow
 def test_cells_run_resume_and_fill_the_table(tmp_path: Path, capsys) -> None:
     paper = paper_module()
@@ -195,9 +203,7 @@ def test_bad_arguments_are_one_line_errors(capsys) -> None:
 def test_only_seeds_runs_those_cells_and_refuses_a_seed_outside_the_table(
     tmp_path: Path, capsys, monkeypatch
 ) -> None:
-    paper = paper_module()
-    launched: list[list[str]] = []
-    monkeypatch.setattr(paper, "_stream", refusing(launched))
+    paper, launched = paper_refusing(monkeypatch)
     argv = ["--out", str(tmp_path / "paper"), "--seeds", "4", "--variants", "random",
             "--mazes", "--damage", "0", "--only-seeds", "3", "1"]  # fmt: skip
     assert paper.main(argv) == 1  # the stand-in fails the cells it is given
@@ -363,9 +369,7 @@ def test_the_table_puts_the_papers_duty_cycle_beside_sequential_rfqds(
 def test_a_second_call_on_a_folder_in_use_is_refused_and_runs_nothing(
     tmp_path: Path, capsys, monkeypatch
 ) -> None:
-    paper = paper_module()
-    launched: list[list[str]] = []
-    monkeypatch.setattr(paper, "_stream", refusing(launched))
+    paper, launched = paper_refusing(monkeypatch)
     out = tmp_path / "paper"
     out.mkdir()
     argv = ["--out", str(out), "--seeds", "1", "--variants", "random", "--mazes", "--damage", "0"]
@@ -397,9 +401,7 @@ def test_a_table_keeps_one_compute_scale_and_duration(
     tmp_path: Path, capsys, monkeypatch, flag: str, key: str, given: float, default: float,
     in_argv: str,
 ) -> None:  # fmt: skip
-    paper = paper_module()
-    launched: list[list[str]] = []
-    monkeypatch.setattr(paper, "_stream", refusing(launched))
+    paper, launched = paper_refusing(monkeypatch)
     out = tmp_path / "paper"
     argv = ["--out", str(out), "--seeds", "3", "--variants", "random", "--mazes", "--damage", "0"]
     assert paper.main([*argv, "--only-seeds", "0", flag, str(given)]) == 1

@@ -20,7 +20,6 @@ from scheduler.learner_messages import (
     delta_from_message,
     delta_message,
     empty_candidates,
-    pose_message,
     select_outcome,
     selection_from_outcome,
 )
@@ -90,5 +89,7 @@ def test_an_archive_delta_round_trips() -> None:
 
 
 def test_the_pose_a_job_carries_is_the_contexts() -> None:
+    from scheduler.pose_tracking import pose_message  # the one conversion of a pose
+
     context = Context(pose=Pose2D(0.25, -0.5, 1.25), state=np.zeros(37))
-    assert pose_message(context) == msg.PoseMessage(x_m=0.25, y_m=-0.5, yaw_rad=1.25)
+    assert pose_message(context.pose) == msg.PoseMessage(x_m=0.25, y_m=-0.5, yaw_rad=1.25)
