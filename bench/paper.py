@@ -33,22 +33,19 @@ fitness against evaluations and against time, every cell overlaid), ``navigation
     .venv/bin/python bench/paper.py [--out runs/paper] [--seeds 4] [--hours 2] [--jobs N]
         [--variants rfqd-sequential rfqd-concurrent no-da no-recovery map-elites
                     random-recovery]
-        [--compute-scale 2.95] [--trials 5] [--set SECTION.KEY=VALUE] [--only-seeds S ...]
+        [--compute-scale 2.0] [--trials 5] [--set SECTION.KEY=VALUE] [--only-seeds S ...]
         [--table-only]
 
 ``learner.compute_scale`` should make sequential RF-QD stand for its training as the
 paper's robot did (duty cycle about 0.42, 600 executions in 2 h): the table prints each
 variant's duty cycle (the share of run time spent executing); scale up if sequential
-RF-QD's is above 0.42. The default, 2.95, is measured for 2 h: a sequential cell of 2 h at
-1.7 (seed 0) spent all its time between executions on charged compute, and the modelled
-cost makes the jobs the same at any scale, so stretching that time to fit 608 executions
-(duty 0.42) into 2 h gives 2.95. It is lower than ``bench/schedules.py``'s 5.42 for 10
-minutes because a retraining's cost grows with the buffer while the early runs are
-dominated by imagination. (Measured with ``model.mirror_augment`` off, the default until
-2026-12-18: with it every retraining is charged twice the transitions, so sequential
-RF-QD's duty cycle at 2.95 is lower: 0.32-0.35 over 2 h in seeds 0-3, 2026-12-21. The
-default stays the paper's computer, calibrated on the paper's method; about 2.0 would give
-0.42 with the mirror images, by rescaling seed 1's time between executions.) It prints
+RF-QD's is above 0.42. The default, 2.0, is measured for 2 h at today's defaults: sequential
+RF-QD's duty cycle 0.42 and 0.40 in seeds 0 and 1 (555 and 544 evaluations, 2026-12-21).
+Until then it was 2.95, fitted the same way before the mirror images
+(``model.mirror_augment``, on since 2026-12-18) doubled every retraining's transitions; at
+2.95 today's sequential RF-QD stands too long (0.32-0.35 in seeds 0-3). The scale is the
+robot computer's speed against this machine's modelled costs, so it is fitted to the
+method as it runs, as the paper's 0.42 was measured on the paper's. It prints
 the share of run time spent executing recovery controllers too (the issue's target for
 RF-QD: at most 20 % over the 2 h).
 
@@ -678,9 +675,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--variants", nargs="+", default=DEFAULT_VARIANTS, choices=VARIANTS)
     parser.add_argument("--jobs", type=int, default=max(1, (os.cpu_count() or 2) // 2))
     parser.add_argument(
-        "--compute-scale", type=float, default=2.95,
+        "--compute-scale", type=float, default=2.0,
         help="learner.compute_scale of every cell (default: sequential RF-QD's duty cycle is "
-        "the paper's 0.42 over 2 h, measured)",
+        "the paper's 0.42 over 2 h, measured: 0.40-0.42 in seeds 0-1)",
     )  # fmt: skip
     parser.add_argument("--trials", type=int, default=5, help="navigation trials per maze")
     parser.add_argument(

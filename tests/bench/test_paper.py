@@ -393,7 +393,7 @@ def test_a_second_call_on_a_folder_in_use_is_refused_and_runs_nothing(
 @pytest.mark.parametrize(
     ("flag", "key", "given", "default", "in_argv"),
     [
-        ("--compute-scale", "compute_scale", 2.0, 2.95, "learner.compute_scale=2.0"),
+        ("--compute-scale", "compute_scale", 2.95, 2.0, "learner.compute_scale=2.95"),
         ("--hours", "hours", 0.5, 2.0, "0.5h"),
     ],
 )
