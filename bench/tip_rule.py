@@ -17,7 +17,12 @@ counts fewer preemptions (on the two 2-hour concurrent cells with the crouch, 54
 at 0.5 rad and 0.25 s against 92 and 124 live): compare rules by ratio.
 
     .venv/bin/python bench/tip_rule.py RUN_DIR [RUN_DIR ...] [--min-tilt 0.5 0.6 0.7]
-        [--horizon 0.1 0.15 0.25] [--neighbours 0.1 0.2 0.3]
+        [--horizon 0.1 0.15 0.25] [--fast-tilt 0.35] [--fast-horizon 0 0.1]
+        [--neighbours 0.1 0.2 0.3]
+
+``--fast-horizon`` adds the fast tier (``watchdog.tip_fast_tilt_rad`` and
+``watchdog.tip_fast_horizon_s``) to every row: off (0) by default, so that a row is the
+one tier it names.
 
 ``--neighbours R...`` asks something else of a run recorded *with* the rule: are the
 controllers the watchdog stopped for tipping the robot alike? For each radius R, the
@@ -68,6 +73,7 @@ replayed, ``bench/tip_reaction.py``; the share preempted, replayed on those two 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import sys
 from dataclasses import dataclass
@@ -110,15 +116,18 @@ def _states_and_explorations(run: Path) -> tuple[list[dict], list[tuple[float, f
 
 def replay(
     config: ExperimentConfig, states: list[dict], windows: list[tuple[float, float]],
-    *, min_tilt_rad: float, horizon_s: float,
+    *, min_tilt_rad: float, horizon_s: float, fast_tilt_rad: float = 0.4,
+    fast_horizon_s: float = 0.0,
 ) -> Replayed:  # fmt: skip
-    """The rule with ``min_tilt_rad`` and ``horizon_s`` over the exploring ``windows``
-    (start, end in run time, s) of a run's ``states`` (its ``/state`` messages)."""
+    """The rule with ``min_tilt_rad`` and ``horizon_s`` (and the fast tier's
+    ``fast_tilt_rad`` and ``fast_horizon_s``; 0: off) over the exploring ``windows`` (start,
+    end in run time, s) of a run's ``states`` (its ``/state`` messages)."""
     dog = Watchdog(
         exploration_radius_m=1e6, recovery_radius_m=2e6, fall_tilt_rad=config.robot.fall_tilt_rad,
         mocap_stale_s=config.watchdog.mocap_stale_s, preempt_on_exploration_exit=False,
         max_coast_s=config.watchdog.max_coast_s, tip_min_tilt_rad=min_tilt_rad,
-        tip_horizon_s=horizon_s,
+        tip_horizon_s=horizon_s, tip_fast_tilt_rad=fast_tilt_rad,
+        tip_fast_horizon_s=fast_horizon_s,
     )  # fmt: skip
     times = np.array([s["time_s"] for s in states])
     preempted = falls = caught = 0
@@ -220,6 +229,14 @@ def main() -> None:
     parser.add_argument("--min-tilt", nargs="+", type=float, default=[0.5, 0.6, 0.7])
     parser.add_argument("--horizon", nargs="+", type=float, default=[0.1, 0.15, 0.25])
     parser.add_argument(
+        "--fast-tilt", nargs="+", type=float, default=[0.35],
+        help="the fast tier's watchdog.tip_fast_tilt_rad, one row each (rad)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--fast-horizon", nargs="+", type=float, default=[0.0],
+        help="the fast tier's watchdog.tip_fast_horizon_s, one row each (s; 0: off, the default)",
+    )  # fmt: skip
+    parser.add_argument(
         "--neighbours", nargs="+", type=float, metavar="RADIUS",
         help="instead: how executions near an earlier tipping one fared (genotype distance)",
     )  # fmt: skip
@@ -233,14 +250,19 @@ def main() -> None:
             continue
         states, windows = _states_and_explorations(run)
         print(f"{run}: {len(windows)} exploring executions, {len(states)} states")
-        print("| min tilt (rad) | horizon (s) | preempted | falls | caught |")
-        print("|---|---|---|---|---|")
-        for min_tilt in args.min_tilt:
-            for horizon in args.horizon:
-                r = replay(config, states, windows, min_tilt_rad=min_tilt, horizon_s=horizon)
-                share = 100 * r.preempted / max(1, r.explorations)
-                print(f"| {min_tilt} | {horizon} | {r.preempted} ({share:.1f} %) | {r.falls} | "
-                      f"{r.caught} |")  # fmt: skip
+        print("| min tilt (rad) | horizon (s) | fast tier (rad, s) | preempted | falls | caught |")
+        print("|---|---|---|---|---|---|")
+        for min_tilt, horizon, fast_tilt, fast_horizon in itertools.product(
+            args.min_tilt, args.horizon, args.fast_tilt, args.fast_horizon
+        ):
+            r = replay(
+                config, states, windows, min_tilt_rad=min_tilt, horizon_s=horizon,
+                fast_tilt_rad=fast_tilt, fast_horizon_s=fast_horizon,
+            )  # fmt: skip
+            share = 100 * r.preempted / max(1, r.explorations)
+            fast = f"{fast_tilt}, {fast_horizon}" if fast_horizon > 0 else "off"
+            print(f"| {min_tilt} | {horizon} | {fast} | {r.preempted} ({share:.1f} %) | "
+                  f"{r.falls} | {r.caught} |")  # fmt: skip
 
 
 if __name__ == "__main__":

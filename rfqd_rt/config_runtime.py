@@ -218,10 +218,28 @@ class WatchdogConfig:
     tip_horizon_s: float = key(
         0.4,
         "preempt (and stand) when the tilt, at its rate, would pass the fall limit within this "
-        "(s; 0: off; 0.4 since 2026-12-18: with tip_min_tilt_rad 0.5 it catches "
+        "(s; 0: off, but not the fast tier, watchdog.tip_fast_horizon_s; 0.4 since 2026-12-18: "
+        "with tip_min_tilt_rad 0.5 it catches "
         "tests/scheduler/test_runtime.py's flipping controller, and of 216 controllers two 2-hour "
         "concurrent runs stopped for tipping, replayed (bench/tip_reaction.py), none falls "
         "(0.25: 1); it preempts 7-9 % of those runs' exploring executions, 0.25 4-6 % "
+        "(bench/tip_rule.py))",
+        ge=0,
+    )
+    tip_fast_tilt_rad: float = key(
+        0.35,
+        "the fast tier of the tipping rule: a tilt above this rising towards "
+        "robot.fall_tilt_rad so fast that it would pass it within watchdog.tip_fast_horizon_s "
+        "is tipping too (rad)",
+        gt=0,
+    )
+    tip_fast_horizon_s: float = key(
+        0.1,
+        "the fast tier's horizon (s; 0: off; 0.1 since 2026-12-21, with tip_fast_tilt_rad 0.35: "
+        "6.5 rad/s or more; a 2-hour cell fell from a start the 0.5 rad tier caught at 0.53 rad; "
+        "replayed from standing (bench/tip_reaction.py) it falls caught at 0.51 rad, peaks at "
+        "0.87 rad caught at 0.42 and at 0.56 caught at 0.38 by this tier; over four 2-hour cells "
+        "it preempts 0-0.7 % of the exploring executions besides the other tier "
         "(bench/tip_rule.py))",
         ge=0,
     )

@@ -24,7 +24,8 @@ actions have been taken, or no controller can move without crossing a wall:
 
 The daemon's tilt rules hold in a trial too (:class:`scheduler.watchdog.Watchdog`, judged on
 every control tick): a body *tipping* (tilt above ``watchdog.tip_min_tilt_rad`` and, at its
-rate, past ``robot.fall_tilt_rad`` within ``watchdog.tip_horizon_s``) stops the action, the
+rate, past ``robot.fall_tilt_rad`` within ``watchdog.tip_horizon_s``, or the fast tier's
+``watchdog.tip_fast_tilt_rad`` and ``watchdog.tip_fast_horizon_s``) stops the action, the
 robot crouches for ``watchdog.tip_crouch_s`` and stands, and the trial goes on; that action
 is not learned, and neither its controller nor any within ``imagination.tip_ban_radius`` of
 its genotype is taken again in the trial (the daemon's ban). With

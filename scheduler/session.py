@@ -158,6 +158,8 @@ class Session:
             max_coast_s=config.watchdog.max_coast_s,
             tip_min_tilt_rad=config.watchdog.tip_min_tilt_rad,
             tip_horizon_s=config.watchdog.tip_horizon_s,
+            tip_fast_tilt_rad=config.watchdog.tip_fast_tilt_rad,
+            tip_fast_horizon_s=config.watchdog.tip_fast_horizon_s,
         )
         # Run time carried over from earlier segments of the run (resume).
         self._run_time_offset_s = resume.run_time_s if resume is not None else 0.0

@@ -15,7 +15,8 @@ The rules, in order:
    farther than ``estimator.jump_m``) stops: where the robot is is not known;
 1. a fall (tilt past ``robot.fall_tilt_rad``) stops; a body *tipping* (tilt above
    ``watchdog.tip_min_tilt_rad`` and, at its current rate, past the fall limit within
-   ``watchdog.tip_horizon_s``) preempts an exploring controller, the robot stands, and
+   ``watchdog.tip_horizon_s``; or, fast, above ``watchdog.tip_fast_tilt_rad`` and past it
+   within ``watchdog.tip_fast_horizon_s``) preempts an exploring controller, the robot stands, and
    that controller is never proposed again: a fall avoided rather than recorded (a
    recovery controller is an elite that was once executed whole: it is left to rule 1);
 2. leaving the recovery zone stops;
@@ -84,6 +85,8 @@ class Watchdog:
         max_coast_s: float = 0.05,
         tip_min_tilt_rad: float = 0.5,
         tip_horizon_s: float = 0.4,
+        tip_fast_tilt_rad: float = 0.35,
+        tip_fast_horizon_s: float = 0.1,
     ) -> None:
         if not 0.0 < exploration_radius_m < recovery_radius_m:
             raise ValueError(
@@ -98,6 +101,14 @@ class Watchdog:
         self.max_coast_s = max_coast_s
         self.tip_min_tilt_rad = tip_min_tilt_rad
         self.tip_horizon_s = tip_horizon_s
+        # Two tiers: a tilt rising towards the fall limit (0.5 rad, 0.4 s), and a tilt rising
+        # so fast (0.35 rad, 0.1 s: 6.5 rad/s or more) that waiting for 0.5 rad is too late: a
+        # 2-hour cell fell from a start caught at 0.53 rad; replayed from standing, 40 ms
+        # sooner (0.38 rad) it peaks at 0.56 rad (config key's doc; README, the watchdog).
+        self._tip_tiers = (
+            (tip_min_tilt_rad, tip_horizon_s),
+            (tip_fast_tilt_rad, tip_fast_horizon_s),
+        )
 
     @classmethod
     def tilt_rules(cls, config: ExperimentConfig) -> Watchdog:
@@ -113,7 +124,20 @@ class Watchdog:
             max_coast_s=config.watchdog.max_coast_s,
             tip_min_tilt_rad=config.watchdog.tip_min_tilt_rad,
             tip_horizon_s=config.watchdog.tip_horizon_s,
+            tip_fast_tilt_rad=config.watchdog.tip_fast_tilt_rad,
+            tip_fast_horizon_s=config.watchdog.tip_fast_horizon_s,
         )
+
+    def tipping_horizon_s(self, tilt_rad: float, tilt_rate_rad_s: float) -> float | None:
+        """The horizon (s) of the first tier that calls this tilt (rad) at this rate (rad/s)
+        tipping: above the tier's tilt and, at its rate, past the fall limit within its
+        horizon; ``None`` if neither does (a tier with horizon 0 is off)."""
+        rising_rad_s = max(0.0, tilt_rate_rad_s)
+        for min_tilt_rad, horizon_s in self._tip_tiers:
+            reach_rad = tilt_rad + rising_rad_s * horizon_s
+            if horizon_s > 0.0 and tilt_rad > min_tilt_rad and reach_rad > self.fall_tilt_rad:
+                return horizon_s
+        return None
 
     def judge_state(
         self,
@@ -149,13 +173,13 @@ class Watchdog:
                 SafetyCause.FALL,
                 f"fall: tilt {tilt_rad:.2f} rad > {self.fall_tilt_rad} rad",
             )
-        reach = tilt_rad + max(0.0, tilt_rate_rad_s) * self.tip_horizon_s
-        if exploring and tilt_rad > self.tip_min_tilt_rad and reach > self.fall_tilt_rad:
+        horizon_s = self.tipping_horizon_s(tilt_rad, tilt_rate_rad_s) if exploring else None
+        if horizon_s is not None:
             return SafetyVerdict(
                 SafetyAction.PREEMPT,
                 SafetyCause.TIPPING,
                 f"tipping: tilt {tilt_rad:.2f} rad rising {tilt_rate_rad_s:.1f} rad/s, past "
-                f"{self.fall_tilt_rad} rad within {self.tip_horizon_s} s",
+                f"{self.fall_tilt_rad} rad within {horizon_s} s",
             )
         if distance_from_centre_m > self.recovery_radius_m:
             return SafetyVerdict(

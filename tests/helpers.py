@@ -115,6 +115,15 @@ LATE_TIPPER = [
 ]  # fmt: skip
 
 
+# The controller the 2-hour sequential RF-QD cell at compute scale 2.0 (seed 0) fell from,
+# 2026-12-21: caught at 0.53 rad by the 0.5 rad tier, it passed the fall limit crouching.
+# Replayed from standing it rises at up to 6-7 rad/s from 0.3 rad: the fast tier's case.
+FAST_TIPPER = [
+    1.0, 0.0427, 0.5957, 0.9645, 0.2723, 0.3063, 1.0, 0.2649, 0.2701, 0.997, 0.065, 0.4248,
+    1.0, 0.8212, 0.9936, 0.9256, 0.6122, 0.5945, 0.9704, 1.0, 0.194, 0.9764, 0.8603, 0.19,
+]  # fmt: skip
+
+
 # The three above tip (and FALLER falls, LATE_TIPPER falls caught late) as recorded, jumping
 # to their first targets: the watchdog tests that replay them say so, whatever the default
 # of controller.ramp_s (ramped in, FALLER does not fall standing at once).

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from rfqd_rt.config import parse_config
-from tests.helpers import FALLER, FLIPPER, JUMP, LATE_TIPPER, bench_module
+from tests.helpers import FALLER, FAST_TIPPER, FLIPPER, JUMP, LATE_TIPPER, bench_module
 
 
 def _outcome(trial) -> tuple[bool, bool]:  # type: ignore[no-untyped-def]
@@ -26,7 +26,8 @@ def test_a_stopped_tip_a_fall_and_a_walk_are_told_apart() -> None:
     assert _outcome(walk) == (False, False)
     assert walk.peak_tilt_rad < 0.2
     off = dataclasses.replace(
-        stand, watchdog=dataclasses.replace(stand.watchdog, tip_horizon_s=0.0)
+        stand,
+        watchdog=dataclasses.replace(stand.watchdog, tip_horizon_s=0.0, tip_fast_horizon_s=0.0),
     )
     assert _outcome(tip.replay_one(off, np.array(FLIPPER))) == (False, True)  # no rule: it falls
     counted = tip.replay_from_standing(stand, [np.array(FLIPPER), np.array(FALLER)])
@@ -57,3 +58,16 @@ def test_the_default_horizon_catches_a_tip_the_crouch_could_not_save_from_a_shor
     )
     fell = tip.replay_one(late, np.array(LATE_TIPPER))
     assert _outcome(fell) == (True, True)  # the horizon before 2026-12-18
+
+
+def test_the_fast_tier_catches_a_fast_tip_in_time_that_the_slow_tier_catches_too_late() -> None:
+    tip = bench_module("tip_reaction")
+    config = parse_config("", [JUMP])
+    assert config.watchdog.tip_fast_horizon_s > 0
+    saved = tip.replay_one(config, np.array(FAST_TIPPER))
+    assert _outcome(saved) == (True, False)
+    assert saved.peak_tilt_rad < 0.8
+    slow_only = dataclasses.replace(
+        config, watchdog=dataclasses.replace(config.watchdog, tip_fast_horizon_s=0.0)
+    )
+    assert _outcome(tip.replay_one(slow_only, np.array(FAST_TIPPER))) == (True, True)

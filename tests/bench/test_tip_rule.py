@@ -26,7 +26,7 @@ def test_falls_wobbles_and_steady_walks_are_told_apart() -> None:
         states(0.0, [0.1, 0.2, 0.3], [0.0, 0.5, 0.5])  # steady: never preempted
         + states(10.0, [0.3, 0.55, 0.4], [1.0, 2.5, -3.0])  # a wobble it would preempt
         + states(20.0, [0.3, 0.6, 0.9, 1.2], [2.0, 3.0, 3.0, 3.0])  # a fall, caught first
-        + states(30.0, [0.2, 1.1], [0.0, 25.0])  # a fall too fast for it
+        + states(30.0, [0.2, 0.45, 1.1], [0.0, 15.0, 25.0])  # a fall too fast for it
         + states(40.0, [0.3, 0.8, 0.9], [0.0, 3.0, 3.0])  # not exploring: not counted
     )  # fmt: skip
     explorations = [(0.0, 5.0), (10.0, 15.0), (20.0, 25.0), (30.0, 35.0)]
@@ -39,6 +39,10 @@ def test_falls_wobbles_and_steady_walks_are_told_apart() -> None:
     # Off (horizon 0): nothing is preempted, the falls are only counted.
     off = tip.replay(config, recorded, explorations, min_tilt_rad=0.5, horizon_s=0.0)
     assert (off.preempted, off.falls, off.caught) == (0, 2, 0)
+    # The fast tier (0.4 rad, 0.1 s: 6 rad/s and more) catches the fall too fast for it.
+    fast = tip.replay(config, recorded, explorations, min_tilt_rad=0.5, horizon_s=0.25,
+                      fast_tilt_rad=0.4, fast_horizon_s=0.1)  # fmt: skip
+    assert (fast.preempted, fast.falls, fast.caught) == (3, 2, 2)
 
 
 def test_executions_near_an_earlier_tipper_are_counted_apart() -> None:

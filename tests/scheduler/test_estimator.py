@@ -158,6 +158,8 @@ def test_the_false_fall_fixture_gives_no_stop_and_an_honest_tilt() -> None:
         preempt_on_exploration_exit=True, max_coast_s=config.watchdog.max_coast_s,
         tip_min_tilt_rad=config.watchdog.tip_min_tilt_rad,
         tip_horizon_s=0.25,  # on, as tuned to catch the flipping controller of test_runtime
+        tip_fast_tilt_rad=config.watchdog.tip_fast_tilt_rad,
+        tip_fast_horizon_s=config.watchdog.tip_fast_horizon_s,
     )  # fmt: skip
     worst = 0.0
     for f in frames:

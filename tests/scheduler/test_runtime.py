@@ -219,10 +219,12 @@ def test_a_driver_fault_stops_the_robot_in_a_safe_pose() -> None:
 
 
 def test_a_real_fall_stops_the_robot_and_ends_the_run() -> None:
-    # Without the tipping rule (horizon 0): the fall itself is what is tested here.
+    # Without the tipping rule (both tiers' horizons 0): the fall itself is tested here.
     config = parse_config(
-        "", ["run.variant=random", "run.evaluations=3", "watchdog.tip_horizon_s=0"]
-    )
+        "",
+        ["run.variant=random", "run.evaluations=3", "watchdog.tip_horizon_s=0",
+         "watchdog.tip_fast_horizon_s=0"],
+    )  # fmt: skip
     truth: list[tuple[float, float]] = []
 
     class Falls(RFQD):

@@ -75,7 +75,7 @@ def test_radii_are_checked() -> None:
 def test_a_body_tipping_towards_a_fall_is_preempted_while_exploring(
     tilt: float, rate: float, action: SafetyAction
 ) -> None:
-    w = dog(fall_tilt_rad=1.0, tip_min_tilt_rad=0.5, tip_horizon_s=0.25)
+    w = dog(fall_tilt_rad=1.0, tip_min_tilt_rad=0.5, tip_horizon_s=0.25, tip_fast_horizon_s=0.0)
     verdict = w.judge_state(
         distance_from_centre_m=0.1, tilt_rad=tilt, exploring=True, tilt_rate_rad_s=rate
     )
@@ -86,6 +86,36 @@ def test_a_body_tipping_towards_a_fall_is_preempted_while_exploring(
     # A recovery controller (an elite once executed whole) is left to the fall rule.
     assert recovering.action is (SafetyAction.STOP if action is SafetyAction.STOP
                                  else SafetyAction.NONE)  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("tilt", "rate", "action", "horizon_s"),
+    [
+        (0.45, 6.0, SafetyAction.PREEMPT, 0.1),  # 0.45 + 6 x 0.1 = 1.05: too fast to wait
+        (0.45, 5.0, SafetyAction.NONE, None),  # reaches 0.95 in 0.1 s: the slow tier's wait
+        (0.39, 50.0, SafetyAction.NONE, None),  # below the fast tier's tilt, however fast
+        (0.6, 2.0, SafetyAction.PREEMPT, 0.25),  # the slow tier, as without the fast one
+    ],
+)
+def test_a_tilt_rising_fast_is_tipping_before_the_slow_tiers_tilt(
+    tilt: float, rate: float, action: SafetyAction, horizon_s: float | None
+) -> None:
+    w = dog(fall_tilt_rad=1.0, tip_min_tilt_rad=0.5, tip_horizon_s=0.25,
+            tip_fast_tilt_rad=0.4, tip_fast_horizon_s=0.1)  # fmt: skip
+    verdict = w.judge_state(
+        distance_from_centre_m=0.1, tilt_rad=tilt, exploring=True, tilt_rate_rad_s=rate
+    )
+    assert verdict.action is action
+    assert w.tipping_horizon_s(tilt, rate) == horizon_s
+    if horizon_s is not None:
+        assert verdict.detail.endswith(f"within {horizon_s} s")  # which tier, in words
+    # Each tier's horizon 0 turns that tier off, and only that one.
+    fast_off = dog(fall_tilt_rad=1.0, tip_min_tilt_rad=0.5, tip_horizon_s=0.25,
+                   tip_fast_tilt_rad=0.4, tip_fast_horizon_s=0.0)  # fmt: skip
+    assert (fast_off.tipping_horizon_s(tilt, rate) is None) is (horizon_s != 0.25)
+    slow_off = dog(fall_tilt_rad=1.0, tip_min_tilt_rad=0.5, tip_horizon_s=0.0,
+                   tip_fast_tilt_rad=0.4, tip_fast_horizon_s=0.1)  # fmt: skip
+    assert slow_off.tipping_horizon_s(tilt, rate) == (0.1 if horizon_s == 0.1 else None)
 
 
 def test_the_tilt_rate_is_the_derivative_of_the_tilt() -> None:
