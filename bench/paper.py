@@ -40,8 +40,9 @@ fitness against evaluations and against time, every cell overlaid), ``navigation
 paper's robot did (duty cycle about 0.42, 600 executions in 2 h): the table prints each
 variant's duty cycle (the share of run time spent executing); scale up if sequential
 RF-QD's is above 0.42. The default, 2.0, is measured for 2 h at today's defaults: sequential
-RF-QD's duty cycle 0.42, 0.40 and 0.42 in seeds 0-2 (555, 544 and 605 evaluations,
-2026-12-21; seed 0 fell at 1.94 h, a start too fast for the watchdog: the README says how).
+RF-QD's duty cycle 0.42, 0.40, 0.42 and 0.42 in seeds 0-3 (555, 544, 605 and 590
+evaluations, 2026-12-21; seed 0 fell at 1.94 h, a start too fast for the watchdog, which
+since has a fast tier, ``watchdog.tip_fast_horizon_s``: the README says how).
 Until then it was 2.95, fitted the same way before the mirror images
 (``model.mirror_augment``, on since 2026-12-18) doubled every retraining's transitions; at
 2.95 today's sequential RF-QD stands too long (0.32-0.35 in seeds 0-3). The scale is the
@@ -678,7 +679,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument(
         "--compute-scale", type=float, default=2.0,
         help="learner.compute_scale of every cell (default: sequential RF-QD's duty cycle is "
-        "the paper's 0.42 over 2 h, measured: 0.40-0.42 in seeds 0-2)",
+        "the paper's 0.42 over 2 h, measured: 0.40-0.42 in seeds 0-3)",
     )  # fmt: skip
     parser.add_argument("--trials", type=int, default=5, help="navigation trials per maze")
     parser.add_argument(
