@@ -47,27 +47,21 @@ def test_the_default_crouch_saves_the_controller_standing_fell_from() -> None:
         tip.replay_from_standing(config, [])
 
 
-def test_the_default_horizon_catches_a_tip_the_crouch_could_not_save_from_a_shorter_one() -> None:
+@pytest.mark.parametrize(
+    ("genotype", "weaker"),
+    [
+        (LATE_TIPPER, {"tip_horizon_s": 0.25}),  # the horizon before 2026-12-18
+        (FAST_TIPPER, {"tip_fast_horizon_s": 0.0}),  # without the fast tier (2026-12-21)
+    ],
+    ids=["horizon", "fast tier"],
+)
+def test_the_default_rule_catches_in_time_a_tip_a_weaker_one_catches_too_late(
+    genotype: list[float], weaker: dict[str, float]
+) -> None:
     tip = bench_module("tip_reaction")
     config = parse_config("", [JUMP])
-    saved = tip.replay_one(config, np.array(LATE_TIPPER))
+    saved = tip.replay_one(config, np.array(genotype))
     assert _outcome(saved) == (True, False)
     assert saved.peak_tilt_rad < 0.8
-    late = dataclasses.replace(
-        config, watchdog=dataclasses.replace(config.watchdog, tip_horizon_s=0.25)
-    )
-    fell = tip.replay_one(late, np.array(LATE_TIPPER))
-    assert _outcome(fell) == (True, True)  # the horizon before 2026-12-18
-
-
-def test_the_fast_tier_catches_a_fast_tip_in_time_that_the_slow_tier_catches_too_late() -> None:
-    tip = bench_module("tip_reaction")
-    config = parse_config("", [JUMP])
-    assert config.watchdog.tip_fast_horizon_s > 0
-    saved = tip.replay_one(config, np.array(FAST_TIPPER))
-    assert _outcome(saved) == (True, False)
-    assert saved.peak_tilt_rad < 0.8
-    slow_only = dataclasses.replace(
-        config, watchdog=dataclasses.replace(config.watchdog, tip_fast_horizon_s=0.0)
-    )
-    assert _outcome(tip.replay_one(slow_only, np.array(FAST_TIPPER))) == (True, True)
+    late = dataclasses.replace(config, watchdog=dataclasses.replace(config.watchdog, **weaker))
+    assert _outcome(tip.replay_one(late, np.array(genotype))) == (True, True)  # caught, fell
