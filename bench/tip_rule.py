@@ -116,7 +116,7 @@ def _states_and_explorations(run: Path) -> tuple[list[dict], list[tuple[float, f
 
 def replay(
     config: ExperimentConfig, states: list[dict], windows: list[tuple[float, float]],
-    *, min_tilt_rad: float, horizon_s: float, fast_tilt_rad: float = 0.4,
+    *, min_tilt_rad: float, horizon_s: float, fast_tilt_rad: float = 0.35,
     fast_horizon_s: float = 0.0,
 ) -> Replayed:  # fmt: skip
     """The rule with ``min_tilt_rad`` and ``horizon_s`` (and the fast tier's
