@@ -146,20 +146,11 @@ class Session:
             self.estimator, self.bus, self.clock,
             origin=resume.frame_origin if resume is not None else None,
         )  # fmt: skip
-        z = config.zones
-        self.watchdog = Watchdog(
-            exploration_radius_m=z.exploration_radius_m,
-            recovery_radius_m=z.recovery_radius_m,
-            fall_tilt_rad=config.robot.fall_tilt_rad,
-            mocap_stale_s=config.watchdog.mocap_stale_s,
+        self.watchdog = Watchdog.from_config(
+            config,
             preempt_on_exploration_exit=(
                 config.watchdog.preempt_on_exploration_exit and algorithm.spec.uses_recovery
             ),
-            max_coast_s=config.watchdog.max_coast_s,
-            tip_min_tilt_rad=config.watchdog.tip_min_tilt_rad,
-            tip_horizon_s=config.watchdog.tip_horizon_s,
-            tip_fast_tilt_rad=config.watchdog.tip_fast_tilt_rad,
-            tip_fast_horizon_s=config.watchdog.tip_fast_horizon_s,
         )
         # Run time carried over from earlier segments of the run (resume).
         self._run_time_offset_s = resume.run_time_s if resume is not None else 0.0

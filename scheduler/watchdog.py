@@ -99,8 +99,6 @@ class Watchdog:
         self.mocap_stale_s = mocap_stale_s
         self.preempt_on_exploration_exit = preempt_on_exploration_exit
         self.max_coast_s = max_coast_s
-        self.tip_min_tilt_rad = tip_min_tilt_rad
-        self.tip_horizon_s = tip_horizon_s
         # Two tiers: a tilt rising towards the fall limit (0.5 rad, 0.4 s), and a tilt rising
         # so fast (0.35 rad, 0.1 s: 6.5 rad/s or more) that waiting for 0.5 rad is too late: a
         # 2-hour cell fell from a start caught at 0.53 rad; replayed from standing, 40 ms
@@ -111,22 +109,31 @@ class Watchdog:
         )
 
     @classmethod
-    def tilt_rules(cls, config: ExperimentConfig) -> Watchdog:
-        """The watchdog of ``config`` for a robot judged on its tilt alone (a fall, tipping):
-        judged with ``distance_from_centre_m=0`` (a maze, an open floor), it never acts on
-        the zones; an exploration exit never preempts."""
+    def from_config(
+        cls, config: ExperimentConfig, *, preempt_on_exploration_exit: bool
+    ) -> Watchdog:
+        """The watchdog of ``config``'s zones, fall limit, mocap freshness and tipping rule;
+        whether an exploration exit preempts is the caller's (it depends on the variant)."""
+        w = config.watchdog
         return cls(
             exploration_radius_m=config.zones.exploration_radius_m,
             recovery_radius_m=config.zones.recovery_radius_m,
             fall_tilt_rad=config.robot.fall_tilt_rad,
-            mocap_stale_s=config.watchdog.mocap_stale_s,
-            preempt_on_exploration_exit=False,
-            max_coast_s=config.watchdog.max_coast_s,
-            tip_min_tilt_rad=config.watchdog.tip_min_tilt_rad,
-            tip_horizon_s=config.watchdog.tip_horizon_s,
-            tip_fast_tilt_rad=config.watchdog.tip_fast_tilt_rad,
-            tip_fast_horizon_s=config.watchdog.tip_fast_horizon_s,
+            mocap_stale_s=w.mocap_stale_s,
+            preempt_on_exploration_exit=preempt_on_exploration_exit,
+            max_coast_s=w.max_coast_s,
+            tip_min_tilt_rad=w.tip_min_tilt_rad,
+            tip_horizon_s=w.tip_horizon_s,
+            tip_fast_tilt_rad=w.tip_fast_tilt_rad,
+            tip_fast_horizon_s=w.tip_fast_horizon_s,
         )
+
+    @classmethod
+    def tilt_rules(cls, config: ExperimentConfig) -> Watchdog:
+        """The watchdog of ``config`` for a robot judged on its tilt alone (a fall, tipping):
+        judged with ``distance_from_centre_m=0`` (a maze, an open floor), it never acts on
+        the zones; an exploration exit never preempts."""
+        return cls.from_config(config, preempt_on_exploration_exit=False)
 
     def tipping_horizon_s(self, tilt_rad: float, tilt_rate_rad_s: float) -> float | None:
         """The horizon (s) of the first tier that calls this tilt (rad) at this rate (rad/s)
