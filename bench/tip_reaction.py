@@ -47,7 +47,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))  # its sibling tip_rule.py reads the recordings
 
-from tip_rule import exploring_records  # noqa: E402
+from tip_rule import exploring_records, recordings  # noqa: E402
 
 from drivers.sim_mocap import SimulatedMocap  # noqa: E402
 from drivers.sim_qutee import QuteeSimulation, SimulatedQutee  # noqa: E402
@@ -184,8 +184,10 @@ def main() -> None:
                         "(repeatable)")  # fmt: skip
     args = parser.parse_args()
     for run in args.runs:
-        if not (run / "run.mcap").is_file():
-            parser.error(f"{run}: no run.mcap (a run folder with its recording is needed)")
+        try:
+            recordings(run)
+        except FileNotFoundError as err:
+            parser.error(str(err))
     if args.limit < 0:
         parser.error(f"--limit {args.limit}: must be >= 0")
     genotypes = [g for run in args.runs for g in tipping_controllers(run)]

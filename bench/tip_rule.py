@@ -85,6 +85,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from replay.recorder import read_recording  # noqa: E402
+from replay.run_directory import RunDirectory  # noqa: E402
 from rfqd_rt.config import ExperimentConfig, parse_config  # noqa: E402
 from rfqd_rt.imagination import near_any  # noqa: E402
 from scheduler.watchdog import SafetyCause, Watchdog  # noqa: E402
@@ -98,19 +99,52 @@ class Replayed:
     caught: int  # of those, preempted before
 
 
+def recordings(run: Path) -> list[Path]:
+    """``run``'s recordings in segment order: ``run.mcap``, then a resumed run's
+    ``run-2.mcap``...
+
+    Raises:
+        FileNotFoundError: ``run`` is not a run folder, or holds no recording.
+    """
+    segments = RunDirectory.existing(run).segments()
+    if not segments:
+        raise FileNotFoundError(f"{run}: no run.mcap (a run folder with its recording is needed)")
+    return segments
+
+
+def recorded_segments(run: Path, topics: tuple[str, ...]) -> list[list[tuple[str, dict]]]:
+    """Each of ``run``'s :func:`recordings`: its messages on ``topics`` (names below
+    ``rfqd/<robot>/``) as (topic, parsed JSON).
+
+    One list per segment, because a resumed segment's run time starts again from 0.
+
+    Raises:
+        FileNotFoundError: as :func:`recordings`.
+    """
+    wanted = tuple(f"/{t}" for t in topics)
+    found = []
+    for segment in recordings(run):
+        rec = read_recording(segment, keep=lambda k: k.endswith(wanted), attachments=False)
+        found.append([(m.key.rsplit("/", 1)[-1], json.loads(m.data)) for m in rec.messages])
+    return found
+
+
 def _states_and_explorations(run: Path) -> tuple[list[dict], list[tuple[float, float]]]:
-    rec = read_recording(
-        run / "run.mcap",
-        keep=lambda k: k.endswith("/state") or k.endswith("/episode"),
-        attachments=False,
-    )
+    """``run``'s ``/state`` messages and its exploring executions' (start, end) in run time,
+    every segment's: a later segment's times are shifted past the one before, whose run
+    time they would otherwise repeat."""
     states, windows = [], []
-    for m in rec.messages:
-        data = json.loads(m.data)
-        if m.key.endswith("/state"):
-            states.append(data)
-        elif data["mode"] == "explore":
-            windows.append((data["start_s"], data["end_s"]))
+    offset_s = 0.0
+    for messages in recorded_segments(run, ("state", "episode")):
+        last_s = 0.0
+        for topic, data in messages:
+            if topic == "state":
+                states.append({**data, "time_s": data["time_s"] + offset_s})
+                last_s = max(last_s, data["time_s"])
+            elif data["mode"] == "explore":
+                windows.append((data["start_s"] + offset_s, data["end_s"] + offset_s))
+                last_s = max(last_s, data["end_s"])
+        offset_s += last_s + 1.0  # past the segment's last state and execution
     return states, windows
 
 
@@ -162,29 +196,25 @@ class Neighbourhood:
 def exploring_records(run: Path) -> list[dict]:
     """Each exploring execution of ``run`` in order: genotype, tipped (the watchdog stopped
     it for tipping the robot) and added (to the archive)."""
-    rec = read_recording(
-        run / "run.mcap",
-        keep=lambda k: k.endswith("/episode") or k.endswith("/safety"),
-        attachments=False,
-    )
-    episodes, tip_times = [], []
-    for m in rec.messages:
-        data = json.loads(m.data)
-        if m.key.endswith("/episode"):
-            episodes.append(data)
-        elif data.get("event") == "preemption" and data["cause"].startswith("tipping"):
-            tip_times.append(data["time_s"])
-    times = np.array(tip_times)
-    return [
-        {
-            "genotype": np.array(e["genotype"]),
-            "tipped": e["outcome"] == "preempted"
-            and bool(np.any((times >= e["start_s"]) & (times <= e["end_s"] + 0.2))),
-            "added": e["verdict"] in ("added", "replaced"),
-        }
-        for e in episodes
-        if e["mode"] == "explore"
-    ]
+    records = []
+    for messages in recorded_segments(run, ("episode", "safety")):
+        episodes = [data for topic, data in messages if topic == "episode"]
+        tip_times = np.array([
+            data["time_s"] for topic, data in messages
+            if topic == "safety" and data.get("event") == "preemption"
+            and data["cause"].startswith("tipping")
+        ])  # fmt: skip
+        records += [
+            {
+                "genotype": np.array(e["genotype"]),
+                "tipped": e["outcome"] == "preempted"
+                and bool(np.any((tip_times >= e["start_s"]) & (tip_times <= e["end_s"] + 0.2))),
+                "added": e["verdict"] in ("added", "replaced"),
+            }
+            for e in episodes
+            if e["mode"] == "explore"
+        ]
+    return records
 
 
 def neighbourhood(records: list[dict], radius: float) -> Neighbourhood:
@@ -243,8 +273,10 @@ def main() -> None:
     args = parser.parse_args()
     config = parse_config("", [])
     for run in args.runs:
-        if not (run / "run.mcap").is_file():
-            parser.error(f"{run}: no run.mcap (a run folder with its recording is needed)")
+        try:
+            recordings(run)
+        except FileNotFoundError as err:
+            parser.error(str(err))
         if args.neighbours:
             print_neighbourhoods(run, args.neighbours)
             continue

@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
-import numpy as np
+import json
+from pathlib import Path
 
+import numpy as np
+import pytest
+
+from replay.recorder import McapRecorder
 from rfqd_rt.config import ExperimentConfig
 from tests.helpers import bench_module
 
@@ -65,3 +70,54 @@ def test_executions_near_an_earlier_tipper_are_counted_apart() -> None:
     # A smaller radius: the third is 0.10 from the second tipper, no longer near.
     small = tip.neighbourhood(records, 0.08)
     assert (small.near, small.near_tipped, small.near_added) == (1, 1, 0)
+
+
+def _write_segment(path: Path, messages: list[tuple[str, dict]]) -> None:
+    recorder = McapRecorder(path)
+    for topic, data in messages:
+        t = data.get("time_s", data.get("end_s", 0.0))
+        recorder.record(f"rfqd/qutee/{topic}", json.dumps(data).encode(), schema_name=topic,
+                        schema="{}", log_time_s=t, publish_time_s=t)  # fmt: skip
+    recorder.close()
+
+
+def test_a_resumed_runs_segments_are_all_read(tmp_path: Path) -> None:
+    """A resumed run records ``run-2.mcap`` with its run time from 0 again: both segments
+    count, and the second's states are matched to its own executions, not the first's."""
+    tip = tip_rule_module()
+    (tmp_path / "config.toml").write_text("")
+
+    def episode(start_s: float, outcome: str, genotype_first: float) -> dict:
+        return {
+            "mode": "explore", "start_s": start_s, "end_s": start_s + 5.0, "outcome": outcome,
+            "verdict": "added", "genotype": [genotype_first] * 24,
+        }  # fmt: skip
+
+    def state(time_s: float, tilt: float, rate: float) -> tuple[str, dict]:
+        return ("state", {"time_s": time_s, "tilt_rad": tilt, "tilt_rate_rad_s": rate,
+                          "coasting_s": 0.0})  # fmt: skip
+
+    tipping = {"event": "preemption", "cause": "tipping: 0.6 rad", "time_s": 12.0}
+    _write_segment(tmp_path / "run.mcap", [
+        state(1.0, 0.1, 0.0), ("episode", episode(1.0, "completed", 0.1)),
+        state(11.0, 0.3, 0.5), ("episode", episode(11.0, "completed", 0.2)),
+    ])  # fmt: skip
+    _write_segment(tmp_path / "run-2.mcap", [  # the same run times again
+        state(11.0, 0.6, 3.0), ("safety", tipping), ("episode", episode(11.0, "preempted", 0.3)),
+    ])  # fmt: skip
+    states, windows = tip._states_and_explorations(tmp_path)
+    assert len(states) == 3
+    assert len(windows) == 3
+    r = tip.replay(ExperimentConfig(), states, windows, min_tilt_rad=0.5, horizon_s=0.4)
+    assert (r.explorations, r.preempted) == (3, 1)  # the tipping state is the 2nd segment's
+    records = tip.exploring_records(tmp_path)
+    assert [rec["tipped"] for rec in records] == [False, False, True]
+
+
+def test_a_folder_without_a_recording_is_refused(tmp_path: Path) -> None:
+    tip = tip_rule_module()
+    with pytest.raises(FileNotFoundError, match="not a run directory"):
+        tip.recordings(tmp_path)
+    (tmp_path / "config.toml").write_text("")
+    with pytest.raises(FileNotFoundError, match=r"no run\.mcap"):
+        tip.recordings(tmp_path)
