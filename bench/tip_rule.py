@@ -3,14 +3,15 @@
 The rule (:mod:`scheduler.watchdog`, rule 1) preempts an exploring controller when the tilt
 is above ``watchdog.tip_min_tilt_rad`` and, at its current rate, would pass
 ``robot.fall_tilt_rad`` within ``watchdog.tip_horizon_s``. Its cost is the executions it
-cuts short that would not have fallen; its worth, the falls it cuts short in time. Both
-can be read off a run's recording: the ``/state`` the watchdog judged are in ``run.mcap``
-(tilt, tilt rate, how long the estimate coasted; thinned, below), and every ``/episode``
-says when an execution ran and whether it explored. This replays each exploring execution's states
-through :class:`scheduler.watchdog.Watchdog` itself, for each ``(min tilt, horizon)``, and
-counts the executions it would have preempted and, of those whose tilt went past the fall
-limit, how many it would have preempted first (a *caught* fall). What the robot would have
-done after a preemption is not replayed: the robot stands, and the run goes on otherwise.
+cuts short that would not have fallen; its worth, the falls it cuts short in time. Both can
+be read off a run's recording: the ``/state`` the watchdog judged are in ``run.mcap`` and a
+resumed run's ``run-2.mcap``... (tilt, tilt rate, how long the estimate coasted; thinned,
+below), and every ``/episode`` says when an execution ran and whether it explored. This
+replays each exploring execution's states through :class:`scheduler.watchdog.Watchdog`
+itself, for each ``(min tilt, horizon)``, and counts the executions it would have preempted
+and, of those whose tilt went past the fall limit, how many it would have preempted first
+(a *caught* fall). What the robot would have done after a preemption is not replayed: the
+robot stands, and the run goes on otherwise.
 The recording keeps 25 of the 100 ``/state`` per second the watchdog judges
 (``recording.rates``), so the replay sees fewer tipping states than the live rule did and
 counts fewer preemptions (on the two 2-hour concurrent cells with the crouch, 54 and 83
