@@ -42,7 +42,8 @@ variant's duty cycle (the share of run time spent executing); scale up if sequen
 RF-QD's is above 0.42. The default, 2.0, is measured for 2 h at today's defaults: sequential
 RF-QD's duty cycle 0.42, 0.40, 0.42 and 0.42 in seeds 0-3 (555, 544, 605 and 590
 evaluations, 2026-12-21; seed 0 fell at 1.94 h, a start too fast for the watchdog, which
-since has a fast tier, ``watchdog.tip_fast_horizon_s``: the README says how).
+since has a fast tier, ``watchdog.tip_fast_horizon_s``; with it the four seeds ran again:
+duty cycle 0.43, 0.40, 0.41 and 0.42, 570, 534, 577 and 598 evaluations, no fall).
 Until then it was 2.95, fitted the same way before the mirror images
 (``model.mirror_augment``, on since 2026-12-18) doubled every retraining's transitions; at
 2.95 today's sequential RF-QD stands too long (0.32-0.35 in seeds 0-3). The scale is the

@@ -240,7 +240,8 @@ class WatchdogConfig:
         "replayed from standing (bench/tip_reaction.py) it falls caught at 0.51 rad, peaks at "
         "0.87 rad caught at 0.42 and at 0.56 caught at 0.38 by this tier; over four 2-hour cells "
         "it preempts 0-0.7 % of the exploring executions besides the other tier "
-        "(bench/tip_rule.py))",
+        "(bench/tip_rule.py); with it the four seeds' 2-hour sequential cells at compute scale "
+        "2.0 did not fall, 1 of 4 without)",
         ge=0,
     )
     tip_crouch_s: float = key(
