@@ -24,6 +24,11 @@ choice also says whether it makes progress at all (ends nearer the centre than t
 now): when it does not, repeating it would only walk the robot out, and the caller
 (:mod:`rfqd_rt.algorithm`) tries a new controller instead.
 
+Elites the caller says not to run now (``excluded``: with a model, those it predicts would
+tip the robot from its state) are not picked as the first step; they may still be a pair's
+second, which is judged again from the state it starts in. The elites worth asking the
+model about are :meth:`RecoveryPolicy.first_steps`: the only ones the choice can pick.
+
 Controller update (after each recovery execution): the executed controller's stored
 fitness, descriptor and heading change are blended with what was just measured,
 ``f = (1 - a) f + a f'`` and ``b = (1 - a) b + a b'`` (the heading along the shorter way
@@ -41,7 +46,7 @@ import numpy as np
 from rfqd_rt.archive import AddResult, UnstructuredArchive
 from rfqd_rt.pose import Pose2D, wrap_angle
 
-__all__ = ["Mode", "RecoveryChoice", "RecoveryPolicy", "update_controller"]
+__all__ = ["MAX_FIRST_STEPS", "Mode", "RecoveryChoice", "RecoveryPolicy", "update_controller"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -92,24 +97,52 @@ class RecoveryPolicy:
             self.mode = Mode.RECOVER  # back inside the ring, not yet past the buffer
         return self.mode
 
-    def choose(self, pose: Pose2D, archive: UnstructuredArchive) -> RecoveryChoice:
-        """The elite to execute next (module docstring)."""
+    def first_steps(self, pose: Pose2D, archive: UnstructuredArchive) -> np.ndarray:
+        """(m,) positions in ``archive`` of the elites :meth:`choose` may pick from ``pose``
+        (the ones whose own end is nearest the centre, at most 256): what is worth asking
+        the model about before choosing."""
+        dist1 = np.hypot(*_ends(pose, archive.descriptors))
+        return np.argsort(dist1, kind="stable")[: min(len(archive), MAX_FIRST_STEPS)]
+
+    def choose(
+        self, pose: Pose2D, archive: UnstructuredArchive, *, excluded: np.ndarray | None = None
+    ) -> RecoveryChoice | None:
+        """The elite to execute next (module docstring).
+
+        Args:
+            pose: the robot's pose in the run frame.
+            archive: the real archive, with at least one elite.
+            excluded: (n,) bool, elites not to execute now (the model predicts they would
+                tip the robot from its state); they may still be a pair's second step,
+                which is judged again from the state it starts in.
+
+        Returns:
+            The choice, or None when every elite is excluded.
+
+        Raises:
+            ValueError: the archive is empty, or ``excluded`` is not of its length.
+        """
         n = len(archive)
         if n == 0:
             raise ValueError("recovery needs a non-empty archive")
+        if excluded is not None and np.shape(excluded) != (n,):
+            raise ValueError(f"excluded has shape {np.shape(excluded)}: need ({n},)")
         d = archive.descriptors
         turn = archive.extras[:, 0] if archive.extra_dim else np.zeros(n)
-        c, s = np.cos(pose.yaw_rad), np.sin(pose.yaw_rad)
-        x1 = pose.x_m + c * d[:, 0] - s * d[:, 1]
-        y1 = pose.y_m + s * d[:, 0] + c * d[:, 1]
+        x1, y1 = _ends(pose, d)
         dist1 = np.hypot(x1, y1)
+        if excluded is not None:
+            if np.all(excluded):
+                return None
+            dist1 = np.where(excluded, np.inf, dist1)
         target = self.exploration_radius_m - self.beta_m
         here = pose.distance_from_origin_m()
         if np.any(dist1 < target):
             i = int(np.argmin(dist1))
             return RecoveryChoice(i, float(dist1[i]), here)
         # Two steps, from the most promising first steps (bounds the n^2 work).
-        first = np.argsort(dist1, kind="stable")[: min(n, _LOOKAHEAD_FIRST_STEPS)]
+        allowed = int(np.sum(np.isfinite(dist1)))
+        first = np.argsort(dist1, kind="stable")[: min(allowed, MAX_FIRST_STEPS)]
         yaw1 = pose.yaw_rad + turn[first]
         c1, s1 = np.cos(yaw1)[:, None], np.sin(yaw1)[:, None]
         x2 = x1[first, None] + c1 * d[None, :, 0] - s1 * d[None, :, 1]
@@ -124,7 +157,15 @@ class RecoveryPolicy:
 
 
 # First steps considered for the two-step lookahead: 256 x n pairs is a few ms at n = 5000.
-_LOOKAHEAD_FIRST_STEPS = 256
+MAX_FIRST_STEPS = 256
+
+
+def _ends(pose: Pose2D, descriptors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where each elite's displacement ``descriptors`` (n, 2), applied from ``pose``, ends:
+    x (n,) and y (n,) in the run frame (m)."""
+    c, s = np.cos(pose.yaw_rad), np.sin(pose.yaw_rad)
+    d = descriptors
+    return pose.x_m + c * d[:, 0] - s * d[:, 1], pose.y_m + s * d[:, 0] + c * d[:, 1]
 
 
 def update_controller(

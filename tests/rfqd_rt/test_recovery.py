@@ -9,7 +9,7 @@ import pytest
 
 from rfqd_rt.archive import AddStatus, UnstructuredArchive
 from rfqd_rt.pose import Pose2D
-from rfqd_rt.recovery import Mode, RecoveryPolicy, update_controller
+from rfqd_rt.recovery import MAX_FIRST_STEPS, Mode, RecoveryPolicy, update_controller
 
 
 def policy() -> RecoveryPolicy:
@@ -85,6 +85,42 @@ def test_says_when_nothing_in_the_archive_makes_progress() -> None:
     choice = policy().choose(Pose2D(0.6, 0.0, 0.0), archive)
     assert not choice.makes_progress
     assert choice.best_distance_m > choice.current_distance_m == pytest.approx(0.6)
+
+
+def test_passes_over_the_elites_it_is_told_would_tip_the_robot() -> None:
+    # At (0.6, 0) facing +x: walking back 0.5 m homes best, 0.35 m back is next.
+    archive = archive_of([(0.2, 0.0), (-0.5, 0.0), (-0.35, 0.0)])
+    pose = Pose2D(0.6, 0.0, 0.0)
+    assert policy().choose(pose, archive).index == 1
+    choice = policy().choose(pose, archive, excluded=np.array([False, True, False]))
+    assert choice is not None
+    assert choice.index == 2
+    assert choice.best_distance_m == pytest.approx(0.1)  # the 0.35 m step twice
+    # The two-step lookahead starts from an allowed elite only: the turn is excluded, so
+    # no pair through it is chosen, and what is left makes no progress.
+    turns = archive_of([(0.3, 0.0), (0.0, 0.0)], turns=[0.0, np.pi])
+    assert policy().choose(pose, turns).index == 1
+    rest = policy().choose(pose, turns, excluded=np.array([False, True]))
+    assert rest is not None
+    assert rest.index == 0
+    assert not rest.makes_progress
+    assert policy().choose(pose, archive, excluded=np.ones(3, dtype=bool)) is None
+    with pytest.raises(ValueError, match=r"excluded has shape \(2,\): need \(3,\)"):
+        policy().choose(pose, archive, excluded=np.zeros(2, dtype=bool))
+
+
+def test_first_steps_are_what_the_choice_picks_from_nearest_first() -> None:
+    archive = archive_of([(0.2, 0.0), (-0.5, 0.0), (-0.35, 0.0)])
+    np.testing.assert_array_equal(policy().first_steps(Pose2D(0.6, 0.0, 0.0), archive), [1, 2, 0])
+    grid = [(-0.02 * (i % 20), 0.02 * (i // 20)) for i in range(MAX_FIRST_STEPS + 20)]
+    many = archive_of(grid)
+    assert len(many) == len(grid)
+    pose = Pose2D(0.6, 0.0, 0.0)
+    steps = policy().first_steps(pose, many)
+    assert len(steps) == MAX_FIRST_STEPS
+    ends = np.hypot(0.6 + many.descriptors[:, 0], many.descriptors[:, 1])
+    assert np.all(np.diff(ends[steps]) >= 0)
+    assert ends[steps].max() <= np.delete(ends, steps).min()
 
 
 def test_recovery_needs_an_archive() -> None:
