@@ -20,10 +20,14 @@ The model side (ensemble, imagination, the BSP's ranking) is
 :class:`rfqd_rt.learning.ModelLearner`. It runs in the learner node, another process, so
 the decision is split in two halves around it::
 
-    request = algorithm.plan(context)      # a Plan, or a SelectionRequest for the BSP
-    while isinstance(request, SelectionRequest):
-        selection = ...the model side's answer, or None without one...
-        request = algorithm.complete(context, request, selection)
+    request = algorithm.plan(context)      # a Plan, or a request for the model side
+    while not isinstance(request, Plan):
+        if isinstance(request, TipCheckRequest):   # before recovery: which elites tip?
+            tipping = ...the model side's (m,) bool, or None without one...
+            request = algorithm.complete_tip_check(context, request, tipping)
+        else:                                      # a SelectionRequest: the BSP's pick
+            selection = ...the model side's answer, or None without one...
+            request = algorithm.complete(context, request, selection)
     ... execute request.genotype, measure ...
     report = algorithm.tell(plan, outcome) # archive verdict (or controller update)
 
@@ -37,7 +41,10 @@ BSP finds no safe candidate a recovery variant runs one recovery controller,
 ``no-recovery`` the least unsafe candidate; when imagination has no candidate yet, it
 explores like MAP-Elites too. When no archive controller brings the robot nearer the
 centre, recovery tries a new one (the imagined candidate ending nearest the centre, else an
-exploration step).
+exploration step). With a model (``recovery.avoid_tipping``), recovery first asks it which
+of the elites it may pick it predicts would tip the robot from its state (a predicted tilt
+within ``imagination.tip_margin_rad`` of ``robot.fall_tilt_rad``, the BSP's test) and
+passes those over: an elite was once executed whole, but from another state.
 
 (~470 lines: the six variants' ask/tell over one archive; the model side is
 :mod:`rfqd_rt.learning`.)
@@ -76,6 +83,7 @@ __all__ = [
     "Plan",
     "SelectionRequest",
     "TellReport",
+    "TipCheckRequest",
     "VariantSpec",
 ]
 
@@ -144,6 +152,19 @@ class SelectionRequest:
     """The model side is wanted: a candidate for ``purpose`` from the robot's state."""
 
     purpose: Purpose
+
+
+@dataclass(frozen=True, slots=True)
+class TipCheckRequest:
+    """The model side is wanted before a recovery controller is chosen: which of these
+    elites does it predict would tip the robot from its state? (``recovery.avoid_tipping``)
+
+    ``archive_ids`` (m,) and ``genotypes`` (m, 24) are the elites the homing choice may
+    pick (:meth:`rfqd_rt.recovery.RecoveryPolicy.first_steps`); ``reason`` the plan's."""
+
+    reason: str
+    archive_ids: np.ndarray
+    genotypes: np.ndarray
 
 
 @dataclass(frozen=True, slots=True)
@@ -314,15 +335,48 @@ class RFQD:
                 reason = "random start"
         return Plan(genotype=self.qd.ask(), mode=Mode.EXPLORE, reason=reason)
 
-    def _recovery_plan(self, context: Context, reason: str) -> Plan | SelectionRequest:
-        choice = self.recovery.choose(context.pose, self.archive)
-        if not choice.makes_progress:
+    def _recovery_plan(
+        self, context: Context, reason: str
+    ) -> Plan | SelectionRequest | TipCheckRequest:
+        if self.model_ready and self.config.recovery.avoid_tipping:
+            positions = self.recovery.first_steps(context.pose, self.archive)
+            return TipCheckRequest(
+                reason=reason, archive_ids=self.archive.ids[positions].copy(),
+                genotypes=self.archive.genotypes[positions].copy(),
+            )  # fmt: skip
+        return self._homing_plan(context, reason, excluded=None)
+
+    def complete_tip_check(
+        self, context: Context, request: TipCheckRequest, tipping: np.ndarray | None
+    ) -> Plan | SelectionRequest:
+        """The recovery plan once the model side has said which of ``request``'s elites it
+        predicts would tip the robot (``tipping``, (m,) bool; None: it could not say, and
+        the choice is made as without a model)."""
+        if tipping is None:
+            return self._homing_plan(context, request.reason, excluded=None)
+        tipping = np.asarray(tipping, dtype=bool)
+        if tipping.shape != request.archive_ids.shape:
+            raise ValueError(
+                f"tip check: {tipping.shape[0] if tipping.ndim else 0} answers for "
+                f"{len(request.archive_ids)} elites"
+            )
+        # Only the checked elites can be picked first (first_steps); the others need no mask.
+        excluded = np.isin(self.archive.ids, request.archive_ids[tipping])
+        return self._homing_plan(context, request.reason, excluded=excluded)
+
+    def _homing_plan(
+        self, context: Context, reason: str, *, excluded: np.ndarray | None
+    ) -> Plan | SelectionRequest:
+        choice = self.recovery.choose(context.pose, self.archive, excluded=excluded)
+        if choice is None or not choice.makes_progress:
             # No archive controller brings the robot nearer: try a new one rather than
             # repeat a useless one (it joins the archive, which helps later recoveries).
             if self.model_ready:
                 return SelectionRequest("home")
             return self._new_controller_plan()
         index = choice.index
+        if excluded is not None and excluded.any():
+            reason = f"{reason} (passed over {int(excluded.sum())} predicted to tip)"
         return Plan(
             genotype=self.archive.genotypes[index].copy(), mode=Mode.RECOVER, reason=reason,
             archive_id=int(self.archive.ids[index]),
@@ -333,8 +387,9 @@ class RFQD:
     def _new_controller_plan(self) -> Plan:
         return Plan(genotype=self.qd.ask(), mode=Mode.RECOVER, reason="recovery: new controller")
 
-    def plan(self, context: Context) -> Plan | SelectionRequest:
-        """The next controller to execute from ``context``, or the request for the BSP."""
+    def plan(self, context: Context) -> Plan | SelectionRequest | TipCheckRequest:
+        """The next controller to execute from ``context``, or the request for the model
+        side (the BSP's, or a tip check before recovery)."""
         if self.spec.uses_recovery:
             mode = self.recovery.update(context.pose)
             if mode is Mode.STOP:
@@ -349,7 +404,7 @@ class RFQD:
 
     def complete(
         self, context: Context, request: SelectionRequest, selection: Selection | None
-    ) -> Plan | SelectionRequest:
+    ) -> Plan | SelectionRequest | TipCheckRequest:
         """The plan once the model side has answered ``request`` (None: it could not)."""
         s = selection
         if request.purpose == "home":
@@ -389,9 +444,14 @@ class RFQD:
     def ask(self, context: Context) -> Plan:
         """The next controller to execute from ``context``, asking the in-process model side."""
         request = self.plan(context)
-        while isinstance(request, SelectionRequest):
-            selection = self.local_learner().select(context.pose, context.state, request.purpose)
-            request = self.complete(context, request, selection)
+        while not isinstance(request, Plan):
+            local = self.local_learner()
+            if isinstance(request, TipCheckRequest):
+                tipping = local.predicted_tipping(context.state, request.genotypes)
+                request = self.complete_tip_check(context, request, tipping)
+            else:
+                selection = local.select(context.pose, context.state, request.purpose)
+                request = self.complete(context, request, selection)
         return request
 
     # -- tell ------------------------------------------------------------------------------

@@ -15,6 +15,8 @@ the job's size, so a run is reproducible from its seed at any speed:
   re-prediction, so that its cost is known when it starts);
 - one selection (the BSP's shortlist re-predicted from the robot's state): ``job_overhead +
   rollout_s_per_call + rollout_s_per_candidate x imagination.shortlist``;
+- a tip check before recovery (its elites predicted from the robot's state): the same with
+  the number of elites asked about;
 - adopting a model, a commit or any other bookkeeping job: ``job_overhead``.
 
 With ``"measured"`` it is the job's wall duration on the learner. Either is multiplied by
@@ -29,6 +31,7 @@ from rfqd_rt.config import ExperimentConfig
 __all__ = [
     "selection_cost_s",
     "slice_cost_s",
+    "tip_check_cost_s",
     "trained_transitions",
     "training_cost_s",
     "unit_cost_s",
@@ -65,3 +68,8 @@ def slice_cost_s(config: ExperimentConfig) -> float:
 def selection_cost_s(config: ExperimentConfig) -> float:
     """One BSP selection with its shortlist re-predicted, unscaled (s)."""
     return _rollout_cost_s(config, config.imagination.shortlist)
+
+
+def tip_check_cost_s(config: ExperimentConfig, elites: int) -> float:
+    """Predicting ``elites`` recovery controllers from the robot's state, unscaled (s)."""
+    return _rollout_cost_s(config, elites)

@@ -186,6 +186,8 @@ ADDED_KEYS: Mapping[str, object] = MappingProxyType(
         # Before the tip-risk rule no candidate was withheld for its neighbours' tipping.
         "imagination.tip_risk_share": 0.0,
         "imagination.tip_risk_neighbours": 10,
+        # Before it, recovery chose its elites by their displacement alone.
+        "recovery.avoid_tipping": False,
     }
 )
 

@@ -209,6 +209,12 @@ class RecoveryConfig:
     """Recovery policy and controller update."""
 
     alpha: float = key(0.8, "weight of a new measurement in the controller update", ge=0, le=1)
+    avoid_tipping: bool = key(
+        True,
+        "with a model: before choosing a recovery controller, ask it which elites would tip "
+        "the robot from its state (a predicted tilt within imagination.tip_margin_rad of "
+        "robot.fall_tilt_rad) and pass those over (false: choose by displacement alone)",
+    )
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING, Any, Literal, Protocol
 import numpy as np
 
 from rfqd_rt.config import ExperimentConfig
+from rfqd_rt.controller import GENOTYPE_DIM
 from rfqd_rt.imagination import Candidates, ImaginedQD, predicted_tipping
 from rfqd_rt.pose import Pose2D
 from rfqd_rt.qd import IMAGINED_EXTRAS, make_archive
@@ -287,6 +288,16 @@ class ModelLearner:
         self.imagination.mark_tipped(genotype, candidate_id)
 
     # -- selection -------------------------------------------------------------------------
+
+    def predicted_tipping(self, state: np.ndarray, genotypes: np.ndarray) -> np.ndarray:
+        """Which of ``genotypes`` (m, 24) the model predicts would tip the robot from
+        ``state`` (37,): (m,) bool, the BSP's test (a predicted tilt within
+        ``imagination.tip_margin_rad`` of ``robot.fall_tilt_rad``); none without a model."""
+        genotypes = np.asarray(genotypes, dtype=np.float64).reshape(-1, GENOTYPE_DIM)
+        if not self.ready or len(genotypes) == 0:
+            return np.zeros(len(genotypes), dtype=bool)
+        rollout = self.model.rollout(np.asarray(state, dtype=np.float64), genotypes)
+        return predicted_tipping(rollout, self.imagination.max_tilt_rad)
 
     def select(self, pose: Pose2D, state: np.ndarray, purpose: Purpose = "explore") -> Selection:
         """The BSP from the robot's ``pose`` (run frame) and full ``state`` (37,)."""

@@ -353,6 +353,18 @@ class ShortlistJob(BaseModel):
     state: State37
 
 
+class TipCheckJob(BaseModel):
+    """Before a recovery controller is chosen: which of these elites does the model predict
+    would tip the robot from this state (``recovery.avoid_tipping``)?"""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    kind: Literal["tip_check"] = "tip_check"
+    state: State37
+    # The homing choice's first steps: at most rfqd_rt.recovery.MAX_FIRST_STEPS (a test keeps
+    # the two equal; this module imports nothing of the algorithm).
+    genotypes: list[Genotype] = Field(max_length=256)
+
+
 class TellJob(BaseModel):
     """A judged execution: the archive's change and the genotype never to offer again (or
     one stopped for tipping the robot, ``tipped``: nor anything near it)."""
@@ -390,6 +402,7 @@ LearnerJob = Annotated[
     | CommitJob
     | SelectJob
     | ShortlistJob
+    | TipCheckJob
     | TellJob
     | SnapshotJob
     | PickJob,
@@ -488,6 +501,13 @@ class ShortlistOutcome(BaseModel):
     archive_descriptors_m: list[tuple[Finite, Finite]] | None = None
 
 
+class TipCheckOutcome(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    kind: Literal["tip_check"] = "tip_check"
+    tipping: list[bool]  # one per genotype of the job, in its order
+    model_version: int = Field(ge=0)
+
+
 class TellOutcome(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
     kind: Literal["tell"] = "tell"
@@ -531,6 +551,7 @@ LearnerOutcome = Annotated[
     | CommitOutcome
     | SelectOutcome
     | ShortlistOutcome
+    | TipCheckOutcome
     | TellOutcome
     | PickOutcome
     | SnapshotOutcome

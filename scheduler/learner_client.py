@@ -77,7 +77,13 @@ from rfqd_rt import messages as msg
 from rfqd_rt.algorithm import RFQD, Context, LearningSnapshot, Plan
 from rfqd_rt.archive import knn_novelty
 from rfqd_rt.archive_mirror import ArchiveDelta, ArchiveDeltaTracker
-from rfqd_rt.compute_cost import selection_cost_s, slice_cost_s, training_cost_s, unit_cost_s
+from rfqd_rt.compute_cost import (
+    selection_cost_s,
+    slice_cost_s,
+    tip_check_cost_s,
+    training_cost_s,
+    unit_cost_s,
+)
 from rfqd_rt.config import ExperimentConfig, config_to_mapping
 from rfqd_rt.controller import GENOTYPE_DIM
 from rfqd_rt.imagination import Candidates
@@ -793,6 +799,25 @@ class LearnerClient:
             purpose=purpose,
         )  # fmt: skip
         return dataclasses.replace(selection, stale=True)
+
+    async def predicted_tipping(self, context: Context, genotypes: np.ndarray) -> np.ndarray | None:
+        """Which of ``genotypes`` (m, 24) the learner's model predicts would tip the robot
+        from ``context``'s state: (m,) bool; None without a learner (or a model) to ask,
+        or if it is lost meanwhile."""
+        if not (self.usable and self.algorithm.model_ready):
+            return None
+        job = msg.TipCheckJob(
+            state=context.state.tolist(), genotypes=np.asarray(genotypes).tolist()
+        )
+        entry = self._issue(job, _SERVICE, tip_check_cost_s(self.config, len(genotypes)))
+        try:
+            delivered = await entry.future
+        except LearnerLostError:
+            return None
+        outcome = delivered.outcome
+        if not isinstance(outcome, msg.TipCheckOutcome) or len(outcome.tipping) != len(genotypes):
+            return None
+        return np.array(outcome.tipping, dtype=bool)
 
     def told(self, plan: Plan, episode: int, *, tipped: bool = False) -> None:
         """A judged execution (or, ``tipped``, one stopped for tipping the robot): the

@@ -74,7 +74,13 @@ from replay.buffer import TransitionBuffer
 from rfqd_rt import messages as msg
 from rfqd_rt.archive import UnstructuredArchive
 from rfqd_rt.archive_mirror import MirrorError
-from rfqd_rt.compute_cost import selection_cost_s, slice_cost_s, training_cost_s, unit_cost_s
+from rfqd_rt.compute_cost import (
+    selection_cost_s,
+    slice_cost_s,
+    tip_check_cost_s,
+    training_cost_s,
+    unit_cost_s,
+)
 from rfqd_rt.config import ExperimentConfig, Override, parse_config
 from rfqd_rt.learning import TrainingJob, run_training_job
 from rfqd_rt.pose import Pose2D
@@ -598,6 +604,12 @@ class LearnerNode:
                 ),
             )
             return outcome, selection_cost_s(config)
+        if isinstance(job, msg.TipCheckJob):
+            tipping = learner.predicted_tipping(np.array(job.state), np.array(job.genotypes))
+            outcome = msg.TipCheckOutcome(
+                tipping=tipping.tolist(), model_version=state.core.model_version
+            )
+            return outcome, tip_check_cost_s(config, len(job.genotypes))
         if isinstance(job, msg.SnapshotJob):
             imagination = dict(learner.state())
             uncommitted = [s.genotypes for _, s in sorted(state.slices.items())]

@@ -56,7 +56,7 @@ from drivers.interface import DriverError, JointState, MocapSource, RobotDriver
 from replay.buffer import TransitionBuffer
 from replay.checkpoint import CheckpointWriteError, RunProgress
 from rfqd_rt import messages as msg
-from rfqd_rt.algorithm import RFQD, Context, Outcome, Plan, SelectionRequest, TellReport
+from rfqd_rt.algorithm import RFQD, Context, Outcome, Plan, TellReport, TipCheckRequest
 from rfqd_rt.config import ExperimentConfig
 from rfqd_rt.controller import PeriodicGaitController
 from rfqd_rt.pose import Pose2D
@@ -441,9 +441,15 @@ class Session:
                 context = await self._context()
                 self._last_state = context.state
         request = self.algorithm.plan(context)
-        while isinstance(request, SelectionRequest):
-            selection = await learner.select(context, request.purpose) if learner else None
-            request = self.algorithm.complete(context, request, selection)
+        while not isinstance(request, Plan):
+            if isinstance(request, TipCheckRequest):
+                tipping = (
+                    await learner.predicted_tipping(context, request.genotypes) if learner else None
+                )
+                request = self.algorithm.complete_tip_check(context, request, tipping)
+            else:
+                selection = await learner.select(context, request.purpose) if learner else None
+                request = self.algorithm.complete(context, request, selection)
         return request, context
 
     async def _plan_interruptibly(self, context: Context) -> tuple[Plan, Context] | None:

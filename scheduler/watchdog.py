@@ -18,7 +18,9 @@ The rules, in order:
    ``watchdog.tip_horizon_s``; or, fast, above ``watchdog.tip_fast_tilt_rad`` and past it
    within ``watchdog.tip_fast_horizon_s``) preempts an exploring controller, the robot stands, and
    that controller is never proposed again: a fall avoided rather than recorded (a
-   recovery controller is an elite that was once executed whole: it is left to rule 1);
+   recovery controller is an elite that was once executed whole: it is left to rule 1,
+   and with a model recovery passes over the elites predicted to tip the robot from its
+   state, ``recovery.avoid_tipping``);
 2. leaving the recovery zone stops;
 3. leaving the exploration zone while exploring preempts (once per controller), when the
    variant has a recovery policy and ``watchdog.preempt_on_exploration_exit`` is on;

@@ -5,7 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rfqd_rt.algorithm import RFQD, VARIANTS, Context, Outcome
+from rfqd_rt.algorithm import (
+    RFQD,
+    VARIANTS,
+    Context,
+    Outcome,
+    Plan,
+    SelectionRequest,
+    TipCheckRequest,
+)
 from rfqd_rt.config import parse_config
 from rfqd_rt.pose import Pose2D
 from rfqd_rt.recovery import Mode
@@ -168,6 +176,50 @@ def test_recovery_tries_a_new_controller_when_the_archive_cannot_home(robot_tran
     assert alg.ask(context(Pose2D(0.6, 0.0, 0.0))).reason == "recovery"
 
 
+def test_with_a_model_recovery_passes_over_the_elites_it_predicts_would_tip(
+    robot_transitions,
+) -> None:
+    alg = algorithm("rfqd")
+    run_random_start(alg, robot_transitions)
+    assert isinstance(alg.plan(context(Pose2D(0.6, 0.0, 0.0))), Plan)  # no model: nothing to ask
+    alg.train(robot_transitions, robot_transitions.states[0])
+    ctx = context(Pose2D(0.6, 0.0, 0.0), robot_transitions.states[0])
+    request = alg.plan(ctx)
+    assert isinstance(request, TipCheckRequest)
+    positions = alg.recovery.first_steps(ctx.pose, alg.archive)
+    np.testing.assert_array_equal(request.archive_ids, alg.archive.ids[positions])
+    np.testing.assert_array_equal(request.genotypes, alg.archive.genotypes[positions])
+    # The model's answer is the BSP's test: a predicted tilt past the margin.
+    learner = alg.local_learner()
+    rollout = learner.model.rollout(ctx.state, request.genotypes)
+    np.testing.assert_array_equal(
+        learner.predicted_tipping(ctx.state, request.genotypes),
+        np.asarray(rollout.max_tilt_rad) > 1.0 - alg.config.imagination.tip_margin_rad,
+    )
+    plain = alg.complete_tip_check(ctx, request, None)  # no answer: as without a model
+    assert isinstance(plain, Plan)
+    assert plain.reason == "recovery"
+    told_tips = request.archive_ids == plain.archive_id
+    avoiding = alg.complete_tip_check(ctx, request, told_tips)
+    assert isinstance(avoiding, Plan)
+    assert avoiding.mode is Mode.RECOVER
+    assert avoiding.archive_id not in (None, plain.archive_id)
+    assert avoiding.reason == "recovery (passed over 1 predicted to tip)"
+    everything = alg.complete_tip_check(ctx, request, np.ones(len(request.archive_ids), bool))
+    assert everything == SelectionRequest("home")  # a new controller, imagined
+    with pytest.raises(ValueError, match="tip check: 2 answers for"):
+        alg.complete_tip_check(ctx, request, np.zeros(2, bool))
+    # ask() goes the same way: with a margin that makes every tilt a tip, no elite is run.
+    strict = RFQD(parse_config("", [*SMALL, "imagination.tip_margin_rad=1.0"]))
+    run_random_start(strict, robot_transitions)
+    strict.train(robot_transitions, robot_transitions.states[0])
+    assert strict.ask(ctx).reason == "recovery: new controller"
+    off = RFQD(parse_config("", [*SMALL, "recovery.avoid_tipping=false"]))
+    run_random_start(off, robot_transitions)
+    off.train(robot_transitions, robot_transitions.states[0])
+    assert off.plan(ctx).reason == "recovery"  # type: ignore[union-attr]
+
+
 def test_outside_the_ring_recovery_variants_stop(robot_transitions) -> None:
     alg = algorithm("rfqd")
     run_random_start(alg, robot_transitions)
@@ -247,7 +299,9 @@ def test_the_bsp_picks_state_their_calibrated_expected_error(robot_transitions) 
     assert alg.calibration.scale == pytest.approx(3.0)
     # An archive controller walked home states no disagreement: it does not count.
     recovery = alg.ask(context(Pose2D(0.55, 0.0, np.pi), robot_transitions.states[0]))
-    assert (recovery.reason, recovery.disagreement) == ("recovery", None)
+    assert recovery.archive_id is not None  # an elite, maybe passing over predicted tippers
+    assert recovery.reason.startswith("recovery")
+    assert recovery.disagreement is None
     far = Outcome(fitness=-0.5, descriptor=np.array([5.0, 0.0]), heading_change_rad=0.0)
     alg.tell(recovery, far)
     assert alg.calibration.picks == 4

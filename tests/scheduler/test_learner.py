@@ -520,6 +520,45 @@ def test_a_controller_that_tipped_the_robot_bans_its_relatives_on_the_learner() 
     assert all(np.linalg.norm(np.asarray(g) - FLIPPER) >= radius for g in after)
 
 
+@pytest.mark.parametrize("schedule", ["concurrent", "sequential"])
+def test_before_recovering_the_daemon_asks_the_learner_which_elites_would_tip(
+    schedule: str,
+) -> None:
+    # A margin as large as the fall limit: the model predicts every elite tips the robot.
+    config = small_rfqd_config(f"run.schedule={schedule}", "run.evaluations=14", "run.seed=2",
+                               "imagination.tip_margin_rad=1.0")  # fmt: skip
+    answers: list[tuple[int, np.ndarray | None]] = []
+
+    class RecoversOnce(RFQD):
+        def plan(self, context):  # type: ignore[no-untyped-def]
+            if self.model_ready and not answers:
+                return self._recovery_plan(context, "recovery")  # as beyond the zone
+            return super().plan(context)
+
+        def complete_tip_check(self, context, request, tipping):  # type: ignore[no-untyped-def]
+            answers.append((len(request.archive_ids), tipping))
+            return super().complete_tip_check(context, request, tipping)
+
+    reports: list[EpisodeReport] = []
+    with QuteeSimulation(config.sim) as world:
+        session = Session(
+            config=config, robot=SimulatedQutee(world, config.robot),
+            mocap=SimulatedMocap(world, config.mocap, np.random.default_rng(0)),
+            algorithm=RecoversOnce(config), bus=Bus(config.run.name), on_episode=reports.append,
+        )  # fmt: skip
+        run_simulated(session.run, world)
+    assert len(answers) == 1
+    asked, tipping = answers[0]
+    assert asked > 0
+    assert tipping is not None
+    np.testing.assert_array_equal(tipping, np.ones(asked, dtype=bool))
+    recovered = [r for r in reports if r.mode is Mode.RECOVER]
+    assert [r.plan.reason for r in recovered] == ["recovery: new controller"]
+    assert recovered[0].plan.archive_id is None  # no elite run: each was predicted to tip
+    assert session.learner is not None
+    assert "tip_check" in session.learner.stats.round_trips_s
+
+
 def test_a_lost_learners_fallback_withholds_what_the_tipping_stops_since_make_risky(
     robot_transitions,
 ) -> None:

@@ -93,3 +93,18 @@ def test_the_pose_a_job_carries_is_the_contexts() -> None:
 
     context = Context(pose=Pose2D(0.25, -0.5, 1.25), state=np.zeros(37))
     assert pose_message(context.pose) == msg.PoseMessage(x_m=0.25, y_m=-0.5, yaw_rad=1.25)
+
+
+def test_a_tip_check_carries_at_most_the_homing_choices_first_steps() -> None:
+    from pydantic import ValidationError
+
+    from rfqd_rt.recovery import MAX_FIRST_STEPS
+
+    state = [0.0] * 37
+    job = msg.TipCheckJob(state=state, genotypes=[[0.5] * 24] * MAX_FIRST_STEPS)
+    wire = msg.LearnerJobMessage(session="s", seq=1, job=job)
+    assert msg.LearnerJobMessage.model_validate_json(wire.model_dump_json()).job == job
+    with pytest.raises(ValidationError, match="at most 256 items"):
+        msg.TipCheckJob(state=state, genotypes=[[0.5] * 24] * (MAX_FIRST_STEPS + 1))
+    with pytest.raises(ValidationError):
+        msg.TipCheckJob(state=state, genotypes=[[0.5] * 23])  # not a genotype
