@@ -360,12 +360,17 @@ class RFQD:
                 f"tip check: {tipping.shape[0] if tipping.ndim else 0} answers for "
                 f"{len(request.archive_ids)} elites"
             )
-        # Only the checked elites can be picked first (first_steps); the others need no mask.
-        excluded = np.isin(self.archive.ids, request.archive_ids[tipping])
-        return self._homing_plan(context, request.reason, excluded=excluded)
+        # Only elites asked about and not predicted to tip may go first. The others are
+        # never nearer than those asked about (first_steps), so they matter only when all
+        # of those tip; then they are not run unasked either.
+        allowed = np.isin(self.archive.ids, request.archive_ids[~tipping])
+        passed_over = int(tipping.sum())
+        return self._homing_plan(
+            context, request.reason, excluded=~allowed, passed_over=passed_over
+        )
 
     def _homing_plan(
-        self, context: Context, reason: str, *, excluded: np.ndarray | None
+        self, context: Context, reason: str, *, excluded: np.ndarray | None, passed_over: int = 0
     ) -> Plan | SelectionRequest:
         choice = self.recovery.choose(context.pose, self.archive, excluded=excluded)
         if choice is None or not choice.makes_progress:
@@ -375,8 +380,8 @@ class RFQD:
                 return SelectionRequest("home")
             return self._new_controller_plan()
         index = choice.index
-        if excluded is not None and excluded.any():
-            reason = f"{reason} (passed over {int(excluded.sum())} predicted to tip)"
+        if passed_over:
+            reason = f"{reason} (passed over {passed_over} predicted to tip)"
         return Plan(
             genotype=self.archive.genotypes[index].copy(), mode=Mode.RECOVER, reason=reason,
             archive_id=int(self.archive.ids[index]),

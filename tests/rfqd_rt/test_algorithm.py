@@ -207,6 +207,13 @@ def test_with_a_model_recovery_passes_over_the_elites_it_predicts_would_tip(
     assert avoiding.reason == "recovery (passed over 1 predicted to tip)"
     everything = alg.complete_tip_check(ctx, request, np.ones(len(request.archive_ids), bool))
     assert everything == SelectionRequest("home")  # a new controller, imagined
+    # An elite not asked about is not run unasked when those asked about all tip.
+    two = TipCheckRequest("recovery", request.archive_ids[:2], request.genotypes[:2])
+    assert alg.complete_tip_check(ctx, two, np.ones(2, bool)) == SelectionRequest("home")
+    assert (
+        alg.complete_tip_check(ctx, two, np.array([True, False])).archive_id
+        == (request.archive_ids[1])
+    )
     with pytest.raises(ValueError, match="tip check: 2 answers for"):
         alg.complete_tip_check(ctx, request, np.zeros(2, bool))
     # ask() goes the same way: with a margin that makes every tilt a tip, no elite is run.
