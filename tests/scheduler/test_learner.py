@@ -47,6 +47,19 @@ def run(config, on_start=lambda session: None):  # type: ignore[no-untyped-def]
     return summary, reports, sessions[0]
 
 
+def run_with(config, algorithm: RFQD) -> tuple[Session, list[EpisodeReport]]:  # type: ignore[no-untyped-def]
+    """A simulated session of ``algorithm`` on its own in-process bus, and its reports."""
+    reports: list[EpisodeReport] = []
+    with QuteeSimulation(config.sim) as world:
+        session = Session(
+            config=config, robot=SimulatedQutee(world, config.robot),
+            mocap=SimulatedMocap(world, config.mocap, np.random.default_rng(0)),
+            algorithm=algorithm, bus=Bus(config.run.name), on_episode=reports.append,
+        )  # fmt: skip
+        run_simulated(session.run, world)
+    return session, reports
+
+
 @pytest.mark.parametrize("schedule", ["concurrent", "sequential"])
 def test_the_same_seed_gives_the_same_run_in_either_schedule(schedule: str) -> None:
     config = small_rfqd_config(f"run.schedule={schedule}", "run.evaluations=9", "run.seed=4")
@@ -495,14 +508,7 @@ def test_a_controller_that_tipped_the_robot_bans_its_relatives_on_the_learner() 
                 return dataclasses.replace(plan, genotype=np.array(FLIPPER), candidate_id=None)
             return plan
 
-    reports: list[EpisodeReport] = []
-    with QuteeSimulation(config.sim) as world:
-        session = Session(
-            config=config, robot=SimulatedQutee(world, config.robot),
-            mocap=SimulatedMocap(world, config.mocap, np.random.default_rng(0)),
-            algorithm=FlipsOnce(config), bus=Bus(config.run.name), on_episode=reports.append,
-        )  # fmt: skip
-        run_simulated(session.run, world)
+    session, reports = run_with(config, FlipsOnce(config))
     assert flipped, "no BSP pick in the run: nothing was flipped"
     ran_it = [r for r in reports if np.array_equal(r.plan.genotype, FLIPPER)]
     assert len(ran_it) == 1
@@ -539,14 +545,7 @@ def test_before_recovering_the_daemon_asks_the_learner_which_elites_would_tip(
             answers.append((len(request.archive_ids), tipping))
             return super().complete_tip_check(context, request, tipping)
 
-    reports: list[EpisodeReport] = []
-    with QuteeSimulation(config.sim) as world:
-        session = Session(
-            config=config, robot=SimulatedQutee(world, config.robot),
-            mocap=SimulatedMocap(world, config.mocap, np.random.default_rng(0)),
-            algorithm=RecoversOnce(config), bus=Bus(config.run.name), on_episode=reports.append,
-        )  # fmt: skip
-        run_simulated(session.run, world)
+    session, reports = run_with(config, RecoversOnce(config))
     assert len(answers) == 1
     asked, tipping = answers[0]
     assert asked > 0
