@@ -35,6 +35,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle
 
 from replay.run_data import RunData, Trace
+from rfqd_rt.recovery import passed_over
 
 __all__ = ["REPORT_FILES", "summary_text", "write_comparison", "write_report"]
 
@@ -310,9 +311,19 @@ def summary_text(run: RunData) -> str:
         judged = int(np.nanmax(m["evaluations"]))
         preempted = sum(1 for o in run.outcomes if o == "preempted")
         recoveries = sum(1 for mode in run.modes if mode == "recover")
+        # Recovery's tip check (recovery.avoid_tipping): the recoveries that passed over
+        # elites the model predicted would tip the robot, as their reasons say.
+        avoided = [passed_over(e.reason) for e in run.episodes if passed_over(e.reason)]
+        if avoided:
+            recoveries_text = (
+                f"{recoveries} recoveries ({len(avoided)} passing over {sum(avoided)} elites "
+                "predicted to tip)"
+            )
+        else:
+            recoveries_text = f"{recoveries} recoveries"
         lines += [
             f"executions: {n} ({judged} judged by the archive, {preempted} preempted), "
-            f"{recoveries} recoveries, over {end / 60:.1f} min of run time "
+            f"{recoveries_text}, over {end / 60:.1f} min of run time "
             f"({n / max(end, 1e-9) * 3600:.0f} per hour)",
             f"final archive: {int(m['archive_size'][-1])} elites, coverage "
             f"{m['coverage'][-1]:.1%}, QD score {m['qd_score'][-1]:.1f}, max fitness "

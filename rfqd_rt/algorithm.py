@@ -66,7 +66,7 @@ from rfqd_rt.config import ExperimentConfig, Variant
 from rfqd_rt.controller import GENOTYPE_DIM, validate_genotypes
 from rfqd_rt.pose import Pose2D
 from rfqd_rt.qd import MapElites, RandomControllers, make_archive
-from rfqd_rt.recovery import Mode, RecoveryPolicy, update_controller
+from rfqd_rt.recovery import Mode, RecoveryPolicy, update_controller, with_passed_over
 from rfqd_rt.seeding import rng_for
 
 if TYPE_CHECKING:  # the model side imports torch: only the in-process path needs it
@@ -380,8 +380,7 @@ class RFQD:
                 return SelectionRequest("home")
             return self._new_controller_plan()
         index = choice.index
-        if passed_over:
-            reason = f"{reason} (passed over {passed_over} predicted to tip)"
+        reason = with_passed_over(reason, passed_over)
         return Plan(
             genotype=self.archive.genotypes[index].copy(), mode=Mode.RECOVER, reason=reason,
             archive_id=int(self.archive.ids[index]),

@@ -39,6 +39,7 @@ move or be dropped).
 from __future__ import annotations
 
 import enum
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -46,7 +47,15 @@ import numpy as np
 from rfqd_rt.archive import AddResult, UnstructuredArchive
 from rfqd_rt.pose import Pose2D, wrap_angle
 
-__all__ = ["MAX_FIRST_STEPS", "Mode", "RecoveryChoice", "RecoveryPolicy", "update_controller"]
+__all__ = [
+    "MAX_FIRST_STEPS",
+    "Mode",
+    "RecoveryChoice",
+    "RecoveryPolicy",
+    "passed_over",
+    "update_controller",
+    "with_passed_over",
+]
 
 
 @dataclass(frozen=True, slots=True)
@@ -166,6 +175,21 @@ def _ends(pose: Pose2D, descriptors: np.ndarray) -> tuple[np.ndarray, np.ndarray
     c, s = np.cos(pose.yaw_rad), np.sin(pose.yaw_rad)
     d = descriptors
     return pose.x_m + c * d[:, 0] - s * d[:, 1], pose.y_m + s * d[:, 0] + c * d[:, 1]
+
+
+def with_passed_over(reason: str, passed_over: int) -> str:
+    """``reason`` of a recovery plan that passed over ``passed_over`` elites the model
+    predicted would tip the robot (unchanged for none): what ``/episode`` records."""
+    return f"{reason} (passed over {passed_over} predicted to tip)" if passed_over else reason
+
+
+_PASSED_OVER = re.compile(r" \(passed over (\d+) predicted to tip\)$")
+
+
+def passed_over(reason: str) -> int:
+    """How many elites the plan of ``reason`` passed over (:func:`with_passed_over`)."""
+    match = _PASSED_OVER.search(reason)
+    return int(match.group(1)) if match else 0
 
 
 def update_controller(

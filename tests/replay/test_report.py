@@ -137,3 +137,22 @@ def test_the_summary_names_an_exploration_zone_exit_apart_from_a_recovery_zone_o
     text = summary_text(run)
     assert "safety events: stop 1, zone_exit (left the exploration zone) 2" in text
     assert "(0, 1, 0 in all)" in text  # falls, recovery-zone exits, tip preemptions
+
+
+def test_the_summary_counts_the_recoveries_that_passed_over_predicted_tippers(two_runs) -> None:
+    import dataclasses
+
+    from rfqd_rt.recovery import with_passed_over
+
+    run = load_run(two_runs[0])
+    recoveries = sum(1 for mode in run.modes if mode == "recover")
+    assert recoveries >= 2
+    assert "predicted to tip" not in summary_text(run)
+    episodes = list(run.episodes)
+    recovering = [i for i, e in enumerate(episodes) if e.mode == "recover"][:2]
+    for i, n in zip(recovering, (2, 3), strict=True):
+        episodes[i] = episodes[i].model_copy(
+            update={"reason": with_passed_over(episodes[i].reason, n)}
+        )
+    text = summary_text(dataclasses.replace(run, episodes=episodes))
+    assert f"{recoveries} recoveries (2 passing over 5 elites predicted to tip)" in text

@@ -9,7 +9,14 @@ import pytest
 
 from rfqd_rt.archive import AddStatus, UnstructuredArchive
 from rfqd_rt.pose import Pose2D
-from rfqd_rt.recovery import MAX_FIRST_STEPS, Mode, RecoveryPolicy, update_controller
+from rfqd_rt.recovery import (
+    MAX_FIRST_STEPS,
+    Mode,
+    RecoveryPolicy,
+    passed_over,
+    update_controller,
+    with_passed_over,
+)
 
 
 def policy() -> RecoveryPolicy:
@@ -162,3 +169,11 @@ def test_alpha_is_validated() -> None:
     archive = archive_of([(0.2, 0.0)])
     with pytest.raises(ValueError, match="alpha"):
         update_controller(archive, 0, -1.0, np.zeros(2), alpha=1.5)
+
+
+def test_a_plans_reason_says_how_many_elites_it_passed_over() -> None:
+    assert with_passed_over("recovery", 0) == "recovery"
+    assert with_passed_over("recovery", 3) == "recovery (passed over 3 predicted to tip)"
+    for reason in ("recovery", "no safe candidate", "recovery: new controller"):
+        assert passed_over(with_passed_over(reason, 12)) == 12
+        assert passed_over(reason) == 0
