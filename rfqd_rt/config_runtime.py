@@ -241,7 +241,10 @@ class WatchdogConfig:
         "0.87 rad caught at 0.42 and at 0.56 caught at 0.38 by this tier; over four 2-hour cells "
         "it preempts 0-0.7 % of the exploring executions besides the other tier "
         "(bench/tip_rule.py); with it the four seeds' 2-hour sequential cells at compute scale "
-        "2.0 did not fall, 1 of 4 without)",
+        "2.0 did not fall, 1 of 4 without; concurrent seed 3 with it fell at 1.49 h from a "
+        "start at 0.37 rad rising 6.1 rad/s, 0.015 rad short of this tier's call; 0.15 s would "
+        "have called it 32 ms sooner but preempts 1.2-4.7x as many on the five cells' "
+        "recordings)",
         ge=0,
     )
     tip_crouch_s: float = key(
