@@ -244,7 +244,7 @@ class WatchdogConfig:
         "2.0 did not fall, 1 of 4 without; concurrent seed 3 with it fell at 1.49 h from a "
         "start at 0.37 rad rising 6.1 rad/s, 0.015 rad short of this tier's call; 0.15 s would "
         "have called it 32 ms sooner but preempts 1.2-4.7x as many on the five cells' "
-        "recordings)",
+        "recordings, and live 60 of seed 3's first 362 executions against 6 of 313)",
         ge=0,
     )
     tip_crouch_s: float = key(
