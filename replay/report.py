@@ -313,7 +313,7 @@ def summary_text(run: RunData) -> str:
         recoveries = sum(1 for mode in run.modes if mode == "recover")
         # Recovery's tip check (recovery.avoid_tipping): the recoveries that passed over
         # elites the model predicted would tip the robot, as their reasons say.
-        avoided = [passed_over(e.reason) for e in run.episodes if passed_over(e.reason)]
+        avoided = [n for n in (passed_over(e.reason) for e in run.episodes) if n]
         if avoided:
             recoveries_text = (
                 f"{recoveries} recoveries ({len(avoided)} passing over {sum(avoided)} elites "

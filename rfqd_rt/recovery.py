@@ -110,8 +110,7 @@ class RecoveryPolicy:
         """(m,) positions in ``archive`` of the elites :meth:`choose` may pick from ``pose``
         (the ones whose own end is nearest the centre, at most 256): what is worth asking
         the model about before choosing."""
-        dist1 = np.hypot(*_ends(pose, archive.descriptors))
-        return np.argsort(dist1, kind="stable")[: min(len(archive), MAX_FIRST_STEPS)]
+        return _nearest_first(np.hypot(*_ends(pose, archive.descriptors)))
 
     def choose(
         self, pose: Pose2D, archive: UnstructuredArchive, *, excluded: np.ndarray | None = None
@@ -150,8 +149,7 @@ class RecoveryPolicy:
             i = int(np.argmin(dist1))
             return RecoveryChoice(i, float(dist1[i]), here)
         # Two steps, from the most promising first steps (bounds the n^2 work).
-        allowed = int(np.sum(np.isfinite(dist1)))
-        first = np.argsort(dist1, kind="stable")[: min(allowed, MAX_FIRST_STEPS)]
+        first = _nearest_first(dist1)
         yaw1 = pose.yaw_rad + turn[first]
         c1, s1 = np.cos(yaw1)[:, None], np.sin(yaw1)[:, None]
         x2 = x1[first, None] + c1 * d[None, :, 0] - s1 * d[None, :, 1]
@@ -167,6 +165,13 @@ class RecoveryPolicy:
 
 # First steps considered for the two-step lookahead: 256 x n pairs is a few ms at n = 5000.
 MAX_FIRST_STEPS = 256
+
+
+def _nearest_first(distances_m: np.ndarray) -> np.ndarray:
+    """Positions of the (n,) ``distances_m`` nearest first, the excluded (inf) left out, at
+    most :data:`MAX_FIRST_STEPS`: the first steps the choice considers."""
+    allowed = int(np.isfinite(distances_m).sum())
+    return np.argsort(distances_m, kind="stable")[: min(allowed, MAX_FIRST_STEPS)]
 
 
 def _ends(pose: Pose2D, descriptors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
