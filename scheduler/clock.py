@@ -274,29 +274,48 @@ class LoopClock:
     def now_s(self) -> float:
         return asyncio.get_running_loop().time()
 
-    async def sleep_until(self, t_s: float) -> None:
-        """Sleep until the loop's time reaches ``t_s`` (returns at once if it has)."""
+    async def sleep_until(self, t_s: float, *, wake: asyncio.Event | None = None) -> bool:
+        """Sleep until the loop's time reaches ``t_s`` (returns at once if it has), or until
+        ``wake`` is set, whichever comes first.
+
+        Returns:
+            False if ``wake`` is set (it was, or it was set first), True otherwise.
+        """
         loop = asyncio.get_running_loop()
+        if wake is not None and wake.is_set():
+            await asyncio.sleep(0)
+            return False
         if t_s <= loop.time():
             await asyncio.sleep(0)
-            return
+            return True
         future = loop.create_future()
         handle = loop.call_at(t_s, _resolve, future)
+        waiter = None
+        if wake is not None:
+            waiter = loop.create_task(wake.wait())
+            waiter.add_done_callback(lambda _: _resolve(future))
         try:
             await future
         finally:
             handle.cancel()
+            if waiter is not None:
+                waiter.cancel()
+        return not (wake is not None and wake.is_set())
 
-    async def ticks(self, period_s: float, *, start_s: float | None = None) -> AsyncIterator[Tick]:
+    async def ticks(
+        self, period_s: float, *, start_s: float | None = None, until: asyncio.Event | None = None
+    ) -> AsyncIterator[Tick]:
         """Ticks at ``start_s + k * period_s``; a tick more than one period late skips ahead
-        to the next future deadline and reports how many were missed."""
+        to the next future deadline and reports how many were missed. Once ``until`` is set
+        the ticks end at once, mid-period: a stop does not wait for the next deadline."""
         if not period_s > 0.0:
             raise ValueError(f"period_s = {period_s!r}: must be > 0")
         start = self.now_s() if start_s is None else start_s
         index = 0
         while True:
             deadline = start + index * period_s
-            await self.sleep_until(deadline)
+            if not await self.sleep_until(deadline, wake=until):
+                return
             now = self.now_s()
             missed = 0
             if now - deadline >= period_s:

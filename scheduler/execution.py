@@ -85,8 +85,11 @@ async def execute_controller(
     stop: asyncio.Event | None = None,
     on_tick: TickObserver | None = None,
 ) -> ExecutionTrace:
-    """Run ``controller`` for ``duration_s`` seconds, or until ``stop`` is set (checked
-    every tick, so a stop takes effect within one control period).
+    """Run ``controller`` for ``duration_s`` seconds, or until ``stop`` is set: the loop
+    wakes when it is, between two ticks, so the caller's reaction (the crouch after a
+    tipping stop) is not held back for up to a control period. Waiting for the next tick
+    crouched a fast tipper 8 ms after the watchdog's call, 0.07 rad further over
+    (``bench/tip_reaction.py``).
 
     The targets ramp in from the joint angles read at the first tick over
     ``controller.config.ramp_s`` (:meth:`PeriodicGaitController.starting_from`), so an
@@ -101,7 +104,7 @@ async def execute_controller(
     missed = 0
     max_late = 0.0
     completed = True
-    async for tick in clock.ticks(period, start_s=start):
+    async for tick in clock.ticks(period, start_s=start, until=stop):
         if tick.index >= n_ticks:
             break
         if stop is not None and stop.is_set():
@@ -122,6 +125,8 @@ async def execute_controller(
         targets.append(target)
         positions.append(joints.positions_rad)
         velocities.append(joints.velocities_rad_s)
+    else:  # the ticks ended without a break: ``stop`` was set between two of them
+        completed = False
     if observe_body is not None:
         states.append(full_state(observe_body(), await robot.read_joint_state()))
     shape = (0, len(robot.joint_limits_rad))

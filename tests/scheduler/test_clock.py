@@ -88,6 +88,49 @@ def test_a_tick_late_by_more_than_a_period_skips_ahead_and_reports_it() -> None:
     assert ticks[3].lateness_s == pytest.approx(0.05)
 
 
+def test_a_wake_event_ends_a_sleep_and_the_ticks_mid_period() -> None:
+    clock = LoopClock()
+    wake = asyncio.Event()
+
+    async def set_at(t_s: float) -> None:
+        await clock.sleep_until(t_s)
+        wake.set()
+
+    async def main() -> tuple[bool, float, bool, list[float], float]:
+        waker = asyncio.create_task(set_at(0.013))
+        slept = await clock.sleep_until(1.0, wake=wake)  # woken at 0.013, not at 1.0
+        woken_s = clock.now_s()
+        await waker
+        already = await clock.sleep_until(5.0, wake=wake)  # set already: returns at once
+        wake.clear()
+        waker = asyncio.create_task(set_at(0.077))
+        deadlines = [tick.deadline_s async for tick in clock.ticks(0.02, start_s=0.02, until=wake)]
+        await waker
+        return slept, woken_s, already, deadlines, clock.now_s()
+
+    slept, woken_s, already, deadlines, ended_s = run_simulated(main, TimeOnlyWorld())
+    assert (slept, already) == (False, False)
+    assert woken_s == pytest.approx(0.013)
+    assert deadlines == pytest.approx([0.02, 0.04, 0.06])  # not 0.08: the event came first
+    assert ended_s == pytest.approx(0.077)  # the ticks ended when it was set
+
+
+def test_a_sleep_with_a_wake_event_never_set_ends_at_its_time() -> None:
+    clock = LoopClock()
+
+    async def main() -> tuple[bool, float, int]:
+        wake = asyncio.Event()
+        slept = await clock.sleep_until(0.5, wake=wake)
+        now_s = clock.now_s()
+        await asyncio.sleep(0)  # the cancelled waiter ends on the loop's next turn
+        return slept, now_s, len(asyncio.all_tasks())
+
+    slept, now_s, tasks = run_simulated(main, TimeOnlyWorld())
+    assert slept is True
+    assert now_s == pytest.approx(0.5)
+    assert tasks == 1  # the waiter on the event does not outlive the sleep
+
+
 def test_concurrent_tasks_interleave_in_time_order() -> None:
     clock = LoopClock()
     events: list[tuple[float, str]] = []

@@ -53,9 +53,9 @@ def test_leaving_the_exploration_zone_preempts_within_one_control_period() -> No
             if report.trace.start_s <= s.published_s and s.distance_from_centre_m > 0.06
         )  # fmt: skip
         assert event.time_s == pytest.approx(first_out.published_s, abs=1e-9)
-        # ... and the controller stopped within one control period.
-        assert 0.0 <= report.preempt_latency_s <= CONTROL_PERIOD_S + 1e-9
-        assert report.trace.end_s - first_out.published_s <= CONTROL_PERIOD_S + 1e-9
+        # ... and the controller stopped there and then, not at the next control tick.
+        assert report.preempt_latency_s == pytest.approx(0.0, abs=1e-9)
+        assert report.trace.end_s == pytest.approx(first_out.published_s, abs=1e-9)
         assert report.verdict is None  # not judged
     # After a preemption the robot recovers rather than explores on (given an archive to
     # recover with: with none, it explores from where it is, unpreempted).
@@ -364,12 +364,48 @@ def test_after_a_tipping_preemption_the_robot_crouches_then_stands(crouch_s: flo
         assert summary.stop_reason != StopReason.FALL
         assert crouched
         assert stands
-        # It crouched at once, stood crouch_s later (within the 50 Hz control period).
-        assert crouched[0] - tip.time_s <= CONTROL_PERIOD_S
-        assert stands[0] - crouched[0] == pytest.approx(crouch_s, abs=CONTROL_PERIOD_S)
+        # It crouched at the watchdog's call, not at the next control tick, and stood
+        # crouch_s later.
+        assert crouched[0] == pytest.approx(tip.time_s, abs=1e-9)
+        assert stands[0] - crouched[0] == pytest.approx(crouch_s, abs=1e-9)
     else:
         assert not crouched
         assert summary.stop_reason == StopReason.FALL  # standing at once: this one fell
+
+
+def test_a_stop_between_two_ticks_ends_the_execution_at_once() -> None:
+    """The crouch after a tipping stop must not wait for the next control tick: 8 ms of it
+    let bench/tip_reaction.py's LATE_TIPPER fall (tests/bench/test_tip_reaction.py)."""
+    from rfqd_rt.controller import PeriodicGaitController
+    from scheduler.execution import execute_controller
+
+    config = parse_config("", ["controller.execution_s=1.0"])
+    controller = PeriodicGaitController(np.full(24, 0.5), config.controller)
+    with QuteeSimulation(config.sim) as world:
+        robot = SimulatedQutee(world, config.robot)
+
+        async def main() -> tuple:
+            await robot.stand()
+            clock = LoopClock()
+            stop = asyncio.Event()
+            start_s = clock.now_s()
+
+            async def stop_at(t_s: float) -> None:
+                await clock.sleep_until(t_s)
+                stop.set()
+
+            stopper = asyncio.create_task(stop_at(start_s + 0.108))  # 0.1 + 0.008 s
+            trace = await execute_controller(
+                robot, controller, clock, control_hz=config.robot.control_hz,
+                duration_s=config.controller.execution_s, stop=stop,
+            )  # fmt: skip
+            await stopper
+            return start_s, trace
+
+        start_s, trace = run_simulated(main, world)
+    assert trace.completed is False
+    assert trace.end_s - start_s == pytest.approx(0.108, abs=world.physics_dt_s + 1e-9)
+    assert len(trace.tick_times_s) == 6  # the ticks at 0, 0.02, ..., 0.1 s; not the one at 0.12
 
 
 @pytest.mark.parametrize("ramp_s", [0.3, 0.0])
