@@ -31,6 +31,11 @@ without the tip ban stopped for tipping (mild tips: none falls either way), stan
 once / crouching 0.5 s: largest tilt 0.81 / 0.71 rad on the default floor, 0.64 / 0.70 at
 ``sim.foot_friction=0.4``, 0.77 / 0.76 at 0.8; 90th percentile 0.01-0.02 rad higher
 crouching; 0.25, 0.5 and 1 s alike.
+
+Since 2026-12-23 the crouch starts at the watchdog's call rather than at the next control
+tick (up to 20 ms later): on 82 controllers runs stopped for tipping, 55 peak lower, 7
+higher, the median by 0.012 rad less, the worst 0.774 rad down to 0.678 (README, the
+watchdog section). Every figure above was measured with the crouch a tick late.
 """
 
 from __future__ import annotations

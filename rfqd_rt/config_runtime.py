@@ -251,7 +251,8 @@ class WatchdogConfig:
         0.5,
         "after a tipping preemption, hold a crouch (watchdog.tip_crouch_elbow_rad) this long "
         "before standing (s; 0: stand at once; bench/tip_reaction.py: the controller a 2-hour "
-        "run fell from, standing at once, peaks at 0.76 rad crouching; 0.25 to 1 s alike)",
+        "run fell from, standing at once, peaks at 0.76 rad crouching; 0.25 to 1 s alike; "
+        "the crouch starts at the watchdog's call, not at the next control tick)",
         ge=0,
         le=5,
     )
