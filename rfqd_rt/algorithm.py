@@ -40,8 +40,10 @@ Without recovery, or with no model yet, a model variant explores like MAP-Elites
 BSP finds no safe candidate a recovery variant runs one recovery controller,
 ``no-recovery`` the least unsafe candidate; when imagination has no candidate yet, it
 explores like MAP-Elites too. When no archive controller brings the robot nearer the
-centre, recovery tries a new one (the imagined candidate ending nearest the centre, else an
-exploration step). With a model (``recovery.avoid_tipping``), recovery first asks it which
+centre, recovery tries a new one: with a model the imagined candidate ending nearest the
+centre; without, the image of an elite that does (its mirror image or a quarter turn of it,
+``recovery.symmetric_images``: :mod:`rfqd_rt.symmetry`), else an exploration step. With a
+model (``recovery.avoid_tipping``), recovery first asks it which
 of the elites it may pick it predicts would tip the robot from its state (a predicted tilt
 within ``imagination.tip_margin_rad`` of ``robot.fall_tilt_rad``, the BSP's test) and
 passes those over: an elite was once executed whole, but from another state.
@@ -68,6 +70,7 @@ from rfqd_rt.pose import Pose2D
 from rfqd_rt.qd import MapElites, RandomControllers, make_archive
 from rfqd_rt.recovery import Mode, RecoveryPolicy, update_controller, with_passed_over
 from rfqd_rt.seeding import rng_for
+from rfqd_rt.symmetry import image_genotypes
 
 if TYPE_CHECKING:  # the model side imports torch: only the in-process path needs it
     from rfqd_rt.imagination import ImaginedQD
@@ -86,6 +89,9 @@ __all__ = [
     "TipCheckRequest",
     "VariantSpec",
 ]
+
+# The reason of a recovery that runs an elite's image (rfqd_rt.symmetry), a new controller.
+IMAGE_REASON = "recovery: image"
 
 
 @dataclass(frozen=True, slots=True)
@@ -378,7 +384,9 @@ class RFQD:
             # repeat a useless one (it joins the archive, which helps later recoveries).
             if self.model_ready:
                 return SelectionRequest("home")
-            return self._new_controller_plan()
+            # Without a model a new controller goes anywhere; an elite's image goes where
+            # its image of the elite's walk goes (2 cm, as the elite itself).
+            return self._image_plan(context) or self._new_controller_plan()
         index = choice.index
         reason = with_passed_over(reason, passed_over)
         return Plan(
@@ -386,6 +394,23 @@ class RFQD:
             archive_id=int(self.archive.ids[index]),
             predicted_descriptor=self.archive.descriptors[index].copy(),
             predicted_fitness=float(self.archive.fitnesses[index]),
+        )  # fmt: skip
+
+    def _image_plan(self, context: Context) -> Plan | None:
+        """An elite's image that brings the robot nearer (``recovery.symmetric_images``):
+        executed as a new controller, so its measurement is judged by the archive."""
+        if not self.config.recovery.symmetric_images:
+            return None
+        choice = self.recovery.choose_image(context.pose, self.archive)
+        if choice is None or not choice.makes_progress:
+            return None
+        genotype = image_genotypes(
+            self.archive.genotypes[choice.index], choice.image,
+            samples=self.config.controller.samples_per_period,
+        )[0]  # fmt: skip
+        return Plan(
+            genotype=genotype, mode=Mode.RECOVER, reason=IMAGE_REASON,
+            predicted_descriptor=choice.descriptor_m,
         )  # fmt: skip
 
     def _new_controller_plan(self) -> Plan:

@@ -188,6 +188,8 @@ ADDED_KEYS: Mapping[str, object] = MappingProxyType(
         "imagination.tip_risk_neighbours": 10,
         # Before it, recovery chose its elites by their displacement alone.
         "recovery.avoid_tipping": False,
+        # Before 2026-12-23 a recovery no elite could make went to a new controller at once.
+        "recovery.symmetric_images": False,
     }
 )
 

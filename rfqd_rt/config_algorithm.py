@@ -215,6 +215,14 @@ class RecoveryConfig:
         "the robot from its state (a predicted tilt within imagination.tip_margin_rad of "
         "robot.fall_tilt_rad) and pass those over (false: choose by displacement alone)",
     )
+    symmetric_images: bool = key(
+        True,
+        "without a model, when no elite brings the robot nearer the centre, run the image of "
+        "one that does (its mirror image or a quarter turn of it: the square robot's "
+        "symmetries; in simulation it walks as predicted within a median 1.2 cm, at most 2.2) "
+        "before a new controller (false: a new controller at once, as before 2026-12-23; on a "
+        "robot whose legs are not alike, false)",
+    )
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

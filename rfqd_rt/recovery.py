@@ -22,7 +22,10 @@ turns followed by one that walks does. In order of preference:
 With a single-step choice available it is the greedy homing controller of the paper. The
 choice also says whether it makes progress at all (ends nearer the centre than the robot is
 now): when it does not, repeating it would only walk the robot out, and the caller
-(:mod:`rfqd_rt.algorithm`) tries a new controller instead.
+(:mod:`rfqd_rt.algorithm`) tries something else: without a model, the *image* of an elite
+that does (:meth:`RecoveryPolicy.choose_image`: its mirror image or a quarter turn of it,
+:mod:`rfqd_rt.symmetry`, which walks as the image of the elite's walk), else a new
+controller.
 
 Elites the caller says not to run now (``excluded``: with a model, those it predicts would
 tip the robot from its state) are not picked as the first step; they may still be a pair's
@@ -46,9 +49,11 @@ import numpy as np
 
 from rfqd_rt.archive import AddResult, UnstructuredArchive
 from rfqd_rt.pose import Pose2D, wrap_angle
+from rfqd_rt.symmetry import GAIT_IMAGES, GaitImage, image_outcomes
 
 __all__ = [
     "MAX_FIRST_STEPS",
+    "ImageChoice",
     "Mode",
     "RecoveryChoice",
     "RecoveryPolicy",
@@ -64,6 +69,22 @@ class RecoveryChoice:
 
     index: int
     best_distance_m: float  # after one or two controllers, whichever is nearer
+    current_distance_m: float
+
+    @property
+    def makes_progress(self) -> bool:
+        return self.best_distance_m < self.current_distance_m
+
+
+@dataclass(frozen=True, slots=True)
+class ImageChoice:
+    """An image of an elite to execute (:mod:`rfqd_rt.symmetry`), and where it should end."""
+
+    index: int  # the elite it is an image of
+    image: GaitImage
+    descriptor_m: np.ndarray  # (2,) its predicted end, in its start frame (m)
+    heading_change_rad: float  # its predicted heading change (rad)
+    best_distance_m: float  # from the centre, where it should end
     current_distance_m: float
 
     @property
@@ -161,6 +182,25 @@ class RecoveryPolicy:
         else:
             k = int(np.argmin(overall))
         return RecoveryChoice(int(first[k]), float(overall[k]), here)
+
+    def choose_image(self, pose: Pose2D, archive: UnstructuredArchive) -> ImageChoice | None:
+        """The image of an elite, other than the elite itself, whose predicted end is
+        nearest the centre (one step: its 7 images give every elite a walk in 4 directions
+        or more); None for an empty archive."""
+        n = len(archive)
+        if n == 0:
+            return None
+        turn = archive.extras[:, 0] if archive.extra_dim else np.zeros(n)
+        best: ImageChoice | None = None
+        here = pose.distance_from_origin_m()
+        for image in GAIT_IMAGES[1:]:
+            ends_m, turns = image_outcomes(archive.descriptors, turn, image)
+            distances = np.hypot(*_ends(pose, ends_m))
+            i = int(np.argmin(distances))
+            if best is None or distances[i] < best.best_distance_m:
+                best = ImageChoice(i, image, ends_m[i].copy(), float(turns[i]),
+                                   float(distances[i]), here)  # fmt: skip
+        return best
 
 
 # First steps considered for the two-step lookahead: 256 x n pairs is a few ms at n = 5000.

@@ -13,17 +13,40 @@ about the run frame's x-z plane (y -> -y):
 
 Both maps are exact and their own inverse. The dynamics model can train on each transition
 and its mirror image (``model.mirror_augment``): twice the data for the same executions.
+
+The body is square and its legs stand a quarter turn apart, so a gait also has *images*
+(:data:`GAIT_IMAGES`): its mirror image and its turns by a quarter, a half and three
+quarters (each leg does what the leg a quarter turn clockwise of it did), and their
+mirrors: the 8 symmetries of a square. An image of a gait walks as the image of its walk:
+the displacement mirrored (y -> -y) and turned with it, the heading change of the mirror
+negated (:func:`image_outcomes`). On the simulated Qutee, 4 random gaits and their 7 images
+each, 5 s from standing, land within a median 1.2 cm (at most 2.2 cm) of that prediction,
+turning within 0.12 rad (a gait run twice lands within a median 2.1 cm). On the real robot
+it is only as good as its symmetry (servo calibration, mass, markers). The gait's joint
+targets are the image's exactly (:func:`image_genotypes`; tests/rfqd_rt/test_symmetry.py).
 """
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import numpy as np
 
-from rfqd_rt.controller import JOINTS_PER_LEG, N_JOINTS, N_LEGS
+from rfqd_rt.controller import GENOTYPE_DIM, JOINTS_PER_LEG, N_JOINTS, N_LEGS, validate_genotypes
 from rfqd_rt.state import STATE_DIM
 from rfqd_rt.transitions import ACTION_DIM, Transitions
 
-__all__ = ["mirror_actions", "mirror_joints", "mirror_states", "mirrored"]
+__all__ = [
+    "GAIT_IMAGES",
+    "GaitImage",
+    "image_genotypes",
+    "image_outcomes",
+    "mirror_actions",
+    "mirror_joints",
+    "mirror_states",
+    "mirrored",
+]
 
 # Joint j of the mirror image is joint _SOURCE[j] of the original, times _SIGN[j].
 _LEG_SOURCE = (3, 2, 1, 0)  # legs 1, 2, 3, 4 <- 4, 3, 2, 1
@@ -75,3 +98,72 @@ def mirrored(transitions: Transitions) -> Transitions:
         mirror_actions(transitions.actions),
         mirror_states(transitions.next_states),
     )
+
+
+@dataclass(frozen=True, slots=True)
+class GaitImage:
+    """One of the square's 8 symmetries, as a map on gaits: first mirrored (or not), then
+    turned counter-clockwise by ``quarter_turns`` quarters."""
+
+    mirrored: bool
+    quarter_turns: int  # 0..3
+
+    def __str__(self) -> str:
+        turn = ("", "a quarter turn", "a half turn", "three quarter turns")[self.quarter_turns]
+        if self.mirrored:
+            return "mirrored" + (f", {turn}" if turn else "")
+        return turn or "itself"
+
+
+# The identity first, then the other 7.
+GAIT_IMAGES: tuple[GaitImage, ...] = tuple(
+    GaitImage(mirrored, k) for mirrored in (False, True) for k in range(4)
+)
+
+
+def _negated_signals(triples: np.ndarray, samples: int) -> np.ndarray:
+    """(..., 3) signal genes whose signal is minus the given one's, sample for sample.
+
+    A square wave +a for its first ``up`` samples and -a after, negated, is +a for
+    ``samples - up`` samples starting ``up`` samples in: the duty ``(samples - up) /
+    samples`` with the phase moved back by ``up`` samples. Smoothing (a circular
+    convolution) commutes with both.
+    """
+    amplitude, phase, duty = np.moveaxis(triples, -1, 0)
+    eps = 1e-9  # as rfqd_rt.controller rounds its sample counts
+    up = np.floor(samples * duty + eps)
+    start = np.floor(samples * phase + eps)
+    return np.stack([amplitude, np.mod(start - up, samples) / samples, (samples - up) / samples],
+                    axis=-1)  # fmt: skip
+
+
+def image_genotypes(genotypes: np.ndarray, image: GaitImage, *, samples: int) -> np.ndarray:
+    """The gaits (n, 24) whose joint targets are ``image`` of those of ``genotypes``
+    (n, 24) (or (24,)), for a controller sampling ``samples`` points per period
+    (``controller.samples_per_period``).
+
+    Raises:
+        ValueError: a genotype is not 24 numbers in [0, 1].
+    """
+    g = validate_genotypes(genotypes).reshape(-1, N_LEGS, 2, 3).copy()
+    if image.mirrored:
+        g = g[:, list(_LEG_SOURCE)]
+        g[:, :, 0] = _negated_signals(g[:, :, 0], samples)  # shoulders turn the other way
+    # Legs are numbered counter-clockwise: turned by k quarters, leg j does what leg j - k did.
+    g = np.roll(g, image.quarter_turns, axis=1)
+    return g.reshape(-1, GENOTYPE_DIM)
+
+
+def image_outcomes(
+    descriptors_m: np.ndarray, heading_changes_rad: np.ndarray, image: GaitImage
+) -> tuple[np.ndarray, np.ndarray]:
+    """Where ``image`` of a gait ends, given where the gait ends: descriptors (n, 2) (the
+    end in the start frame, m) and heading changes (n,) (rad) of the image."""
+    d = np.asarray(descriptors_m, dtype=np.float64).reshape(-1, 2)
+    turn = np.asarray(heading_changes_rad, dtype=np.float64).reshape(-1)
+    x, y = d[:, 0], d[:, 1]
+    if image.mirrored:
+        y, turn = -y, -turn
+    angle = image.quarter_turns * math.pi / 2
+    c, s = round(math.cos(angle)), round(math.sin(angle))  # exact quarter turns
+    return np.stack([c * x - s * y, s * x + c * y], axis=-1), turn

@@ -17,6 +17,7 @@ from rfqd_rt.algorithm import (
 from rfqd_rt.config import parse_config
 from rfqd_rt.pose import Pose2D
 from rfqd_rt.recovery import Mode
+from rfqd_rt.symmetry import GAIT_IMAGES, image_genotypes
 
 SMALL = ["model.hidden_units=64", "model.max_epochs=20", "imagination.batch_size=64"]
 CENTRE = Pose2D(0.0, 0.0, 0.0)
@@ -154,19 +155,23 @@ def test_recovery_variants_recover_and_update_the_controller(variant, robot_tran
     assert alg.ask(context(Pose2D(0.1, 0.0, np.pi))).mode is Mode.EXPLORE
 
 
-def test_recovery_tries_a_new_controller_when_the_archive_cannot_home(robot_transitions) -> None:
-    alg = algorithm("no-da")
+def _forward_walkers(alg: RFQD, *, step_m: tuple[float, float] = (0.05, 0.3)) -> None:
     rng = np.random.default_rng(0)
-    for _ in range(10):  # elites that all walk forward
+    for _ in range(10):  # elites that all walk forward, none turning
         plan = alg.ask(context(CENTRE))
         alg.tell(
             plan,
             Outcome(
                 fitness=-1.0,
-                descriptor=np.array([rng.uniform(0.05, 0.3), 0.0]),
+                descriptor=np.array([rng.uniform(*step_m), 0.0]),
                 heading_change_rad=0.0,
             ),
         )
+
+
+def test_recovery_tries_a_new_controller_when_the_archive_cannot_home(robot_transitions) -> None:
+    alg = RFQD(parse_config("", [*SMALL, "run.variant=no-da", "recovery.symmetric_images=false"]))
+    _forward_walkers(alg)
     plan = alg.ask(context(Pose2D(0.6, 0.0, 0.0)))  # facing away from the centre
     assert (plan.mode, plan.reason) == (Mode.RECOVER, "recovery: new controller")
     assert plan.archive_id is None
@@ -174,6 +179,38 @@ def test_recovery_tries_a_new_controller_when_the_archive_cannot_home(robot_tran
     alg.tell(plan, Outcome(fitness=-0.5, descriptor=np.array([-0.4, 0.1]), heading_change_rad=0.0))
     assert len(alg.archive) == size + 1  # judged as a new controller: now recovery can home
     assert alg.ask(context(Pose2D(0.6, 0.0, 0.0))).reason == "recovery"
+
+
+def test_without_a_model_recovery_runs_the_image_of_an_elite_that_homes() -> None:
+    alg = algorithm("no-da")
+    assert alg.config.recovery.symmetric_images
+    _forward_walkers(alg)
+    farthest = int(np.argmax(alg.archive.descriptors[:, 0]))
+    pose = Pose2D(0.6, 0.0, 0.0)  # facing away: no elite homes, walking backwards does
+    assert not alg.recovery.choose(pose, alg.archive).makes_progress
+    plan = alg.ask(context(pose))
+    assert (plan.mode, plan.reason, plan.archive_id) == (Mode.RECOVER, "recovery: image", None)
+    # The half turn (or its mirror: the same walk straight back) of the longest walker.
+    half_turns = [
+        image_genotypes(alg.archive.genotypes[farthest], image, samples=100)[0]
+        for image in GAIT_IMAGES
+        if image.quarter_turns == 2
+    ]
+    assert any(np.array_equal(plan.genotype, g) for g in half_turns)
+    assert plan.predicted_descriptor is not None
+    np.testing.assert_allclose(
+        plan.predicted_descriptor, [-alg.archive.descriptors[farthest, 0], 0.0], atol=1e-12
+    )
+    size = len(alg.archive)
+    alg.tell(
+        plan, Outcome(fitness=-0.5, descriptor=np.array([-0.28, 0.01]), heading_change_rad=0.0)
+    )
+    assert len(alg.archive) == size + 1  # measured: judged as a new controller
+    assert alg.ask(context(pose)).reason == "recovery"  # and now an elite homes
+    # Elites that do not move have no image that does: a new controller, as before.
+    still = algorithm("no-da")
+    _forward_walkers(still, step_m=(0.0, 0.0))
+    assert still.ask(context(pose)).reason == "recovery: new controller"
 
 
 def test_with_a_model_recovery_passes_over_the_elites_it_predicts_would_tip(

@@ -177,3 +177,30 @@ def test_a_plans_reason_says_how_many_elites_it_passed_over() -> None:
     for reason in ("recovery", "no safe candidate", "recovery: new controller"):
         assert passed_over(with_passed_over(reason, 12)) == 12
         assert passed_over(reason) == 0
+
+
+def test_an_elites_image_homes_where_the_elite_cannot() -> None:
+    from rfqd_rt.symmetry import GaitImage
+
+    walker = archive_of([(0.2, 0.0)])  # one elite: 0.2 m straight ahead, no turn
+    for pose, expected_end in (
+        (Pose2D(0.6, 0.0, 0.0), (0.4, 0.0)),  # facing away: a half turn walks it back
+        (Pose2D(0.6, 0.0, math.pi / 2), (0.4, 0.0)),  # facing +y: a quarter turn, leftwards
+    ):
+        assert not policy().choose(pose, walker).makes_progress
+        image = policy().choose_image(pose, walker)
+        assert image is not None
+        assert image.makes_progress
+        assert image.index == 0
+        assert image.image != GaitImage(False, 0)
+        assert image.best_distance_m == pytest.approx(0.4)
+        assert image.current_distance_m == pytest.approx(0.6)
+        end = pose.compose(Pose2D(*image.descriptor_m, image.heading_change_rad))
+        assert (end.x_m, end.y_m) == pytest.approx(expected_end, abs=1e-12)
+    # A turning elite's images turn: the mirror turns the other way.
+    turner = archive_of([(0.0, 0.2)], turns=[0.5])
+    image = policy().choose_image(Pose2D(0.0, 0.6, 0.0), turner)  # it walks left, outwards
+    assert image is not None
+    assert image.best_distance_m == pytest.approx(0.4)
+    assert image.heading_change_rad == pytest.approx(-0.5 if image.image.mirrored else 0.5)
+    assert policy().choose_image(Pose2D(0.6, 0.0, 0.0), archive_of([])) is None

@@ -6,9 +6,18 @@ import numpy as np
 import pytest
 
 from rfqd_rt.config import parse_config
-from rfqd_rt.controller import JOINT_NAMES, PeriodicGaitController
+from rfqd_rt.controller import JOINT_NAMES, PeriodicGaitController, joint_target_table
 from rfqd_rt.model import Transitions, model_targets
-from rfqd_rt.symmetry import mirror_actions, mirror_joints, mirror_states, mirrored
+from rfqd_rt.symmetry import (
+    GAIT_IMAGES,
+    GaitImage,
+    image_genotypes,
+    image_outcomes,
+    mirror_actions,
+    mirror_joints,
+    mirror_states,
+    mirrored,
+)
 from tests.helpers import bench_module
 
 
@@ -105,3 +114,82 @@ def test_the_simulated_qutee_runs_the_mirrored_controller_as_the_mirror_image() 
     # Legs swapped but shoulders not turned the other way: not the mirror image.
     wrong = mirror_states(states(_Mirrored(gait, turn_shoulders=False)))
     assert np.abs(walked[-1, :2] - wrong[-1, :2]).max() > 0.05
+
+
+def test_an_image_of_a_gait_commands_the_image_of_its_joint_targets_exactly() -> None:
+    config = parse_config("", []).controller
+    genotypes = np.random.default_rng(3).random((40, 24))
+    genotypes[0, [2, 5]] = (0.0, 1.0)  # duties at the ends: always down, always up
+    genotypes[1, [1, 2]] = (0.995, 0.333)  # off the sample grid
+    table = joint_target_table(genotypes, config)  # (n, samples, 12)
+    assert GAIT_IMAGES[0] == GaitImage(False, 0)
+    assert len(set(GAIT_IMAGES)) == 8
+    for image in GAIT_IMAGES:
+        imaged = image_genotypes(genotypes, image, samples=config.samples_per_period)
+        assert imaged.shape == (40, 24)
+        assert 0.0 <= imaged.min() <= imaged.max() <= 1.0
+        expected = mirror_joints(table) if image.mirrored else table
+        # Legs are numbered counter-clockwise: turned a quarter, leg j does what j - 1 did.
+        expected = np.roll(expected.reshape(40, -1, 4, 3), image.quarter_turns, axis=2)
+        np.testing.assert_array_equal(
+            joint_target_table(imaged, config), expected.reshape(table.shape)
+        )
+    np.testing.assert_array_equal(
+        image_genotypes(genotypes, GAIT_IMAGES[0], samples=100), genotypes
+    )
+    with pytest.raises(ValueError, match="outside"):
+        image_genotypes(np.full(24, 1.5), GAIT_IMAGES[1], samples=100)
+
+
+def test_an_images_predicted_end_is_the_image_of_the_end() -> None:
+    ends, turns = np.array([[0.2, 0.1], [0.0, -0.3]]), np.array([0.5, -1.0])
+    cases = {
+        GaitImage(False, 0): ([[0.2, 0.1], [0.0, -0.3]], [0.5, -1.0]),
+        GaitImage(False, 1): ([[-0.1, 0.2], [0.3, 0.0]], [0.5, -1.0]),  # counter-clockwise
+        GaitImage(False, 2): ([[-0.2, -0.1], [0.0, 0.3]], [0.5, -1.0]),
+        GaitImage(True, 0): ([[0.2, -0.1], [0.0, 0.3]], [-0.5, 1.0]),  # y and turn flip
+        GaitImage(True, 1): ([[0.1, 0.2], [-0.3, 0.0]], [-0.5, 1.0]),  # mirrored, then turned
+    }
+    for image, (expected_ends, expected_turns) in cases.items():
+        got_ends, got_turns = image_outcomes(ends, turns, image)
+        np.testing.assert_allclose(got_ends, expected_ends, atol=1e-15)
+        np.testing.assert_allclose(got_turns, expected_turns)
+    assert str(GaitImage(True, 1)) == "mirrored, a quarter turn"
+
+
+def test_the_simulated_qutee_walks_an_image_as_the_image_of_the_walk() -> None:
+    from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
+    from rfqd_rt.pose import Pose2D
+    from rfqd_rt.task import descriptor
+    from scheduler.clock import LoopClock, run_simulated
+    from scheduler.execution import execute_controller
+
+    config = parse_config("", [])
+
+    def walk(genotype: np.ndarray) -> tuple[np.ndarray, float]:
+        with QuteeSimulation(config.sim) as world:
+            robot = SimulatedQutee(world, config.robot)
+
+            async def main() -> tuple[Pose2D, Pose2D]:
+                await robot.stand()
+                start = world.base_pose().to_pose2d()
+                await execute_controller(
+                    robot, PeriodicGaitController(genotype, config.controller), LoopClock(),
+                    control_hz=config.robot.control_hz, duration_s=config.controller.execution_s,
+                )  # fmt: skip
+                return start, world.base_pose().to_pose2d()
+
+            start, end = run_simulated(main, world)
+        return descriptor(start, end), end.relative_to(start).yaw_rad
+
+    gait = np.random.default_rng(1).random(24)
+    end, turn = walk(gait)
+    assert np.hypot(*end) > 0.1  # it goes somewhere
+    for image in (GaitImage(False, 1), GaitImage(True, 2)):
+        imaged = image_genotypes(gait, image, samples=config.controller.samples_per_period)[0]
+        predicted_end, predicted_turn = image_outcomes(end, np.array([turn]), image)
+        image_end, image_turn = walk(imaged)
+        # As close as the same gait run twice lands (~2 cm); a different direction entirely.
+        assert np.hypot(*(image_end - predicted_end[0])) < 0.03
+        assert abs(image_turn - predicted_turn[0]) < 0.15
+        assert np.hypot(*(image_end - end)) > 0.1
