@@ -47,15 +47,22 @@ def test_the_default_crouch_saves_the_controller_standing_fell_from() -> None:
         tip.replay_from_standing(config, [])
 
 
-def test_the_default_rule_catches_in_time_a_tip_a_weaker_one_catches_too_late() -> None:
+def _default_and_weaker(genotype: list[float], **weaker: float):  # type: ignore[no-untyped-def]
+    """``genotype`` replayed from standing under the default rule, then with ``weaker``
+    watchdog keys."""
     tip = bench_module("tip_reaction")
     config = parse_config("", [JUMP])
-    saved = tip.replay_one(config, np.array(FAST_TIPPER))
+    default = tip.replay_one(config, np.array(genotype))
+    weaker_config = dataclasses.replace(config.watchdog, **weaker)
+    return default, tip.replay_one(dataclasses.replace(config, watchdog=weaker_config),
+                                   np.array(genotype))  # fmt: skip
+
+
+def test_the_default_rule_catches_in_time_a_tip_a_weaker_one_catches_too_late() -> None:
+    # Without the fast tier (2026-12-21) it is caught by the other one at 0.5 rad: too late.
+    saved, late = _default_and_weaker(FAST_TIPPER, tip_fast_horizon_s=0.0)
     assert _outcome(saved) == (True, False)
     assert saved.peak_tilt_rad < 0.8
-    # without the fast tier (2026-12-21) it is caught by the other one at 0.5 rad: too late
-    weaker = dataclasses.replace(config.watchdog, tip_fast_horizon_s=0.0)
-    late = tip.replay_one(dataclasses.replace(config, watchdog=weaker), np.array(FAST_TIPPER))
     assert _outcome(late) == (True, True)  # caught, fell
 
 
@@ -63,12 +70,8 @@ def test_a_crouch_that_starts_at_the_watchdogs_call_saves_what_the_next_tick_los
     """The 0.4 s horizon was chosen (2026-12-18) because at 0.25 s LATE_TIPPER fell (1.10
     rad) when the crouch waited for the next control tick, 8 ms after the call; started at
     the call (the execution wakes on its stop), it peaks at 0.73 rad at 0.25 s."""
-    tip = bench_module("tip_reaction")
-    config = parse_config("", [JUMP])
-    saved = tip.replay_one(config, np.array(LATE_TIPPER))
+    saved, shorter = _default_and_weaker(LATE_TIPPER, tip_horizon_s=0.25)
     assert _outcome(saved) == (True, False)
     assert saved.peak_tilt_rad < 0.6
-    weaker = dataclasses.replace(config.watchdog, tip_horizon_s=0.25)
-    shorter = tip.replay_one(dataclasses.replace(config, watchdog=weaker), np.array(LATE_TIPPER))
     assert _outcome(shorter) == (True, False)
     assert shorter.peak_tilt_rad < 0.8
