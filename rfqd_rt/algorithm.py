@@ -385,7 +385,7 @@ class RFQD:
             if self.model_ready:
                 return SelectionRequest("home")
             # Without a model a new controller goes anywhere; an elite's image goes where
-            # its image of the elite's walk goes (2 cm, as the elite itself).
+            # the image of the elite's walk goes, within about 2 cm, as the elite would.
             return self._image_plan(context) or self._new_controller_plan()
         index = choice.index
         reason = with_passed_over(reason, passed_over)
