@@ -37,6 +37,7 @@ __all__ = [
     "control_signals",
     "crouch_targets",
     "joint_target_table",
+    "sample_count",
     "step_actions",
     "validate_genotypes",
 ]
@@ -52,6 +53,12 @@ JOINT_NAMES: tuple[str, ...] = tuple(
 # Duty fractions such as 0.29 land a hair under an integer sample count in binary floating
 # point; without this nudge floor(100 * 0.29) would be 28, not 29.
 _SAMPLE_EPS = 1e-9
+
+
+def sample_count(fraction: np.ndarray | float, samples: int) -> np.ndarray:
+    """How many of a period's ``samples`` points a ``fraction`` of it (a duty, a phase)
+    spans: ``floor(samples * fraction)``, nudged so that 0.29 of 100 is 29."""
+    return np.floor(samples * np.asarray(fraction, dtype=np.float64) + _SAMPLE_EPS)
 
 
 def crouch_targets(elbow_rad: float) -> np.ndarray:
@@ -104,13 +111,13 @@ def control_signals(
         np.asarray(amplitude, float), np.asarray(phase, float), np.asarray(duty, float)
     )
     index = np.arange(samples)
-    up_samples = np.floor(samples * duty + _SAMPLE_EPS)[..., None]
+    up_samples = sample_count(duty, samples)[..., None]
     square = np.where(index < up_samples, amplitude[..., None], -amplitude[..., None])
     kernel = _gaussian_kernel(half_width, sigma)
     smooth = np.zeros_like(square)
     for offset, weight in zip(range(-half_width, half_width + 1), kernel, strict=True):
         smooth += weight * np.roll(square, -offset, axis=-1)
-    start = np.floor(samples * phase + _SAMPLE_EPS).astype(np.int64)[..., None]
+    start = sample_count(phase, samples).astype(np.int64)[..., None]
     return np.take_along_axis(smooth, (index + start) % samples, axis=-1)
 
 

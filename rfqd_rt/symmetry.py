@@ -33,7 +33,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rfqd_rt.controller import GENOTYPE_DIM, JOINTS_PER_LEG, N_JOINTS, N_LEGS, validate_genotypes
+from rfqd_rt.controller import (
+    GENOTYPE_DIM,
+    JOINTS_PER_LEG,
+    N_JOINTS,
+    N_LEGS,
+    sample_count,
+    validate_genotypes,
+)
 from rfqd_rt.state import STATE_DIM
 from rfqd_rt.transitions import ACTION_DIM, Transitions
 
@@ -130,9 +137,8 @@ def _negated_signals(triples: np.ndarray, samples: int) -> np.ndarray:
     convolution) commutes with both.
     """
     amplitude, phase, duty = np.moveaxis(triples, -1, 0)
-    eps = 1e-9  # as rfqd_rt.controller rounds its sample counts
-    up = np.floor(samples * duty + eps)
-    start = np.floor(samples * phase + eps)
+    up = sample_count(duty, samples)  # as the controller counts them
+    start = sample_count(phase, samples)
     return np.stack([amplitude, np.mod(start - up, samples) / samples, (samples - up) / samples],
                     axis=-1)  # fmt: skip
 
