@@ -51,6 +51,10 @@ ratio 2.91-4.34; afresh on the same data 8.8-15.7 cm, 4.4-6.0 cm, 1.91-2.69. See
 from 200: ratio 1.82 over the 200 executions (afresh 2.30, the run's 3.00): not the warm
 start.
 
+``--set model.KEY=VALUE`` (repeatable) trains the fresh ensembles with another model config
+than the run's, on the same data, judged on the same picks: e.g. ``--set
+model.turn_augment=true`` for the quarter-turn images (measured below the direct surrogate).
+
 With ``--direct`` too (``--seeds`` with no value skips the fresh ensembles) one more judge
 of the same picks: a surrogate from the genotype straight to the descriptor
 (:class:`DirectSurrogate`, one example per completed execution before K), what a QD method
@@ -116,9 +120,11 @@ error / disagreement 1.64 / 1.93 (1.90 / 1.85 without).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import json
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -137,7 +143,13 @@ from replay.prediction_accuracy import (
 )
 from replay.recorder import read_recording
 from replay.run_directory import RunDirectory
-from rfqd_rt.config import ExperimentConfig, parse_config, parse_recorded_config
+from rfqd_rt.config import (
+    ConfigError,
+    ExperimentConfig,
+    ModelConfig,
+    parse_config,
+    parse_recorded_config,
+)
 from rfqd_rt.controller import GENOTYPE_DIM, PeriodicGaitController
 from rfqd_rt.model import ProbabilisticEnsemble, TrainReport, Transitions, execution_transitions
 from rfqd_rt.pose import euler_from_quaternion
@@ -536,6 +548,27 @@ def train_direct_surrogate(
     return DirectSurrogate(tuple(nets), mean, std)
 
 
+def overridden_model(model: ModelConfig, overrides: Sequence[str]) -> ModelConfig:
+    """``model`` with ``model.KEY=VALUE`` overrides, typed and checked as a config's.
+
+    Raises:
+        ValueError: an override is not of a ``model.`` key, or its value is not allowed.
+    """
+    keys = []
+    for override in overrides:
+        name = override.split("=", 1)[0].strip()
+        if not name.startswith("model."):
+            raise ValueError(f"--set {override}: only model.KEY=VALUE here")
+        keys.append(name.removeprefix("model."))
+    if not keys:
+        return model
+    try:
+        parsed = parse_config("", list(overrides)).model
+    except ConfigError as err:
+        raise ValueError(str(err)) from None
+    return dataclasses.replace(model, **{k: getattr(parsed, k) for k in keys})
+
+
 def judge_independently(
     learning: RecordedLearning,
     at: int,
@@ -544,6 +577,7 @@ def judge_independently(
     warm_chain: int = 0,
     *,
     direct: bool = False,
+    model_overrides: Sequence[str] = (),
 ) -> list[dict]:
     """The run's model on its own picks against ensembles that did not choose them.
 
@@ -556,6 +590,8 @@ def judge_independently(
     overall and on the picks of the versions trained on about the same data (the live one
     and the next three). With ``direct``, one more judge: a :class:`DirectSurrogate`
     trained on the descriptors of the executions before ``at`` that ran to the end.
+    ``model_overrides`` (``model.KEY=VALUE``) change the fresh ensembles' model config
+    from the run's, e.g. to judge another training on the same data and picks.
 
     Returns:
         One dict per judge: ``name``, ``picks``, ``error_m``, ``disagreement_m``, ``ratio``
@@ -607,9 +643,10 @@ def judge_independently(
         return result
 
     rows_trained = learning.trained_on[version]
+    fresh = overridden_model(config.model, model_overrides)
     for seed in seeds:
         model = ProbabilisticEnsemble(
-            config.model, config.controller, control_hz=config.robot.control_hz, seed=seed
+            fresh, config.controller, control_hz=config.robot.control_hz, seed=seed
         )
         report = model.train(learning.data(rows_trained), rng_for(seed, "training"))
         rows.append(judged(f"afresh, seed {seed} ({report.epochs} epochs)", model))
@@ -643,12 +680,21 @@ def judge_independently(
 
 
 def print_independent(
-    run: Path, at: int, horizon: int, seeds: list[int], warm_chain: int, direct: bool = False
+    run: Path,
+    at: int,
+    horizon: int,
+    seeds: list[int],
+    warm_chain: int,
+    direct: bool = False,
+    model_overrides: Sequence[str] = (),
 ) -> None:
     """:func:`judge_independently` as a table."""
     rows = judge_independently(
-        recorded_learning(run), at, horizon, seeds, warm_chain, direct=direct
-    )
+        recorded_learning(run), at, horizon, seeds, warm_chain, direct=direct,
+        model_overrides=model_overrides,
+    )  # fmt: skip
+    if model_overrides:
+        print(f"fresh ensembles with {' '.join(model_overrides)}")
     print(f"{run}: the model picks of executions {at + 1}-{at + horizon}, judged by the run's "
           "models and by ensembles trained on the data of the model live at the first")  # fmt: skip
     print("| judge | picks | median error (cm) | median disagreement (cm) | error / "
@@ -735,6 +781,7 @@ def main() -> None:
                     args.seeds,
                     args.warm_chain,
                     direct=args.direct,
+                    model_overrides=args.overrides,
                 )
             except ValueError as err:
                 parser.exit(2, f"model_accuracy: {err}\n")

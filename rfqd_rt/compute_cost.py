@@ -7,9 +7,10 @@ the job's size, so a run is reproducible from its seed at any speed:
 
 - a retraining: ``job_overhead + train_s_per_sample_epoch x transitions x epochs`` (the
   epochs are the training's own, known when it ends; it is deterministic too), the
-  transitions counted as trained on: twice the buffer's with ``model.mirror_augment`` (each
-  epoch also runs over every mirror image; charged as one, a mirrored run got half its
-  training compute for free);
+  transitions counted as trained on: the buffer's times the images trained on, twice with
+  ``model.mirror_augment``, four times with ``model.turn_augment``, 8 times with both (each
+  epoch also runs over every image; charged as one, a mirrored run got half its training
+  compute for free);
 - one slice of imagination: ``job_overhead + rollout_s_per_call + rollout_s_per_candidate x
   imagination.batch_size`` (always charged as a full batch, even the last slice of a
   re-prediction, so that its cost is known when it starts);
@@ -27,6 +28,7 @@ one). ``rfqd-rt calibrate`` measures the constants on the current machine.
 from __future__ import annotations
 
 from rfqd_rt.config import ExperimentConfig
+from rfqd_rt.symmetry import training_images
 
 __all__ = [
     "selection_cost_s",
@@ -45,7 +47,8 @@ def unit_cost_s(config: ExperimentConfig) -> float:
 
 def trained_transitions(config: ExperimentConfig, transitions: int) -> int:
     """What an epoch of a retraining on ``transitions`` of the buffer runs over."""
-    return 2 * transitions if config.model.mirror_augment else transitions
+    m = config.model
+    return transitions * len(training_images(mirror=m.mirror_augment, turns=m.turn_augment))
 
 
 def training_cost_s(config: ExperimentConfig, *, transitions: int, epochs: int) -> float:

@@ -178,6 +178,7 @@ def _load_toml(text: str, source: str) -> dict[str, Any]:
 ADDED_KEYS: Mapping[str, object] = MappingProxyType(
     {
         "model.mirror_augment": False,
+        "model.turn_augment": False,
         # Before the calibration existed every pick's stated uncertainty was the raw spread.
         "imagination.calibration_window": 0,
         "imagination.calibration_min_picks": 10,

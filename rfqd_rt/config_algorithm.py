@@ -134,6 +134,12 @@ class ModelConfig:
         "also train on every transition's left-right mirror image (rfqd_rt.symmetry; the "
         "Qutee is symmetric about its x-z plane): twice the data, twice the training compute",
     )
+    turn_augment: bool = key(
+        False,
+        "also train on every transition's quarter-turn images (rfqd_rt.symmetry; the body is "
+        "square, its legs a quarter turn apart): with mirror_augment all 8 of the square's "
+        "symmetries, 8 times the data and the training compute (4 without it)",
+    )
     buffer_capacity: int = key(
         200_000, "transitions kept in the replay buffer (oldest dropped first)", ge=1
     )

@@ -17,7 +17,8 @@ minimises the Gaussian negative log-likelihood with Adam; every member trains on
 bootstrap resample; a holdout split stops training when its NLL stops improving and the
 best weights are kept; retraining starts from the current weights (warm start). With
 ``model.mirror_augment`` every transition's left-right mirror image (:mod:`rfqd_rt.symmetry`)
-is trained on too, on the same side of the holdout split as its original.
+is trained on too, with ``model.turn_augment`` its quarter-turn images, each on the same
+side of the holdout split as its original.
 
 Rollouts run all candidates and all members at once, each member propagating its own mean
 prediction; the descriptor is the members' mean final position, the disagreement the
@@ -55,7 +56,7 @@ from torch.nn import functional
 from rfqd_rt.config import ControllerConfig, ModelConfig
 from rfqd_rt.controller import step_actions
 from rfqd_rt.state import INVARIANT_DIM, STATE_DIM, split_state
-from rfqd_rt.symmetry import mirrored
+from rfqd_rt.symmetry import image_transitions, training_images
 from rfqd_rt.task import arc_fitness_batch
 
 # The data the model trains on, defined without torch (re-exported here).
@@ -256,13 +257,17 @@ class ProbabilisticEnsemble:
         hold, train = order[:n_hold], order[n_hold:]
         if len(train) == 0:
             train = hold
-        if c.mirror_augment:
-            # Each mirror image on its original's side of the split: a holdout transition's
-            # twin in the training set would make the holdout judge what was trained on.
-            image = mirrored(transitions)
-            inputs = np.concatenate([inputs, self._inputs(image)])
-            targets = np.concatenate([targets, model_targets(image.states, image.next_states)])
-            hold, train = np.concatenate([hold, hold + n]), np.concatenate([train, train + n])
+        images = training_images(mirror=c.mirror_augment, turns=c.turn_augment)[1:]
+        if images:
+            # Each image on its original's side of the split: a holdout transition's twin in
+            # the training set would make the holdout judge what was trained on.
+            imaged = [image_transitions(transitions, image) for image in images]
+            inputs = np.concatenate([inputs, *(self._inputs(t) for t in imaged)])
+            targets = np.concatenate(
+                [targets, *(model_targets(t.states, t.next_states) for t in imaged)]
+            )
+            copies = np.arange(len(images) + 1)[:, None] * n
+            hold, train = (hold + copies).reshape(-1), (train + copies).reshape(-1)
         self._in_mean = self._tensor(inputs[train].mean(axis=0))
         self._in_std = self._tensor(np.maximum(inputs[train].std(axis=0), 1e-6))
         self._out_mean = self._tensor(targets[train].mean(axis=0))

@@ -1,4 +1,5 @@
-"""The Qutee's left-right mirror symmetry, as a map on states, actions and transitions.
+"""The Qutee's symmetries (its left-right mirror, its quarter turns), as maps on states,
+actions, transitions and gaits.
 
 The robot is symmetric about its body's x-z plane (``drivers.qutee_urdf``: legs at +-45 and
 +-135 degrees off the heading, every joint's zero pointing the same way in its leg): the
@@ -24,6 +25,16 @@ each, 5 s from standing, land within a median 1.2 cm (at most 2.2 cm) of that pr
 turning within 0.12 rad (a gait run twice lands within a median 2.1 cm). On the real robot
 it is only as good as its symmetry (servo calibration, mass, markers). The gait's joint
 targets are the image's exactly (:func:`image_genotypes`; tests/rfqd_rt/test_symmetry.py).
+
+A quarter turn is a map on states and transitions too (:func:`turn_states`,
+:func:`image_transitions`): the motion turned about the vertical, its legs renamed so the
+heading stays on the leg-1 side. Position and world velocity turn with it, the attitude
+``R`` becomes ``Rz(t) R Rz(-t)`` (exactly; while level the roll becomes minus the pitch and
+the pitch the roll), the rates follow through the body's angular velocity. The simulated
+Qutee runs a gait's image as the image of the gait's states: 2 random gaits, 3 images each,
+5 s from standing, positions within 0.4-2.8 cm and roll and pitch within 0.004-0.18 rad
+at worst (the larger where a foot's contact parted the two runs; not turned, 0.38-0.52 rad
+apart). ``model.turn_augment`` trains the model on them.
 """
 
 from __future__ import annotations
@@ -49,10 +60,14 @@ __all__ = [
     "GaitImage",
     "image_genotypes",
     "image_outcomes",
+    "image_transitions",
     "mirror_actions",
     "mirror_joints",
     "mirror_states",
     "mirrored",
+    "training_images",
+    "turn_actions",
+    "turn_states",
 ]
 
 # Joint j of the mirror image is joint _SOURCE[j] of the original, times _SIGN[j].
@@ -107,6 +122,83 @@ def mirrored(transitions: Transitions) -> Transitions:
     )
 
 
+def _rotation_zyx(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotation Rz(yaw) Ry(pitch) Rx(roll) (the estimator's ZYX attitude)."""
+    cr, sr, cp, sp, cy, sy = (f(a) for a in (roll, pitch, yaw) for f in (np.cos, np.sin))
+    return np.stack(
+        [
+            np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], axis=-1),
+            np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], axis=-1),
+            np.stack([-sp, cp * sr, cp * cr], axis=-1),
+        ],
+        axis=-2,
+    )
+
+
+def _body_rates(roll: np.ndarray, pitch: np.ndarray, rates: np.ndarray) -> np.ndarray:
+    """ZYX Euler rates (..., 3) -> the body frame's angular velocity (..., 3)."""
+    cr, sr, cp, sp = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch)
+    dr, dp, dy = np.moveaxis(rates, -1, 0)
+    return np.stack([dr - sp * dy, cr * dp + sr * cp * dy, -sr * dp + cr * cp * dy], axis=-1)
+
+
+def _euler_rates(roll: np.ndarray, pitch: np.ndarray, body: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`_body_rates` (defined while the pitch is off +-90 degrees)."""
+    cr, sr, cp, sp = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch)
+    wx, wy, wz = np.moveaxis(body, -1, 0)
+    dy = (sr * wy + cr * wz) / cp
+    return np.stack([wx + sp * dy, cr * wy - sr * wz, dy], axis=-1)
+
+
+def turn_states(states: np.ndarray, quarter_turns: int) -> np.ndarray:
+    """States (..., 37) of the motion turned counter-clockwise by ``quarter_turns`` quarters
+    about the run frame's origin, its legs renamed so that the heading stays the leg-1 side's
+    (leg j does what leg j - k did): the same body pose turned, seen from a body frame a
+    quarter turn back.
+
+    Position, world velocity and the body's attitude are turned exactly: the rotation ``R``
+    becomes ``Rz(t) R Rz(-t)`` (the heading is unchanged while level; tilted, it moves by
+    second order), the rates follow through the body frame's angular velocity.
+    """
+    s = np.asarray(states, dtype=np.float64)
+    if s.shape[-1] != STATE_DIM:
+        raise ValueError(f"states: last dimension {s.shape[-1]}, must be {STATE_DIM}")
+    k = quarter_turns % 4
+    if k == 0:
+        return s.copy()
+    c, si = (1, 0, -1, 0)[k], (0, 1, 0, -1)[k]  # exact cosine and sine of k quarters
+    turn = np.array([[c, -si, 0], [si, c, 0], [0, 0, 1]], dtype=np.float64)
+    yaw = np.arctan2(s[..., 4], s[..., 3])
+    roll, pitch = s[..., 5], s[..., 6]
+    attitude = turn @ _rotation_zyx(roll, pitch, yaw) @ turn.T
+    roll2 = np.arctan2(attitude[..., 2, 1], attitude[..., 2, 2])
+    pitch2 = np.arcsin(np.clip(-attitude[..., 2, 0], -1.0, 1.0))
+    yaw2 = np.arctan2(attitude[..., 1, 0], attitude[..., 0, 0])
+    rates = _euler_rates(roll2, pitch2, _body_rates(roll, pitch, s[..., 10:13]) @ turn.T)
+    out = s.copy()
+    out[..., 0:3] = s[..., 0:3] @ turn.T
+    out[..., 3], out[..., 4] = np.cos(yaw2), np.sin(yaw2)
+    out[..., 5], out[..., 6] = roll2, pitch2
+    out[..., 7:10] = s[..., 7:10] @ turn.T
+    out[..., 10:13] = rates
+    out[..., 13:] = _turn_joint_blocks(s[..., 13:], k)
+    return out
+
+
+def _turn_joint_blocks(x: np.ndarray, quarter_turns: int) -> np.ndarray:
+    """(..., 12 k): each block of 12 joint numbers with leg j taking leg j - k's."""
+    legs = x.reshape(*x.shape[:-1], -1, N_LEGS, JOINTS_PER_LEG)
+    return np.roll(legs, quarter_turns, axis=-2).reshape(x.shape)
+
+
+def turn_actions(actions: np.ndarray, quarter_turns: int) -> np.ndarray:
+    """Model-step actions (..., 24) of the motion turned as :func:`turn_states` turns it."""
+    a = np.asarray(actions, dtype=np.float64)
+    if a.shape[-1] != ACTION_DIM:
+        raise ValueError(f"actions: last dimension {a.shape[-1]}, must be {ACTION_DIM}")
+    return _turn_joint_blocks(a, quarter_turns % 4)
+
+
 @dataclass(frozen=True, slots=True)
 class GaitImage:
     """One of the square's 8 symmetries, as a map on gaits: first mirrored (or not), then
@@ -126,6 +218,28 @@ class GaitImage:
 GAIT_IMAGES: tuple[GaitImage, ...] = tuple(
     GaitImage(mirrored, k) for mirrored in (False, True) for k in range(4)
 )
+
+
+def training_images(*, mirror: bool, turns: bool) -> tuple[GaitImage, ...]:
+    """The images a model trains on besides each transition itself (identity first):
+    ``model.mirror_augment`` adds the mirror, ``model.turn_augment`` the three quarter
+    turns (both: all 8)."""
+    return tuple(
+        image for image in GAIT_IMAGES
+        if (mirror or not image.mirrored) and (turns or image.quarter_turns == 0)
+    )  # fmt: skip
+
+
+def image_transitions(transitions: Transitions, image: GaitImage) -> Transitions:
+    """Every transition's ``image`` (mirrored first, then turned), in the same order: the
+    transitions the image of each gait would give (:func:`image_genotypes`)."""
+    t = mirrored(transitions) if image.mirrored else transitions
+    if image.quarter_turns == 0:
+        return t
+    k = image.quarter_turns
+    return Transitions(
+        turn_states(t.states, k), turn_actions(t.actions, k), turn_states(t.next_states, k)
+    )
 
 
 def _negated_signals(triples: np.ndarray, samples: int) -> np.ndarray:

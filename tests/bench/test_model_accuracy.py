@@ -112,3 +112,24 @@ def test_the_picks_are_judged_by_the_direct_surrogate_too(recorded) -> None:  # 
     assert direct["error_m"] > 0
     assert direct["disagreement_m"] > 0
     assert np.isfinite(direct["ratio"])
+
+
+def test_fresh_ensembles_take_model_overrides_typed_and_refuse_other_keys(recorded) -> None:  # type: ignore[no-untyped-def]
+    bench, learning = recorded
+    model = learning.config.model
+    changed = bench.overridden_model(model, ["model.turn_augment=true", "model.max_epochs=3"])
+    assert (changed.turn_augment, changed.max_epochs) == (True, 3)
+    assert changed.hidden_units == model.hidden_units  # the rest is the run's
+    assert bench.overridden_model(model, []) is model
+    with pytest.raises(ValueError, match=r"only model\.KEY=VALUE"):
+        bench.overridden_model(model, ["run.seed=2"])
+    with pytest.raises(ValueError, match="max_epochs"):
+        bench.overridden_model(model, ["model.max_epochs=0"])
+    picks = model_picks(learning.episodes[i] for i in sorted(learning.episodes))
+    at = int(picks[0]["index"])
+    plain, turned = (
+        bench.judge_independently(learning, at, 100, [0], model_overrides=overrides)[1]
+        for overrides in ([], ["model.turn_augment=true"])
+    )
+    assert plain["picks"] == turned["picks"]
+    assert plain["error_m"] != turned["error_m"]  # trained on other data

@@ -176,4 +176,9 @@ def test_the_cost_model() -> None:
     # Mirror images double what every epoch runs over, and so the charge.
     mirrored = parse_config("", [*costs, "model.mirror_augment=true"])
     assert training_cost_s(mirrored, transitions=1000, epochs=20) == pytest.approx(0.402)
+    # Quarter turns too: all 8 of the square's images (4 without the mirror).
+    both = parse_config("", [*costs, "model.mirror_augment=true", "model.turn_augment=true"])
+    assert training_cost_s(both, transitions=1000, epochs=20) == pytest.approx(1.602)
+    turns = parse_config("", [*costs, "model.mirror_augment=false", "model.turn_augment=true"])
+    assert training_cost_s(turns, transitions=1000, epochs=20) == pytest.approx(0.802)
     assert slice_cost_s(mirrored) == slice_cost_s(config)

@@ -240,3 +240,28 @@ def test_mirror_augmentation_predicts_the_mirror_image_of_what_was_seen(augment:
     # drifts right: it extrapolates what it saw.
     expected = -0.05 if augment else 0.05
     assert np.median(dy_image) == pytest.approx(expected, abs=0.02)
+
+
+@pytest.mark.parametrize("augment", [True, False])
+def test_turn_augmentation_predicts_the_turned_image_of_what_was_seen(augment: bool) -> None:
+    from dataclasses import replace
+
+    from rfqd_rt.symmetry import turn_actions, turn_states
+
+    def level_pitch(t: Transitions) -> Transitions:  # tilted one way only: images apart
+        states, next_states = t.states.copy(), t.next_states.copy()
+        states[:, 6] = next_states[:, 6] = 0.0
+        return Transitions(states, t.actions, next_states)
+
+    rng = np.random.default_rng(3)
+    model = ensemble(replace(SMALL, turn_augment=augment, max_epochs=30))
+    model.train(level_pitch(_drifting_left(600, rng)), rng)
+    seen = level_pitch(_drifting_left(200, np.random.default_rng(4)))
+    # A quarter turn: rolled left becomes pitched, drifting left becomes drifting back.
+    mean = model.predict(turn_states(seen.states, 1), turn_actions(seen.actions, 1))[0]
+    dx, dy = np.median(mean.mean(axis=0)[:, :2], axis=0)
+    if augment:
+        assert dx == pytest.approx(-0.05, abs=0.02)
+        assert dy == pytest.approx(0.0, abs=0.02)
+    else:  # it extrapolates what it saw, not its turned image
+        assert dx > -0.02

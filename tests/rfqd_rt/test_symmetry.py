@@ -1,4 +1,5 @@
-"""rfqd_rt.symmetry: the Qutee's mirror image of states, actions and transitions."""
+"""rfqd_rt.symmetry: the Qutee's mirror image and quarter turns of states, actions and
+transitions, and a gait's images."""
 
 from __future__ import annotations
 
@@ -13,10 +14,14 @@ from rfqd_rt.symmetry import (
     GaitImage,
     image_genotypes,
     image_outcomes,
+    image_transitions,
     mirror_actions,
     mirror_joints,
     mirror_states,
     mirrored,
+    training_images,
+    turn_actions,
+    turn_states,
 )
 from tests.helpers import bench_module
 
@@ -57,6 +62,67 @@ def test_a_mirrored_transition_moves_to_the_other_side_and_turns_the_other_way()
     flipped = model_targets(image.states, image.next_states)
     np.testing.assert_allclose(flipped[0, :3], original[0, :3] * (1, -1, -1))  # dx, -dy, -turn
     np.testing.assert_allclose(image.next_states[0, 5], -0.1)
+
+
+def test_four_quarter_turns_are_none_and_a_turn_is_undone_by_the_opposite_one() -> None:
+    rng = np.random.default_rng(5)
+    states, actions = rng.normal(0.0, 0.3, size=(6, 37)), rng.normal(size=(6, 24))
+    yaw = rng.uniform(-np.pi, np.pi, 6)
+    states[:, 3], states[:, 4] = np.cos(yaw), np.sin(yaw)
+    for k in (1, 2, 3):
+        assert not np.allclose(turn_states(states, k), states)
+        np.testing.assert_allclose(turn_states(turn_states(states, k), 4 - k), states, atol=1e-12)
+        np.testing.assert_array_equal(turn_actions(turn_actions(actions, k), 4 - k), actions)
+    twice = turn_states(turn_states(states, 1), 1)
+    np.testing.assert_allclose(twice, turn_states(states, 2), atol=1e-12)
+    np.testing.assert_array_equal(turn_states(states, 4), states)
+    with pytest.raises(ValueError, match="must be 37"):
+        turn_states(np.zeros((2, 36)), 1)
+    with pytest.raises(ValueError, match="must be 24"):
+        turn_actions(np.zeros((2, 12)), 1)
+
+
+def test_a_quarter_turn_turns_the_motion_and_renames_the_legs() -> None:
+    s = np.zeros(37)
+    s[:3] = (0.3, 0.1, 0.12)
+    s[3] = 1.0  # heading +x
+    s[5], s[6] = 1e-4, -2e-4  # rolled right a hair, pitched nose up a hair
+    s[7:10] = (0.2, 0.0, 0.01)
+    s[10:13] = (1e-3, 2e-3, 0.5)  # roll, pitch and yaw rates
+    s[13:] = np.arange(24.0)
+    turned = turn_states(s, 1)
+    np.testing.assert_allclose(turned[:3], (-0.1, 0.3, 0.12), atol=1e-12)  # counter-clockwise
+    np.testing.assert_allclose(turned[3:5], (1.0, 0.0), atol=1e-6)  # the heading stays
+    # Seen from a body frame turned a quarter back, the pitch becomes the roll and the roll
+    # the opposite of the pitch (to first order: the attitude is turned exactly).
+    np.testing.assert_allclose(turned[5:7], (2e-4, 1e-4), rtol=1e-3)
+    np.testing.assert_allclose(turned[7:10], (0.0, 0.2, 0.01), atol=1e-12)
+    np.testing.assert_allclose(turned[10:13], (-2e-3, 1e-3, 0.5), rtol=1e-3)
+    # Leg 2 does what leg 1 did, leg 1 what leg 4 did, for angles and velocities alike.
+    legs = turned[13:25].reshape(4, 3)
+    np.testing.assert_array_equal(legs[1], [0.0, 1.0, 2.0])
+    np.testing.assert_array_equal(legs[0], [9.0, 10.0, 11.0])
+    np.testing.assert_array_equal(turned[25:28], [21.0, 22.0, 23.0])
+
+
+def test_a_transitions_images_move_it_turned_and_keep_or_flip_its_turn() -> None:
+    s = np.zeros((1, 37))
+    s[0, 3] = 1.0
+    moved = s.copy()
+    moved[0, :2] = (0.1, 0.05)
+    moved[0, 3:5] = (np.cos(0.2), np.sin(0.2))
+    t = Transitions(s, np.zeros((1, 24)), moved)
+    original = model_targets(t.states, t.next_states)[0]
+    for image in GAIT_IMAGES:
+        imaged = image_transitions(t, image)
+        target = model_targets(imaged.states, imaged.next_states)[0]
+        expected_end, expected_turn = image_outcomes(original[None, :2], original[None, 2], image)
+        np.testing.assert_allclose(target[:2], expected_end[0], atol=1e-12)
+        np.testing.assert_allclose(target[2], expected_turn[0], atol=1e-12)
+    assert training_images(mirror=False, turns=False) == (GaitImage(False, 0),)
+    assert training_images(mirror=True, turns=False) == (GaitImage(False, 0), GaitImage(True, 0))
+    assert len(training_images(mirror=False, turns=True)) == 4
+    assert training_images(mirror=True, turns=True) == GAIT_IMAGES
 
 
 class _Mirrored:
@@ -114,6 +180,45 @@ def test_the_simulated_qutee_runs_the_mirrored_controller_as_the_mirror_image() 
     # Legs swapped but shoulders not turned the other way: not the mirror image.
     wrong = mirror_states(states(_Mirrored(gait, turn_shoulders=False)))
     assert np.abs(walked[-1, :2] - wrong[-1, :2]).max() > 0.05
+
+
+def test_the_simulated_qutee_runs_a_turned_gait_as_the_turned_motion() -> None:
+    from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
+    from scheduler.clock import LoopClock, run_simulated
+    from scheduler.execution import execute_controller
+    from scheduler.pose_tracking import RunFrame
+
+    truth = bench_module("model_accuracy").simulator_estimate  # the simulator's body state
+    config = parse_config("", [])
+
+    def states(genotype: np.ndarray) -> np.ndarray:
+        with QuteeSimulation(config.sim) as world:
+            robot = SimulatedQutee(world, config.robot)
+
+            async def main() -> np.ndarray:
+                await robot.stand()
+                frame = RunFrame(truth(world).pose2d())
+                run = await execute_controller(
+                    robot, PeriodicGaitController(genotype, config.controller), LoopClock(),
+                    control_hz=config.robot.control_hz, duration_s=config.controller.execution_s,
+                    observe_body=lambda: frame.body(truth(world)),
+                )  # fmt: skip
+                return run.states
+
+            return run_simulated(main, world)
+
+    gait = np.random.default_rng(0).random(24)
+    walked = states(gait)
+    image = GaitImage(False, 1)
+    imaged = image_genotypes(gait, image, samples=config.controller.samples_per_period)[0]
+    ran, expected = states(imaged), turn_states(walked, 1)
+    # Measured: 0.5 cm and 0.009 rad at most over the 5 s (the states' own noise floor).
+    assert np.abs(ran[:, :2] - expected[:, :2]).max() < 0.02
+    assert np.abs(ran[:, 5:7] - expected[:, 5:7]).max() < 0.05  # roll, pitch
+    assert np.median(np.abs(ran[:, 10:13] - expected[:, 10:13])) < 0.05  # the rates
+    assert np.abs(ran[:, 13:25] - expected[:, 13:25]).max() < 0.05  # the joints
+    # Not turned, the attitude is another one entirely (legs renamed, the body not).
+    assert np.abs(ran[:, 5:7] - walked[:, 5:7]).max() > 0.2
 
 
 def test_an_image_of_a_gait_commands_the_image_of_its_joint_targets_exactly() -> None:
