@@ -286,7 +286,8 @@ class LearnerConfig:
     train_s_per_sample_epoch: float = key(
         1.0e-4,
         "modelled training time per transition trained on and epoch (s; rfqd-rt calibrate); "
-        "with model.mirror_augment each transition counts twice",
+        "each transition counts once per image trained on (twice with model.mirror_augment, "
+        "8 times with model.turn_augment too)",
         gt=0,
     )
     rollout_s_per_call: float = key(
