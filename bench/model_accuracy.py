@@ -152,7 +152,7 @@ from rfqd_rt.config import (
 )
 from rfqd_rt.controller import GENOTYPE_DIM, PeriodicGaitController
 from rfqd_rt.model import ProbabilisticEnsemble, TrainReport, Transitions, execution_transitions
-from rfqd_rt.pose import euler_from_quaternion
+from rfqd_rt.pose import euler_from_quaternion, euler_rates_from_body_rates
 from rfqd_rt.qd import MapElites
 from rfqd_rt.seeding import rng_for
 from rfqd_rt.task import arc_fitness, descriptor
@@ -170,10 +170,7 @@ def simulator_estimate(world: QuteeSimulation) -> PoseEstimate:
     linear, angular_world = world.base_velocity()
     roll, pitch, yaw = euler_from_quaternion(pose.quaternion_xyzw)
     rotation = np.asarray(world.bullet.getMatrixFromQuaternion(pose.quaternion_xyzw)).reshape(3, 3)
-    p, q, r = rotation.T @ angular_world  # body rates
-    sr, cr = np.sin(roll), np.cos(roll)
-    about_z = q * sr + r * cr
-    rates = (p + about_z * np.tan(pitch), q * cr - r * sr, about_z / np.cos(pitch))
+    rates = euler_rates_from_body_rates(roll, pitch, rotation.T @ angular_world)
     return PoseEstimate(
         time_s=pose.time_s, position_m=tuple(pose.position_m), attitude_rad=(roll, pitch, yaw),
         linear_velocity_m_s=tuple(float(v) for v in linear),

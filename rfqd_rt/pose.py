@@ -12,10 +12,13 @@ import numpy as np
 
 __all__ = [
     "Pose2D",
+    "body_rates_from_euler_rates",
     "euler_from_quaternion",
+    "euler_rates_from_body_rates",
     "quaternion_about_axis",
     "quaternion_from_rotation_vector",
     "quaternion_multiply",
+    "rotation_from_euler_zyx",
     "tilt_from_quaternion",
     "wrap_angle",
     "yaw_from_quaternion",
@@ -113,3 +116,36 @@ class Pose2D:
     def distance_from_origin_m(self) -> float:
         """Distance from the world origin (the start of the run) on the floor."""
         return math.hypot(self.x_m, self.y_m)
+
+
+def rotation_from_euler_zyx(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotation Rz(yaw) Ry(pitch) Rx(roll) (the estimator's ZYX attitude)."""
+    cr, sr, cp, sp, cy, sy = (f(a) for a in (roll, pitch, yaw) for f in (np.cos, np.sin))
+    return np.stack(
+        [
+            np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], axis=-1),
+            np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], axis=-1),
+            np.stack([-sp, cp * sr, cp * cr], axis=-1),
+        ],
+        axis=-2,
+    )
+
+
+def body_rates_from_euler_rates(
+    roll: np.ndarray, pitch: np.ndarray, rates: np.ndarray
+) -> np.ndarray:
+    """ZYX Euler rates (..., 3) -> the body frame's angular velocity (..., 3)."""
+    cr, sr, cp, sp = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch)
+    dr, dp, dy = np.moveaxis(rates, -1, 0)
+    return np.stack([dr - sp * dy, cr * dp + sr * cp * dy, -sr * dp + cr * cp * dy], axis=-1)
+
+
+def euler_rates_from_body_rates(
+    roll: np.ndarray, pitch: np.ndarray, body: np.ndarray
+) -> np.ndarray:
+    """Inverse of :func:`body_rates_from_euler_rates` (defined while the pitch is off +-90
+    degrees)."""
+    cr, sr, cp, sp = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch)
+    wx, wy, wz = np.moveaxis(body, -1, 0)
+    dy = (sr * wy + cr * wz) / cp
+    return np.stack([wx + sp * dy, cr * wy - sr * wz, dy], axis=-1)

@@ -52,6 +52,11 @@ from rfqd_rt.controller import (
     sample_count,
     validate_genotypes,
 )
+from rfqd_rt.pose import (
+    body_rates_from_euler_rates,
+    euler_rates_from_body_rates,
+    rotation_from_euler_zyx,
+)
 from rfqd_rt.state import STATE_DIM
 from rfqd_rt.transitions import ACTION_DIM, Transitions
 
@@ -122,34 +127,6 @@ def mirrored(transitions: Transitions) -> Transitions:
     )
 
 
-def _rotation_zyx(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) rotation Rz(yaw) Ry(pitch) Rx(roll) (the estimator's ZYX attitude)."""
-    cr, sr, cp, sp, cy, sy = (f(a) for a in (roll, pitch, yaw) for f in (np.cos, np.sin))
-    return np.stack(
-        [
-            np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], axis=-1),
-            np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], axis=-1),
-            np.stack([-sp, cp * sr, cp * cr], axis=-1),
-        ],
-        axis=-2,
-    )
-
-
-def _body_rates(roll: np.ndarray, pitch: np.ndarray, rates: np.ndarray) -> np.ndarray:
-    """ZYX Euler rates (..., 3) -> the body frame's angular velocity (..., 3)."""
-    cr, sr, cp, sp = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch)
-    dr, dp, dy = np.moveaxis(rates, -1, 0)
-    return np.stack([dr - sp * dy, cr * dp + sr * cp * dy, -sr * dp + cr * cp * dy], axis=-1)
-
-
-def _euler_rates(roll: np.ndarray, pitch: np.ndarray, body: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`_body_rates` (defined while the pitch is off +-90 degrees)."""
-    cr, sr, cp, sp = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch)
-    wx, wy, wz = np.moveaxis(body, -1, 0)
-    dy = (sr * wy + cr * wz) / cp
-    return np.stack([wx + sp * dy, cr * wy - sr * wz, dy], axis=-1)
-
-
 def turn_states(states: np.ndarray, quarter_turns: int) -> np.ndarray:
     """States (..., 37) of the motion turned counter-clockwise by ``quarter_turns`` quarters
     about the run frame's origin, its legs renamed so that the heading stays the leg-1 side's
@@ -170,11 +147,12 @@ def turn_states(states: np.ndarray, quarter_turns: int) -> np.ndarray:
     turn = np.array([[c, -si, 0], [si, c, 0], [0, 0, 1]], dtype=np.float64)
     yaw = np.arctan2(s[..., 4], s[..., 3])
     roll, pitch = s[..., 5], s[..., 6]
-    attitude = turn @ _rotation_zyx(roll, pitch, yaw) @ turn.T
+    attitude = turn @ rotation_from_euler_zyx(roll, pitch, yaw) @ turn.T
     roll2 = np.arctan2(attitude[..., 2, 1], attitude[..., 2, 2])
     pitch2 = np.arcsin(np.clip(-attitude[..., 2, 0], -1.0, 1.0))
     yaw2 = np.arctan2(attitude[..., 1, 0], attitude[..., 0, 0])
-    rates = _euler_rates(roll2, pitch2, _body_rates(roll, pitch, s[..., 10:13]) @ turn.T)
+    body = body_rates_from_euler_rates(roll, pitch, s[..., 10:13]) @ turn.T
+    rates = euler_rates_from_body_rates(roll2, pitch2, body)
     out = s.copy()
     out[..., 0:3] = s[..., 0:3] @ turn.T
     out[..., 3], out[..., 4] = np.cos(yaw2), np.sin(yaw2)
@@ -221,7 +199,7 @@ GAIT_IMAGES: tuple[GaitImage, ...] = tuple(
 
 
 def training_images(*, mirror: bool, turns: bool) -> tuple[GaitImage, ...]:
-    """The images a model trains on besides each transition itself (identity first):
+    """The images a model trains on, the identity (each transition itself) first:
     ``model.mirror_augment`` adds the mirror, ``model.turn_augment`` the three quarter
     turns (both: all 8)."""
     return tuple(
