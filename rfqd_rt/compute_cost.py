@@ -10,7 +10,8 @@ the job's size, so a run is reproducible from its seed at any speed:
   transitions counted as trained on: the buffer's times the images trained on, twice with
   ``model.mirror_augment``, four times with ``model.turn_augment``, 8 times with both (each
   epoch also runs over every image; charged as one, a mirrored run got half its training
-  compute for free);
+  compute for free), or ``model.images_per_epoch`` times if fewer (an epoch then runs over
+  that many images' worth of rows drawn from all of them);
 - one slice of imagination: ``job_overhead + rollout_s_per_call + rollout_s_per_candidate x
   imagination.batch_size`` (always charged as a full batch, even the last slice of a
   re-prediction, so that its cost is known when it starts);
@@ -28,7 +29,7 @@ one). ``rfqd-rt calibrate`` measures the constants on the current machine.
 from __future__ import annotations
 
 from rfqd_rt.config import ExperimentConfig
-from rfqd_rt.symmetry import training_images
+from rfqd_rt.symmetry import images_per_epoch, training_images
 
 __all__ = [
     "selection_cost_s",
@@ -48,7 +49,8 @@ def unit_cost_s(config: ExperimentConfig) -> float:
 def trained_transitions(config: ExperimentConfig, transitions: int) -> int:
     """What an epoch of a retraining on ``transitions`` of the buffer runs over."""
     m = config.model
-    return transitions * len(training_images(mirror=m.mirror_augment, turns=m.turn_augment))
+    images = len(training_images(mirror=m.mirror_augment, turns=m.turn_augment))
+    return transitions * images_per_epoch(images, m.images_per_epoch)
 
 
 def training_cost_s(config: ExperimentConfig, *, transitions: int, epochs: int) -> float:

@@ -179,6 +179,7 @@ ADDED_KEYS: Mapping[str, object] = MappingProxyType(
     {
         "model.mirror_augment": False,
         "model.turn_augment": False,
+        "model.images_per_epoch": 0,
         # Before the calibration existed every pick's stated uncertainty was the raw spread.
         "imagination.calibration_window": 0,
         "imagination.calibration_min_picks": 10,

@@ -140,6 +140,13 @@ class ModelConfig:
         "square, its legs a quarter turn apart): with mirror_augment all 8 of the square's "
         "symmetries, 8 times the data and the training compute (4 without it)",
     )
+    images_per_epoch: int = key(
+        0,
+        "each epoch every member trains on this many images' worth of its rows, drawn afresh "
+        "from all of them (0: all; 2 with turn_augment: the mirror images' compute, all 8 "
+        "images seen over the epochs)",
+        ge=0,
+    )
     buffer_capacity: int = key(
         200_000, "transitions kept in the replay buffer (oldest dropped first)", ge=1
     )

@@ -18,7 +18,9 @@ bootstrap resample; a holdout split stops training when its NLL stops improving 
 best weights are kept; retraining starts from the current weights (warm start). With
 ``model.mirror_augment`` every transition's left-right mirror image (:mod:`rfqd_rt.symmetry`)
 is trained on too, with ``model.turn_augment`` its quarter-turn images, each on the same
-side of the holdout split as its original.
+side of the holdout split as its original; with ``model.images_per_epoch`` an epoch runs
+over only that many images' worth of each member's rows, drawn afresh every epoch (all 8
+images seen over the epochs at the mirror images' compute).
 
 Rollouts run all candidates and all members at once, each member propagating its own mean
 prediction; the descriptor is the members' mean final position, the disagreement the
@@ -56,7 +58,7 @@ from torch.nn import functional
 from rfqd_rt.config import ControllerConfig, ModelConfig
 from rfqd_rt.controller import step_actions
 from rfqd_rt.state import INVARIANT_DIM, STATE_DIM, split_state
-from rfqd_rt.symmetry import image_transitions, training_images
+from rfqd_rt.symmetry import image_transitions, images_per_epoch, training_images
 from rfqd_rt.task import arc_fitness_batch
 
 # The data the model trains on, defined without torch (re-exported here).
@@ -258,6 +260,10 @@ class ProbabilisticEnsemble:
         if len(train) == 0:
             train = hold
         images = training_images(mirror=c.mirror_augment, turns=c.turn_augment)[1:]
+        # Rows a member trains on per epoch: its whole bootstrap, or (model.images_per_epoch)
+        # as many images' worth of it, a fresh draw each epoch; the images are what a small
+        # buffer lacks, their compute is what a run is charged for.
+        epoch_rows = len(train) * images_per_epoch(len(images) + 1, c.images_per_epoch)
         if images:
             # Each image on its original's side of the split: a holdout transition's twin in
             # the training set would make the holdout judge what was trained on.
@@ -293,14 +299,14 @@ class ProbabilisticEnsemble:
         stale = 0
         epochs = 0
         train_nll = math.nan
-        batch = min(c.batch_size, len(train))
+        batch = min(c.batch_size, epoch_rows)
         for _ in range(c.max_epochs):
             epochs += 1
             keys = torch.rand(bootstrap.shape, generator=shuffles, device=self.device)
-            shuffled = bootstrap[member, torch.argsort(keys, dim=1)]
+            shuffled = bootstrap[member, torch.argsort(keys, dim=1)[:, :epoch_rows]]
             total = 0.0
             steps = 0
-            for lo in range(0, len(train), batch):
+            for lo in range(0, epoch_rows, batch):
                 rows = train_index[shuffled[:, lo : lo + batch]]  # (members, b)
                 mean, logvar = self.net(x[rows])
                 loss = _nll(mean, logvar, y[rows])

@@ -66,6 +66,7 @@ __all__ = [
     "image_genotypes",
     "image_outcomes",
     "image_transitions",
+    "images_per_epoch",
     "mirror_actions",
     "mirror_joints",
     "mirror_states",
@@ -206,6 +207,12 @@ def training_images(*, mirror: bool, turns: bool) -> tuple[GaitImage, ...]:
         image for image in GAIT_IMAGES
         if (mirror or not image.mirrored) and (turns or image.quarter_turns == 0)
     )  # fmt: skip
+
+
+def images_per_epoch(images: int, limit: int) -> int:
+    """How many images' worth of rows an epoch trains on, of the ``images`` trained on:
+    ``model.images_per_epoch`` (``limit``; 0: all of them)."""
+    return min(images, limit) if limit > 0 else images
 
 
 def image_transitions(transitions: Transitions, image: GaitImage) -> Transitions:

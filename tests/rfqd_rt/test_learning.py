@@ -7,7 +7,12 @@ import pytest
 
 from rfqd_rt.algorithm import RFQD, Context, Outcome, SelectionRequest
 from rfqd_rt.archive_mirror import ArchiveDeltaTracker, ArchiveMirror, MirrorError
-from rfqd_rt.compute_cost import selection_cost_s, slice_cost_s, training_cost_s
+from rfqd_rt.compute_cost import (
+    selection_cost_s,
+    slice_cost_s,
+    trained_transitions,
+    training_cost_s,
+)
 from rfqd_rt.config import parse_config
 from rfqd_rt.imagination import Candidates
 from rfqd_rt.learning import ModelLearner, select_candidate
@@ -181,4 +186,8 @@ def test_the_cost_model() -> None:
     assert training_cost_s(both, transitions=1000, epochs=20) == pytest.approx(1.602)
     turns = parse_config("", [*costs, "model.mirror_augment=false", "model.turn_augment=true"])
     assert training_cost_s(turns, transitions=1000, epochs=20) == pytest.approx(0.802)
+    # All 8 drawn 2 images' worth per epoch: the mirror images' charge.
+    drawn = parse_config("", [*costs, "model.turn_augment=true", "model.images_per_epoch=2"])
+    assert training_cost_s(drawn, transitions=1000, epochs=20) == pytest.approx(0.402)
+    assert trained_transitions(drawn, 1000) == 2000
     assert slice_cost_s(mirrored) == slice_cost_s(config)

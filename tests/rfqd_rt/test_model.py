@@ -265,3 +265,50 @@ def test_turn_augmentation_predicts_the_turned_image_of_what_was_seen(augment: b
         assert dy == pytest.approx(0.0, abs=0.02)
     else:  # it extrapolates what it saw, not its turned image
         assert dx > -0.02
+
+
+@pytest.mark.parametrize(("per_epoch", "images"), [(0, 8), (2, 2), (3, 3), (9, 8)])
+def test_images_per_epoch_bounds_the_rows_an_epoch_trains_on(per_epoch: int, images: int) -> None:
+    from dataclasses import replace
+
+    config = replace(
+        SMALL, mirror_augment=True, turn_augment=True, images_per_epoch=per_epoch, max_epochs=2
+    )
+    model = ensemble(config)
+    trained_rows: list[int] = []
+    forward = model.net.forward
+
+    def counting(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if torch.is_grad_enabled():  # a training step (the holdout is scored without grad)
+            trained_rows.append(x.shape[1])
+        return forward(x)
+
+    model.net.forward = counting  # type: ignore[method-assign]
+    rng = np.random.default_rng(0)
+    report = model.train(_drifting_left(300, rng), rng)
+    n_train = 300 - round(300 * SMALL.holdout_fraction)
+    assert sum(trained_rows) == report.epochs * n_train * images
+
+
+def test_images_drawn_per_epoch_still_teach_the_turned_image() -> None:
+    from dataclasses import replace
+
+    from rfqd_rt.symmetry import turn_actions, turn_states
+
+    def level_pitch(t: Transitions) -> Transitions:
+        states, next_states = t.states.copy(), t.next_states.copy()
+        states[:, 6] = next_states[:, 6] = 0.0
+        return Transitions(states, t.actions, next_states)
+
+    # All 8 images at the mirror images' compute: each epoch a fresh 2 images' worth of rows.
+    config = replace(
+        SMALL, mirror_augment=True, turn_augment=True, images_per_epoch=2, max_epochs=60
+    )
+    rng = np.random.default_rng(3)
+    model = ensemble(config)
+    model.train(level_pitch(_drifting_left(600, rng)), rng)
+    seen = level_pitch(_drifting_left(200, np.random.default_rng(4)))
+    mean = model.predict(turn_states(seen.states, 1), turn_actions(seen.actions, 1))[0]
+    dx, dy = np.median(mean.mean(axis=0)[:, :2], axis=0)
+    assert dx == pytest.approx(-0.05, abs=0.02)
+    assert dy == pytest.approx(0.0, abs=0.02)

@@ -15,6 +15,7 @@ from rfqd_rt.symmetry import (
     image_genotypes,
     image_outcomes,
     image_transitions,
+    images_per_epoch,
     mirror_actions,
     mirror_joints,
     mirror_states,
@@ -123,6 +124,12 @@ def test_a_transitions_images_move_it_turned_and_keep_or_flip_its_turn() -> None
     assert training_images(mirror=True, turns=False) == (GaitImage(False, 0), GaitImage(True, 0))
     assert len(training_images(mirror=False, turns=True)) == 4
     assert training_images(mirror=True, turns=True) == GAIT_IMAGES
+
+
+def test_images_per_epoch_is_all_of_them_or_the_limit() -> None:
+    assert images_per_epoch(8, 0) == 8  # no limit
+    assert images_per_epoch(8, 2) == 2
+    assert images_per_epoch(2, 9) == 2  # never more than there are
 
 
 class _Mirrored:
