@@ -21,6 +21,8 @@ def pytest_configure(config: pytest.Config) -> None:
     cores spin against each other: a training of ``test_model``'s took 3.2 s on 1 thread and
     87 s on 2 while the other core was busy (2026-12-24, this 2-core machine).
     """
+    if "PYTEST_XDIST_WORKER" not in os.environ and getattr(config.option, "numprocesses", 0):
+        return  # the xdist controller runs no test; its workers would inherit its setting
     workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
     threads = max(1, (os.cpu_count() or 1) // workers)
     torch.set_num_threads(threads)
