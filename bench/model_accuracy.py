@@ -53,7 +53,9 @@ start.
 
 ``--set model.KEY=VALUE`` (repeatable) trains the fresh ensembles with another model config
 than the run's, on the same data, judged on the same picks: e.g. ``--set
-model.turn_augment=true`` for the quarter-turn images (measured below the direct surrogate).
+model.turn_augment=true`` for the quarter-turn images, with ``--set model.images_per_epoch=2``
+too for them at the mirror images' compute (both measured in the README's RF-QD section,
+"Quarter-turn images").
 
 With ``--direct`` too (``--seeds`` with no value skips the fresh ensembles) one more judge
 of the same picks: a surrogate from the genotype straight to the descriptor
