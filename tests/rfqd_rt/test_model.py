@@ -242,21 +242,23 @@ def test_mirror_augmentation_predicts_the_mirror_image_of_what_was_seen(augment:
     assert np.median(dy_image) == pytest.approx(expected, abs=0.02)
 
 
+def _level_pitch(t: Transitions) -> Transitions:
+    """``t`` with the pitch levelled: tilted one way only, so its quarter turns stand apart."""
+    states, next_states = t.states.copy(), t.next_states.copy()
+    states[:, 6] = next_states[:, 6] = 0.0
+    return Transitions(states, t.actions, next_states)
+
+
 @pytest.mark.parametrize("augment", [True, False])
 def test_turn_augmentation_predicts_the_turned_image_of_what_was_seen(augment: bool) -> None:
     from dataclasses import replace
 
     from rfqd_rt.symmetry import turn_actions, turn_states
 
-    def level_pitch(t: Transitions) -> Transitions:  # tilted one way only: images apart
-        states, next_states = t.states.copy(), t.next_states.copy()
-        states[:, 6] = next_states[:, 6] = 0.0
-        return Transitions(states, t.actions, next_states)
-
     rng = np.random.default_rng(3)
     model = ensemble(replace(SMALL, turn_augment=augment, max_epochs=30))
-    model.train(level_pitch(_drifting_left(600, rng)), rng)
-    seen = level_pitch(_drifting_left(200, np.random.default_rng(4)))
+    model.train(_level_pitch(_drifting_left(600, rng)), rng)
+    seen = _level_pitch(_drifting_left(200, np.random.default_rng(4)))
     # A quarter turn: rolled left becomes pitched, drifting left becomes drifting back.
     mean = model.predict(turn_states(seen.states, 1), turn_actions(seen.actions, 1))[0]
     dx, dy = np.median(mean.mean(axis=0)[:, :2], axis=0)
@@ -295,19 +297,14 @@ def test_images_drawn_per_epoch_still_teach_the_turned_image() -> None:
 
     from rfqd_rt.symmetry import turn_actions, turn_states
 
-    def level_pitch(t: Transitions) -> Transitions:
-        states, next_states = t.states.copy(), t.next_states.copy()
-        states[:, 6] = next_states[:, 6] = 0.0
-        return Transitions(states, t.actions, next_states)
-
     # All 8 images at the mirror images' compute: each epoch a fresh 2 images' worth of rows.
     config = replace(
         SMALL, mirror_augment=True, turn_augment=True, images_per_epoch=2, max_epochs=60
     )
     rng = np.random.default_rng(3)
     model = ensemble(config)
-    model.train(level_pitch(_drifting_left(600, rng)), rng)
-    seen = level_pitch(_drifting_left(200, np.random.default_rng(4)))
+    model.train(_level_pitch(_drifting_left(600, rng)), rng)
+    seen = _level_pitch(_drifting_left(200, np.random.default_rng(4)))
     mean = model.predict(turn_states(seen.states, 1), turn_actions(seen.actions, 1))[0]
     dx, dy = np.median(mean.mean(axis=0)[:, :2], axis=0)
     assert dx == pytest.approx(-0.05, abs=0.02)
