@@ -249,14 +249,24 @@ def _level_pitch(t: Transitions) -> Transitions:
     return Transitions(states, t.actions, next_states)
 
 
-@pytest.mark.parametrize("augment", [True, False])
-def test_turn_augmentation_predicts_the_turned_image_of_what_was_seen(augment: bool) -> None:
+@pytest.mark.parametrize(
+    ("augment", "overrides"),
+    [
+        (True, {"max_epochs": 30}),
+        (False, {"max_epochs": 30}),
+        # All 8 images at the mirror images' compute: each epoch a fresh 2 images' worth.
+        (True, {"mirror_augment": True, "images_per_epoch": 2, "max_epochs": 60}),
+    ],
+)
+def test_turn_augmentation_predicts_the_turned_image_of_what_was_seen(
+    augment: bool, overrides: dict[str, object]
+) -> None:
     from dataclasses import replace
 
     from rfqd_rt.symmetry import turn_actions, turn_states
 
     rng = np.random.default_rng(3)
-    model = ensemble(replace(SMALL, turn_augment=augment, max_epochs=30))
+    model = ensemble(replace(SMALL, turn_augment=augment, **overrides))
     model.train(_level_pitch(_drifting_left(600, rng)), rng)
     seen = _level_pitch(_drifting_left(200, np.random.default_rng(4)))
     # A quarter turn: rolled left becomes pitched, drifting left becomes drifting back.
@@ -290,22 +300,3 @@ def test_images_per_epoch_bounds_the_rows_an_epoch_trains_on(per_epoch: int, ima
     report = model.train(_drifting_left(300, rng), rng)
     n_train = 300 - round(300 * SMALL.holdout_fraction)
     assert sum(trained_rows) == report.epochs * n_train * images
-
-
-def test_images_drawn_per_epoch_still_teach_the_turned_image() -> None:
-    from dataclasses import replace
-
-    from rfqd_rt.symmetry import turn_actions, turn_states
-
-    # All 8 images at the mirror images' compute: each epoch a fresh 2 images' worth of rows.
-    config = replace(
-        SMALL, mirror_augment=True, turn_augment=True, images_per_epoch=2, max_epochs=60
-    )
-    rng = np.random.default_rng(3)
-    model = ensemble(config)
-    model.train(_level_pitch(_drifting_left(600, rng)), rng)
-    seen = _level_pitch(_drifting_left(200, np.random.default_rng(4)))
-    mean = model.predict(turn_states(seen.states, 1), turn_actions(seen.actions, 1))[0]
-    dx, dy = np.median(mean.mean(axis=0)[:, :2], axis=0)
-    assert dx == pytest.approx(-0.05, abs=0.02)
-    assert dy == pytest.approx(0.0, abs=0.02)
