@@ -14,8 +14,9 @@ RF-QD repertoires once more on the default maze with leg ``--damage`` damaged as
 ``--damage-kinds`` says (default both: ``limp``, its servos without force, and ``locked``,
 held at their stand angles; ``rfqd-rt navigate --damage-kind``), RTE on.
 A ``random-recovery`` cell (random controllers, walked back by the archive's) runs as many
-real evaluations as its seed's ``rfqd-sequential`` cell (:data:`MATCHED`), once that is
-done: the random-controller repertoire RF-QD's is compared with on the mazes.
+real evaluations as its seed's ``rfqd-sequential`` cell (:data:`MATCHED`; another with
+``--random-matches``, e.g. ``rfqd-concurrent``), once that is done: the random-controller
+repertoire RF-QD's is compared with on the mazes.
 
 Cells run ``--jobs`` at a time (default: one per two cores, as an RF-QD cell is a daemon and
 a learner); each start, each finish and, every ``--progress-s`` seconds, every running
@@ -34,7 +35,7 @@ fitness against evaluations and against time, every cell overlaid), ``navigation
         [--variants rfqd-sequential rfqd-concurrent no-da no-recovery map-elites
                     random-recovery]
         [--compute-scale 2.0] [--trials 5] [--set SECTION.KEY=VALUE] [--only-seeds S ...]
-        [--table-only]
+        [--random-matches VARIANT] [--table-only]
 
 ``learner.compute_scale`` should make sequential RF-QD stand for its training as the
 paper's robot did (duty cycle about 0.42, 600 executions in 2 h): the table prints each
@@ -316,9 +317,16 @@ def _stream(argv: list[str], log: Path, on_line, stopping: Stopping) -> tuple[in
             stopping.ended(process)
 
 
-def reference_cell(cell: Cell) -> Cell | None:
-    """The cell whose evaluations ``cell`` matches (:data:`MATCHED`), if any."""
-    variant = MATCHED.get(cell.variant)
+def matched_variants(args: argparse.Namespace) -> dict[str, str]:
+    """Which variant's cell each matched variant's cell runs as many evaluations as:
+    :data:`MATCHED`, with ``--random-matches`` for ``random-recovery`` if given."""
+    matches = args.random_matches
+    return MATCHED if matches is None else {**MATCHED, "random-recovery": matches}
+
+
+def reference_cell(cell: Cell, args: argparse.Namespace) -> Cell | None:
+    """The cell whose evaluations ``cell`` matches (:func:`matched_variants`), if any."""
+    variant = matched_variants(args).get(cell.variant)
     return None if variant is None else Cell(variant, cell.seed)
 
 
@@ -337,7 +345,7 @@ def run_cell(
     if not state.get(cell.name).get("run"):
         common = ["--duration", f"{args.hours}h", "--speed", "max",
                   "--set", 'bus.listen=["tcp/127.0.0.1:0"]']  # fmt: skip
-        matched = reference_cell(cell)
+        matched = reference_cell(cell, args)
         if matched is not None:
             if reference is not None:
                 reference.result()
@@ -360,6 +368,8 @@ def run_cell(
                     *(f for kv in args.run_set for f in ("--set", kv))]  # fmt: skip
             state.update(cell.name, set=args.run_set, compute_scale=args.compute_scale,
                          hours=args.hours)  # fmt: skip
+            if matched is not None:
+                state.update(cell.name, matches=matched.variant)
         started = time.monotonic()
         code, tail = _stream(argv, log, lambda line: progress.seen(cell.name, line)
                              if _EVAL.match(line) else None, stopping)  # fmt: skip
@@ -598,10 +608,11 @@ def table(cells: list[Cell], args: argparse.Namespace, state: State) -> str:
                 fell = f", {falls} fell" if falls else ""
                 row.append(f"{hits}/{trials}, {statistics.median(actions):g} actions{fell}")
             lines.append(f"| {v} | " + " | ".join(row) + " |")
+    matched = matched_variants(args)
     for v in variants:
-        if v in MATCHED:
+        if v in matched:
             lines += ["", f"{v}: each seed's cell runs as many real evaluations as "
-                      f"{MATCHED[v]}'s of that seed (its navigation is the comparison at equal "
+                      f"{matched[v]}'s of that seed (its navigation is the comparison at equal "
                       "evaluations)."]  # fmt: skip
     failed = [c.name for c in cells if state.get(c.name).get("failed")]
     if failed:
@@ -704,6 +715,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="override a key of every cell's run, e.g. model.mirror_augment=true (an "
         "ablation: give it its own --out; a table's cells must all share the same --set)",
     )  # fmt: skip
+    parser.add_argument(
+        "--random-matches", choices=[v for v in VARIANTS if v != "random-recovery"],
+        metavar="VARIANT",
+        help="the variant whose cell of a seed random-recovery's runs as many evaluations as "
+        "(default rfqd-sequential; e.g. rfqd-concurrent to compare the mazes with it)",
+    )  # fmt: skip
     parser.add_argument("--progress-s", type=float, default=60.0)
     parser.add_argument(
         "--table-only", action="store_true",
@@ -734,8 +751,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def started_with_other_set(cells: list[Cell], args: argparse.Namespace, state: State) -> str | None:
     """The first cell already started with another ``--set``, ``--compute-scale`` or
     ``--hours`` than this call's, as a line (a table's cells share all three: its first line
-    names them). Another ``--hours`` would extend a cut cell but leave a finished one as it
-    was, so the table would mix durations under a header naming one."""
+    names them), or a matched cell started matching another variant (``--random-matches``).
+    Another ``--hours`` would extend a cut cell but leave a finished one as it was, so the
+    table would mix durations under a header naming one."""
+    matched = matched_variants(args)
     for cell in cells:
         done = state.get(cell.name)
         if not done and not (args.out / "runs" / cell.name).exists():
@@ -755,6 +774,15 @@ def started_with_other_set(cells: list[Cell], args: argparse.Namespace, state: S
                     f"{cell.name} in {state.path} was started with {flag} {recorded_value}, "
                     f"this call gives {given}: give the same, or another --out"
                 )
+        # Not recorded before 2026-12-24: such a cell matched MATCHED's variant.
+        recorded_match = done.get("matches")
+        given_match = matched.get(cell.variant)
+        if recorded_match is not None and given_match is not None and recorded_match != given_match:
+            return (
+                f"{cell.name} in {state.path} runs as many evaluations as {recorded_match}'s "
+                f"cell, this call matches {given_match}'s: give --random-matches "
+                f"{recorded_match}, or another --out"
+            )
     return None
 
 
@@ -781,8 +809,9 @@ def run_cells(
     # has started before it waits for it (no worker waits on a cell not yet started).
     futures: dict[str, concurrent.futures.Future] = {}
     with concurrent.futures.ThreadPoolExecutor(args.jobs) as pool:
-        for c in sorted(todo, key=lambda c: c.variant in MATCHED):
-            reference = reference_cell(c)
+        matched = matched_variants(args)
+        for c in sorted(todo, key=lambda c: c.variant in matched):
+            reference = reference_cell(c, args)
             wait = futures.get(reference.name) if reference is not None else None
             futures[c.name] = pool.submit(run_cell, c, args, state, progress, stopping, wait)
         for future in futures.values():

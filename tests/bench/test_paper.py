@@ -483,3 +483,32 @@ def test_progress_gives_each_cells_simulated_time_and_the_wall_time_left(tmp_pat
     assert progress.summary("rfqd-sequential-s2", line, 1400.0) == line[:110]
     assert progress.summary("no-da-s0", line, 1400.0) == line[:110]  # no run folder yet
     assert paper.last_run_time_s(tmp_path / "nowhere") is None
+
+
+def test_random_matches_picks_the_cell_chance_runs_as_many_evaluations_as(
+    tmp_path: Path, capsys, monkeypatch
+) -> None:
+    paper, launched = paper_refusing(monkeypatch)
+    out = tmp_path / "paper"
+    out.mkdir()
+    (out / "cells.json").write_text(json.dumps(
+        {"rfqd-concurrent-s0": {"run": {"stop_reason": "time budget reached", "wall_s": 1.0}}}
+    ))  # fmt: skip
+    figures = {"rfqd-concurrent-s0": 37}
+    monkeypatch.setattr(paper, "cell_figures", lambda run: {"evaluations": figures[run.name]})
+    argv = ["--out", str(out), "--seeds", "1", "--variants", "random-recovery", "--mazes",
+            "--damage", "0"]  # fmt: skip
+    assert paper.main([*argv, "--random-matches", "rfqd-concurrent"]) == 1  # refused stream
+    (run_argv,) = launched
+    assert run_argv[run_argv.index("--evaluations") + 1] == "37"
+    state = json.loads((out / "cells.json").read_text())
+    assert state["random-recovery-s0"]["matches"] == "rfqd-concurrent"
+    assert "as many real evaluations as rfqd-concurrent's" in capsys.readouterr().out
+    # The same folder at the default match (rfqd-sequential) would mix two baselines.
+    assert paper.main(argv) == 2
+    err = capsys.readouterr().err
+    assert "runs as many evaluations as rfqd-concurrent's cell" in err
+    assert "this call matches rfqd-sequential's: give --random-matches rfqd-concurrent" in err
+    assert len(launched) == 1
+    with pytest.raises(SystemExit):
+        paper.parse_args(["--random-matches", "random-recovery"])
