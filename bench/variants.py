@@ -5,9 +5,9 @@ Runs each of ``--variants`` (default the paper's four: ``rfqd``, ``no-da``, ``no
 seeds from ``--first-seed``, each until ``--evaluations`` real evaluations or until the robot
 leaves the recovery zone (which ends the variants without recovery), at full speed, on
 ``--schedule`` (sequential by default; both are reproducible: the learner's compute is
-charged on the simulated clock). Runs go to worker processes (spawned, one torch thread
-each; in this process with ``--workers 1``), two at a time by default, each with its own
-bus port.
+charged on the simulated clock). Each run is ``rfqd-rt run`` as a user starts it, in its own
+process with its own bus port, recorded in ``--out`` (default a temporary folder), two at a
+time by default; the tables are read off each run's ``metrics.csv``.
 
 Prints one row per run (with why it stopped) and four tables:
 
@@ -24,21 +24,30 @@ Prints one row per run (with why it stopped) and four tables:
 
     .venv/bin/python bench/variants.py --evaluations 200 [--seeds 3] [--first-seed 0]
         [--variants ...] [--schedule sequential|concurrent] [--at 10 20 50 100 200]
-        [--workers 2] [--set SECTION.KEY=VALUE]
+        [--workers 2] [--set SECTION.KEY=VALUE] [--out DIR]
 """
 
 from __future__ import annotations
 
 import argparse
 import concurrent.futures
-import multiprocessing
+import csv
+import re
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
 from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+# The CLI's last line: "stopped after N evaluations[ (+M preempted)]: REASON (...)".
+_STOPPED = re.compile(r"^stopped after \d+ evaluations(?: \(\+\d+ preempted\))?: (.*) \(")
+ZONE_EXIT = "left the recovery zone"
 
 PAPER_VARIANTS = ("rfqd", "no-da", "no-recovery", "map-elites")
 ALL_VARIANTS = (*PAPER_VARIANTS, "random", "random-recovery")
-MODEL_VARIANTS = ("rfqd", "no-recovery")
 CHECKPOINTS = (10, 20, 50, 100, 200)
 
 # (real evaluations so far, QD score) after each execution of a run, in order.
@@ -73,46 +82,54 @@ def paired_ratios(mine: dict[int, History], theirs: dict[int, History], k: int) 
     return ratios
 
 
+class RunFailedError(Exception):
+    """A run's process failed (its message names the run and its last line)."""
+
+
+def read_history(metrics_csv: Path) -> tuple[History, list[dict[str, str]]]:
+    """A run's ``metrics.csv``: its (evaluations, QD score) history and its rows."""
+    with metrics_csv.open(encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+    return [(int(r["evaluations"]), float(r["qd_score"])) for r in rows], rows
+
+
 def run_one(
-    variant: str, seed: int, evaluations: int, schedule: str, overrides: tuple[str, ...]
-) -> dict:
-    if variant in MODEL_VARIANTS:
-        import torch
-
-        torch.set_num_threads(1)
-    from rfqd_rt.config import parse_config
-    from scheduler.episode import StopReason
-    from scheduler.simulated_run import run_simulated_session
-
-    config = parse_config(
-        "", [f"run.variant={variant}", f"run.seed={seed}", f"run.evaluations={evaluations}",
-             "run.speed=inf", f"run.schedule={schedule}",
-             # Each run its own free port: two workers never clash, nor with a daemon.
-             'bus.listen=["tcp/127.0.0.1:0"]', *overrides],
-    )  # fmt: skip
+    variant: str, seed: int, evaluations: int, schedule: str, overrides: tuple[str, ...],
+    run_dir: Path,
+) -> dict:  # fmt: skip
+    """One run as a user starts it (``rfqd-rt run``, its own process, recorded and
+    checkpointed in ``run_dir``: a checkpoint's snapshot of the learner costs simulated
+    time too, so a run without one would not be the user's), read off its ``metrics.csv``."""
+    argv = [sys.executable, "-m", "scheduler.cli", "run", "--variant", variant,
+            "--schedule", schedule, "--seed", str(seed), "--evaluations", str(evaluations),
+            "--speed", "max", "--run-dir", str(run_dir),
+            # Each run its own free port: two workers never clash, nor with a daemon.
+            "--set", 'bus.listen=["tcp/127.0.0.1:0"]',
+            *(f for kv in overrides for f in ("--set", kv))]  # fmt: skip
     wall = time.perf_counter()
-    history: History = []
-
-    def record(report) -> None:
-        done = report.evaluations if report.evaluations is not None else len(history) + 1
-        history.append((done, report.metrics.qd_score))
-
-    summary = run_simulated_session(config, on_episode=record)
-    m = summary.metrics
+    done = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, check=False)
+    lines = done.stdout.splitlines()
+    stopped = next((m for m in map(_STOPPED.match, reversed(lines)) if m), None)
+    if done.returncode != 0 or stopped is None:
+        tail = (done.stderr.strip() or done.stdout.strip()).splitlines()
+        raise RunFailedError(f"{variant} seed {seed}: exit {done.returncode}: "
+                           f"{tail[-1] if tail else 'no output'}")  # fmt: skip
+    history, rows = read_history(run_dir / "metrics.csv")
+    last = rows[-1] if rows else {}
+    done_evaluations = history[-1][0] if history else 0
+    completed = [r for r in rows if r["outcome"] == "completed"]
     return {
         "variant": variant,
         "seed": seed,
-        "evaluations": summary.evaluations,
-        "left_at": summary.evaluations
-        if summary.stop_reason == StopReason.LEFT_RECOVERY_ZONE
-        else None,
-        "size": m.size,
-        "coverage": m.coverage,
-        "max_fitness": m.max_fitness,
-        "qd_score": m.qd_score,
-        "qd_per_eval": m.qd_score / max(1, summary.evaluations),
-        "recoveries": sum(v for k, v in summary.mode_counts.items() if k.value == "recover"),
-        "stop": summary.stop_reason,
+        "evaluations": done_evaluations,
+        "left_at": done_evaluations if stopped.group(1) == ZONE_EXIT else None,
+        "size": int(last.get("archive_size", 0)),
+        "coverage": float(last.get("coverage", 0.0)),
+        "max_fitness": float(last.get("max_fitness", "nan")),
+        "qd_score": float(last.get("qd_score", 0.0)),
+        "qd_per_eval": float(last.get("qd_score", 0.0)) / max(1, done_evaluations),
+        "recoveries": sum(r["mode"] == "recover" for r in completed),
+        "stop": stopped.group(1),
         "qd_history": history,
         "wall_s": time.perf_counter() - wall,
     }
@@ -202,17 +219,15 @@ def print_tables(
             print(f"| {variant} | " + " | ".join(cells) + " |")
 
 
-def _results(runs: list[tuple], workers: int) -> Iterator[dict]:
-    """Each run's :func:`run_one` result as it finishes: in this process with one worker
-    (no torch thread setting for the runs without a model), else in spawned workers."""
-    if workers == 1:
-        for run in runs:
-            yield run_one(*run)
-        return
-    context = multiprocessing.get_context("spawn")
-    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
+def _results(runs: list[tuple], workers: int) -> Iterator[dict | str]:
+    """Each run's :func:`run_one` result as it finishes, ``workers`` at a time (a failed
+    run's line instead of its result)."""
+    with concurrent.futures.ThreadPoolExecutor(workers) as pool:
         for future in concurrent.futures.as_completed([pool.submit(run_one, *r) for r in runs]):
-            yield future.result()
+            try:
+                yield future.result()
+            except RunFailedError as failure:
+                yield str(failure)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -225,6 +240,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--schedule", choices=("sequential", "concurrent"), default="sequential")
     parser.add_argument("--at", type=int, nargs="+", default=list(CHECKPOINTS))
     parser.add_argument("--set", dest="overrides", action="append", default=[])
+    parser.add_argument(
+        "--out", type=Path, help="keep each run's folder here (default: a temporary one)"
+    )
     args = parser.parse_args(argv)
     for name, value in (("--evaluations", args.evaluations), ("--seeds", args.seeds),
                         ("--workers", args.workers), *(("--at", k) for k in args.at)):  # fmt: skip
@@ -235,8 +253,30 @@ def main(argv: Sequence[str] | None = None) -> int:
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     jobs = [(v, s) for v in args.variants for s in seeds]
     rows: list[dict] = []
-    runs = [(v, s, args.evaluations, args.schedule, tuple(args.overrides)) for v, s in jobs]
-    for r in _results(runs, args.workers):
+    with tempfile.TemporaryDirectory(prefix="variants-") as scratch:
+        out = args.out or Path(scratch)
+        runs = [(v, s, args.evaluations, args.schedule, tuple(args.overrides),
+                 out / f"{v}-s{s}") for v, s in jobs]  # fmt: skip
+        taken = [r[-1].name for r in runs if r[-1].exists()]
+        if taken:
+            parser.error(f"--out {out}: {taken[0]} exists already (give a new folder)")
+        rows, failures = _run_all(runs, args.workers, len(jobs))
+    if rows:
+        print_tables(rows, args.variants, args.evaluations, sorted(set(args.at)))
+    for failure in failures:
+        print(f"variants.py: error: {failure}", file=sys.stderr)
+    return 1 if failures else 0
+
+
+def _run_all(runs: list[tuple], workers: int, total: int) -> tuple[list[dict], list[str]]:
+    """Every run, a line each as it finishes; the results, and a line per failed run."""
+    rows: list[dict] = []
+    failures: list[str] = []
+    for r in _results(runs, workers):
+        if isinstance(r, str):
+            failures.append(r)
+            print(f"  FAILED {r}; {len(rows) + len(failures)}/{total} runs done", flush=True)
+            continue
         rows.append(r)
         left = "-" if r["left_at"] is None else r["left_at"]
         print(
@@ -244,11 +284,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"(left at {left}), archive {r['size']:3d}, coverage {100 * r['coverage']:4.1f}%, "
             f"max fitness {r['max_fitness']:+.3f}, QD score {r['qd_score']:6.1f}, "
             f"recoveries {r['recoveries']}, {r['wall_s']:.0f} s ({r['stop']}); "
-            f"{len(rows)}/{len(jobs)} runs done",
+            f"{len(rows) + len(failures)}/{total} runs done",
             flush=True,
         )
-    print_tables(rows, args.variants, args.evaluations, sorted(set(args.at)))
-    return 0
+    return rows, failures
 
 
 if __name__ == "__main__":

@@ -47,22 +47,41 @@ def test_bad_arguments_are_refused_in_one_line(argv, message, capsys) -> None:  
     assert message in capsys.readouterr().err
 
 
-def test_runs_pair_by_seed_against_the_other_variants(capsys) -> None:  # type: ignore[no-untyped-def]
+def test_runs_pair_by_seed_against_the_other_variants(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
     variants = variants_module()
+    out = tmp_path / "runs"
     argv = ["--variants", "random-recovery", "random", "--evaluations", "4", "--seeds", "2",
-            "--first-seed", "5", "--at", "2", "4", "9", "--workers", "1"]  # fmt: skip
+            "--first-seed", "5", "--at", "2", "4", "9", "--out", str(out)]  # fmt: skip
     assert variants.main(argv) == 0
-    out = capsys.readouterr().out
-    assert "random-recovery seed 5:" in out
-    assert "random          seed 6:" in out
-    assert "4/4 runs done" in out
+    printed = capsys.readouterr().out
+    assert "random-recovery seed 5:" in printed
+    assert "random          seed 6:" in printed
+    assert "4/4 runs done" in printed
+    # Each run is the CLI's, recorded: the tables are its metrics.csv.
+    history, _ = variants.read_history(out / "random-recovery-s5" / "metrics.csv")
+    assert history[-1][0] == 4
+    assert (out / "random-s6" / "run.mcap").exists()
     # k beyond the budget is left out; k = 2 and 4 are medians over both seeds.
-    assert "| variant | k = 2 | k = 4 |" in out
-    rows = [line for line in out.splitlines() if line.startswith("| random-recovery | ")]
+    assert "| variant | k = 2 | k = 4 |" in printed
+    rows = [line for line in printed.splitlines() if line.startswith("| random-recovery | ")]
     assert len(rows) == 2  # the medians, then the QD score at k
     assert "(2) | " in rows[1]
     # Without rfqd in the call there is no ratio table.
-    assert "rfqd's QD score at k" not in out
+    assert "rfqd's QD score at k" not in printed
+    # The same folder again: refused before anything runs, nothing recorded is touched.
+    with pytest.raises(SystemExit):
+        variants.main(argv)
+    assert "random-recovery-s5 exists already" in capsys.readouterr().err
+
+
+def test_a_failed_run_is_a_line_and_the_exit_status(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    variants = variants_module()
+    argv = ["--variants", "random", "--evaluations", "2", "--seeds", "1",
+            "--set", "qd.initial_random=0", "--out", str(tmp_path / "runs")]  # fmt: skip
+    assert variants.main(argv) == 1
+    err = capsys.readouterr().err
+    assert "variants.py: error: random seed 0: exit 2:" in err
+    assert "initial_random" in err
 
 
 def _row(variant: str, seed: int, history: list[tuple[int, float]]) -> dict:
