@@ -151,7 +151,11 @@ class ModelConfig:
         200_000, "transitions kept in the replay buffer (oldest dropped first)", ge=1
     )
     device: str = key("cpu", "torch device of the model (cpu, cuda, cuda:1, ...)")
-    threads: int = key(0, "torch threads for training and rollouts (0: torch's default)", ge=0)
+    threads: int = key(
+        0, "torch threads for training and rollouts (0: one in the learner node, which keeps the "
+        "arithmetic deterministic and the other core for the robot's loop; torch's default for "
+        "a model used in-process)", ge=0,
+    )  # fmt: skip
 
     def __post_init__(self) -> None:
         if not re.fullmatch(r"cpu|cuda(:\d+)?|mps", self.device):
