@@ -66,7 +66,11 @@ def test_cells_run_resume_and_fill_the_table(tmp_path: Path, capsys) -> None:
         assert first["evaluations"] > 0
         assert run_argv[at + 1] == str(first["evaluations"])
         assert run_argv[run_argv.index("--variant") + 1] == "random-recovery"
-        paper.MATCHED = {"random-recovery": "no-da"}  # a reference that never ran
+        # A reference that never ran (a new folder's cell: this one matched random's).
+        paper.MATCHED = {"random-recovery": "no-da"}
+        state = json.loads((out / "cells.json").read_text())
+        del state["random-recovery-s0"]
+        (out / "cells.json").write_text(json.dumps(state))
         capsys.readouterr()
         paper.main([*argv, "--hours", "0.004", "--variants", "random-recovery"])
         assert "as many evaluations as no-da-s0, which has not finished" in capsys.readouterr().out
@@ -74,7 +78,7 @@ def test_cells_run_resume_and_fill_the_table(tmp_path: Path, capsys) -> None:
     finally:
         paper._stream = real_stream
     state = json.loads((out / "cells.json").read_text())
-    del state["random-recovery-s0"]
+    state.pop("random-recovery-s0", None)
     (out / "cells.json").write_text(json.dumps(state))
 
     # Run again: nothing is redone, but a navigation case that ended in an error (e.g. the
