@@ -493,11 +493,11 @@ def test_random_matches_picks_the_cell_chance_runs_as_many_evaluations_as(
     tmp_path: Path, capsys, monkeypatch
 ) -> None:
     paper, launched = paper_refusing(monkeypatch)
+    # A folder where seed 0's concurrent cell has run (of 37 evaluations).
     out = tmp_path / "paper"
+    finished = {"run": {"stop_reason": "time budget reached", "wall_s": 1.0}}
     out.mkdir()
-    (out / "cells.json").write_text(json.dumps(
-        {"rfqd-concurrent-s0": {"run": {"stop_reason": "time budget reached", "wall_s": 1.0}}}
-    ))  # fmt: skip
+    (out / "cells.json").write_text(json.dumps({"rfqd-concurrent-s0": finished}))
     figures = {"rfqd-concurrent-s0": 37}
     monkeypatch.setattr(paper, "cell_figures", lambda run: {"evaluations": figures[run.name]})
     argv = ["--out", str(out), "--seeds", "1", "--variants", "random-recovery", "--mazes",
