@@ -157,6 +157,9 @@ def print_tables(
     print("|" + "---|" * 8)
     for variant in variants:
         mine = [r for r in rows if r["variant"] == variant]
+        if not mine:  # every run of it failed (named under the tables)
+            print(f"| {variant} |" + " - |" * 7)
+            continue
         left = [r["left_at"] for r in mine if r["left_at"] is not None]
         left_text = (
             f"{statistics.median(left):.0f} ({len(left)}/{len(mine)} runs)" if left else "never"

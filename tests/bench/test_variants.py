@@ -98,7 +98,8 @@ def test_the_ratio_table_pairs_rfqd_with_each_variant_by_seed(capsys) -> None:  
         _row("random-recovery", 0, [(1, 1.0), (2, 4.0)]),
         _row("random-recovery", 1, [(1, 2.0), (2, 2.0)]),
     ]
-    variants.print_tables(rows, ["rfqd", "random-recovery"], 2, [1, 2])
+    variants.print_tables(rows, ["rfqd", "random-recovery", "no-da"], 2, [1, 2])
     out = capsys.readouterr().out
+    assert "| no-da | - | - | - | - | - | - | - |" in out  # every run of it failed
     # k = 1: 2/1 and 1/2; k = 2: 8/4 and 3/2.
     assert "| random-recovery | 1.25x (0.50-2.00), 1/2 | 1.75x (1.50-2.00), 2/2 |" in out
