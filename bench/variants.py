@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures
-import csv
 import re
 import statistics
 import subprocess
@@ -40,6 +39,8 @@ import tempfile
 import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
+
+from replay.run_directory import read_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
 # The CLI's last line: "stopped after N evaluations[ (+M preempted)]: REASON (...)".
@@ -62,13 +63,8 @@ def qd_at(history: History, k: int) -> float | None:
             execution repeats the count before it.
         k: real evaluations, >= 1.
     """
-    score = None
-    for evaluations, qd_score in history:
-        if evaluations > k:
-            break
-        score = qd_score
-    reached = any(evaluations >= k for evaluations, _ in history)
-    return score if reached else None
+    # The k-th evaluation's row: a preempted execution after it leaves the archive as it was.
+    return next((qd_score for evaluations, qd_score in history if evaluations >= k), None)
 
 
 def paired_ratios(mine: dict[int, History], theirs: dict[int, History], k: int) -> list[float]:
@@ -88,8 +84,7 @@ class RunFailedError(Exception):
 
 def read_history(metrics_csv: Path) -> tuple[History, list[dict[str, str]]]:
     """A run's ``metrics.csv``: its (evaluations, QD score) history and its rows."""
-    with metrics_csv.open(encoding="utf-8") as f:
-        rows = list(csv.DictReader(f))
+    rows = read_metrics(metrics_csv)
     return [(int(r["evaluations"]), float(r["qd_score"])) for r in rows], rows
 
 
@@ -255,7 +250,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(f"--first-seed {args.first_seed}: must be >= 0")
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     jobs = [(v, s) for v in args.variants for s in seeds]
-    rows: list[dict] = []
     with tempfile.TemporaryDirectory(prefix="variants-") as scratch:
         out = args.out or Path(scratch)
         runs = [(v, s, args.evaluations, args.schedule, tuple(args.overrides),
