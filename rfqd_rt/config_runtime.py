@@ -287,7 +287,8 @@ class LearnerConfig:
         1.0e-4,
         "modelled training time per transition trained on and epoch (s; rfqd-rt calibrate); "
         "each transition counts once per image trained on (twice with model.mirror_augment, "
-        "8 times with model.turn_augment too)",
+        "8 times with model.turn_augment too); the configured model's (shipped: 4 members "
+        "of 2 x 500, calibrate again after changing its size)",
         gt=0,
     )
     rollout_s_per_call: float = key(
