@@ -103,7 +103,10 @@ cm on 240).
 Tried and not kept (same data): 300 epochs with patience 30 (10.8 cm), 200 hidden units
 (11.9), a holdout of whole executions for early stopping (11.2), the pose-change outputs
 weighted 10 or 30 times in the loss (9.5 / 6.3 and 9.6: within the training-seed spread of
-about 1.5 cm, and it fits the other 33 outputs worse).
+about 1.5 cm, and it fits the other 33 outputs worse). Nor a larger ensemble (2026-12-24,
+``--run`` concurrent seed 0's cell, ``--independent-at 200 --horizon 200 --set
+model.members=M``, its 162 picks): 4 members 12.1 / 12.2 cm (two training seeds), error /
+disagreement 2.17 / 1.84; 8 members 12.4 cm, 1.86; 16 members 13.1 cm, 1.80.
 A multi-step loss (2026-12-18, data seed 0, after the usual training, fine-tuning on the
 one-step NLL plus the error of each member's own rollout of every window of H steps of the
 training executions, pose and invariant state, each step's error weighted 1/step): H = 10
