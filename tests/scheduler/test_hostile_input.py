@@ -163,10 +163,18 @@ SPRAY = [
 HUGE = json.dumps({"command": "pause", "sender": "x" * 10_000_000}).encode()
 
 
+# Long enough that the learner, up from about the 4th evaluation, lives through several of
+# its 1 s status heartbeats and the sprayer's 0.5 s rounds on an idle machine: with 6 the
+# run ended about a second after the learner came up (3.1 s in all, 2026-12-24), so the one
+# status it published predated the spray, and the learner's count was read as 0. A slower
+# or loaded machine only gives the learner more heartbeats.
+SPRAYED_EVALUATIONS = 20
+
+
 def _run(run_dir: Path, endpoint: str) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, "-m", "scheduler.cli", "run", "--speed", "max", "--seed", "6",
-         "--evaluations", "6", "--run-dir", str(run_dir), *SMALL,
+         "--evaluations", str(SPRAYED_EVALUATIONS), "--run-dir", str(run_dir), *SMALL,
          "--set", f'bus.listen=["{endpoint}"]'],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )  # fmt: skip
