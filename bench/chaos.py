@@ -84,8 +84,8 @@ def kill_at(process: subprocess.Popen, endpoint: str, moment: str, rng: random.R
     import zenoh
 
     from rfqd_rt.config import BusConfig
-    from scheduler.bus import open_zenoh
-    from scheduler.monitor import client_bus_config
+    from scheduler.runtime.bus import open_zenoh
+    from scheduler.tools.monitor import client_bus_config
 
     done = threading.Event()
     if moment == "random":

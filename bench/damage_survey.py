@@ -49,7 +49,7 @@ from rfqd_rt.config import (  # noqa: E402
     config_to_mapping,
 )
 from rfqd_rt.controller import N_JOINTS, PeriodicGaitController  # noqa: E402
-from scheduler.navigation import DAMAGE_KINDS, apply_damage, leg_joints, load_repertoire  # noqa: E402
+from scheduler.navigation.trials import DAMAGE_KINDS, apply_damage, leg_joints, load_repertoire  # noqa: E402
 from scheduler.watchdog import SafetyCause, Watchdog  # noqa: E402
 
 CASES = ("intact", *DAMAGE_KINDS)

@@ -139,6 +139,7 @@ import torch
 from drivers.sim_mocap import SimulatedMocap
 from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
 from replay.buffer import TransitionBuffer
+from replay.mcap_file import read_recording
 from replay.prediction_accuracy import (
     calibration_scales,
     model_picks,
@@ -146,7 +147,6 @@ from replay.prediction_accuracy import (
     prediction_blocks,
     recorded_episodes,
 )
-from replay.recorder import read_recording
 from replay.run_directory import RunDirectory
 from rfqd_rt.config import (
     ConfigError,
@@ -161,11 +161,11 @@ from rfqd_rt.pose import euler_from_quaternion, euler_rates_from_body_rates
 from rfqd_rt.qd import MapElites
 from rfqd_rt.seeding import rng_for
 from rfqd_rt.task import arc_fitness, descriptor
-from scheduler.clock import LoopClock, run_simulated
 from scheduler.estimator import KalmanPoseEstimator, PoseEstimate
 from scheduler.execution import ExecutionTrace, execute_controller
 from scheduler.pose_tracking import RunFrame, RunFrameBody
-from scheduler.taskgroup import owned_tasks
+from scheduler.runtime.clock import LoopClock, run_simulated
+from scheduler.runtime.taskgroup import owned_tasks
 
 
 def simulator_estimate(world: QuteeSimulation) -> PoseEstimate:

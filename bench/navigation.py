@@ -32,7 +32,7 @@ from pathlib import Path
 from replay.checkpoint import read_checkpoint
 from replay.run_directory import RunDirectory
 from rfqd_rt.maze import load_maze
-from scheduler.navigation import DAMAGE_KINDS, TrialResult, load_repertoire, navigate
+from scheduler.navigation.trials import DAMAGE_KINDS, TrialResult, load_repertoire, navigate
 
 # Two runs are "of as many evaluations" within this share (a run ends between executions).
 EVALUATIONS_TOLERANCE = 0.05

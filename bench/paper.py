@@ -79,7 +79,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from rfqd_rt.config import ConfigError, parse_config
-from scheduler.navigation import DAMAGE_KINDS
+from scheduler.navigation.trials import DAMAGE_KINDS
 
 ROOT = Path(__file__).resolve().parents[1]
 CLI = [sys.executable, "-m", "scheduler.cli"]

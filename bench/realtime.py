@@ -47,11 +47,11 @@ from rfqd_rt import messages as msg
 from rfqd_rt.algorithm import RFQD
 from rfqd_rt.config import parse_config
 from rfqd_rt.seeding import rng_for
-from scheduler.bus import Bus, open_zenoh, with_concrete_ports
-from scheduler.clock import SimulatedTimeEventLoop, run_simulated
 from scheduler.episode import EpisodeReport
-from scheduler.foxglove_live import FoxgloveFeed, FoxgloveServer
-from scheduler.foxglove_scene import scene_for
+from scheduler.foxglove.live import FoxgloveFeed, FoxgloveServer
+from scheduler.foxglove.scene import scene_for
+from scheduler.runtime.bus import Bus, open_zenoh, with_concrete_ports
+from scheduler.runtime.clock import SimulatedTimeEventLoop, run_simulated
 from scheduler.session import Session
 
 

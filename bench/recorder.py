@@ -3,7 +3,7 @@
 (a) 2,000 messages per second for ``--seconds`` (default 10), paced on the wall clock, in
     the real mix of the streams (mocap 40 %, state, joints and command 20 % each, plus an
     episode and an archive message every 250 messages), through the daemon's in-process bus
-    into a :class:`scheduler.recording.RunRecorder`: messages published vs recorded vs read
+    into a :class:`scheduler.recorder.RunRecorder`: messages published vs recorded vs read
     back from run.mcap (a drop is any difference), the recorder's CPU share of the loop
     thread (``thread_time`` spent recording / wall time) and its cost per message; median
     of ``--repeats`` (default 3). Then the same messages unpaced: the most it sustains.
@@ -30,15 +30,15 @@ from pathlib import Path
 
 from drivers.sim_mocap import SimulatedMocap
 from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
-from replay.recorder import read_recording
+from replay.mcap_file import read_recording
 from replay.run_directory import RunDirectory
 from rfqd_rt import messages as msg
 from rfqd_rt.algorithm import RFQD
 from rfqd_rt.config import parse_config
 from rfqd_rt.seeding import rng_for
-from scheduler.bus import Bus
-from scheduler.clock import run_simulated
-from scheduler.recording import RunRecorder
+from scheduler.recorder import RunRecorder
+from scheduler.runtime.bus import Bus
+from scheduler.runtime.clock import run_simulated
 from scheduler.session import Session
 
 RATE_HZ = 2000.0

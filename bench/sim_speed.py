@@ -23,10 +23,10 @@ from drivers.sim_mocap import SimulatedMocap
 from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
 from rfqd_rt.config import ExperimentConfig
 from rfqd_rt.controller import PeriodicGaitController
-from scheduler.clock import LoopClock, run_simulated
 from scheduler.estimator import KalmanPoseEstimator
 from scheduler.execution import execute_controller
-from scheduler.taskgroup import owned_tasks
+from scheduler.runtime.clock import LoopClock, run_simulated
+from scheduler.runtime.taskgroup import owned_tasks
 
 
 def one_execution_with_mocap(config: ExperimentConfig, seed: int) -> float:

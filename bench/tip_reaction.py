@@ -58,9 +58,9 @@ from drivers.sim_mocap import SimulatedMocap  # noqa: E402
 from drivers.sim_qutee import QuteeSimulation, SimulatedQutee  # noqa: E402
 from rfqd_rt.algorithm import RFQD, Context, Plan  # noqa: E402
 from rfqd_rt.config import ConfigError, ExperimentConfig, parse_config, parse_recorded_config  # noqa: E402
-from scheduler.bus import Bus  # noqa: E402
-from scheduler.clock import run_simulated  # noqa: E402
 from scheduler.episode import StopReason  # noqa: E402
+from scheduler.runtime.bus import Bus  # noqa: E402
+from scheduler.runtime.clock import run_simulated  # noqa: E402
 from scheduler.session import Session  # noqa: E402
 from scheduler.watchdog import SafetyCause  # noqa: E402
 

@@ -85,7 +85,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from replay.recorder import read_recording  # noqa: E402
+from replay.mcap_file import read_recording  # noqa: E402
 from replay.run_directory import RunDirectory  # noqa: E402
 from rfqd_rt.config import ExperimentConfig, parse_config  # noqa: E402
 from rfqd_rt.imagination import near_any  # noqa: E402

@@ -1,7 +1,7 @@
 """The simulated Qutee: a pybullet world (DIRECT mode, no GUI) and its async robot driver.
 
 :class:`QuteeSimulation` is the synchronous world. Its time advances only in :meth:`step`
-(and :meth:`advance_to`), which the simulated-time event loop of ``scheduler.clock`` calls
+(and :meth:`advance_to`), which the simulated-time event loop of ``scheduler.runtime.clock`` calls
 when every task is waiting; nothing here sleeps. The robot is never reset: it stays where
 the last controller left it, for the whole life of the world.
 

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from replay.recorder import read_recording
+from replay.mcap_file import read_recording
 
 __all__ = [
     "PATH_POINTS",

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from replay.checkpoint import CheckpointError, read_checkpoint
-from replay.recorder import read_recording
+from replay.mcap_file import read_recording
 from replay.run_directory import RunDirectory, read_metrics
 from rfqd_rt.algorithm import RFQD, Outcome, Plan
 from rfqd_rt.pose import Pose2D

@@ -22,7 +22,7 @@ def draw_navigation(
     maze: Maze, results: Sequence[Any], path: Path, *, title: str, config: ExperimentConfig
 ) -> Path:
     """Walls, the grid cells the robot's centre must avoid, start, goal and each trial's
-    estimated path (``results``: :class:`scheduler.navigation.TrialResult`)."""
+    estimated path (``results``: :class:`scheduler.navigation.trials.TrialResult`)."""
     figure = Figure(figsize=(9.0, 6.5), dpi=110, layout="constrained")
     FigureCanvasAgg(figure)
     ax = figure.add_subplot()

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from replay.recorder import read_recording
+from replay.mcap_file import read_recording
 from replay.run_directory import RunDirectory
 from rfqd_rt.calibration import DisagreementCalibration, is_model_pick
 

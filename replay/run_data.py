@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from replay.checkpoint import CheckpointError, read_checkpoint
-from replay.recorder import read_recording
+from replay.mcap_file import read_recording
 from replay.run_directory import RunDirectory, read_metrics
 from rfqd_rt import messages as msg
 from rfqd_rt.archive import UnstructuredArchive

@@ -4,7 +4,7 @@ Layout:
 
 - ``config.toml``: the resolved configuration the run started with (``config-<k>.toml``:
   the one segment ``k`` of a resumed run ran under);
-- ``run.mcap``: every bus message (``replay.recorder``); a resumed run records its
+- ``run.mcap``: every bus message (``replay.mcap_file``); a resumed run records its
   ``k``-th segment into ``run-<k>.mcap``;
 - ``checkpoint/``: the state after the latest execution (``replay.checkpoint``);
 - ``metrics.csv``: one row per execution with the archive's metrics after it

@@ -1,7 +1,7 @@
 """What a learner job costs in simulated time: the cost model of ``[learner]``.
 
 In simulation the learner's compute is part of simulated time (see
-:mod:`scheduler.learner_client`): a job started at simulated time ``t`` delivers its result
+:mod:`scheduler.learner.client`): a job started at simulated time ``t`` delivers its result
 at ``t + cost``. With ``learner.cost = "modelled"`` the cost is a deterministic function of
 the job's size, so a run is reproducible from its seed at any speed:
 

@@ -1,6 +1,6 @@
 """The model side of RF-QD: the ensemble, QD in imagination, and the BSP's ranking.
 
-:class:`ModelLearner` holds what the learner node owns (see ``scheduler.learner_node``):
+:class:`ModelLearner` holds what the learner node owns (see ``scheduler.learner.node``):
 the probabilistic ensemble, the imagined archive, and the behaviour selection policy over
 the imagined candidates. It reads the real archive through an :class:`ArchiveView`: the
 real archive itself when everything runs in one process (``RFQD.ask`` in tests and

@@ -18,10 +18,10 @@ from typing import TextIO
 from replay.run_directory import RunDirectory
 from rfqd_rt.algorithm import VARIANTS
 from rfqd_rt.config import ExperimentConfig
-from scheduler.bus import open_zenoh, with_concrete_ports
 from scheduler.episode import SessionSummary
-from scheduler.foxglove_live import FoxgloveServer
+from scheduler.foxglove.live import FoxgloveServer
 from scheduler.resume import ResumePlan
+from scheduler.runtime.bus import open_zenoh, with_concrete_ports
 from scheduler.session import Session
 from scheduler.session_wiring import SessionOptions
 from scheduler.simulated_run import simulate

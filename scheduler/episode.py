@@ -12,10 +12,10 @@ import numpy as np
 from rfqd_rt import messages as msg
 from rfqd_rt.algorithm import Plan, TellReport
 from rfqd_rt.archive import AddResult, ArchiveMetrics, UnstructuredArchive
+from rfqd_rt.messages import pose_message
 from rfqd_rt.pose import Pose2D
 from rfqd_rt.recovery import Mode
 from scheduler.execution import ExecutionTrace
-from scheduler.pose_tracking import pose_message
 from scheduler.watchdog import SafetyCause
 
 __all__ = [

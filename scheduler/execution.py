@@ -18,7 +18,7 @@ from drivers.interface import JointState, RobotDriver
 from rfqd_rt.config_runtime import WatchdogConfig
 from rfqd_rt.controller import PeriodicGaitController, crouch_targets
 from rfqd_rt.state import STATE_DIM, state_vector
-from scheduler.clock import LoopClock
+from scheduler.runtime.clock import LoopClock
 
 __all__ = [
     "BodyObserver",

@@ -17,15 +17,11 @@ from dataclasses import dataclass
 from drivers.interface import MocapSource
 from rfqd_rt import messages as msg
 from rfqd_rt.pose import Pose2D, wrap_angle
-from scheduler.bus import Bus
-from scheduler.clock import LoopClock
 from scheduler.estimator import KalmanPoseEstimator, PoseEstimate
+from scheduler.runtime.bus import Bus
+from scheduler.runtime.clock import LoopClock
 
-__all__ = ["PoseTracker", "RunFrame", "RunFrameBody", "pose_message"]
-
-
-def pose_message(pose: Pose2D) -> msg.PoseMessage:
-    return msg.PoseMessage(x_m=pose.x_m, y_m=pose.y_m, yaw_rad=pose.yaw_rad)
+__all__ = ["PoseTracker", "RunFrame", "RunFrameBody"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -120,7 +116,7 @@ class PoseTracker:
             self._bus.publish(
                 msg.StateMessage(
                     time_s=estimate.time_s, published_s=self._clock.now_s(),
-                    pose=pose_message(pose), height_m=body.position_m[2],
+                    pose=msg.pose_message(pose), height_m=body.position_m[2],
                     linear_velocity_m_s=body.linear_velocity_m_s,
                     yaw_rate_rad_s=estimate.angular_velocity_rad_s[2], tilt_rad=estimate.tilt_rad,
                     tilt_rate_rad_s=estimate.tilt_rate_rad_s,

@@ -15,11 +15,11 @@
   (``/joints``, ``/command``), measures the outcome and publishes ``/episode``,
   ``/transitions`` and ``/archive``;
 - the **learner** (model variants): the schedule of the learner node, which trains and
-  imagines in a process of its own (:mod:`scheduler.learner_client`), publishing ``/model``
+  imagines in a process of its own (:mod:`scheduler.learner.client`), publishing ``/model``
   and ``/candidates``. With ``run.schedule = "concurrent"`` it works while the robot walks;
   with ``"sequential"`` the executor awaits it between executions, as in the paper (the
   robot stands meanwhile, the other tasks go on). On a bus without zenoh (tests, benches)
-  the node runs on threads beside the session (:class:`scheduler.learner_node.LearnerNode`).
+  the node runs on threads beside the session (:class:`scheduler.learner.node.LearnerNode`).
 
 A preempted execution is not judged by the archive (its displacement is not a 5 s
 behaviour) but its transitions still go to the replay buffer. After a stop the robot stands
@@ -39,7 +39,7 @@ frame, and its learner is synced from the checkpoint's model and imagination.
 What it delegates: the supervision state (:mod:`scheduler.supervisor`), pose tracking
 (:mod:`scheduler.pose_tracking`), the episode report and its messages
 (:mod:`scheduler.episode`), streaming a controller (:mod:`scheduler.execution`), the
-learner (:mod:`scheduler.learner_client`). What stays (~680 lines) is the wiring of the
+learner (:mod:`scheduler.learner.client`). What stays (~680 lines) is the wiring of the
 tasks and the executor's loop, which reads the state of all of them.
 """
 
@@ -59,12 +59,11 @@ from rfqd_rt import messages as msg
 from rfqd_rt.algorithm import RFQD, Context, Outcome, Plan, TellReport, TipCheckRequest
 from rfqd_rt.config import ExperimentConfig
 from rfqd_rt.controller import PeriodicGaitController
+from rfqd_rt.messages import pose_message
 from rfqd_rt.pose import Pose2D
 from rfqd_rt.recovery import Mode
 from rfqd_rt.task import arc_fitness, descriptor
 from rfqd_rt.transitions import TrainReport, execution_transitions
-from scheduler.bus import Bus
-from scheduler.clock import LoopClock
 from scheduler.episode import (
     STOP_REASON_OF_CAUSE,
     EpisodeReport,
@@ -75,10 +74,13 @@ from scheduler.episode import (
 )
 from scheduler.estimator import KalmanPoseEstimator
 from scheduler.execution import execute_controller, full_state, hold_crouch
-from scheduler.learner_client import LearnerClient, LearnerState
-from scheduler.pose_tracking import PoseTracker, pose_message
+from scheduler.learner.client import LearnerClient, LearnerState
+from scheduler.pose_tracking import PoseTracker
+from scheduler.protocol import learner as proto
+from scheduler.runtime.bus import Bus
+from scheduler.runtime.clock import LoopClock
+from scheduler.runtime.taskgroup import owned_tasks
 from scheduler.supervisor import Supervision, Supervisor
-from scheduler.taskgroup import owned_tasks
 from scheduler.watchdog import SafetyAction, SafetyCause, SafetyVerdict, Watchdog
 
 __all__ = ["NoMocapError", "Session"]
@@ -323,7 +325,7 @@ class Session:
         assert learner is not None
         learner.start()
         if not self.bus.remote:
-            from scheduler.learner_node import LearnerNode
+            from scheduler.learner.node import LearnerNode
 
             self.learner_node = LearnerNode(self.bus, name="in-process")
             self.learner_node.start()
@@ -391,7 +393,7 @@ class Session:
         await self._safe_pose()
         await self.supervisor.wait_while_held()
 
-    def _trained(self, outcome: msg.TrainOutcome) -> None:
+    def _trained(self, outcome: proto.TrainOutcome) -> None:
         self.on_train(
             TrainReport(
                 transitions=outcome.transitions, epochs=outcome.epochs,
@@ -405,7 +407,7 @@ class Session:
             )
         )  # fmt: skip
 
-    def _imagined(self, outcome: msg.CommitOutcome) -> None:
+    def _imagined(self, outcome: proto.CommitOutcome) -> None:
         # At most once per evaluation: a monitor needs no more, and the loop has better to do.
         if self._candidates_published_at == self.algorithm.evaluations:
             return

@@ -18,12 +18,13 @@ from replay.run_directory import RunDirectory
 from rfqd_rt import messages as msg
 from rfqd_rt.algorithm import RFQD
 from rfqd_rt.config import ExperimentConfig
-from scheduler.bus import Bus
 from scheduler.episode import EpisodeReport, SessionSummary
-from scheduler.foxglove_live import FoxgloveFeed, FoxgloveServer
-from scheduler.foxglove_scene import scene_for
+from scheduler.foxglove.live import FoxgloveFeed, FoxgloveServer
+from scheduler.foxglove.scene import scene_for
 from scheduler.progress import ProgressPrinter
-from scheduler.recording import RunRecorder
+from scheduler.protocol import topics
+from scheduler.recorder import RunRecorder
+from scheduler.runtime.bus import Bus
 from scheduler.session import Session
 
 __all__ = ["SessionOptions", "make_algorithm", "session_main"]
@@ -77,7 +78,7 @@ def session_main(
     around the session (the daemon installs its signal handlers there). ``log_json`` prints
     the daemon's events (episode, archive, model, safety) to ``out`` as JSON lines instead
     of the human-readable progress. With ``run_dir`` the run is recorded there
-    (:class:`scheduler.recording.RunRecorder`) and checkpointed after every execution
+    (:class:`scheduler.recorder.RunRecorder`) and checkpointed after every execution
     (``recording.checkpoints``); with ``resume`` (read from ``run_dir``'s checkpoint) it
     goes on as that run's next segment: algorithm, buffer, numbering and run frame continue.
     """
@@ -133,7 +134,7 @@ def session_main(
                     run_time_s=progress.run_time_s,
                 )  # fmt: skip
         # Announced on the bus while it runs: `rfqd-rt monitor --list` finds the robots there.
-        presence = bus.declare_presence(msg.DAEMON_PRESENCE_TOPIC)
+        presence = bus.declare_presence(topics.DAEMON_PRESENCE_TOPIC)
         feed = None
         if o.foxglove is not None:
             feed = FoxgloveFeed(o.foxglove, scene_for(config.run.name, config.foxglove))

@@ -10,8 +10,8 @@ from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
 from rfqd_rt.config import ExperimentConfig
 from rfqd_rt.pose import Pose2D
 from rfqd_rt.seeding import rng_for
-from scheduler.clock import run_simulated
 from scheduler.episode import SessionSummary
+from scheduler.runtime.clock import run_simulated
 from scheduler.session_wiring import SessionOptions, make_algorithm, session_main
 
 __all__ = ["make_algorithm", "run_simulated_session", "simulate"]

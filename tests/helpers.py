@@ -23,9 +23,10 @@ from rfqd_rt import messages as msg
 from rfqd_rt.algorithm import RFQD
 from rfqd_rt.config import ExperimentConfig, parse_config
 from rfqd_rt.model import Transitions
-from scheduler.bus import Bus
-from scheduler.clock import run_simulated
 from scheduler.episode import EpisodeReport
+from scheduler.protocol import topics
+from scheduler.runtime.bus import Bus
+from scheduler.runtime.clock import run_simulated
 from scheduler.session import Session
 
 # The repository (config.toml, bench/, the packages) and the tests' own recorded data.
@@ -181,7 +182,7 @@ class LoggedSession:
         self.messages: list[msg.Message] = []
         self.reports: list[EpisodeReport] = []
         bus = Bus(config.run.name)
-        for message_type in msg.TOPICS.values():
+        for message_type in topics.TOPICS.values():
             bus.subscribe(message_type, self.messages.append, remote=False)
         with QuteeSimulation(config.sim) as world:
             robot = SimulatedQutee(world, config.robot)

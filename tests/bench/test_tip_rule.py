@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from replay.recorder import McapRecorder
+from replay.mcap_file import McapRecorder
 from rfqd_rt.config import ExperimentConfig
 from tests.helpers import bench_module
 

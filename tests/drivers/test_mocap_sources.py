@@ -132,8 +132,8 @@ def test_the_source_clock_takes_the_fastest_frame_and_restarts_on_a_jump() -> No
 
 def test_zenoh_poses_arrive_and_malformed_ones_are_counted() -> None:
     from rfqd_rt.config import BusConfig
-    from scheduler.bus import open_zenoh
-    from scheduler.monitor import client_bus_config
+    from scheduler.runtime.bus import open_zenoh
+    from scheduler.tools.monitor import client_bus_config
 
     endpoint = free_tcp_endpoint()
     server = BusConfig(listen=(endpoint,))

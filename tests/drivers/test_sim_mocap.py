@@ -12,7 +12,7 @@ from drivers.interface import MocapSource
 from drivers.sim_mocap import SimulatedMocap
 from rfqd_rt.config import MocapConfig
 from rfqd_rt.pose import quaternion_multiply
-from scheduler.clock import TimeOnlyWorld, run_simulated
+from scheduler.runtime.clock import TimeOnlyWorld, run_simulated
 
 
 @dataclasses.dataclass

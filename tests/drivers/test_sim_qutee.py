@@ -15,7 +15,7 @@ from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
 from rfqd_rt.config import ControllerConfig, RobotConfig, SimConfig
 from rfqd_rt.controller import JOINT_NAMES, PeriodicGaitController
 from rfqd_rt.pose import Pose2D
-from scheduler.clock import run_simulated
+from scheduler.runtime.clock import run_simulated
 
 SIM = SimConfig()
 CONTROL_DT = 0.02

@@ -22,7 +22,7 @@ from replay.run_data import load_run
 from replay.run_directory import RunDirectory, read_metrics
 from rfqd_rt.algorithm import RFQD
 from rfqd_rt.config import ADDED_KEYS, ConfigError, ExperimentConfig
-from scheduler.navigation import load_repertoire
+from scheduler.navigation.trials import load_repertoire
 from scheduler.resume import plan_resume
 from scheduler.session import Session
 from scheduler.simulated_run import run_simulated_session

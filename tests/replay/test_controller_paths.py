@@ -16,9 +16,9 @@ from replay.controller_paths import (
     path_in_start_frame,
     recorded_paths,
 )
-from replay.recorder import read_recording
+from replay.mcap_file import read_recording
 from replay.run_directory import RunDirectory
-from scheduler.navigation import load_repertoire
+from scheduler.navigation.trials import load_repertoire
 from tests.helpers import small_recorded_run
 
 
@@ -107,7 +107,7 @@ def test_a_fleets_repertoire_gets_every_robots_recorded_paths(
 ) -> None:
     import shutil
 
-    from scheduler.fleet import FleetPlan
+    from scheduler.fleet.launch import FleetPlan
 
     fleet = tmp_path / "fleet"
     fleet.mkdir()

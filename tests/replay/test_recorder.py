@@ -1,4 +1,4 @@
-"""replay.recorder: MCAP with JSON Schema channels, flushing, and reading torn files."""
+"""replay.mcap_file: MCAP with JSON Schema channels, flushing, and reading torn files."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from replay.recorder import McapRecorder, read_recording
+from replay.mcap_file import McapRecorder, read_recording
 from rfqd_rt import messages as msg
 from tests.helpers import ROOT
 
@@ -139,7 +139,7 @@ def test_a_closed_recorder_refuses_messages(tmp_path: Path) -> None:
 _KILLED_WRITER = """
 import sys, time
 from pathlib import Path
-from replay.recorder import McapRecorder
+from replay.mcap_file import McapRecorder
 wall = [0.0]
 recorder = McapRecorder(Path(sys.argv[1]), flush_interval_s=1.0, wall=lambda: wall[0])
 for i in range(20):

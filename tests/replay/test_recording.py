@@ -1,4 +1,4 @@
-"""scheduler.recording: a whole run's recording, read with the official mcap reader."""
+"""scheduler.recorder: a whole run's recording, read with the official mcap reader."""
 
 from __future__ import annotations
 
@@ -8,9 +8,10 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from replay.recorder import is_view_key
+from replay.mcap_file import is_view_key
 from replay.run_directory import RunDirectory, read_metrics
 from rfqd_rt import messages as msg
+from scheduler.protocol import topics
 from scheduler.session import Session
 from scheduler.simulated_run import run_simulated_session
 from tests.helpers import small_rfqd_config
@@ -22,7 +23,7 @@ def test_every_published_message_is_recorded_with_a_schema_and_decodes_back(
     published: list[msg.Message] = []
 
     def capture(session: Session) -> None:
-        for cls in msg.TOPICS.values():
+        for cls in topics.TOPICS.values():
             session.bus.subscribe(cls, published.append, remote=False)
 
     directory = RunDirectory.at(tmp_path / "run")
@@ -32,7 +33,7 @@ def test_every_published_message_is_recorded_with_a_schema_and_decodes_back(
     )
     run_simulated_session(config, run_dir=directory, on_start=capture)
     decoded: list[msg.Message] = []
-    topics = set()
+    seen = set()
     with directory.mcap_path.open("rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
@@ -48,12 +49,12 @@ def test_every_published_message_is_recorded_with_a_schema_and_decodes_back(
             if is_view_key(channel.topic):
                 continue
             topic = channel.topic.removeprefix("rfqd/qutee/")
-            topics.add(topic)
-            decoded.append(msg.TOPICS[topic].model_validate_json(message.data))
+            seen.add(topic)
+            decoded.append(topics.TOPICS[topic].model_validate_json(message.data))
         attachments = list(reader.iter_attachments())
     assert decoded == published
     assert {"mocap", "state", "joints", "command", "episode", "transitions", "archive",
-            "model", "candidates", "status"} <= topics  # fmt: skip
+            "model", "candidates", "status"} <= seen  # fmt: skip
     assert any(a.name.startswith("model/weights/v") for a in attachments)
     assert len(read_metrics(directory.metrics_path)) == 4
 

@@ -158,8 +158,8 @@ def test_a_local_learner_trains_imagines_and_selects(robot_transitions) -> None:
     assert s.predicted_std is not None
     assert s.disagreement is not None
     assert s.predicted_std >= s.disagreement
-    from scheduler.learner_messages import candidates_block, candidates_from_block
-    from scheduler.learner_payloads import pack_candidates, unpack_candidates
+    from scheduler.protocol.conversions import candidates_block, candidates_from_block
+    from scheduler.protocol.payloads import pack_candidates, unpack_candidates
 
     pool = learner.shortlist(Pose2D(0.0, 0.0, 0.0), robot_transitions.states[0])
     assert pool.predicted_std is not None

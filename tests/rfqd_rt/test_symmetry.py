@@ -152,9 +152,9 @@ class _Mirrored:
 
 def test_the_simulated_qutee_runs_the_mirrored_controller_as_the_mirror_image() -> None:
     from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
-    from scheduler.clock import LoopClock, run_simulated
     from scheduler.execution import execute_controller
     from scheduler.pose_tracking import RunFrame
+    from scheduler.runtime.clock import LoopClock, run_simulated
 
     truth = bench_module("model_accuracy").simulator_estimate  # the simulator's body state
     config = parse_config("", [])
@@ -191,9 +191,9 @@ def test_the_simulated_qutee_runs_the_mirrored_controller_as_the_mirror_image() 
 
 def test_the_simulated_qutee_runs_a_turned_gait_as_the_turned_motion() -> None:
     from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
-    from scheduler.clock import LoopClock, run_simulated
     from scheduler.execution import execute_controller
     from scheduler.pose_tracking import RunFrame
+    from scheduler.runtime.clock import LoopClock, run_simulated
 
     truth = bench_module("model_accuracy").simulator_estimate  # the simulator's body state
     config = parse_config("", [])
@@ -273,8 +273,8 @@ def test_the_simulated_qutee_walks_an_image_as_the_image_of_the_walk() -> None:
     from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
     from rfqd_rt.pose import Pose2D
     from rfqd_rt.task import descriptor
-    from scheduler.clock import LoopClock, run_simulated
     from scheduler.execution import execute_controller
+    from scheduler.runtime.clock import LoopClock, run_simulated
 
     config = parse_config("", [])
 

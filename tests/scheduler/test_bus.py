@@ -1,4 +1,4 @@
-"""scheduler.bus: in-process delivery, zenoh between sessions, hostile payloads."""
+"""scheduler.runtime.bus: in-process delivery, zenoh between sessions, hostile payloads."""
 
 from __future__ import annotations
 
@@ -11,7 +11,8 @@ import zenoh
 
 from rfqd_rt import messages as msg
 from rfqd_rt.config import BusConfig
-from scheduler.bus import Bus, BusError, open_zenoh
+from scheduler.protocol import topics
+from scheduler.runtime.bus import Bus, BusError, open_zenoh
 from tests.helpers import free_tcp_endpoint
 
 # A safety bound on waiting for zenoh's threads, not a timing under test.
@@ -41,7 +42,7 @@ def test_messages_reject_unknown_fields_and_non_finite_numbers() -> None:
 
 
 def test_every_topic_has_a_json_schema() -> None:
-    for topic, message_type in msg.TOPICS.items():
+    for topic, message_type in topics.TOPICS.items():
         schema = json.loads(msg.json_schema(message_type))
         assert schema["type"] == "object", topic
         assert schema["additionalProperties"] is False, topic
@@ -95,15 +96,15 @@ def test_remote_messages_cross_sessions_and_malformed_ones_are_counted() -> None
                 uptime_s=1.0, model_version=0, dropped_messages=3,
             )  # fmt: skip
             daemon.publish(status)
-            daemon.publish_bytes(msg.WEIGHTS_TOPIC, b"\x00\x01")
+            daemon.publish_bytes(topics.WEIGHTS_TOPIC, b"\x00\x01")
             a.put("rfqd/q/nonsense", b"{}")
 
             # Wait for what is asserted: a count of 2 was met by the earlier /control and the
             # status, before the weights (seen failing under load).
-            def topics() -> set[str]:
+            def seen_topics() -> set[str]:
                 return {topic for topic, _ in everything}
 
-            await until(lambda: own and {"status", "model/weights"} <= topics(), "the status")
+            await until(lambda: own and {"status", "model/weights"} <= seen_topics(), "the status")
             await asyncio.sleep(0)
             assert own == ["explore"]
             assert ("status", status) in everything
@@ -158,7 +159,7 @@ def test_sessions_are_closed_on_error() -> None:
 
 
 def test_zenoh_config_has_no_scouting() -> None:
-    from scheduler.bus import zenoh_config
+    from scheduler.runtime.bus import zenoh_config
 
     config = zenoh_config(BusConfig())
     assert json.loads(config.get_json("scouting/multicast/enabled")) is False

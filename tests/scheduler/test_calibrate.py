@@ -7,8 +7,8 @@ import dataclasses
 import pytest
 
 from rfqd_rt.config import parse_config
-from scheduler.calibrate import calibrate
 from scheduler.cli import main
+from scheduler.learner.cost_timing import calibrate
 
 TINY = ["model.hidden_units=16", "model.members=2", "imagination.batch_size=16"]
 

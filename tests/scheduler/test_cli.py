@@ -9,7 +9,7 @@ import tomllib
 
 import pytest
 
-from replay.recorder import read_recording
+from replay.mcap_file import read_recording
 from rfqd_rt.config import ExperimentConfig, config_from_mapping
 from scheduler.cli import build_parser, main, parse_duration_s, parse_speed
 
@@ -77,7 +77,7 @@ def test_run_help_documents_every_flag(capsys) -> None:
 def test_one_flag_names_the_daemon_everywhere_and_the_old_spellings_still_work(
     capsys, monkeypatch
 ) -> None:
-    import scheduler.monitor as monitor_module
+    import scheduler.tools.monitor as monitor_module
 
     sent: list[tuple[str, str]] = []
     monkeypatch.setattr(

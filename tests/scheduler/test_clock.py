@@ -1,4 +1,4 @@
-"""scheduler.clock: simulated time, absolute-deadline ticks, pacing, without wall waiting."""
+"""scheduler.runtime.clock: simulated time, absolute-deadline ticks, pacing, no wall waits."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from scheduler.clock import (
+from scheduler.runtime.clock import (
     LoopClock,
     SimulatedTimeEventLoop,
     TimeOnlyWorld,

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from replay.recorder import read_recording
+from replay.mcap_file import read_recording
 from tests.helpers import ROOT, free_tcp_endpoint
 
 PROCESS_TIMEOUT_S = 300.0
@@ -178,8 +178,8 @@ def test_resume_after_sigkill_mid_execution_loses_only_the_execution_in_flight(
 
     from replay.run_directory import read_metrics
     from rfqd_rt.config import BusConfig
-    from scheduler.bus import open_zenoh
-    from scheduler.monitor import client_bus_config
+    from scheduler.runtime.bus import open_zenoh
+    from scheduler.tools.monitor import client_bus_config
 
     endpoint = free_tcp_endpoint()
     run_dir = tmp_path / "run"

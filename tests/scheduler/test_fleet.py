@@ -1,4 +1,4 @@
-"""A fleet: several robots, one learner, one model, one shared archive (scheduler/fleet.py,
+"""A fleet: several robots, one learner, one model, one shared archive (scheduler/fleet/launch.py,
 scheduler/learner_node.FleetShare)."""
 
 from __future__ import annotations
@@ -15,13 +15,13 @@ import numpy as np
 import pytest
 
 from replay.buffer import TransitionBuffer
-from rfqd_rt import messages as msg
 from rfqd_rt.algorithm import RFQD, Context, Outcome
 from rfqd_rt.pose import Pose2D
-from scheduler.bus import Bus
-from scheduler.fleet import FleetPlan, FleetProgress
-from scheduler.learner_client import LearnerClient, LearnerState
-from scheduler.learner_node import FleetShare, LearnerNode
+from scheduler.fleet.launch import FleetPlan, FleetProgress
+from scheduler.learner.client import LearnerClient, LearnerState
+from scheduler.learner.node import FleetShare, LearnerNode
+from scheduler.protocol import learner as proto
+from scheduler.runtime.bus import Bus
 from tests.helpers import SMALL_RUN_FLAGS, small_rfqd_config, wait_until
 
 CLI = [sys.executable, "-m", "scheduler.cli"]
@@ -58,12 +58,12 @@ def test_one_model_of_every_robots_transitions_and_one_archive_of_every_robots_e
         _robot("a", config, parts[0], [(0.04, 0.0), (0.0, 0.08), (0.12, 0.02)]),
         _robot("b", config, parts[1], [(-0.20, 0.0), (0.0, -0.16), (-0.12, -0.12)]),
     ]
-    fleet_messages: list[msg.FleetArchiveMessage] = []
-    trained: dict[str, list[msg.TrainOutcome]] = {"a": [], "b": []}
+    fleet_messages: list[proto.FleetArchiveMessage] = []
+    trained: dict[str, list[proto.TrainOutcome]] = {"a": [], "b": []}
 
     async def main():  # type: ignore[no-untyped-def]
         fleet_bus = Bus("lab")
-        fleet_bus.subscribe(msg.FleetArchiveMessage, fleet_messages.append, remote=False)
+        fleet_bus.subscribe(proto.FleetArchiveMessage, fleet_messages.append, remote=False)
         share = FleetShare(fleet_bus)
         share.start()
         nodes, clients = [], []
@@ -144,13 +144,13 @@ def test_a_robots_pick_counts_for_the_others_novelty_until_its_tell() -> None:
     assert share.picked("a", np.array([0.3, 0.3])) == 1
     assert share.novelty_elites("b", archive).tolist() == [[0.1, 0.0], [0.3, 0.3]]
     assert share.novelty_elites("a", archive).tolist() == [[0.1, 0.0]]  # not its own
-    nothing = msg.ArchiveDeltaMessage(removed_ids=[], ids=[], genotypes=[], fitnesses=[],
+    nothing = proto.ArchiveDeltaMessage(removed_ids=[], ids=[], genotypes=[], fitnesses=[],
                                       descriptors_m=[], extras=[], size=1)  # fmt: skip
-    share.told("a", msg.TellJob(episode=3, genotype=[0.0] * 24, archive=nothing), archive)
+    share.told("a", proto.TellJob(episode=3, genotype=[0.0] * 24, archive=nothing), archive)
     assert share.novelty_elites("b", archive).tolist() == [[0.1, 0.0]]  # told: an elite or not
     # A pick stopped for tipping the robot is no longer in flight, and was no evaluation.
     share.picked("b", np.array([0.2, 0.2]))
-    tipped = msg.TellJob(episode=4, genotype=[0.0] * 24, archive=nothing, tipped=True)
+    tipped = proto.TellJob(episode=4, genotype=[0.0] * 24, archive=nothing, tipped=True)
     share.told("b", tipped, archive)
     assert share.novelty_elites("a", archive).tolist() == [[0.1, 0.0]]
     assert share._evaluations == {"a": 1}
@@ -191,7 +191,7 @@ def test_the_progress_writes_the_shared_archive_and_a_line_per_robot(tmp_path: P
     plan = FleetPlan(robots=2, name="lab", listen="tcp/127.0.0.1:7500", run_dir=tmp_path)
     with (tmp_path / "fleet.csv").open("w", newline="") as out:
         progress = FleetProgress(plan, out)
-        shared = msg.FleetArchiveMessage(
+        shared = proto.FleetArchiveMessage(
             robot="lab-2", episode=4, robot_time_s=25.0, evaluations=9, robots={"lab-1": 4,
             "lab-2": 5}, size=7, coverage=0.02, qd_score=12.5, max_fitness=-0.1,
         )  # fmt: skip
@@ -249,9 +249,9 @@ def test_a_fleet_survives_its_robot_learner_and_router_dying_stops_on_ctrl_c_and
 ) -> None:
     from replay.integrity import check_run
     from rfqd_rt.config import BusConfig
-    from scheduler.errors import BusError
-    from scheduler.monitor import list_robots
-    from scheduler.navigation import _run_archive, fleet_archive, load_repertoire
+    from scheduler.navigation.trials import _run_archive, fleet_archive, load_repertoire
+    from scheduler.runtime.errors import BusError
+    from scheduler.tools.monitor import list_robots
     from tests.helpers import free_tcp_endpoint
 
     endpoint = free_tcp_endpoint()

@@ -27,19 +27,19 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from mcap.reader import make_reader
 
 from drivers.qutee_urdf import QuteeGeometry, qutee_urdf
-from replay.recorder import is_view_key, read_recording
+from replay.mcap_file import is_view_key, read_recording
 from replay.run_directory import RunDirectory
 from rfqd_rt import messages as msg
 from rfqd_rt.config import FoxgloveConfig, parse_config
 from rfqd_rt.pose import quaternion_multiply
-from scheduler.bus import open_zenoh
 from scheduler.cli import main
-from scheduler.foxglove_layout import SHIPPED_LAYOUT, layout_json
-from scheduler.foxglove_live import FoxgloveServer, FoxgloveServerError
-from scheduler.foxglove_scene import FoxgloveScene, foxglove_channels, urdf_joints
-from scheduler.replayer import load_for_replay, republish
+from scheduler.foxglove.layout import SHIPPED_LAYOUT, layout_json
+from scheduler.foxglove.live import FoxgloveServer, FoxgloveServerError
+from scheduler.foxglove.scene import FoxgloveScene, foxglove_channels, urdf_joints
+from scheduler.runtime.bus import open_zenoh
 from scheduler.session import Session
 from scheduler.simulated_run import run_simulated_session
+from scheduler.tools.playback import load_for_replay, republish
 from tests.helpers import free_tcp_endpoint, small_rfqd_config
 
 ROBOT = "qutee"

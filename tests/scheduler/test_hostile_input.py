@@ -26,16 +26,17 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from drivers.zenoh_mocap import TrackedPose
-from replay.recorder import read_recording
+from replay.mcap_file import read_recording
 from replay.tensor_tree import dumps_tree
 from rfqd_rt import messages as msg
-from scheduler import learner_payloads as lp
+from scheduler.protocol import learner as proto
+from scheduler.protocol import payloads as lp
 from tests.helpers import ROOT, SMALL_RUN_FLAGS, free_tcp_endpoint
 
 # Every JSON message type a remote session can send to the daemon or the learner.
 SUBSCRIBED = [
-    msg.ControlMessage, msg.LearnerJobMessage, msg.TransitionsMessage,
-    msg.LearnerResultMessage, msg.LearnerProgressMessage, msg.LearnerStatusMessage,
+    msg.ControlMessage, proto.LearnerJobMessage, msg.TransitionsMessage,
+    proto.LearnerResultMessage, proto.LearnerProgressMessage, proto.LearnerStatusMessage,
 ]  # fmt: skip
 
 json_scalars = st.none() | st.booleans() | st.integers() | st.text(max_size=20) | st.floats()
@@ -182,8 +183,8 @@ def _run(run_dir: Path, endpoint: str) -> subprocess.Popen:
 
 def _spray(endpoint: str, until: threading.Event, sent: list[int]) -> None:
     from rfqd_rt.config import BusConfig
-    from scheduler.bus import BusError, open_zenoh
-    from scheduler.monitor import client_bus_config
+    from scheduler.runtime.bus import BusError, open_zenoh
+    from scheduler.tools.monitor import client_bus_config
 
     # A zenoh client: the daemon's peer routes what it sends to the learner as well.
     bus = dataclasses.replace(client_bus_config(BusConfig(), [endpoint]), mode="client")
@@ -251,8 +252,8 @@ def test_the_mocap_bridge_key_drops_and_counts_hostile_payloads_between_real_fra
 
     from drivers.zenoh_mocap import ZenohMocap
     from rfqd_rt.config import BusConfig
-    from scheduler.bus import open_zenoh
-    from scheduler.monitor import client_bus_config
+    from scheduler.runtime.bus import open_zenoh
+    from scheduler.tools.monitor import client_bus_config
 
     endpoint = free_tcp_endpoint()
     identity = [0.0, 0.0, 0.0, 1.0]

@@ -19,9 +19,11 @@ from rfqd_rt.algorithm import RFQD, Plan
 from rfqd_rt.calibration import is_model_pick
 from rfqd_rt.compute_cost import selection_cost_s, training_cost_s
 from rfqd_rt.recovery import Mode
-from scheduler.bus import Bus
-from scheduler.clock import run_simulated
 from scheduler.episode import EpisodeReport, StopReason, episode_messages
+from scheduler.protocol import learner as proto
+from scheduler.protocol import topics
+from scheduler.runtime.bus import Bus
+from scheduler.runtime.clock import run_simulated
 from scheduler.session import Session
 from scheduler.simulated_run import run_simulated_session
 from tests.helpers import FLIPPER, small_rfqd_config
@@ -213,9 +215,9 @@ def test_the_client_on_a_wall_clock_loop_uses_results_as_they_arrive(robot_trans
     from replay.buffer import TransitionBuffer
     from rfqd_rt.algorithm import Context, Outcome
     from rfqd_rt.pose import Pose2D
-    from scheduler.bus import Bus
-    from scheduler.learner_client import LearnerClient
-    from scheduler.learner_node import LearnerNode
+    from scheduler.learner.client import LearnerClient
+    from scheduler.learner.node import LearnerNode
+    from scheduler.runtime.bus import Bus
 
     config = small_rfqd_config()
     algorithm = RFQD(config)
@@ -305,9 +307,9 @@ class PlayedLearner:
 
     def __init__(self, robot_transitions, *settings: str) -> None:  # type: ignore[no-untyped-def]
         from replay.buffer import TransitionBuffer
-        from scheduler.bus import Bus
-        from scheduler.learner_client import LearnerClient
-        from scheduler.learner_payloads import unpack_sync
+        from scheduler.learner.client import LearnerClient
+        from scheduler.protocol.payloads import unpack_sync
+        from scheduler.runtime.bus import Bus
 
         config = small_rfqd_config(*settings)
         buffer = TransitionBuffer(1000)
@@ -316,18 +318,18 @@ class PlayedLearner:
         self.syncs: list[int] = []
         self.sent: list[int] = []
         self.bus.subscribe_bytes(
-            msg.SYNC_TOPIC, lambda p: self.syncs.append(unpack_sync(p).next_seq)
+            topics.SYNC_TOPIC, lambda p: self.syncs.append(unpack_sync(p).next_seq)
         )
-        self.bus.subscribe(msg.LearnerJobMessage, lambda m: self.sent.append(m.seq), remote=False)
+        self.bus.subscribe(proto.LearnerJobMessage, lambda m: self.sent.append(m.seq), remote=False)
         self.client = LearnerClient(
             config=config, bus=self.bus, algorithm=RFQD(config), buffer=buffer,
             episodes=lambda: 1, reference_state=lambda: robot_transitions.states[0],
         )  # fmt: skip
 
     def answer_sync(self) -> None:
-        self.bus.publish(msg.LearnerResultMessage(
+        self.bus.publish(proto.LearnerResultMessage(
             session=self.client._session, seq=0, cost_s=0.0, wall_s=0.0,
-            result=msg.SyncOutcome(model_version=0, archive_size=0, buffer_rows=0),
+            result=proto.SyncOutcome(model_version=0, archive_size=0, buffer_rows=0),
         ))  # fmt: skip
 
 
@@ -337,7 +339,7 @@ def test_a_job_issued_while_the_learner_is_lost_takes_no_number(robot_transition
     # never sent but took a number: the next learner waited for it forever (bench/chaos.py).
     import asyncio
 
-    from scheduler.learner_client import LearnerLostError
+    from scheduler.learner.client import LearnerLostError
 
     async def main() -> tuple[int, list[int]]:
         played = PlayedLearner(robot_transitions)
@@ -346,14 +348,14 @@ def test_a_job_issued_while_the_learner_is_lost_takes_no_number(robot_transition
         client._found("first")
         played.answer_sync()
         await asyncio.sleep(0)
-        client._issue(msg.ImagineJob(), "imagination", 0.01)  # sent: 1
+        client._issue(proto.ImagineJob(), "imagination", 0.01)  # sent: 1
         client._lose("gone")
         client._found("second")  # syncing, still lost
         with pytest.raises(LearnerLostError):
-            await client._issue(msg.CommitJob(slice_seq=1), "imagination", 0.01).future
+            await client._issue(proto.CommitJob(slice_seq=1), "imagination", 0.01).future
         played.answer_sync()
         await asyncio.sleep(0)
-        client._issue(msg.ImagineJob(), "imagination", 0.01)
+        client._issue(proto.ImagineJob(), "imagination", 0.01)
         await client.close()
         return played.syncs[-1], played.sent
 
@@ -371,12 +373,12 @@ def test_a_learner_lost_before_its_sync_leaves_no_gap_for_the_next_one(robot_tra
         played = PlayedLearner(robot_transitions)
         client = played.client
         client.start()
-        client._issue(msg.ImagineJob(), "imagination", 0.01)  # queued for the first: 1
+        client._issue(proto.ImagineJob(), "imagination", 0.01)  # queued for the first: 1
         client._lose("died before it came up")
         client._found("second")
         played.answer_sync()
         await asyncio.sleep(0)
-        client._issue(msg.ImagineJob(), "imagination", 0.01)
+        client._issue(proto.ImagineJob(), "imagination", 0.01)
         await client.close()
         return played.syncs[-1], played.sent
 
@@ -392,14 +394,14 @@ def test_a_learner_that_comes_up_late_is_synced_again_until_it_answers(robot_tra
     import asyncio
     import time
 
-    from scheduler.learner_client import LearnerState
+    from scheduler.learner.client import LearnerState
 
     async def main() -> None:
         played = PlayedLearner(robot_transitions)
         client = played.client
         timeout = client.config.learner.connect_timeout_s
         client.start()
-        client._issue(msg.ImagineJob(), "imagination", 0.01)  # queued: the robot waits
+        client._issue(proto.ImagineJob(), "imagination", 0.01)  # queued: the robot waits
         late = time.monotonic() + timeout + 1
         assert client._why_lost(late) == f"no learner came up within {timeout:.0f} s"
         client._on_presence("rfqd/qutee/learner/alive/slow", True)  # up: its sync is out
@@ -416,7 +418,7 @@ def test_a_learner_that_comes_up_late_is_synced_again_until_it_answers(robot_tra
         played.answer_sync()
         await asyncio.sleep(0)
         assert client.state is LearnerState.READY
-        client._issue(msg.ImagineJob(), "imagination", 0.01)
+        client._issue(proto.ImagineJob(), "imagination", 0.01)
         assert played.sent == [played.syncs[-1]]  # no gap: the job it waits for is sent
         await client.close()
 
@@ -456,8 +458,8 @@ def test_a_learner_answers_only_the_newest_of_the_syncs_waiting_for_it() -> None
     import threading
 
     from replay.buffer import TransitionBuffer
-    from scheduler.learner_client import LearnerClient
-    from scheduler.learner_node import LearnerNode
+    from scheduler.learner.client import LearnerClient
+    from scheduler.learner.node import LearnerNode
 
     config = small_rfqd_config()
 
@@ -469,7 +471,7 @@ def test_a_learner_answers_only_the_newest_of_the_syncs_waiting_for_it() -> None
             episodes=lambda: 0, reference_state=lambda: np.zeros(1),
         )  # fmt: skip
         answered: list[str] = []
-        bus.subscribe(msg.LearnerResultMessage, lambda m: answered.append(m.session),
+        bus.subscribe(proto.LearnerResultMessage, lambda m: answered.append(m.session),
                       remote=False)  # fmt: skip
         node.start()
         client.start()
@@ -567,7 +569,7 @@ def test_a_lost_learners_fallback_withholds_what_the_tipping_stops_since_make_ri
     import asyncio
 
     from rfqd_rt.imagination import Candidates
-    from scheduler.learner_payloads import pack_candidates
+    from scheduler.protocol.payloads import pack_candidates
 
     near, far = np.full(24, 0.5), np.full(24, 0.1)
     step = np.eye(24)[:2] * 0.3  # 0.3 apart: outside the ban ball (0.05 here)
@@ -610,8 +612,8 @@ def test_a_new_learner_is_synced_with_the_controllers_that_tipped_the_robot(
     robot_transitions,
 ) -> None:
     # A learner that joins later (a restarted node, a resumed run) must ban them too.
-    from scheduler.learner_core import LearnerCore
-    from scheduler.learner_payloads import pack_sync, unpack_sync
+    from scheduler.learner.core import LearnerCore
+    from scheduler.protocol.payloads import pack_sync, unpack_sync
 
     played = PlayedLearner(robot_transitions)
     played.client.algorithm.tipped = [np.array(FLIPPER)]
@@ -630,8 +632,8 @@ def test_a_fleet_core_marks_each_genotype_once_and_keeps_marks_across_the_first_
     # the marks of the robots merged before it.
     import dataclasses
 
-    from scheduler.learner_core import LearnerCore
-    from scheduler.learner_payloads import pack_sync, unpack_sync
+    from scheduler.learner.core import LearnerCore
+    from scheduler.protocol.payloads import pack_sync, unpack_sync
 
     played = PlayedLearner(robot_transitions)
     first = unpack_sync(pack_sync(played.client._sync_payload()))

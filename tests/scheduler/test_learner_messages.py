@@ -1,4 +1,4 @@
-"""scheduler.learner_messages: every conversion pair round-trips, field for field."""
+"""scheduler.protocol.conversions: every conversion pair round-trips, field for field."""
 
 from __future__ import annotations
 
@@ -14,7 +14,8 @@ from rfqd_rt.imagination import Candidates
 from rfqd_rt.learning import Selection
 from rfqd_rt.pose import Pose2D
 from rfqd_rt.qd import REAL_EXTRAS
-from scheduler.learner_messages import (
+from scheduler.protocol import learner as proto
+from scheduler.protocol.conversions import (
     candidates_block,
     candidates_from_block,
     delta_from_message,
@@ -50,7 +51,7 @@ def candidates(n: int, *, with_std: bool) -> Candidates:
 @pytest.mark.parametrize(("n", "with_std"), [(5, True), (3, False), (0, False)])
 def test_candidates_round_trip_through_json(n: int, with_std: bool) -> None:
     original = candidates(n, with_std=with_std)
-    block = msg.CandidatesBlock.model_validate_json(candidates_block(original).model_dump_json())
+    block = proto.CandidatesBlock.model_validate_json(candidates_block(original).model_dump_json())
     assert_same_fields(original, candidates_from_block(block))
 
 
@@ -69,11 +70,13 @@ def test_a_selection_round_trips_chosen_or_not() -> None:
     )  # fmt: skip
     nothing = Selection(offered=12, safe=0)
     for selection in (chosen, nothing):
-        outcome = msg.SelectOutcome.model_validate_json(select_outcome(selection).model_dump_json())
+        outcome = proto.SelectOutcome.model_validate_json(
+            select_outcome(selection).model_dump_json()
+        )
         back = selection_from_outcome(outcome)
         assert back is not None
         assert_same_fields(selection, back)
-    assert selection_from_outcome(msg.ImagineOutcome(rolled_out=3)) is None
+    assert selection_from_outcome(proto.ImagineOutcome(rolled_out=3)) is None
 
 
 def test_an_archive_delta_round_trips() -> None:
@@ -84,12 +87,12 @@ def test_an_archive_delta_round_trips() -> None:
         descriptors=rng.normal(size=(2, 2)), extras=rng.normal(size=(2, len(REAL_EXTRAS))),
         size=40,
     )  # fmt: skip
-    message = msg.ArchiveDeltaMessage.model_validate_json(delta_message(delta).model_dump_json())
+    message = proto.ArchiveDeltaMessage.model_validate_json(delta_message(delta).model_dump_json())
     assert_same_fields(delta, delta_from_message(message))
 
 
 def test_the_pose_a_job_carries_is_the_contexts() -> None:
-    from scheduler.pose_tracking import pose_message  # the one conversion of a pose
+    from rfqd_rt.messages import pose_message  # the one conversion of a pose
 
     context = Context(pose=Pose2D(0.25, -0.5, 1.25), state=np.zeros(37))
     assert pose_message(context.pose) == msg.PoseMessage(x_m=0.25, y_m=-0.5, yaw_rad=1.25)
@@ -101,10 +104,10 @@ def test_a_tip_check_carries_at_most_the_homing_choices_first_steps() -> None:
     from rfqd_rt.recovery import MAX_FIRST_STEPS
 
     state = [0.0] * 37
-    job = msg.TipCheckJob(state=state, genotypes=[[0.5] * 24] * MAX_FIRST_STEPS)
-    wire = msg.LearnerJobMessage(session="s", seq=1, job=job)
-    assert msg.LearnerJobMessage.model_validate_json(wire.model_dump_json()).job == job
+    job = proto.TipCheckJob(state=state, genotypes=[[0.5] * 24] * MAX_FIRST_STEPS)
+    wire = proto.LearnerJobMessage(session="s", seq=1, job=job)
+    assert proto.LearnerJobMessage.model_validate_json(wire.model_dump_json()).job == job
     with pytest.raises(ValidationError, match="at most 256 items"):
-        msg.TipCheckJob(state=state, genotypes=[[0.5] * 24] * (MAX_FIRST_STEPS + 1))
+        proto.TipCheckJob(state=state, genotypes=[[0.5] * 24] * (MAX_FIRST_STEPS + 1))
     with pytest.raises(ValidationError):
-        msg.TipCheckJob(state=state, genotypes=[[0.5] * 23])  # not a genotype
+        proto.TipCheckJob(state=state, genotypes=[[0.5] * 23])  # not a genotype

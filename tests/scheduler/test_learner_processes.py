@@ -130,17 +130,17 @@ def test_a_learner_refuses_keys_that_are_its_daemons() -> None:
 
 WARMED_THEN_BUILT = """
 import sys
-from scheduler.learner_node import _warm_torch
+from scheduler.learner.node import _warm_torch
 _warm_torch()
 before = set(sys.modules)
 import numpy as np
 from replay.buffer import TransitionBuffer
 from rfqd_rt.algorithm import RFQD
 from rfqd_rt.config import parse_config
-from scheduler.bus import Bus
-from scheduler.learner_client import LearnerClient
-from scheduler.learner_core import LearnerCore
-from scheduler.learner_payloads import pack_sync, unpack_sync
+from scheduler.runtime.bus import Bus
+from scheduler.learner.client import LearnerClient
+from scheduler.learner.core import LearnerCore
+from scheduler.protocol.payloads import pack_sync, unpack_sync
 config = parse_config("", [])
 client = LearnerClient(
     config=config, bus=Bus(config.run.name), algorithm=RFQD(config),

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from scheduler.learner_roster import MAX_SYNC_DOUBLINGS, LearnerRoster
+from scheduler.learner.roster import MAX_SYNC_DOUBLINGS, LearnerRoster
 
 
 def test_learners_up_take_turns_the_one_synced_longest_ago_first() -> None:

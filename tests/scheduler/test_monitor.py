@@ -1,9 +1,10 @@
-"""scheduler.monitor.MonitorView: what the live view shows of what it received."""
+"""scheduler.tools.monitor.MonitorView: what the live view shows of what it received."""
 
 from __future__ import annotations
 
 from rfqd_rt import messages as msg
-from scheduler.monitor import MonitorView
+from scheduler.protocol import learner as proto
+from scheduler.tools.monitor import MonitorView
 
 
 def status(**fields) -> msg.StatusMessage:  # type: ignore[no-untyped-def]
@@ -19,7 +20,7 @@ def test_the_view_says_when_the_learner_is_lost_and_what_the_node_does() -> None
     view.update("status", status(learner="ready", learner_activity="training"))
     view.update(
         "learner/status",
-        msg.LearnerStatusMessage(
+        proto.LearnerStatusMessage(
             learner="gpu-box-41", session="abc", activity="training", model_version=2,
             buffer_rows=600, archive_size=9, candidates=120, jobs=44, dropped_messages=0,
         ),
@@ -38,7 +39,7 @@ def test_a_variant_without_a_model_shows_no_learner() -> None:
 
 
 def test_the_fleet_view_has_one_line_per_robot_and_counts_what_it_cannot_read() -> None:
-    from scheduler.monitor import FleetView
+    from scheduler.tools.monitor import FleetView
 
     view = FleetView(["tcp/127.0.0.1:7447"])
     assert "waiting for daemons" in view.render()
@@ -53,7 +54,7 @@ def test_the_fleet_view_has_one_line_per_robot_and_counts_what_it_cannot_read() 
     )
     view.update("rfqd/arena-a/archive", archive.model_dump_json().encode())
     view.update("rfqd/arena-a/status", b"{not json")
-    shared = msg.FleetArchiveMessage(
+    shared = proto.FleetArchiveMessage(
         robot="arena-a", episode=2, evaluations=10, robots={"arena-a": 3, "arena-b": 7},
         size=6, coverage=0.1, qd_score=9.5, max_fitness=None,
     )  # fmt: skip

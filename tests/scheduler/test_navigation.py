@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 
 from drivers.sim_qutee import QuteeSimulation
-from replay.recorder import read_recording
+from replay.mcap_file import read_recording
 from replay.run_directory import RunDirectory
 from rfqd_rt.config import ConfigError, parse_config
 from rfqd_rt.maze import Box
 from rfqd_rt.pose import Pose2D
 from scheduler.cli import main
-from scheduler.navigation import leg_joints
+from scheduler.navigation.trials import leg_joints
 from tests.helpers import small_recorded_run
 
 SIM = parse_config("", []).sim
@@ -156,7 +156,7 @@ def box_trial_overrides(max_actions: int) -> list[str]:
 
 
 def test_a_trial_can_end_at_its_first_collision(small_run: Path) -> None:
-    from scheduler.navigation import load_repertoire, run_trial
+    from scheduler.navigation.trials import load_repertoire, run_trial
 
     # A box of an arena barely wider than the robot's legs: moving at all touches a wall.
     box = box_maze(0.2)
@@ -173,7 +173,7 @@ def test_a_trial_can_end_at_its_first_collision(small_run: Path) -> None:
 
 
 def test_an_action_that_touched_a_wall_is_learned_only_if_asked(small_run: Path, tmp_path) -> None:
-    from scheduler.navigation import load_repertoire, run_trial
+    from scheduler.navigation.trials import load_repertoire, run_trial
 
     # A box so tight that every action touches a wall.
     box = box_maze(0.17)
@@ -203,7 +203,7 @@ def test_an_action_that_touched_a_wall_is_learned_only_if_asked(small_run: Path,
 
 
 def test_two_navigations_started_in_the_same_second_get_their_own_folders(tmp_path) -> None:
-    from scheduler.navigation import _new_folder
+    from scheduler.navigation.trials import _new_folder
 
     first = _new_folder(tmp_path / "navigation", "20261218-021500-u-turn")
     second = _new_folder(tmp_path / "navigation", "20261218-021500-u-turn")
@@ -220,7 +220,7 @@ def test_the_prior_map_reaches_the_trial_and_its_use_is_recorded(
     # it): here, that navigation.prior_map_ridge reaches the trial's GP and that each
     # action's /episode says when the mapped prior chose it.
     from rfqd_rt.rte import RepertoireGP
-    from scheduler.navigation import load_repertoire, run_trial
+    from scheduler.navigation.trials import load_repertoire, run_trial
 
     monkeypatch.setattr(RepertoireGP, "uses_mapped_prior",
                         property(lambda gp: gp.prior_map_ridge == 0.05))  # fmt: skip
@@ -242,7 +242,7 @@ def test_when_the_mapped_prior_has_no_clear_move_the_records_are_asked(
     small_run: Path, tmp_path, monkeypatch
 ) -> None:
     from rfqd_rt.rte import RepertoireGP
-    from scheduler.navigation import load_repertoire, run_trial
+    from scheduler.navigation.trials import load_repertoire, run_trial
 
     # A map that sends every move 10 m away, out of the arena: no move is clear of a wall.
     monkeypatch.setattr(RepertoireGP, "uses_mapped_prior", property(lambda gp: True))
@@ -265,7 +265,7 @@ def test_a_censored_collision_is_learned_nearer_its_prediction(
     # reaches the learning of a trial whose every action touches a wall, and that what is
     # learned is the measured move pulled towards the prediction, never away from it.
     from rfqd_rt.rte import RepertoireGP
-    from scheduler.navigation import load_repertoire, run_trial
+    from scheduler.navigation.trials import load_repertoire, run_trial
 
     learned: list[np.ndarray] = []
     observe = RepertoireGP.observe
@@ -302,7 +302,7 @@ def test_a_censored_collision_is_learned_nearer_its_prediction(
 
 
 def test_a_trial_ends_when_the_robot_falls(small_run: Path, tmp_path) -> None:
-    from scheduler.navigation import load_repertoire, run_trial
+    from scheduler.navigation.trials import load_repertoire, run_trial
 
     # Any gait tilts the body a little: with a fall limit of 0.005 rad the first action
     # is a fall, stopped early, not learned, and the trial fails for it.
@@ -326,7 +326,7 @@ def test_a_trial_ends_when_the_robot_falls(small_run: Path, tmp_path) -> None:
 
 
 def test_a_tipping_action_is_stopped_and_its_controller_banned(small_run: Path, tmp_path) -> None:
-    from scheduler.navigation import load_repertoire, run_trial
+    from scheduler.navigation.trials import load_repertoire, run_trial
 
     # Any tilt counts as tipping here (above 0.001 rad and, at any rate, past the fall limit
     # within 100 s), the fall limit stays: every action is stopped, crouched from, not
@@ -360,7 +360,7 @@ def test_controllers_that_came_near_tipping_in_the_run_are_left_out(
 ) -> None:
     import dataclasses
 
-    import scheduler.navigation as navigation
+    import scheduler.navigation.trials as navigation
 
     offered: list[np.ndarray] = []
     choose = navigation.choose_action
@@ -419,7 +419,7 @@ def test_moves_are_checked_along_recorded_paths_and_then_measured_ones(
     # measured in the trial.
     import dataclasses
 
-    import scheduler.navigation as navigation
+    import scheduler.navigation.trials as navigation
     from replay.controller_paths import PATH_POINTS
 
     seen: list[np.ndarray | None] = []

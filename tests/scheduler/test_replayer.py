@@ -1,4 +1,4 @@
-"""scheduler.replayer and `rfqd-rt replay`: a recording back out, timed or printed."""
+"""scheduler.tools.playback and `rfqd-rt replay`: a recording back out, timed or printed."""
 
 from __future__ import annotations
 
@@ -8,12 +8,12 @@ from pathlib import Path
 
 import pytest
 
-from replay.recorder import McapRecorder, RecordedMessage
+from replay.mcap_file import McapRecorder, RecordedMessage
 from rfqd_rt import messages as msg
 from rfqd_rt.config import BusConfig
-from scheduler.bus import Bus, open_zenoh
 from scheduler.cli import main
-from scheduler.replayer import load_for_replay, republish
+from scheduler.runtime.bus import Bus, open_zenoh
+from scheduler.tools.playback import load_for_replay, republish
 from tests.helpers import free_tcp_endpoint
 
 

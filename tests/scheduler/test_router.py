@@ -21,9 +21,9 @@ import zenoh
 
 from rfqd_rt import messages as msg
 from rfqd_rt.config import BusConfig, ConfigError, RouterConfig, parse_config
-from scheduler.bus import Bus, BusError, open_zenoh, zenoh_config
-from scheduler.monitor import list_robots
-from scheduler.router import open_router
+from scheduler.fleet.router import open_router
+from scheduler.runtime.bus import Bus, BusError, open_zenoh, zenoh_config
+from scheduler.tools.monitor import list_robots
 from tests.helpers import ROOT, SMALL_RUN_FLAGS, wait_until
 
 SHIPPED_ACL = ROOT / "scheduler" / "deploy" / "access_control.json5"

@@ -16,9 +16,9 @@ from rfqd_rt.algorithm import RFQD
 from rfqd_rt.config import parse_config
 from rfqd_rt.controller import crouch_targets
 from rfqd_rt.recovery import Mode
-from scheduler.bus import Bus
-from scheduler.clock import LoopClock, run_simulated
 from scheduler.episode import StopReason
+from scheduler.runtime.bus import Bus
+from scheduler.runtime.clock import LoopClock, run_simulated
 from scheduler.session import Session
 from tests.helpers import FALLER, FLIPPER, JUMP, LoggedSession
 

@@ -16,8 +16,8 @@ from rfqd_rt.algorithm import RFQD
 from rfqd_rt.config import ExperimentConfig, parse_config
 from rfqd_rt.recovery import Mode
 from rfqd_rt.task import descriptor
-from scheduler.clock import run_simulated
 from scheduler.episode import EpisodeReport, StopReason
+from scheduler.runtime.clock import run_simulated
 from scheduler.session import NoMocapError, Session
 from scheduler.simulated_run import run_simulated_session
 

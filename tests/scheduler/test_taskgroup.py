@@ -1,4 +1,4 @@
-"""scheduler.taskgroup: a lone failure surfaces as itself, several as a group."""
+"""scheduler.runtime.taskgroup: a lone failure surfaces as itself, several as a group."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ import asyncio
 
 import pytest
 
-from scheduler.clock import TimeOnlyWorld, run_simulated
-from scheduler.taskgroup import owned_tasks
+from scheduler.runtime.clock import TimeOnlyWorld, run_simulated
+from scheduler.runtime.taskgroup import owned_tasks
 
 
 def test_lone_failure_is_unwrapped_and_siblings_are_cancelled() -> None:

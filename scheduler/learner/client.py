@@ -1,7 +1,7 @@
 """The daemon's side of the learner node: jobs over the bus, on the loop's clock.
 
 :class:`LearnerClient` is a task of the session. It decides *when* the learner works (the
-schedule, the clock master) and the learner node (:mod:`scheduler.learner_node`) does the
+schedule, the clock master) and the learner node (:mod:`scheduler.learner.node`) does the
 work, in its own process; they meet only on ``rfqd/<robot>/learner/...``.
 
 **Schedules.** Both go through the same jobs:
@@ -23,7 +23,7 @@ simulation every job costs simulated time (:mod:`rfqd_rt.compute_cost`, scaled b
 imagination one after another; selections, snapshots and retrainings beside them), and its
 result is delivered at ``start + cost`` by a timer of the loop, never earlier. Until the
 result has really arrived the loop is *held* just before that time
-(:meth:`scheduler.clock.SimulatedTimeEventLoop.hold`): the world waits for the learner,
+(:meth:`scheduler.runtime.clock.SimulatedTimeEventLoop.hold`): the world waits for the learner,
 never the reverse. A retraining's cost depends on its epochs, known at its end: its hold
 follows the epochs reported so far (``learner/progress``). So a simulated run is the same
 at any ``--speed``, concurrent or sequential, and the paper's training penalty appears
@@ -45,7 +45,7 @@ unanswered sync doubling the next one's wait (up to 16x), and a spawned learner 
 process died meanwhile is started again.
 
 Which learner to sync next and how long its sync is waited for is the roster's
-(:mod:`scheduler.learner_roster`, plain bookkeeping on the wall clock); this module acts on
+(:mod:`scheduler.learner.roster`, plain bookkeeping on the wall clock); this module acts on
 it. Why ~1000 lines, still the largest module: it is the daemon's side of one protocol with
 one ordering invariant (jobs numbered and served in order, results held until their
 simulated cost has passed), and the schedules, the cost holds and the loss handling all
@@ -88,15 +88,17 @@ from rfqd_rt.config import ExperimentConfig, config_to_mapping
 from rfqd_rt.controller import GENOTYPE_DIM
 from rfqd_rt.imagination import Candidates
 from rfqd_rt.learning import Purpose, Selection, select_candidate
-from scheduler.bus import Bus, Subscription
-from scheduler.clock import Hold, SimulatedTimeEventLoop
-from scheduler.learner_messages import (
+from rfqd_rt.messages import pose_message
+from scheduler.learner.roster import LearnerRoster
+from scheduler.protocol import learner as proto
+from scheduler.protocol import topics
+from scheduler.protocol.conversions import (
     candidates_from_block,
     delta_message,
     empty_candidates,
     selection_from_outcome,
 )
-from scheduler.learner_payloads import (
+from scheduler.protocol.payloads import (
     SyncPayload,
     Tagged,
     compact_weights,
@@ -104,8 +106,8 @@ from scheduler.learner_payloads import (
     unpack_candidates,
     unpack_tagged,
 )
-from scheduler.learner_roster import LearnerRoster
-from scheduler.pose_tracking import pose_message
+from scheduler.runtime.bus import Bus, Subscription
+from scheduler.runtime.clock import Hold, SimulatedTimeEventLoop
 
 __all__ = ["LearnerClient", "LearnerLostError", "LearnerState"]
 
@@ -129,7 +131,7 @@ _MAX_RESPAWNS = 3  # a local learner that keeps dying is not started a fourth ti
 @dataclass(eq=False)
 class _Job:
     seq: int
-    message: msg.LearnerJobMessage
+    message: proto.LearnerJobMessage
     track: str
     start_s: float
     due_s: float | None  # None: known when the result arrives
@@ -138,7 +140,7 @@ class _Job:
     timed: bool = True  # delivered at its simulated due time (else when it arrives)
     hold: Hold | None = None
     timer: asyncio.TimerHandle | None = None
-    result: msg.LearnerResultMessage | None = None
+    result: proto.LearnerResultMessage | None = None
     blob: Tagged | None = None
     deliver_on_arrival: bool = False
     issued_wall_s: float = field(default_factory=time.monotonic)
@@ -207,8 +209,8 @@ class LearnerClient:
         buffer: TransitionBuffer,
         episodes: Callable[[], int],
         reference_state: Callable[[], np.ndarray | None],
-        on_trained: Callable[[msg.TrainOutcome], None] = lambda outcome: None,
-        on_imagined: Callable[[msg.CommitOutcome], None] = lambda outcome: None,
+        on_trained: Callable[[proto.TrainOutcome], None] = lambda outcome: None,
+        on_imagined: Callable[[proto.CommitOutcome], None] = lambda outcome: None,
         on_change: Callable[[LearnerState, str], None] = lambda state, why: None,
     ) -> None:
         self.config = config
@@ -230,13 +232,13 @@ class LearnerClient:
         self._unsent = 0  # jobs issued while lost are numbered -1, -2...: never sent
         self._idle_since_wall: float | None = None  # the learner's status says idle since
         self._jobs: dict[int, _Job] = {}
-        self._queued: list[msg.LearnerJobMessage] = []  # issued before the sync was answered
+        self._queued: list[proto.LearnerJobMessage] = []  # issued before the sync was answered
         self._track_free = {_IMAGINATION: -math.inf}
         self._tracker = ArchiveDeltaTracker()
         self._weights: dict[int, bytes] = {}  # trained, by version (until adopted)
         self._stale = empty_candidates()  # what to select from when the learner is lost
         self._allowance = 0  # slices of imagination left for this evaluation (concurrent)
-        self._trained: tuple[msg.TrainOutcome, bytes] | None = None  # delivered, not adopted
+        self._trained: tuple[proto.TrainOutcome, bytes] | None = None  # delivered, not adopted
         self._training: _Job | None = None
         self._wake = asyncio.Event()
         self._subscriptions: list[Subscription] = []
@@ -268,15 +270,19 @@ class LearnerClient:
         self._baseline = self._state_now()
         b = self.bus
         self._subscriptions = [
-            b.subscribe(msg.LearnerResultMessage, self._on_result),
-            b.subscribe(msg.LearnerProgressMessage, self._on_progress),
-            b.subscribe(msg.LearnerStatusMessage, self._on_status),
-            b.subscribe_bytes(msg.LEARNER_WEIGHTS_TOPIC, self._on_blob(msg.LEARNER_WEIGHTS_TOPIC)),
-            b.subscribe_bytes(msg.LEARNER_STATE_TOPIC, self._on_blob(msg.LEARNER_STATE_TOPIC)),
-            b.subscribe_bytes(msg.FALLBACK_TOPIC, self._on_fallback),
+            b.subscribe(proto.LearnerResultMessage, self._on_result),
+            b.subscribe(proto.LearnerProgressMessage, self._on_progress),
+            b.subscribe(proto.LearnerStatusMessage, self._on_status),
+            b.subscribe_bytes(
+                topics.LEARNER_WEIGHTS_TOPIC, self._on_blob(topics.LEARNER_WEIGHTS_TOPIC)
+            ),
+            b.subscribe_bytes(
+                topics.LEARNER_STATE_TOPIC, self._on_blob(topics.LEARNER_STATE_TOPIC)
+            ),
+            b.subscribe_bytes(topics.FALLBACK_TOPIC, self._on_fallback),
         ]
         if b.remote:
-            self._subscriptions.append(b.watch_presence(msg.LIVELINESS_KEY, self._on_presence))
+            self._subscriptions.append(b.watch_presence(topics.LIVELINESS_KEY, self._on_presence))
             if self.config.learner.mode == "local":
                 self._spawn()
             self._watchdog = threading.Thread(
@@ -290,7 +296,7 @@ class LearnerClient:
         self._found(name)
 
     def _spawn(self) -> None:
-        from scheduler.learner_node import run_learner_process
+        from scheduler.learner.node import run_learner_process
 
         endpoints = tuple(self.config.bus.listen) or tuple(self.config.bus.connect)
         if any(e.endswith(":0") for e in endpoints):
@@ -381,13 +387,13 @@ class LearnerClient:
         if self.bus.remote:
             # A big state (a resumed run's buffer) is packed and sent off the loop.
             assert self._loop is not None
-            self.bus.prepare(msg.SYNC_TOPIC)
+            self.bus.prepare(topics.SYNC_TOPIC)
             self._loop.run_in_executor(
                 None,
-                lambda: self.bus.publish_bytes(msg.SYNC_TOPIC, pack_sync(payload), local=False),
+                lambda: self.bus.publish_bytes(topics.SYNC_TOPIC, pack_sync(payload), local=False),
             )
         else:
-            self.bus.publish_bytes(msg.SYNC_TOPIC, pack_sync(payload))
+            self.bus.publish_bytes(topics.SYNC_TOPIC, pack_sync(payload))
 
     def _state_now(self) -> _Baseline:
         a = self.algorithm
@@ -422,7 +428,7 @@ class LearnerClient:
         if future.cancelled() or future.exception() is not None:
             return
         delivered = future.result()
-        if isinstance(delivered.outcome, msg.ErrorOutcome):
+        if isinstance(delivered.outcome, proto.ErrorOutcome):
             self._lose(f"learner {name} refused the sync: {delivered.outcome.message}")
             return
         self.stats.syncs += 1
@@ -471,7 +477,7 @@ class LearnerClient:
     def _heard(self, _message: object = None) -> None:
         self._last_heard_wall = time.monotonic()
 
-    def _on_status(self, message: msg.LearnerStatusMessage) -> None:
+    def _on_status(self, message: proto.LearnerStatusMessage) -> None:
         self._heard()
         if message.session == self._session and message.learner == self.learner:
             self._idle_since_wall = (
@@ -555,7 +561,7 @@ class LearnerClient:
         elif job is not None:
             self._seq += 1
             seq = self._seq
-            message = msg.LearnerJobMessage(session=self._session or "-", seq=seq, job=job)
+            message = proto.LearnerJobMessage(session=self._session or "-", seq=seq, job=job)
         start = max(now, self._track_free[track]) if track in self._track_free else now
         modelled = self.config.learner.cost == "modelled"
         due = start + self._scale * cost_s if (cost_s is not None and modelled) else None
@@ -574,7 +580,7 @@ class LearnerClient:
             self._send(message)
         return entry
 
-    def _send(self, message: msg.LearnerJobMessage) -> None:
+    def _send(self, message: proto.LearnerJobMessage) -> None:
         """Publish a job, or keep it for when the learner has answered its sync."""
         if self.state is not LearnerState.READY or self.roster.syncing is not None:
             self._queued.append(message)
@@ -594,7 +600,7 @@ class LearnerClient:
             entry.future.exception()
         return entry
 
-    def _on_result(self, message: msg.LearnerResultMessage) -> None:
+    def _on_result(self, message: proto.LearnerResultMessage) -> None:
         self._heard()
         if message.session != self._session:
             return  # a previous session's
@@ -607,7 +613,7 @@ class LearnerClient:
             trips.append(time.monotonic() - entry.issued_wall_s)
             del trips[:-10_000]
         outcome = message.result
-        if isinstance(outcome, msg.ErrorOutcome) and outcome.resync and entry.seq != 0:
+        if isinstance(outcome, proto.ErrorOutcome) and outcome.resync and entry.seq != 0:
             name = self.learner
             self._lose(f"learner out of step: {outcome.message}")
             if name is not None and not self._closing.is_set():
@@ -616,7 +622,7 @@ class LearnerClient:
         self._maybe_arrived(entry)
 
     def _on_blob(self, topic: str) -> Callable[[bytes], None]:
-        kind = {msg.LEARNER_WEIGHTS_TOPIC: "weights", msg.LEARNER_STATE_TOPIC: "state"}[topic]
+        kind = {topics.LEARNER_WEIGHTS_TOPIC: "weights", topics.LEARNER_STATE_TOPIC: "state"}[topic]
 
         def on_blob(payload: bytes) -> None:
             self._heard()
@@ -637,7 +643,7 @@ class LearnerClient:
         result = entry.result
         if result is None:
             return
-        failed = isinstance(result.result, msg.ErrorOutcome)
+        failed = isinstance(result.result, proto.ErrorOutcome)
         if entry.needs_blob is not None and entry.blob is None and not failed:
             return
         assert self._loop is not None
@@ -654,7 +660,7 @@ class LearnerClient:
         if entry.deliver_on_arrival:
             self._deliver(entry)
 
-    def _on_progress(self, message: msg.LearnerProgressMessage) -> None:
+    def _on_progress(self, message: proto.LearnerProgressMessage) -> None:
         self._heard()
         entry = self._jobs.get(message.seq)
         if message.session != self._session or entry is None or entry.hold is None:
@@ -735,7 +741,7 @@ class LearnerClient:
         self._prefetched = None
         if not (self.usable and self.algorithm.model_ready):
             return
-        job = msg.ShortlistJob(pose=pose_message(context.pose), state=context.state.tolist())
+        job = proto.ShortlistJob(pose=pose_message(context.pose), state=context.state.tolist())
         entry = self._issue(job, _SERVICE, selection_cost_s(self.config))
         self._prefetched = (entry, np.asarray(running).copy(), self.algorithm.model_version)
 
@@ -750,7 +756,10 @@ class LearnerClient:
         except LearnerLostError:
             return None
         outcome = delivered.outcome
-        if not isinstance(outcome, msg.ShortlistOutcome) or version != self.algorithm.model_version:
+        if (
+            not isinstance(outcome, proto.ShortlistOutcome)
+            or version != self.algorithm.model_version
+        ):
             return None  # a new model since: its candidates are not these
         if outcome.offered == 0:
             return Selection(offered=0, safe=0)
@@ -767,7 +776,7 @@ class LearnerClient:
         predicted = selection.predicted_descriptor
         if outcome.archive_descriptors_m is not None and predicted is not None:
             # A fleet's learner: the other robots' choices count this pick until its tell.
-            pick = msg.PickJob(predicted_descriptor_m=tuple(predicted.tolist()))
+            pick = proto.PickJob(predicted_descriptor_m=tuple(predicted.tolist()))
             self._issue(pick, _NONE, None, timed=False)
         return dataclasses.replace(selection, offered=outcome.offered)
 
@@ -780,7 +789,7 @@ class LearnerClient:
                 return selection
         self._prefetched = None
         if self.usable:
-            job = msg.SelectJob(
+            job = proto.SelectJob(
                 purpose=purpose, pose=pose_message(context.pose), state=context.state.tolist()
             )
             entry = self._issue(job, _SERVICE, selection_cost_s(self.config))
@@ -806,7 +815,7 @@ class LearnerClient:
         or if it is lost meanwhile."""
         if not (self.usable and self.algorithm.model_ready):
             return None
-        job = msg.TipCheckJob(
+        job = proto.TipCheckJob(
             state=context.state.tolist(), genotypes=np.asarray(genotypes).tolist()
         )
         entry = self._issue(job, _SERVICE, tip_check_cost_s(self.config, len(genotypes)))
@@ -815,7 +824,7 @@ class LearnerClient:
         except LearnerLostError:
             return None
         outcome = delivered.outcome
-        if not isinstance(outcome, msg.TipCheckOutcome) or len(outcome.tipping) != len(genotypes):
+        if not isinstance(outcome, proto.TipCheckOutcome) or len(outcome.tipping) != len(genotypes):
             return None
         return np.array(outcome.tipping, dtype=bool)
 
@@ -832,7 +841,7 @@ class LearnerClient:
         if not self.usable:
             return
         delta = self._tracker.delta(self.algorithm.archive)
-        job = msg.TellJob(
+        job = proto.TellJob(
             episode=episode, genotype=np.asarray(plan.genotype).tolist(),
             candidate_id=plan.candidate_id, archive=delta_message(delta),
             time_s=self._loop.time() if self._loop is not None else None, tipped=tipped,
@@ -848,8 +857,8 @@ class LearnerClient:
         a = self.algorithm
         if not (self.usable and a.model_ready):
             return
-        entry = self._issue(msg.SnapshotJob(), _SERVICE, unit_cost_s(self.config),
-                            blob=msg.LEARNER_STATE_TOPIC)  # fmt: skip
+        entry = self._issue(proto.SnapshotJob(), _SERVICE, unit_cost_s(self.config),
+                            blob=topics.LEARNER_STATE_TOPIC)  # fmt: skip
         try:
             delivered = await entry.future
         except LearnerLostError:
@@ -879,11 +888,11 @@ class LearnerClient:
 
     def _start_training(self) -> _Job:
         a = self.algorithm
-        job = msg.TrainJob(
+        job = proto.TrainJob(
             seed=a.next_training_seed() % (2**63), trained_at=a.evaluations,
             episodes=self._episodes(), first_row=self.buffer.first_row, rows=len(self.buffer),
         )  # fmt: skip
-        entry = self._issue(job, _TRAINING, None, blob=msg.LEARNER_WEIGHTS_TOPIC)
+        entry = self._issue(job, _TRAINING, None, blob=topics.LEARNER_WEIGHTS_TOPIC)
         self._training = entry
 
         def done(future: asyncio.Future) -> None:
@@ -893,7 +902,7 @@ class LearnerClient:
                 return
             delivered = future.result()
             outcome = delivered.outcome
-            if isinstance(outcome, msg.TrainOutcome) and delivered.blob is not None:
+            if isinstance(outcome, proto.TrainOutcome) and delivered.blob is not None:
                 self.stats.trainings += 1
                 self._trained = (outcome, delivered.blob.data or b"")
             self._wake.set()
@@ -908,7 +917,7 @@ class LearnerClient:
         self._trained = None
         reference = self._reference_state()
         assert reference is not None
-        job = msg.AdoptJob(version=outcome.version, reference_state=reference.tolist())
+        job = proto.AdoptJob(version=outcome.version, reference_state=reference.tolist())
         try:
             await self._issue(job, _IMAGINATION, unit_cost_s(self.config)).future
         except LearnerLostError:
@@ -919,7 +928,7 @@ class LearnerClient:
         self._publish_model(outcome, weights)
         self._on_trained(outcome)
 
-    def _publish_model(self, outcome: msg.TrainOutcome, weights: bytes) -> None:
+    def _publish_model(self, outcome: proto.TrainOutcome, weights: bytes) -> None:
         compact = compact_weights(weights)
         self.bus.publish(
             msg.ModelMessage(
@@ -929,19 +938,19 @@ class LearnerClient:
                 duration_s=outcome.duration_s, weights_bytes=len(compact),
             )
         )  # fmt: skip
-        self.bus.publish_bytes(msg.WEIGHTS_TOPIC, compact)
+        self.bus.publish_bytes(topics.WEIGHTS_TOPIC, compact)
 
-    async def _imagine(self) -> msg.CommitOutcome | None:
+    async def _imagine(self) -> proto.CommitOutcome | None:
         """One slice: proposed and rolled out, then judged at its simulated end."""
         try:
-            sliced = self._issue(msg.ImagineJob(), _IMAGINATION, slice_cost_s(self.config))
+            sliced = self._issue(proto.ImagineJob(), _IMAGINATION, slice_cost_s(self.config))
             await sliced.future
-            commit = msg.CommitJob(slice_seq=sliced.seq)
+            commit = proto.CommitJob(slice_seq=sliced.seq)
             committed = await self._issue(commit, _IMAGINATION, unit_cost_s(self.config)).future
         except LearnerLostError:
             return None
         outcome = committed.outcome
-        if not isinstance(outcome, msg.CommitOutcome):
+        if not isinstance(outcome, proto.CommitOutcome):
             return None
         self.stats.slices += 1
         self.stats.imagined_evaluations = outcome.imagined_evaluations
@@ -950,10 +959,10 @@ class LearnerClient:
         self._on_imagined(outcome)
         return outcome
 
-    _last_commit: msg.CommitOutcome | None = None
+    _last_commit: proto.CommitOutcome | None = None
 
     @property
-    def last_commit(self) -> msg.CommitOutcome | None:
+    def last_commit(self) -> proto.CommitOutcome | None:
         """The latest slice's view of the candidates (what ``/candidates`` shows)."""
         return self._last_commit
 

@@ -39,10 +39,10 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TextIO
 
-from rfqd_rt import messages as msg
 from rfqd_rt.config import BusConfig
 from rfqd_rt.config_runtime import is_bus_name
-from scheduler.monitor import FleetView, following_every_robot
+from scheduler.protocol import learner as proto
+from scheduler.tools.monitor import FleetView, following_every_robot
 
 __all__ = ["FleetError", "FleetPlan", "run_fleet"]
 
@@ -191,7 +191,7 @@ class FleetProgress:
         self._csv_file = csv_out
 
     @property
-    def shared(self) -> msg.FleetArchiveMessage | None:
+    def shared(self) -> proto.FleetArchiveMessage | None:
         return self.view.shared.get(self.plan.name)
 
     def update(self, key: str, payload: bytes) -> None:
@@ -200,7 +200,7 @@ class FleetProgress:
         if self.shared is not before and self.shared is not None:
             self._write_row(self.shared)
 
-    def _write_row(self, m: msg.FleetArchiveMessage) -> None:
+    def _write_row(self, m: proto.FleetArchiveMessage) -> None:
         if self._csv is not None:
             self._csv.writerow([
                 f"{time.monotonic() - self.started_wall:.3f}", m.robot, m.episode,
@@ -256,7 +256,7 @@ async def run_fleet(
     Raises:
         FleetError: the folder is another fleet's (without ``resume``) or not one (with it).
     """
-    from scheduler.bus import open_zenoh
+    from scheduler.runtime.bus import open_zenoh
 
     if resume:
         missing = [r for r in plan.robot_names if not (plan.run_dir / r).is_dir()]

@@ -4,7 +4,7 @@ A daemon gives its session to one learner at a time by sending it a *sync* (the 
 to start from). :class:`LearnerRoster` keeps what that needs on the wall clock: the
 learners whose liveliness token is up, when each was last sent a sync, how many of its
 syncs in a row went unanswered, and the sync out now with its wait. It holds no bus, no
-loop and no jobs: :class:`scheduler.learner_client.LearnerClient` decides what to do (sync
+loop and no jobs: :class:`scheduler.learner.client.LearnerClient` decides what to do (sync
 a learner, call it lost) and tells the roster; the rules of *whom* to try and *how long*
 to wait live here, testable with plain numbers for the wall clock.
 

@@ -36,8 +36,9 @@ import pydantic
 import zenoh
 
 from rfqd_rt.config import BusConfig, RouterConfig
-from rfqd_rt.messages import STREAM_TOPICS, TOPICS, Message
-from scheduler.errors import BusError  # defined apart so the CLI imports no zenoh
+from rfqd_rt.messages import Message
+from scheduler.protocol.topics import STREAM_TOPICS, TOPICS
+from scheduler.runtime.errors import BusError  # defined apart so the CLI imports no zenoh
 
 __all__ = ["Bus", "BusError", "Subscription", "open_zenoh", "robot_key", "with_concrete_ports"]
 

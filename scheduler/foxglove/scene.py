@@ -3,8 +3,8 @@
 :class:`FoxgloveScene` turns the daemon's messages (``/state``, ``/mocap``, ``/joints``,
 ``/episode``, ``/archive/elites``, ``/candidates``, ``/safety``, ``/status``) into
 encoded Foxglove messages on channels of their own (:func:`foxglove_channels`), for the
-live WebSocket server (:mod:`scheduler.foxglove_live`) and for the recording
-(:mod:`scheduler.recording`). Our JSON channels stay what they are, the bus's truth; these
+live WebSocket server (:mod:`scheduler.foxglove.live`) and for the recording
+(:mod:`scheduler.recorder`). Our JSON channels stay what they are, the bus's truth; these
 are a view of them, derived and nothing more.
 
 Frames (``foxglove.FrameTransforms`` on ``<prefix>/tf``):
@@ -59,7 +59,7 @@ from foxglove.messages import (
 )
 
 from drivers.qutee_urdf import qutee_urdf
-from replay.recorder import VIEW_SEGMENT
+from replay.mcap_file import VIEW_SEGMENT
 from rfqd_rt import messages as msg
 from rfqd_rt.config import FoxgloveConfig
 from rfqd_rt.pose import quaternion_about_axis as _about

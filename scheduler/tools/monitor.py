@@ -22,7 +22,9 @@ from typing import TYPE_CHECKING, TextIO
 
 from rfqd_rt import messages as msg
 from rfqd_rt.config import BusConfig
-from scheduler.bus import Bus, open_zenoh, robot_key
+from scheduler.protocol import learner as proto
+from scheduler.protocol import topics
+from scheduler.runtime.bus import Bus, open_zenoh, robot_key
 
 if TYPE_CHECKING:
     import zenoh
@@ -59,7 +61,7 @@ class MonitorView:
         self.model: msg.ModelMessage | None = None
         self.state: msg.StateMessage | None = None
         self.episode: msg.EpisodeMessage | None = None
-        self.learner: msg.LearnerStatusMessage | None = None
+        self.learner: proto.LearnerStatusMessage | None = None
         self.learner_wall_s: float | None = None
         self.safety: collections.deque[msg.SafetyMessage] = collections.deque(maxlen=5)
         self.received = 0
@@ -80,7 +82,7 @@ class MonitorView:
             self.episode = message
         elif isinstance(message, msg.SafetyMessage):
             self.safety.append(message)
-        elif isinstance(message, msg.LearnerStatusMessage):
+        elif isinstance(message, proto.LearnerStatusMessage):
             self.learner, self.learner_wall_s = message, time.monotonic()
 
     def render(self, *, dropped: int = 0) -> str:
@@ -189,7 +191,7 @@ def list_robots(bus_config: BusConfig, *, wait_s: float = 1.0) -> list[str]:
     """The robots whose daemons are on the bus now (their liveliness tokens), by name."""
     with open_zenoh(bus_config) as session:
         replies = session.liveliness().get(
-            robot_key("*", msg.DAEMON_PRESENCE_TOPIC), timeout=wait_s
+            robot_key("*", topics.DAEMON_PRESENCE_TOPIC), timeout=wait_s
         )
         return sorted({str(r.ok.key_expr).split("/")[1] for r in replies if r.ok is not None})
 
@@ -202,17 +204,17 @@ class FleetView:
         self.endpoints = tuple(endpoints)
         self.status: dict[str, msg.StatusMessage] = {}
         self.archive: dict[str, msg.ArchiveMessage] = {}
-        self.shared: dict[str, msg.FleetArchiveMessage] = {}  # by fleet name
+        self.shared: dict[str, proto.FleetArchiveMessage] = {}  # by fleet name
         self.dropped = 0
 
-    TOPICS = ("status", "archive", msg.FleetArchiveMessage.topic)
+    TOPICS = ("status", "archive", proto.FleetArchiveMessage.topic)
 
     def update(self, key: str, payload: bytes) -> None:
         robot, topic = key.split("/")[1], key.split("/", 2)[2]
         tables: dict[str, tuple[type[msg.Message], dict]] = {
             "status": (msg.StatusMessage, self.status),
             "archive": (msg.ArchiveMessage, self.archive),
-            msg.FleetArchiveMessage.topic: (msg.FleetArchiveMessage, self.shared),
+            proto.FleetArchiveMessage.topic: (proto.FleetArchiveMessage, self.shared),
         }
         if topic not in tables:
             return

@@ -2,7 +2,7 @@
 
 :class:`FoxgloveServer` is ``foxglove-sdk``'s own server (the vendor's implementation of
 the Foxglove WebSocket protocol; nothing of the protocol is written here) with one channel
-per :func:`scheduler.foxglove_scene.foxglove_channels` entry. It runs on the SDK's own
+per :func:`scheduler.foxglove.scene.foxglove_channels` entry. It runs on the SDK's own
 threads: :meth:`FoxgloveServer.publish` queues the encoded bytes and returns (a few tens of
 microseconds a message, measured), so the control loop never waits on a slow client; the SDK
 drops a slow client's oldest messages instead.
@@ -30,13 +30,14 @@ from foxglove.websocket import ChannelView, Client, ServerListener
 
 from rfqd_rt import messages as msg
 from rfqd_rt.config import BusConfig, FoxgloveConfig
-from scheduler.bus import Bus, BusError, Subscription, open_zenoh
-from scheduler.foxglove_scene import (
+from scheduler.foxglove.scene import (
     FoxgloveOutput,
     FoxgloveScene,
     foxglove_channels,
     scene_for,
 )
+from scheduler.protocol import topics
+from scheduler.runtime.bus import Bus, BusError, Subscription, open_zenoh
 
 __all__ = ["FoxgloveFeed", "FoxgloveServer", "FoxgloveServerError", "run_bridge"]
 
@@ -149,7 +150,7 @@ class FoxgloveFeed:
         """Everything the daemon on ``bus`` publishes, in process (as the recorder sees it)."""
         self._subscriptions += [
             bus.subscribe(cls, self.on_message, remote=False)
-            for cls in msg.TOPICS.values()
+            for cls in topics.TOPICS.values()
             if cls.origin == "daemon"
         ]
 
@@ -161,7 +162,7 @@ class FoxgloveFeed:
         self._server.publish(self._scene.translate(message, self._time_s), self._time_s)
 
     def on_bus_message(self, topic: str, message: msg.Message | bytes) -> None:
-        """The callback of :meth:`scheduler.bus.Bus.subscribe_everything` (a bridge's)."""
+        """The callback of :meth:`scheduler.runtime.bus.Bus.subscribe_everything` (a bridge's)."""
         if not isinstance(message, bytes):  # weights and learner blobs: nothing to draw
             self.on_message(message)
 

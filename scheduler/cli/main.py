@@ -45,7 +45,7 @@ from rfqd_rt.config import (
     parse_config,
 )
 from rfqd_rt.config_schema import choices_of
-from scheduler.errors import BusError
+from scheduler.runtime.errors import BusError
 
 __all__ = ["main"]
 
@@ -538,7 +538,7 @@ def _daemon_name(args: argparse.Namespace) -> str | None:
 
 
 def _client(args: argparse.Namespace):  # type: ignore[no-untyped-def]
-    from scheduler.monitor import client_bus_config
+    from scheduler.tools.monitor import client_bus_config
 
     config = load_config(args.config, args.overrides)
     robot = _daemon_name(args) or config.run.name
@@ -548,7 +548,7 @@ def _client(args: argparse.Namespace):  # type: ignore[no-untyped-def]
 def _command_monitor(args: argparse.Namespace) -> int:
     import asyncio
 
-    from scheduler.monitor import list_robots, monitor, monitor_all
+    from scheduler.tools.monitor import list_robots, monitor, monitor_all
 
     bus, robot = _client(args)
     if args.list:
@@ -561,7 +561,7 @@ def _command_monitor(args: argparse.Namespace) -> int:
 
 
 def _command_send(args: argparse.Namespace) -> int:
-    from scheduler.monitor import send_command
+    from scheduler.tools.monitor import send_command
 
     bus, robot = _client(args)
     # On the bus (and in recordings) the un-pause is still called "resume".
@@ -575,8 +575,8 @@ def _command_send(args: argparse.Namespace) -> int:
 
 
 def _command_replay(args: argparse.Namespace) -> int:
-    from scheduler.bus import open_zenoh
-    from scheduler.replayer import (
+    from scheduler.runtime.bus import open_zenoh
+    from scheduler.tools.playback import (
         load_for_replay,
         missing_topics,
         print_recording,
@@ -644,8 +644,8 @@ def _command_check_hardware(args: argparse.Namespace) -> int:
     import asyncio
     import contextlib
 
-    from scheduler.bus import open_zenoh
-    from scheduler.hardware_check import check_hardware
+    from scheduler.runtime.bus import open_zenoh
+    from scheduler.tools.hardware_check import check_hardware
 
     config = load_config(args.config, args.overrides)
     if args.frames < 1:
@@ -670,8 +670,8 @@ def _command_navigate(args: argparse.Namespace) -> int:
     from replay.checkpoint import CheckpointError
     from rfqd_rt.maze import MazeError, load_maze
     from rfqd_rt.planning import NoPathError
-    from scheduler.fleet import FleetError
-    from scheduler.navigation import navigate
+    from scheduler.fleet.launch import FleetError
+    from scheduler.navigation.trials import navigate
 
     if args.trials < 1:
         raise CommandError(f"--trials {args.trials}: must be at least 1")
@@ -696,7 +696,7 @@ def _command_navigate(args: argparse.Namespace) -> int:
 
 
 def _command_learner(args: argparse.Namespace) -> int:
-    from scheduler.learner_node import LOCAL_KEYS, run_learner_process
+    from scheduler.learner.node import LOCAL_KEYS, run_learner_process
 
     for override in args.overrides:
         name = override.partition("=")[0].strip()
@@ -728,7 +728,7 @@ def _check_fleet_names(fleet: str, robots: list[str]) -> None:
 
 
 def _command_calibrate(args: argparse.Namespace) -> int:
-    from scheduler.calibrate import calibrate
+    from scheduler.learner.cost_timing import calibrate
 
     if args.repeats < 1:
         raise CommandError(f"--repeats {args.repeats}: must be at least 1")
@@ -748,7 +748,7 @@ def _command_foxglove(args: argparse.Namespace) -> int:
         overrides.append(f"foxglove.port={args.port}")
     bus, robot = _client(argparse.Namespace(**{**vars(args), "overrides": overrides}))
     if args.layout is not None:
-        from scheduler.foxglove_layout import layout_json
+        from scheduler.foxglove.layout import layout_json
 
         try:
             args.layout.write_text(layout_json(robot), encoding="utf-8")
@@ -756,7 +756,7 @@ def _command_foxglove(args: argparse.Namespace) -> int:
             raise CommandError(f"--layout {args.layout}: {err.strerror}") from None
         print(f"wrote the Foxglove layout of robot {robot} to {args.layout}")
         return 0
-    from scheduler.foxglove_live import run_bridge
+    from scheduler.foxglove.live import run_bridge
 
     config = load_config(args.config, overrides)
     return asyncio.run(run_bridge(bus, robot, config.foxglove, out=sys.stdout))
@@ -767,7 +767,7 @@ def _command_fleet(args: argparse.Namespace) -> int:
     import datetime
 
     from rfqd_rt.algorithm import VARIANTS
-    from scheduler.fleet import FleetError, FleetPlan, run_fleet
+    from scheduler.fleet.launch import FleetError, FleetPlan, run_fleet
 
     config = load_config(args.config, args.overrides)  # checked here, once, in one line
     if args.every <= 0:
@@ -834,7 +834,7 @@ def _command_router(args: argparse.Namespace) -> int:
     import asyncio
     import json
 
-    from scheduler.router import run_router
+    from scheduler.fleet.router import run_router
 
     overrides = list(args.overrides)
     if args.listen:

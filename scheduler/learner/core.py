@@ -1,7 +1,7 @@
 """What a learner serves from: the model side (:class:`LearnerCore`) and, for a fleet, the
 share of one core among the nodes of all its robots (:class:`FleetShare`).
 
-A single robot's learner node (:mod:`scheduler.learner_node`) makes a new core at every sync.
+A single robot's learner node (:mod:`scheduler.learner.node`) makes a new core at every sync.
 A fleet's learner keeps one core for every robot it serves (README, "A fleet learning one
 repertoire"): one model, trained on every robot's transitions; one imagined archive; and the
 fleet's *shared* real archive, which the learner owns and judges every robot's tells into,
@@ -15,7 +15,7 @@ import asyncio
 import concurrent.futures
 import contextlib
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
@@ -27,13 +27,24 @@ from rfqd_rt.controller import GENOTYPE_DIM
 from rfqd_rt.learning import ModelLearner
 from rfqd_rt.qd import REAL_EXTRAS, make_archive
 from rfqd_rt.transitions import Transitions
-from scheduler.bus import Bus
-from scheduler.learner_payloads import SyncPayload
+from scheduler.protocol import learner as proto
+from scheduler.protocol.payloads import SyncPayload
+from scheduler.runtime.bus import Bus
 
 if TYPE_CHECKING:
-    from scheduler.learner_node import LearnerNode
+    from replay.buffer import TransitionBuffer
 
-__all__ = ["SHARED_SECTIONS", "FleetShare", "LearnerCore", "judge_into"]
+
+class FleetMember(Protocol):
+    """What a fleet's share needs of each robot's node: its buffer, and closing it."""
+
+    @property
+    def buffer(self) -> TransitionBuffer | None: ...
+
+    def close(self) -> None: ...
+
+
+__all__ = ["SHARED_SECTIONS", "FleetMember", "FleetShare", "LearnerCore", "judge_into"]
 
 
 class LearnerCore:
@@ -147,7 +158,7 @@ class FleetShare:
         )
         self.train_pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="training")
         self.core: LearnerCore | None = None  # the imagination worker's
-        self.nodes: list[LearnerNode] = []
+        self.nodes: list[FleetMember] = []
         self._evaluations: dict[str, int] = {}  # the imagination worker's
         self._in_flight: dict[str, np.ndarray] = {}  # robot -> its pick's predicted (2,)
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -162,7 +173,7 @@ class FleetShare:
         self.imagine_pool.shutdown(wait=False, cancel_futures=True)
         self.train_pool.shutdown(wait=False, cancel_futures=True)
 
-    def with_other_robots(self, node: LearnerNode, own: Transitions) -> Transitions:
+    def with_other_robots(self, node: FleetMember, own: Transitions) -> Transitions:
         """``own`` (the rows a robot's retraining names) and every other robot's buffer:
         one model is trained on the whole fleet's experience (on the loop thread)."""
         parts = [own]
@@ -195,7 +206,7 @@ class FleetShare:
         others = [d for r, d in sorted(self._in_flight.items()) if r != robot]
         return np.concatenate([archive.descriptors, np.array(others).reshape(-1, 2)])
 
-    def told(self, robot: str, job: msg.TellJob, archive: UnstructuredArchive) -> None:
+    def told(self, robot: str, job: proto.TellJob, archive: UnstructuredArchive) -> None:
         """A robot's execution was judged into the shared archive, or stopped for tipping
         the robot (``job.tipped``: not an evaluation; imagination worker)."""
         self._in_flight.pop(robot, None)
@@ -204,7 +215,7 @@ class FleetShare:
         if self.bus is None or self._loop is None:
             return
         m = archive.metrics()
-        message = msg.FleetArchiveMessage(
+        message = proto.FleetArchiveMessage(
             robot=robot, episode=job.episode, robot_time_s=job.time_s,
             evaluations=sum(self._evaluations.values()), robots=dict(self._evaluations),
             size=m.size, coverage=m.coverage, qd_score=m.qd_score,

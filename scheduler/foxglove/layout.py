@@ -16,11 +16,11 @@ from pathlib import Path
 
 import foxglove.layouts as fl
 
-from scheduler.foxglove_scene import ROOT_FRAME, foxglove_prefix
+from scheduler.foxglove.scene import ROOT_FRAME, foxglove_prefix
 
 __all__ = ["SHIPPED_LAYOUT", "layout_json", "rfqd_layout"]
 
-SHIPPED_LAYOUT = Path(__file__).with_name("foxglove") / "rfqd-rt.layout.json"
+SHIPPED_LAYOUT = Path(__file__).with_name("rfqd-rt.layout.json")
 
 
 def _path(topic: str, field: str) -> str:

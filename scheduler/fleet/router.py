@@ -2,7 +2,7 @@
 
 Daemons, learners, monitors, bridges and replays connect to it as zenoh clients
 (``bus.mode = "client"``, ``bus.connect = [<router>]``, ``bus.listen = []``); nothing here
-routes anything itself: the session is zenoh's router mode (:func:`scheduler.bus.
+routes anything itself: the session is zenoh's router mode (:func:`scheduler.runtime.bus.
 router_zenoh_config`), with zenoh's TLS transport and access control when configured.
 """
 
@@ -17,7 +17,7 @@ from typing import TextIO
 import zenoh
 
 from rfqd_rt.config import BusConfig, RouterConfig
-from scheduler.bus import BusError, router_zenoh_config
+from scheduler.runtime.bus import BusError, router_zenoh_config
 
 __all__ = ["open_router", "run_router"]
 

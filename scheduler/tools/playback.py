@@ -18,7 +18,7 @@ from typing import TextIO
 import zenoh
 from mcap.writer import MCAP0_MAGIC
 
-from replay.recorder import RecordedMessage, Recording, read_recording
+from replay.mcap_file import RecordedMessage, Recording, read_recording
 
 __all__ = ["load_for_replay", "missing_topics", "print_recording", "republish", "topics_of"]
 

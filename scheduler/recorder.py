@@ -19,12 +19,13 @@ from __future__ import annotations
 import json
 from collections.abc import Callable
 
-from replay.recorder import McapRecorder, read_recording
+from replay.mcap_file import McapRecorder, read_recording
 from replay.run_directory import MetricsCsv, RunDirectory, read_metrics
 from rfqd_rt import messages as msg
 from rfqd_rt.config import ExperimentConfig, config_to_mapping
-from scheduler.bus import Bus, Subscription
-from scheduler.foxglove_scene import scene_for
+from scheduler.foxglove.scene import scene_for
+from scheduler.protocol import topics
+from scheduler.runtime.bus import Bus, Subscription
 
 __all__ = ["RunRecorder"]
 
@@ -55,7 +56,7 @@ class RunRecorder:
             else None
         )
         self._metrics = MetricsCsv(run_dir.metrics_path)
-        self._schemas = {topic: msg.json_schema(cls) for topic, cls in msg.TOPICS.items()}
+        self._schemas = {topic: msg.json_schema(cls) for topic, cls in topics.TOPICS.items()}
         self._episode: msg.EpisodeMessage | None = None
         # Foxglove's schemas beside ours (recording.foxglove), made from what is recorded:
         # the streams at their recorded rates, so the view costs what the recording does.
@@ -74,9 +75,11 @@ class RunRecorder:
         # commands, the learner's answers).
         self._subscriptions: list[Subscription] = [
             bus.subscribe(cls, self._on_message, remote=cls.origin != "daemon")
-            for cls in msg.TOPICS.values()
+            for cls in topics.TOPICS.values()
         ]
-        self._subscriptions.append(bus.subscribe_local_bytes(msg.WEIGHTS_TOPIC, self._on_weights))
+        self._subscriptions.append(
+            bus.subscribe_local_bytes(topics.WEIGHTS_TOPIC, self._on_weights)
+        )
 
     def _record(self, message: msg.Message) -> float:
         now = self._clock()

@@ -85,15 +85,17 @@ from rfqd_rt.config import ExperimentConfig, Override, parse_config
 from rfqd_rt.learning import TrainingJob, run_training_job
 from rfqd_rt.pose import Pose2D
 from rfqd_rt.transitions import Transitions
-from scheduler.bus import Bus, Subscription
-from scheduler.learner_core import FleetShare, LearnerCore, judge_into
-from scheduler.learner_messages import candidates_block, delta_from_message, select_outcome
-from scheduler.learner_payloads import (
+from scheduler.learner.core import FleetShare, LearnerCore, judge_into
+from scheduler.protocol import learner as proto
+from scheduler.protocol import topics
+from scheduler.protocol.conversions import candidates_block, delta_from_message, select_outcome
+from scheduler.protocol.payloads import (
     SyncPayload,
     pack_candidates,
     pack_tagged,
     unpack_sync,
 )
+from scheduler.runtime.bus import Bus, Subscription
 
 __all__ = ["LOCAL_KEYS", "FleetShare", "LearnerNode", "learner_id"]
 
@@ -168,8 +170,8 @@ class LearnerNode:
         self._state: _SessionState | None = None  # touched on the imagination worker only
         self._session: str | None = None  # the loop thread's view of it
         self._next_seq = 1
-        self._jobs: dict[int, msg.LearnerJobMessage] = {}
-        self._trains: list[msg.LearnerJobMessage] = []  # waiting for their transitions
+        self._jobs: dict[int, proto.LearnerJobMessage] = {}
+        self._trains: list[proto.LearnerJobMessage] = []  # waiting for their transitions
         self._buffer: TransitionBuffer | None = None
         self._next_episode = 0
         self._early: dict[int, msg.TransitionsMessage] = {}
@@ -192,12 +194,12 @@ class LearnerNode:
         self._loop = asyncio.get_running_loop()
         b = self.bus
         self._subscriptions = [
-            b.subscribe(msg.LearnerJobMessage, self._on_job),
+            b.subscribe(proto.LearnerJobMessage, self._on_job),
             b.subscribe(msg.TransitionsMessage, self._on_transitions),
-            b.subscribe_bytes(msg.SYNC_TOPIC, self._on_sync),
+            b.subscribe_bytes(topics.SYNC_TOPIC, self._on_sync),
         ]
         # The token goes up last: whoever sees it may send at once.
-        self._subscriptions.append(b.declare_presence(f"{msg.LIVELINESS_KEY}/{self.name}"))
+        self._subscriptions.append(b.declare_presence(f"{topics.LIVELINESS_KEY}/{self.name}"))
         self._say(f"learner {self.name}: up on rfqd/{b.robot}/, waiting for its daemon")
 
     async def run(self, stop: asyncio.Event | None = None) -> None:
@@ -244,12 +246,14 @@ class LearnerNode:
         self.jobs_done += 1
         cost = wall_s if self._cost_measured() else cost_s
         try:
-            message = msg.LearnerResultMessage(
+            message = proto.LearnerResultMessage(
                 session=session, seq=seq, cost_s=cost, wall_s=wall_s, result=outcome
             )
         except ValueError as err:  # e.g. a NaN: answer anyway, the daemon waits for it
-            error = msg.ErrorOutcome(message=f"{outcome.kind}: unpublishable result ({err})"[:500])
-            message = msg.LearnerResultMessage(
+            error = proto.ErrorOutcome(
+                message=f"{outcome.kind}: unpublishable result ({err})"[:500]
+            )
+            message = proto.LearnerResultMessage(
                 session=session, seq=seq, cost_s=cost, wall_s=wall_s, result=error
             )
         self.bus.publish(message)
@@ -273,7 +277,7 @@ class LearnerNode:
             activity = "idle" if self._session is not None else "waiting"
         s = self._summary
         self.bus.publish(
-            msg.LearnerStatusMessage(
+            proto.LearnerStatusMessage(
                 learner=self.name, session=self._session, activity=activity,  # type: ignore[arg-type]
                 model_version=s["model_version"], archive_size=s["archive_size"],
                 buffer_rows=len(self._buffer) if self._buffer is not None else 0,
@@ -342,11 +346,11 @@ class LearnerNode:
             state = self._session_state(config, sync)
         except Exception as err:  # on a worker thread: unanswered, the daemon would wait
             why = str(err) if isinstance(err, ValueError | MirrorError) else repr(err)
-            self._post(self._result, sync.session, 0, msg.ErrorOutcome(message=why), 0.0, 0.0)
+            self._post(self._result, sync.session, 0, proto.ErrorOutcome(message=why), 0.0, 0.0)
             return
         self._state = state
         self._summarise(state)
-        outcome = msg.SyncOutcome(
+        outcome = proto.SyncOutcome(
             model_version=state.core.model_version, archive_size=len(state.core.mirror),
             buffer_rows=len(sync.buffer["executions"]),
         )  # fmt: skip
@@ -396,7 +400,7 @@ class LearnerNode:
 
     # -- jobs (loop thread) ----------------------------------------------------------------
 
-    def _on_job(self, message: msg.LearnerJobMessage) -> None:
+    def _on_job(self, message: proto.LearnerJobMessage) -> None:
         if message.session != self._session:
             if self._session is None:
                 self._jobs[message.seq] = message  # may belong to the sync on its way
@@ -413,7 +417,7 @@ class LearnerNode:
             self._next_seq += 1
             if message.session != self._session:
                 continue
-            if isinstance(message.job, msg.TrainJob):
+            if isinstance(message.job, proto.TrainJob):
                 self._trains.append(message)
                 self._start_trainings()
             else:
@@ -425,7 +429,7 @@ class LearnerNode:
         waiting, self._trains = self._trains, []
         for message in waiting:
             job = message.job
-            assert isinstance(job, msg.TrainJob)
+            assert isinstance(job, proto.TrainJob)
             if self._buffer is None or self._next_episode < job.episodes:
                 self._trains.append(message)
                 continue
@@ -436,13 +440,13 @@ class LearnerNode:
                 if self._fleet is not None:  # one model of every robot's transitions
                     transitions = self._fleet.with_other_robots(self, transitions)
             except ValueError as err:
-                outcome = msg.ErrorOutcome(message=f"training data: {err}", resync=True)
+                outcome = proto.ErrorOutcome(message=f"training data: {err}", resync=True)
                 self._result(message.session, message.seq, outcome, 0.0, 0.0)
                 continue
             self._busy["training"] += 1
             self._imagine_pool.submit(self._launch_training, message, transitions)
 
-    def _launch_training(self, message: msg.LearnerJobMessage, transitions: Transitions) -> None:
+    def _launch_training(self, message: proto.LearnerJobMessage, transitions: Transitions) -> None:
         """On the imagination worker (which owns the weights): hand the job to training."""
         state = self._state
         if state is None or state.session != message.session or state.core.weights is None:
@@ -453,7 +457,7 @@ class LearnerNode:
             self._post(self._busy_done, "training")
             return
         job = message.job
-        assert isinstance(job, msg.TrainJob)
+        assert isinstance(job, proto.TrainJob)
         training = TrainingJob(weights, transitions, job.seed, job.trained_at)
         self._train_pool.submit(self._train, state, message, training)
 
@@ -463,7 +467,7 @@ class LearnerNode:
     # -- the training worker ---------------------------------------------------------------
 
     def _train(
-        self, state: _SessionState, message: msg.LearnerJobMessage, job: TrainingJob
+        self, state: _SessionState, message: proto.LearnerJobMessage, job: TrainingJob
     ) -> None:
         started = time.perf_counter()
         session, seq, config = message.session, message.seq, state.core.config
@@ -472,7 +476,7 @@ class LearnerNode:
         def on_epoch(epochs: int, holdout_nll: float) -> None:
             self._post(
                 self.bus.publish,
-                msg.LearnerProgressMessage(
+                proto.LearnerProgressMessage(
                     session=session, seq=seq, epochs=epochs, transitions=n,
                     elapsed_s=time.perf_counter() - started,
                     holdout_nll=holdout_nll if np.isfinite(holdout_nll) else None,
@@ -482,14 +486,14 @@ class LearnerNode:
         try:
             result = run_training_job(config, job, on_epoch=on_epoch)
         except Exception as err:  # report any failure of the job rather than die silently
-            self._post(self._result, session, seq, msg.ErrorOutcome(message=f"training: {err}"),
+            self._post(self._result, session, seq, proto.ErrorOutcome(message=f"training: {err}"),
                        0.0, time.perf_counter() - started)  # fmt: skip
             self._post(self._busy_done, "training")
             return
         wall = time.perf_counter() - started
         self._imagine_pool.submit(self._keep_trained, state, result.version, result.weights)
         r = result.report
-        outcome = msg.TrainOutcome(
+        outcome = proto.TrainOutcome(
             version=result.version, trained_at=result.trained_at, transitions=r.transitions,
             epochs=r.epochs, train_nll=r.train_nll, holdout_nll=r.holdout_nll,
             holdout_nll_before=msg.finite_or_none(r.holdout_nll_before),
@@ -501,7 +505,7 @@ class LearnerNode:
             data=result.weights,
         )  # fmt: skip
         cost = training_cost_s(config, transitions=n, epochs=r.epochs)
-        self._post(self._publish_bytes, msg.LEARNER_WEIGHTS_TOPIC, weights)
+        self._post(self._publish_bytes, topics.LEARNER_WEIGHTS_TOPIC, weights)
         self._post(self._result, session, seq, outcome, cost, wall)
         self._post(self._busy_done, "training")
 
@@ -510,7 +514,7 @@ class LearnerNode:
 
     # -- the imagination worker ------------------------------------------------------------
 
-    def _run_job(self, message: msg.LearnerJobMessage) -> None:
+    def _run_job(self, message: proto.LearnerJobMessage) -> None:
         started = time.perf_counter()
         state = self._state
         try:
@@ -519,9 +523,9 @@ class LearnerNode:
             outcome, cost = self._serve(state, message.seq, message.job)
             self._summarise(state)
         except MirrorError as err:
-            outcome, cost = msg.ErrorOutcome(message=str(err), resync=True), 0.0
+            outcome, cost = proto.ErrorOutcome(message=str(err), resync=True), 0.0
         except Exception as err:  # a failed job is answered, never silently lost
-            outcome, cost = msg.ErrorOutcome(message=f"{message.job.kind}: {err}"), 0.0
+            outcome, cost = proto.ErrorOutcome(message=f"{message.job.kind}: {err}"), 0.0
         finally:
             self._post(self._busy_done, "imagining")
         assert state is not None
@@ -531,7 +535,7 @@ class LearnerNode:
     def _serve(self, state: _SessionState, seq: int, job: Any) -> tuple[Any, float]:
         """One job on the imagination worker: its outcome and modelled cost."""
         config, learner = state.core.config, state.core.learner
-        if isinstance(job, msg.TellJob):
+        if isinstance(job, proto.TellJob):
             core = state.core
             if isinstance(core.mirror, UnstructuredArchive):  # the fleet's shared archive
                 judge_into(core.mirror, delta_from_message(job.archive))
@@ -543,13 +547,13 @@ class LearnerNode:
                 learner.mark_tipped(np.array(job.genotype), job.candidate_id)
             else:
                 learner.mark_executed(np.array(job.genotype), job.candidate_id)
-            return msg.TellOutcome(archive_size=len(core.mirror)), 0.0
-        if isinstance(job, msg.AdoptJob):
+            return proto.TellOutcome(archive_size=len(core.mirror)), 0.0
+        if isinstance(job, proto.AdoptJob):
             if state.core.shared and job.version <= state.core.model_version:
                 # Another robot of the fleet adopted this version (or a newer) already: two
                 # retrainings from the same model get the same number; the first one wins.
                 state.core.trained.pop(job.version, None)
-                outcome = msg.AdoptOutcome(
+                outcome = proto.AdoptOutcome(
                     version=state.core.model_version, pending=learner.imagination.pending
                 )
                 return outcome, unit_cost_s(config)
@@ -561,31 +565,31 @@ class LearnerNode:
             state.core.weights, state.core.model_version = weights, job.version
             state.slices.clear()  # rolled out on the previous model: void
             return (
-                msg.AdoptOutcome(version=job.version, pending=learner.imagination.pending),
+                proto.AdoptOutcome(version=job.version, pending=learner.imagination.pending),
                 unit_cost_s(config),
             )
-        if isinstance(job, msg.ImagineJob):
+        if isinstance(job, proto.ImagineJob):
             genotypes = learner.propose() if learner.ready else None
             rolled = 0
             if genotypes is not None:
                 state.slices[seq] = _Slice(genotypes, learner.rollout(genotypes),
                                            state.core.model_version)  # fmt: skip
                 rolled = len(genotypes)
-            return msg.ImagineOutcome(rolled_out=rolled), slice_cost_s(config)
-        if isinstance(job, msg.CommitJob):
+            return proto.ImagineOutcome(rolled_out=rolled), slice_cost_s(config)
+        if isinstance(job, proto.CommitJob):
             return self._commit(state, job.slice_seq), unit_cost_s(config)
-        if isinstance(job, msg.SelectJob):
+        if isinstance(job, proto.SelectJob):
             pose = Pose2D(job.pose.x_m, job.pose.y_m, job.pose.yaw_rad)
             selection = learner.select(pose, np.array(job.state), job.purpose)
             if self._fleet is not None and selection.predicted_descriptor is not None:
                 self._fleet.picked(self.bus.robot, selection.predicted_descriptor)
             return select_outcome(selection), selection_cost_s(config)
-        if isinstance(job, msg.PickJob):
+        if isinstance(job, proto.PickJob):
             if self._fleet is None:  # a single robot's learner has no one to tell
-                return msg.PickOutcome(in_flight=0), 0.0
+                return proto.PickOutcome(in_flight=0), 0.0
             count = self._fleet.picked(self.bus.robot, np.array(job.predicted_descriptor_m))
-            return msg.PickOutcome(in_flight=count), 0.0
-        if isinstance(job, msg.ShortlistJob):
+            return proto.PickOutcome(in_flight=count), 0.0
+        if isinstance(job, proto.ShortlistJob):
             pose = Pose2D(job.pose.x_m, job.pose.y_m, job.pose.yaw_rad)
             pool = learner.shortlist(pose, np.array(job.state))
             offered = len(learner.imagination.candidates()) if learner.ready else 0
@@ -595,7 +599,7 @@ class LearnerNode:
                 # the other robots' picks in flight), which it does not hold: they come
                 # with the shortlist.
                 elites = self._fleet.novelty_elites(self.bus.robot, state.core.mirror)
-            outcome = msg.ShortlistOutcome(
+            outcome = proto.ShortlistOutcome(
                 offered=offered,
                 model_version=state.core.model_version,
                 shortlist=candidates_block(pool),
@@ -604,13 +608,13 @@ class LearnerNode:
                 ),
             )
             return outcome, selection_cost_s(config)
-        if isinstance(job, msg.TipCheckJob):
+        if isinstance(job, proto.TipCheckJob):
             tipping = learner.predicted_tipping(np.array(job.state), np.array(job.genotypes))
-            outcome = msg.TipCheckOutcome(
+            outcome = proto.TipCheckOutcome(
                 tipping=tipping.tolist(), model_version=state.core.model_version
             )
             return outcome, tip_check_cost_s(config, len(job.genotypes))
-        if isinstance(job, msg.SnapshotJob):
+        if isinstance(job, proto.SnapshotJob):
             imagination = dict(learner.state())
             uncommitted = [s.genotypes for _, s in sorted(state.slices.items())]
             if uncommitted:  # proposed but not judged yet: to be re-predicted on resume
@@ -621,15 +625,15 @@ class LearnerNode:
                 "state", session=state.session, seq=seq, model_version=state.core.model_version,
                 tree=imagination, data=state.core.weights if state.core.shared else None,
             )  # fmt: skip
-            self._post(self._publish_bytes, msg.LEARNER_STATE_TOPIC, payload)
+            self._post(self._publish_bytes, topics.LEARNER_STATE_TOPIC, payload)
             version = state.core.model_version
             return (
-                msg.SnapshotOutcome(model_version=version, state_bytes=len(payload)),
+                proto.SnapshotOutcome(model_version=version, state_bytes=len(payload)),
                 unit_cost_s(config),
             )
         raise ValueError(f"unknown job {job!r}")
 
-    def _commit(self, state: _SessionState, slice_seq: int) -> msg.CommitOutcome:
+    def _commit(self, state: _SessionState, slice_seq: int) -> proto.CommitOutcome:
         learner = state.core.learner
         chunk = state.slices.pop(slice_seq, None)
         kept = 0
@@ -651,8 +655,8 @@ class LearnerNode:
             payload = pack_candidates(
                 fallback, session=state.session, model_version=state.core.model_version
             )
-            self._post(self._publish_bytes, msg.FALLBACK_TOPIC, payload)
-        return msg.CommitOutcome(
+            self._post(self._publish_bytes, topics.FALLBACK_TOPIC, payload)
+        return proto.CommitOutcome(
             kept=kept, candidates=count,
             imagined_evaluations=learner.imagination.imagined_evaluations,
             model_version=state.core.model_version,
@@ -689,7 +693,7 @@ def run_learner_process(
     under ``rfqd/<fleet>/``) until SIGINT, SIGTERM, or (spawned) until the parent is gone."""
     import signal
 
-    from scheduler.bus import open_zenoh
+    from scheduler.runtime.bus import open_zenoh
 
     if parent_pid is not None:  # spawned: Ctrl-C to the group is the daemon's to handle
         signal.signal(signal.SIGINT, signal.SIG_IGN)

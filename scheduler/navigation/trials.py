@@ -90,12 +90,12 @@ from rfqd_rt.rte import (
 )
 from rfqd_rt.seeding import rng_for
 from rfqd_rt.task import arc_fitness
-from scheduler.bus import Bus
-from scheduler.clock import LoopClock, run_simulated
 from scheduler.estimator import KalmanPoseEstimator
 from scheduler.execution import execute_controller, hold_crouch
 from scheduler.pose_tracking import PoseTracker
-from scheduler.recording import RunRecorder
+from scheduler.recorder import RunRecorder
+from scheduler.runtime.bus import Bus
+from scheduler.runtime.clock import LoopClock, run_simulated
 from scheduler.watchdog import SafetyCause, SafetyVerdict, Watchdog
 
 __all__ = [
@@ -177,7 +177,7 @@ class Repertoire:
 
 
 def _is_fleet(path: Path) -> bool:
-    from scheduler.fleet import PLAN_FILE
+    from scheduler.fleet.launch import PLAN_FILE
 
     return (Path(path) / PLAN_FILE).is_file()
 
@@ -187,7 +187,7 @@ def run_folders(path: Path) -> list[Path]:
     (``rfqd-rt fleet``), else the run's own."""
     if not _is_fleet(path):
         return [Path(path)]
-    from scheduler.fleet import FleetPlan
+    from scheduler.fleet.launch import FleetPlan
 
     return [Path(path) / robot for robot in FleetPlan.load(Path(path)).robot_names]
 
@@ -219,8 +219,8 @@ def fleet_archive(path: Path) -> tuple[UnstructuredArchive, ExperimentConfig, st
     """
     from rfqd_rt.archive_mirror import ArchiveDelta
     from rfqd_rt.qd import REAL_EXTRAS, make_archive
-    from scheduler.fleet import FleetPlan
-    from scheduler.learner_core import judge_into
+    from scheduler.fleet.launch import FleetPlan
+    from scheduler.learner.core import judge_into
 
     plan = FleetPlan.load(path)
     merged: UnstructuredArchive | None = None

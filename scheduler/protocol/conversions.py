@@ -2,20 +2,20 @@
 
 Each pair sits side by side, one direction under the other, so that a field added to one is
 seen missing from the other (the tests round-trip every pair). The daemon's side
-(:mod:`scheduler.learner_client`) and the learner's (:mod:`scheduler.learner_node`) both
-convert here; the binary payloads are :mod:`scheduler.learner_payloads`'.
+(:mod:`scheduler.learner.client`) and the learner's (:mod:`scheduler.learner.node`) both
+convert here; the binary payloads are :mod:`scheduler.protocol.payloads`'.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from rfqd_rt import messages as msg
 from rfqd_rt.archive_mirror import ArchiveDelta
 from rfqd_rt.controller import GENOTYPE_DIM
 from rfqd_rt.imagination import Candidates
 from rfqd_rt.learning import Selection
 from rfqd_rt.qd import REAL_EXTRAS
+from scheduler.protocol import learner as proto
 
 __all__ = [
     "candidates_block",
@@ -28,9 +28,9 @@ __all__ = [
 ]
 
 
-def candidates_block(candidates: Candidates) -> msg.CandidatesBlock:
+def candidates_block(candidates: Candidates) -> proto.CandidatesBlock:
     """Candidates (n of them) as the message block of a shortlist."""
-    return msg.CandidatesBlock(
+    return proto.CandidatesBlock(
         ids=candidates.ids.tolist(), genotypes=candidates.genotypes.tolist(),
         descriptors_m=[tuple(d) for d in candidates.descriptors.tolist()],
         fitness=candidates.fitness.tolist(), heading_change_rad=candidates.heading_change.tolist(),
@@ -41,7 +41,7 @@ def candidates_block(candidates: Candidates) -> msg.CandidatesBlock:
     )  # fmt: skip
 
 
-def candidates_from_block(block: msg.CandidatesBlock) -> Candidates:
+def candidates_from_block(block: proto.CandidatesBlock) -> Candidates:
     """The block back as candidates: genotypes (n, 24), descriptors (n, 2), the rest (n,)."""
     return Candidates(
         ids=np.array(block.ids, dtype=np.int64),
@@ -66,13 +66,13 @@ def empty_candidates() -> Candidates:
     )  # fmt: skip
 
 
-def select_outcome(selection: Selection) -> msg.SelectOutcome:
+def select_outcome(selection: Selection) -> proto.SelectOutcome:
     """The BSP's choice (or that nothing was chosen) as the answer to a select job."""
     chosen = None
     if selection.chosen:
         assert selection.genotype is not None
         assert selection.predicted_descriptor is not None
-        chosen = msg.ChosenCandidate(
+        chosen = proto.ChosenCandidate(
             candidate_id=int(selection.candidate_id or 0),
             genotype=selection.genotype.tolist(),
             predicted_descriptor_m=tuple(selection.predicted_descriptor.tolist()),
@@ -81,12 +81,12 @@ def select_outcome(selection: Selection) -> msg.SelectOutcome:
             predicted_std_m=selection.predicted_std,
             exploration=float(selection.exploration or 0.0), is_safe=selection.is_safe,
         )  # fmt: skip
-    return msg.SelectOutcome(offered=selection.offered, safe=selection.safe, chosen=chosen)
+    return proto.SelectOutcome(offered=selection.offered, safe=selection.safe, chosen=chosen)
 
 
 def selection_from_outcome(outcome: object) -> Selection | None:
     """A select job's answer as the BSP's selection; None for any other outcome."""
-    if not isinstance(outcome, msg.SelectOutcome):
+    if not isinstance(outcome, proto.SelectOutcome):
         return None
     c = outcome.chosen
     if c is None:
@@ -99,9 +99,9 @@ def selection_from_outcome(outcome: object) -> Selection | None:
     )  # fmt: skip
 
 
-def delta_message(delta: ArchiveDelta) -> msg.ArchiveDeltaMessage:
+def delta_message(delta: ArchiveDelta) -> proto.ArchiveDeltaMessage:
     """A change of the real archive as the message the learner's mirror applies."""
-    return msg.ArchiveDeltaMessage(
+    return proto.ArchiveDeltaMessage(
         removed_ids=delta.removed_ids.tolist(), ids=delta.ids.tolist(),
         genotypes=delta.genotypes.tolist(), fitnesses=delta.fitnesses.tolist(),
         descriptors_m=[tuple(d) for d in delta.descriptors.tolist()],
@@ -109,7 +109,7 @@ def delta_message(delta: ArchiveDelta) -> msg.ArchiveDeltaMessage:
     )  # fmt: skip
 
 
-def delta_from_message(message: msg.ArchiveDeltaMessage) -> ArchiveDelta:
+def delta_from_message(message: proto.ArchiveDeltaMessage) -> ArchiveDelta:
     """The message back as the archive's change: genotypes (n, 24), descriptors (n, 2),
     extras (n, len(REAL_EXTRAS))."""
     return ArchiveDelta(

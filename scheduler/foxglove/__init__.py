@@ -1,0 +1,1 @@
+"""The Foxglove view: our messages as Foxglove's schemas, the live server and the layout."""

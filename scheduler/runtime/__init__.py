@@ -1,0 +1,1 @@
+"""What every task runs on: the loop's clock, structured task groups and the typed bus."""
