@@ -7,7 +7,7 @@ world's (robot, simulation, mocap, servos, tracker) in :mod:`rfqd_rt.config_hard
 the machinery that loads and checks them in :mod:`rfqd_rt.config_schema`. This module puts
 them together (:class:`ExperimentConfig`, one attribute per table), parses TOML text, and
 says which keys a resume may change. The defaults are the paper values and are restated,
-with the same comments, in the shipped ``config.toml`` (a test keeps the two equal).
+in the shipped ``config.toml``, which is generated from them (:func:`annotated_config`).
 
 Everything here is pure: it parses TOML *text* and mappings; reading files is the caller's.
 """
@@ -63,7 +63,9 @@ from rfqd_rt.config_schema import (
 
 __all__ = [
     "ADDED_KEYS",
+    "CONFIG_HEADER",
     "QUTEE_SERVO_IDS",
+    "RENAMED_KEYS",
     "RESUME_OVERRIDABLE_KEYS",
     "RESUME_OVERRIDABLE_SECTIONS",
     "ArchiveConfig",
@@ -94,12 +96,15 @@ __all__ = [
     "WatchdogConfig",
     "ZonesConfig",
     "added_keys_missing",
+    "annotated_config",
     "apply_overrides",
     "config_from_mapping",
     "config_to_mapping",
+    "configuration_reference",
     "dotted_keys",
     "field_docs",
     "key",
+    "migrate_renamed_keys",
     "parse_config",
     "parse_recorded_config",
     "resume_frozen_keys",
@@ -161,8 +166,60 @@ def field_docs(cls: type = ExperimentConfig) -> dict[str, str]:
 
 def parse_config(text: str, overrides: Sequence[Override] = (), *, source: str = "config") -> Any:
     """Parse TOML text, apply overrides (``"section.key=value"`` strings or
-    ``("section.key", value)`` pairs) and validate the result."""
-    return config_from_mapping(apply_overrides(_load_toml(text, source), overrides))
+    ``("section.key", value)`` pairs) and validate the result. A key that was replaced
+    (:data:`RENAMED_KEYS`) is refused in one line naming its replacement."""
+    return _checked(apply_overrides(_load_toml(text, source), overrides))
+
+
+def _checked(mapping: Mapping[str, Any]) -> Any:
+    for old in dotted_keys(mapping) if _is_sectioned(mapping) else ():
+        if old in RENAMED_KEYS:
+            raise ConfigError(
+                f"config: {old} was replaced by {RENAMED_KEYS[old]} "
+                "(docs/configuration.md; old run folders are read with their old keys)"
+            )
+    return config_from_mapping(mapping)
+
+
+def _is_sectioned(mapping: Mapping[str, Any]) -> bool:
+    return all(isinstance(v, Mapping) for v in mapping.values())
+
+
+# Keys replaced by another, and the key that replaced them. A recorded run's config that
+# names the old ones is read through migrate_renamed_keys, so it resumes as it ran.
+RENAMED_KEYS: Mapping[str, str] = MappingProxyType(
+    {
+        "watchdog.tip_min_tilt_rad": "watchdog.tip_tiers",
+        "watchdog.tip_horizon_s": "watchdog.tip_tiers",
+        "watchdog.tip_fast_tilt_rad": "watchdog.tip_tiers",
+        "watchdog.tip_fast_horizon_s": "watchdog.tip_tiers",
+        "navigation.learn_from_collisions": "navigation.collision_learning",
+        "navigation.censor_collisions": "navigation.collision_learning",
+    }
+)
+
+
+def migrate_renamed_keys(mapping: Mapping[str, Any]) -> dict[str, Any]:
+    """``mapping`` with the keys of :data:`RENAMED_KEYS` turned into their replacements, at
+    the values they meant (a missing old key takes its default of the time)."""
+    out = {k: dict(v) if isinstance(v, Mapping) else v for k, v in mapping.items()}
+    watchdog = out.get("watchdog")
+    old_tip = ("tip_min_tilt_rad", "tip_horizon_s", "tip_fast_tilt_rad", "tip_fast_horizon_s")
+    if isinstance(watchdog, dict) and any(k in watchdog for k in old_tip):
+        slow = (watchdog.pop("tip_min_tilt_rad", 0.5), watchdog.pop("tip_horizon_s", 0.4))
+        fast = (watchdog.pop("tip_fast_tilt_rad", 0.35), watchdog.pop("tip_fast_horizon_s", 0.1))
+        # a tier with horizon 0 was off
+        watchdog["tip_tiers"] = [list(tier) for tier in (slow, fast) if tier[1] > 0]
+    navigation = out.get("navigation")
+    if isinstance(navigation, dict) and (
+        "learn_from_collisions" in navigation or "censor_collisions" in navigation
+    ):
+        learn = navigation.pop("learn_from_collisions", True)
+        censor = navigation.pop("censor_collisions", True)
+        navigation["collision_learning"] = (
+            "ignored" if not learn else "censored" if censor else "observed"
+        )
+    return out
 
 
 def _load_toml(text: str, source: str) -> dict[str, Any]:
@@ -207,9 +264,9 @@ def parse_recorded_config(
 ) -> Any:
     """:func:`parse_config` for a config a run recorded: a key of :data:`ADDED_KEYS` it does
     not name takes the value it ran with, not today's default."""
-    mapping = _load_toml(text, source)
+    mapping = migrate_renamed_keys(_load_toml(text, source))
     missing = added_keys_missing(dotted_keys(mapping)).items()
-    return config_from_mapping(apply_overrides(mapping, [*missing, *overrides]))
+    return _checked(apply_overrides(mapping, [*missing, *overrides]))
 
 
 RESUME_OVERRIDABLE_KEYS = (
@@ -230,3 +287,33 @@ def resume_frozen_keys() -> frozenset[str]:
         if name not in RESUME_OVERRIDABLE_KEYS
         and name.split(".", 1)[0] not in RESUME_OVERRIDABLE_SECTIONS
     )
+
+
+CONFIG_HEADER = (
+    "rfqd-rt experiment configuration: every key at its default, with what it means.",
+    "Generated by `rfqd-rt config --annotated` (docs/configuration.md has ranges and reasons).",
+    "Override one key from the command line with --set section.key=value.",
+)
+REFERENCE_INTRO = """# Configuration
+
+Every key of `config.toml`, by section: its default, what it allows and what it means; a
+default chosen by measurement links its decision record. A key missing from a file takes
+its default; an unknown key, a value of the wrong type or out of range stops the command at
+start with one line naming the key, the value and what is allowed (exit status 2).
+`--set SECTION.KEY=VALUE` overrides one key (the value in TOML syntax). A resumed run may
+change only some keys ([runs on disk](runs.md)).
+
+This page is generated: `rfqd-rt config --reference > docs/configuration.md`, and
+`config.toml` is `rfqd-rt config --annotated`; a test keeps both equal to the keys'
+declarations in `rfqd_rt/config_*.py`.
+"""
+
+
+def annotated_config() -> str:
+    """The shipped ``config.toml``: every key at its default with its one-line doc."""
+    return config_schema.annotated_toml(ExperimentConfig, CONFIG_HEADER)
+
+
+def configuration_reference() -> str:
+    """``docs/configuration.md``: every key with its default, range, doc and decision."""
+    return config_schema.reference_markdown(ExperimentConfig, REFERENCE_INTRO, "decisions")

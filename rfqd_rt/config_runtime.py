@@ -47,17 +47,17 @@ class RunConfig:
     name: str = key("qutee", "robot name: the bus keys live under rfqd/<name>/")
     variant: Variant = key(
         "rfqd",
-        "algorithm: RF-QD, one of the paper's ablations (no-da, no-recovery, map-elites), "
-        "or random controllers (no learning; random-recovery: walked back by the archive's)",
+        "the algorithm: rfqd, an ablation (no-da, no-recovery, map-elites) or random controllers",
     )
     seed: int = key(0, "seed of every random generator of the run", ge=0)
     evaluations: int = key(0, "stop after this many real evaluations (0: no limit)", ge=0)
     duration_s: float = key(0.0, "stop after this much run time in seconds (0: no limit)", ge=0)
-    speed: float = key(1.0, "simulated seconds per wall second (inf: as fast as possible)", gt=0)
+    speed: float = key(
+        1.0, "simulated seconds per wall second (inf: as fast as possible)", gt=0, infinite=True
+    )
     schedule: Literal["concurrent", "sequential"] = key(
         "concurrent",
-        "concurrent: train and imagine while the robot walks; sequential: the paper's "
-        "timing, the robot stands while the model trains",
+        "concurrent: learn while the robot walks; sequential: the robot stands while it learns",
     )
 
     def __post_init__(self) -> None:
@@ -126,20 +126,17 @@ class BusConfig:
     multicast_scouting: bool = key(False, "discover peers by UDP multicast (off: no network)")
     max_message_bytes: int = key(
         1_000_000,
-        "drop (and count) a JSON message from another session larger than this, unread "
-        "(bytes; the largest real one, an execution's transitions, is about 200 kB)",
+        "drop and count a JSON message from another session larger than this (bytes)",
         ge=1000,
     )
     max_backlog_bytes: int = key(
         256_000_000,
-        "drop (and count) payloads from other sessions while this much waits for the loop "
-        "(bytes; a flood must not eat the memory; a resumed run's sync is up to ~150 MB)",
+        "drop and count payloads from other sessions while this much waits (bytes)",
         ge=1_000_000,
     )
     tls_root_ca_certificate: str = key(
         "",
-        "TLS: the CA certificate (PEM path) every peer's certificate must chain to; set it to "
-        "use tls/ endpoints ('': no TLS, loopback tcp/ only)",
+        "TLS: the CA certificate (PEM path) peers chain to; set it for tls/ endpoints ('': none)",
     )
     tls_certificate: str = key(
         "", "TLS: this process's certificate (PEM path; its CN is its access-control identity)"
@@ -186,8 +183,7 @@ class RouterConfig:
     )
     access_control: str = key(
         "",
-        "path of a JSON5 file holding zenoh's access_control object (rules, subjects by "
-        "certificate CN, policies), applied by the router ('': everyone may do everything)",
+        "path of a JSON5 file with zenoh's access_control object ('': everyone may do everything)",
     )
 
 
@@ -203,8 +199,7 @@ class WatchdogConfig:
     )
     on_safety_stop: Literal["auto", "halt", "end"] = key(
         "auto",
-        "after a stop: halt until an operator resumes, end the run, or auto "
-        "(end in simulation, halt on hardware)",
+        "after a stop: halt until `continue`, end the run, or auto (end in sim, halt on hardware)",
     )
     status_period_s: float = key(1.0, "period of the /status heartbeat (s)", gt=0)
     max_coast_s: float = key(
@@ -212,54 +207,22 @@ class WatchdogConfig:
         "do not act on a state the estimator predicted this long past its last accepted frame (s)",
         gt=0,
     )
-    tip_min_tilt_rad: float = key(
-        0.5, "a tilt above this that is rising towards robot.fall_tilt_rad is tipping (rad)", gt=0
-    )
-    tip_horizon_s: float = key(
-        0.4,
-        "preempt (and stand) when the tilt, at its rate, would pass the fall limit within this "
-        "(s; 0: off, but not the fast tier, watchdog.tip_fast_horizon_s; 0.4 since 2026-12-18: "
-        "with tip_min_tilt_rad 0.5 it catches "
-        "tests/scheduler/test_runtime.py's flipping controller, and of 216 controllers two 2-hour "
-        "concurrent runs stopped for tipping, replayed (bench/tip_reaction.py), none falls "
-        "(0.25: 1); it preempts 7-9 % of those runs' exploring executions, 0.25 4-6 % "
-        "(bench/tip_rule.py))",
-        ge=0,
-    )
-    tip_fast_tilt_rad: float = key(
-        0.35,
-        "the fast tier of the tipping rule: a tilt above this rising towards "
-        "robot.fall_tilt_rad so fast that it would pass it within watchdog.tip_fast_horizon_s "
-        "is tipping too (rad)",
+    tip_tiers: tuple[tuple[float, float], ...] = key(
+        ((0.5, 0.4), (0.35, 0.1)),
+        "tipping: [tilt above (rad), reaches robot.fall_tilt_rad within (s)] per tier ([]: off)",
         gt=0,
-    )
-    tip_fast_horizon_s: float = key(
-        0.1,
-        "the fast tier's horizon (s; 0: off; 0.1 since 2026-12-21, with tip_fast_tilt_rad 0.35: "
-        "6.5 rad/s or more; a 2-hour cell fell from a start the 0.5 rad tier caught at 0.53 rad; "
-        "replayed from standing (bench/tip_reaction.py) it falls caught at 0.51 rad, peaks at "
-        "0.87 rad caught at 0.42 and at 0.56 caught at 0.38 by this tier; over four 2-hour cells "
-        "it preempts 0-0.7 % of the exploring executions besides the other tier "
-        "(bench/tip_rule.py); with it the four seeds' 2-hour sequential cells at compute scale "
-        "2.0 did not fall, 1 of 4 without; concurrent seed 3 with it fell at 1.49 h from a "
-        "start at 0.37 rad rising 6.1 rad/s, 0.015 rad short of this tier's call; 0.15 s would "
-        "have called it 32 ms sooner but preempts 1.2-4.7x as many on the five cells' "
-        "recordings, and live 60 of seed 3's first 362 executions against 6 of 313)",
-        ge=0,
+        decision="tip-tiers",
     )
     tip_crouch_s: float = key(
         0.5,
-        "after a tipping preemption, hold a crouch (watchdog.tip_crouch_elbow_rad) this long "
-        "before standing (s; 0: stand at once; bench/tip_reaction.py: the controller a 2-hour "
-        "run fell from, standing at once, peaks at 0.76 rad crouching; 0.25 to 1 s alike; "
-        "the crouch starts at the watchdog's call, not at the next control tick)",
+        "after a tipping stop, crouch this long before standing (s; 0: stand at once)",
         ge=0,
         le=5,
+        decision="tip-crouch",
     )
     tip_crouch_elbow_rad: float = key(
         -0.785,
-        "the crouch's elbow angle (rad, -pi/4..0; wrists opposite, lower legs vertical): "
-        "-0.785 lowers the body from 10.3 to 4.6 cm",
+        "the crouch's elbow angle (rad; wrists opposite): -0.785 lowers the body to 4.6 cm",
         ge=-0.7854,
         le=0,
     )
@@ -271,24 +234,21 @@ class LearnerConfig:
 
     mode: Literal["local", "remote"] = key(
         "local",
-        "local: the daemon spawns its learner process; remote: use one already on the bus "
-        "(rfqd-rt learner)",
+        "local: the daemon spawns its learner; remote: one already on the bus (rfqd-rt learner)",
     )
     cost: Literal["modelled", "measured", "wall"] = key(
         "modelled",
-        "simulation: a learner job takes the simulated time the cost model gives it "
-        "(modelled, reproducible) or its own wall duration (measured); wall: results are "
-        "used when they arrive, as on hardware (not reproducible)",
+        "a job's simulated cost: modelled (reproducible) or measured; wall: as on hardware",
     )
     compute_scale: float = key(
-        1.0, "simulated cost = cost x this: > 1 a slower robot computer, < 1 a faster one", gt=0
+        1.0,
+        "simulated cost = cost x this: > 1 a slower robot computer, < 1 a faster one",
+        gt=0,
+        decision="compute-scale",
     )
     train_s_per_sample_epoch: float = key(
         1.0e-4,
-        "modelled training time per transition trained on and epoch (s; rfqd-rt calibrate); "
-        "each transition counts once per image trained on (twice with model.mirror_augment, "
-        "8 times with model.turn_augment too); the configured model's (shipped: 4 members "
-        "of 2 x 500, calibrate again after changing its size)",
+        "modelled training time per transition, image and epoch (s; rfqd-rt calibrate)",
         gt=0,
     )
     rollout_s_per_call: float = key(
@@ -305,9 +265,7 @@ class LearnerConfig:
     )
     connect_timeout_s: float = key(
         60.0,
-        "how long a run waits (wall s) for its learner to come up, and for its answer to a "
-        "sync, before going on without (each unanswered sync doubles the next one's wait, up "
-        "to 16x)",
+        "wait this long (wall s) for the learner to come up and answer a sync (doubling, to 16x)",
         gt=0,
     )
     fallback_candidates: int = key(
@@ -328,11 +286,10 @@ class RecordingConfig:
     )
     # Measured: an hour of RF-QD recorded every stream at full rate (~170 MB) and every
     # model (~5 MB each, 70 an hour); these defaults keep an hour at 91 MB, 111 MB with the
-    # Foxglove channels (bench/recorder.py).
+    # Foxglove channels (bench/perf/recording.py).
     rates: tuple[str, ...] = key(
         ("mocap=25", "state=25", "joints=10", "command=10"),
-        "most messages per second recorded of a stream, as 'topic=hz' (mocap, state, "
-        "joints, command); the bus itself is not thinned",
+        "most messages per second recorded of a stream, as 'topic=hz' (the bus is not thinned)",
     )
     weights_every: int = key(
         20,
@@ -341,8 +298,7 @@ class RecordingConfig:
     )
     foxglove: bool = key(
         True,
-        "also record the Foxglove-schema channels (rfqd/<name>/foxglove/*: transforms, "
-        "scene, log) so Foxglove draws the robot from run.mcap alone",
+        "also record the Foxglove-schema channels, so Foxglove draws the robot from run.mcap",
     )
 
     def __post_init__(self) -> None:

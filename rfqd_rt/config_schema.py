@@ -10,6 +10,7 @@ puts them together.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import tomllib
 import typing
@@ -17,15 +18,20 @@ from collections.abc import Mapping, Sequence
 from typing import Any, Literal
 
 __all__ = [
+    "DOC_LIMIT",
     "ConfigError",
     "Override",
+    "annotated_toml",
     "apply_overrides",
     "choices_of",
     "config_from_mapping",
     "config_to_mapping",
     "dotted_keys",
+    "field_decisions",
     "field_docs",
     "key",
+    "reference_markdown",
+    "toml_value",
 ]
 
 
@@ -41,18 +47,41 @@ def key(
     ge: float | None = None,
     lt: float | None = None,
     le: float | None = None,
+    infinite: bool = False,
+    decision: str | None = None,
 ) -> Any:
-    """Declare a config field with its default, its description and its allowed range."""
+    """Declare a config field with its default, its one-line description and its allowed
+    range.
+
+    Args:
+        doc: one line, at most :data:`DOC_LIMIT` characters; the reason for a measured
+            default belongs in its decision record, not here.
+        infinite: the value may be ``inf`` (e.g. ``run.speed``); otherwise a number must be
+            finite.
+        decision: the slug of the record in ``docs/decisions/`` that chose the default.
+    """
     bounds = {"gt": gt, "ge": ge, "lt": lt, "le": le}
     return dataclasses.field(
         default=default,
-        metadata={"doc": doc, "bounds": {k: v for k, v in bounds.items() if v is not None}},
+        metadata={
+            "doc": doc,
+            "bounds": {k: v for k, v in bounds.items() if v is not None},
+            "infinite": infinite,
+            "decision": decision,
+        },
     )
 
 
-def _check_bounds(name: str, value: float, bounds: Mapping[str, float]) -> None:
+DOC_LIMIT = 100  # characters of a key's one-line description
+
+
+def _check_bounds(
+    name: str, value: float, bounds: Mapping[str, float], *, infinite: bool = False
+) -> None:
     if isinstance(value, float) and math.isnan(value):
         raise ConfigError(f"config: {name} = nan: must be a number")
+    if isinstance(value, float) and math.isinf(value) and not infinite:
+        raise ConfigError(f"config: {name} = {value}: must be a finite number")
     tests = {
         "gt": (lambda v, b: v > b, "> {}"),
         "ge": (lambda v, b: v >= b, ">= {}"),
@@ -78,6 +107,8 @@ def _type_name(tp: Any) -> str:
         return "one of " + ", ".join(repr(a) for a in typing.get_args(tp))
     if typing.get_origin(tp) is tuple:
         element = typing.get_args(tp)[0]
+        if typing.get_origin(element) is tuple:
+            return "a list of [number, number] pairs"
         return f"a list of {({str: 'strings', int: 'integers', float: 'numbers'})[element]}"
     return {float: "a number", int: "an integer", bool: "true or false", str: "a string"}.get(
         tp, str(tp)
@@ -93,11 +124,17 @@ def _coerce(name: str, value: Any, tp: Any) -> Any:
             raise wrong
         return value
     if origin is tuple:
-        element = typing.get_args(tp)[0]
+        args = typing.get_args(tp)
         if not isinstance(value, list | tuple):
             raise wrong
+        if len(args) == 2 and args[1] is Ellipsis:  # tuple[X, ...]: any length
+            elements = [args[0]] * len(value)
+        elif len(value) == len(args):  # tuple[X, Y]: exactly these
+            elements = list(args)
+        else:
+            raise wrong
         try:
-            return tuple(_coerce(name, v, element) for v in value)
+            return tuple(_coerce(name, v, e) for v, e in zip(value, elements, strict=True))
         except ConfigError:
             raise wrong from None
     if tp is bool:
@@ -142,10 +179,23 @@ def config_from_mapping(mapping: Mapping[str, Any], cls: type, prefix: str = "")
             values[name] = config_from_mapping(raw, tp, prefix=full + ".")
             continue
         value = _coerce(full, raw, tp)
-        if isinstance(value, int | float) and not isinstance(value, bool):
-            _check_bounds(full, value, field.metadata.get("bounds", {}))
+        bounds = field.metadata.get("bounds", {})
+        infinite = field.metadata.get("infinite", False)
+        for number in _numbers(value):
+            _check_bounds(full, number, bounds, infinite=infinite)
         values[name] = value
     return cls(**values)
+
+
+def _numbers(value: Any) -> list[float]:
+    """The numbers in a value (a list's elements too), each checked against the bounds."""
+    if isinstance(value, bool):
+        return []
+    if isinstance(value, int | float):
+        return [value]
+    if isinstance(value, tuple):
+        return [n for v in value for n in _numbers(v)]
+    return []
 
 
 Override = str | tuple[str, Any]
@@ -184,6 +234,10 @@ def apply_overrides(mapping: Mapping[str, Any], overrides: Sequence[Override]) -
     return result
 
 
+def _plain(value: Any) -> Any:
+    return [_plain(v) for v in value] if isinstance(value, tuple | list) else value
+
+
 def config_to_mapping(config: Any) -> dict[str, Any]:
     """The config as plain TOML-compatible values (tuples become lists)."""
     out: dict[str, Any] = {}
@@ -191,10 +245,8 @@ def config_to_mapping(config: Any) -> dict[str, Any]:
         value = getattr(config, field.name)
         if dataclasses.is_dataclass(value):
             out[field.name] = config_to_mapping(value)
-        elif isinstance(value, tuple):
-            out[field.name] = list(value)
         else:
-            out[field.name] = value
+            out[field.name] = _plain(value)
     return out
 
 
@@ -225,3 +277,81 @@ def field_docs(cls: type) -> dict[str, str]:
 # What ``rfqd-rt run --resume`` may change: budgets, pacing and the runtime around the
 # algorithm. Every other key shapes the saved state (archive rules, model, controller,
 # zones...), so a checkpoint taken under another value of it is refused.
+
+
+def toml_value(value: Any) -> str:
+    """``value`` as an inline TOML value (the form ``config.toml`` writes it in)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int | float):
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, tuple | list):
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
+    raise TypeError(f"no TOML form for {value!r}")
+
+
+def _sections(cls: type) -> list[tuple[str, type]]:
+    hints = typing.get_type_hints(cls)
+    return [(f.name, hints[f.name]) for f in dataclasses.fields(cls)]
+
+
+def _section_doc(section: type) -> str:
+    return (section.__doc__ or "").strip().split("\n\n")[0].replace("\n", " ")
+
+
+def _default(field: dataclasses.Field[Any]) -> Any:
+    if field.default is not dataclasses.MISSING:
+        return field.default
+    return field.default_factory()  # type: ignore[misc]
+
+
+def annotated_toml(cls: type, header: Sequence[str] = ()) -> str:
+    """Every key of ``cls`` at its default with its one-line doc as a comment: what
+    ``rfqd-rt config --annotated`` prints and the shipped ``config.toml`` is."""
+    lines = [f"# {line}".rstrip() for line in header]
+    for name, section in _sections(cls):
+        lines += ["", f"[{name}]  # {_section_doc(section)}"]
+        for field in dataclasses.fields(section):
+            doc = field.metadata.get("doc", "")
+            lines.append(f"{field.name} = {toml_value(_default(field))}  # {doc}")
+    return "\n".join(lines).lstrip("\n") + "\n"
+
+
+def _allowed(field: dataclasses.Field[Any], tp: Any) -> str:
+    words = {"gt": ">", "ge": ">=", "lt": "<", "le": "<="}
+    bounds = field.metadata.get("bounds", {})
+    limits = " and ".join(f"{words[op]} {bound}" for op, bound in bounds.items())
+    kind = _type_name(tp)
+    return f"{kind}, {limits}" if limits else kind
+
+
+def reference_markdown(cls: type, intro: str, decisions: str) -> str:
+    """The configuration reference (``docs/configuration.md``): per section, every key with
+    its default, what it allows, what it means and the decision record behind it."""
+    lines = [intro.rstrip(), ""]
+    for name, section in _sections(cls):
+        lines += [f"## `[{name}]`", "", _section_doc(section), ""]
+        lines += ["| key | default | allowed | meaning |", "|---|---|---|---|"]
+        hints = typing.get_type_hints(section)
+        for field in dataclasses.fields(section):
+            doc = field.metadata.get("doc", "").replace("|", "\\|")
+            slug = field.metadata.get("decision")
+            if slug:
+                doc += f" ([why]({decisions}/{slug}.md))"
+            allowed = _allowed(field, hints[field.name]).replace("|", "\\|")
+            default = toml_value(_default(field)).replace("|", "\\|")
+            lines.append(f"| `{field.name}` | `{default}` | {allowed} | {doc} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def field_decisions(cls: type) -> dict[str, str]:
+    """``section.key`` -> the decision record slug, for the keys chosen by measurement."""
+    found: dict[str, str] = {}
+    for name, section in _sections(cls):
+        for field in dataclasses.fields(section):
+            if field.metadata.get("decision"):
+                found[f"{name}.{field.name}"] = field.metadata["decision"]
+    return found

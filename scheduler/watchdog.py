@@ -13,10 +13,9 @@ The rules, in order:
    must be the robot's, not the filter's, and rule 4 stops the robot if no frame is
    accepted for long; a tracking jump (the estimator restarted with the body's pose moved
    farther than ``estimator.jump_m``) stops: where the robot is is not known;
-1. a fall (tilt past ``robot.fall_tilt_rad``) stops; a body *tipping* (tilt above
-   ``watchdog.tip_min_tilt_rad`` and, at its current rate, past the fall limit within
-   ``watchdog.tip_horizon_s``; or, fast, above ``watchdog.tip_fast_tilt_rad`` and past it
-   within ``watchdog.tip_fast_horizon_s``) preempts an exploring controller, the robot stands, and
+1. a fall (tilt past ``robot.fall_tilt_rad``) stops; a body *tipping* (for some tier of
+   ``watchdog.tip_tiers``, tilt above its tilt and, at its current rate, past the fall
+   limit within its horizon) preempts an exploring controller, the robot stands, and
    that controller is never proposed again: a fall avoided rather than recorded (a
    recovery controller is an elite that was once executed whole: it is left to rule 1,
    and with a model recovery passes over the elites predicted to tip the robot from its
@@ -33,6 +32,7 @@ the robot too; the session handles it where the driver is called.
 from __future__ import annotations
 
 import enum
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -85,10 +85,7 @@ class Watchdog:
         mocap_stale_s: float,
         preempt_on_exploration_exit: bool,
         max_coast_s: float = 0.05,
-        tip_min_tilt_rad: float = 0.5,
-        tip_horizon_s: float = 0.4,
-        tip_fast_tilt_rad: float = 0.35,
-        tip_fast_horizon_s: float = 0.1,
+        tip_tiers: Sequence[tuple[float, float]] = ((0.5, 0.4), (0.35, 0.1)),
     ) -> None:
         if not 0.0 < exploration_radius_m < recovery_radius_m:
             raise ValueError(
@@ -101,14 +98,8 @@ class Watchdog:
         self.mocap_stale_s = mocap_stale_s
         self.preempt_on_exploration_exit = preempt_on_exploration_exit
         self.max_coast_s = max_coast_s
-        # Two tiers: a tilt rising towards the fall limit (0.5 rad, 0.4 s), and a tilt rising
-        # so fast (0.35 rad, 0.1 s: 6.5 rad/s or more) that waiting for 0.5 rad is too late: a
-        # 2-hour cell fell from a start caught at 0.53 rad; replayed from standing, 40 ms
-        # sooner (0.38 rad) it peaks at 0.56 rad (config key's doc; README, the watchdog).
-        self._tip_tiers = (
-            (tip_min_tilt_rad, tip_horizon_s),
-            (tip_fast_tilt_rad, tip_fast_horizon_s),
-        )
+        # (tilt above, horizon) per tier: docs/decisions/tip-tiers.md
+        self._tip_tiers = tuple((float(tilt), float(horizon)) for tilt, horizon in tip_tiers)
 
     @classmethod
     def from_config(
@@ -124,10 +115,7 @@ class Watchdog:
             mocap_stale_s=w.mocap_stale_s,
             preempt_on_exploration_exit=preempt_on_exploration_exit,
             max_coast_s=w.max_coast_s,
-            tip_min_tilt_rad=w.tip_min_tilt_rad,
-            tip_horizon_s=w.tip_horizon_s,
-            tip_fast_tilt_rad=w.tip_fast_tilt_rad,
-            tip_fast_horizon_s=w.tip_fast_horizon_s,
+            tip_tiers=w.tip_tiers,
         )
 
     @classmethod
@@ -140,7 +128,7 @@ class Watchdog:
     def tipping_horizon_s(self, tilt_rad: float, tilt_rate_rad_s: float) -> float | None:
         """The horizon (s) of the first tier that calls this tilt (rad) at this rate (rad/s)
         tipping: above the tier's tilt and, at its rate, past the fall limit within its
-        horizon; ``None`` if neither does (a tier with horizon 0 is off)."""
+        horizon; ``None`` if none does (a tier with horizon 0 is off)."""
         rising_rad_s = max(0.0, tilt_rate_rad_s)
         for min_tilt_rad, horizon_s in self._tip_tiers:
             reach_rad = tilt_rad + rising_rad_s * horizon_s

@@ -18,14 +18,12 @@ actions have been taken, or no controller can move without crossing a wall:
    ``navigation.learning`` is off), so the repertoire corrects itself for a damaged leg or
    another floor. A touch of a wall during the action counts as a collision; the trial goes
    on (the walls are solid in the simulation) unless ``navigation.stop_on_collision``. An
-   action that touched a wall is learned censored (``navigation.censor_collisions``,
-   :func:`rfqd_rt.rte.censored_outcome`), its measurement kept for picks from about where
-   it started (``navigation.blocked_radius_m``).
+   action that touched a wall is learned as ``navigation.collision_learning`` says (by
+   default censored, :func:`rfqd_rt.rte.censored_outcome`), its measurement kept for picks
+   from about where it started (``navigation.blocked_radius_m``).
 
 The daemon's tilt rules hold in a trial too (:class:`scheduler.watchdog.Watchdog`, judged on
-every control tick): a body *tipping* (tilt above ``watchdog.tip_min_tilt_rad`` and, at its
-rate, past ``robot.fall_tilt_rad`` within ``watchdog.tip_horizon_s``, or the fast tier's
-``watchdog.tip_fast_tilt_rad`` and ``watchdog.tip_fast_horizon_s``) stops the action, the
+every control tick): a body *tipping* (by a tier of ``watchdog.tip_tiers``) stops the action, the
 robot crouches for ``watchdog.tip_crouch_s`` and stands, and the trial goes on; that action
 is not learned, and neither its controller nor any within ``imagination.tip_ban_radius`` of
 its genotype is taken again in the trial (the daemon's ban). With
@@ -40,6 +38,8 @@ Each trial is recorded as a run of its own under ``<run>/navigation/<id>/trial-<
 per action; replayable with ``rfqd-rt replay``), next to ``results.csv`` and a PNG of the
 maze with every trial's path.
 """
+
+# Long module: a trial's world, its action loop and its ticks are one simulated session.
 
 from __future__ import annotations
 
@@ -59,16 +59,13 @@ import numpy as np
 
 from drivers.sim_mocap import SimulatedMocap
 from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
-from replay.checkpoint import read_checkpoint
 from replay.controller_paths import (
     PATH_POINTS,
     ControllerPaths,
     path_in_start_frame,
-    recorded_paths,
 )
 from replay.run_directory import RunDirectory
 from rfqd_rt import messages as msg
-from rfqd_rt.archive import UnstructuredArchive
 from rfqd_rt.config import (
     ExperimentConfig,
     apply_overrides,
@@ -92,6 +89,7 @@ from rfqd_rt.seeding import rng_for
 from rfqd_rt.task import arc_fitness
 from scheduler.estimator import KalmanPoseEstimator
 from scheduler.execution import execute_controller, hold_crouch
+from scheduler.navigation.repertoire import Repertoire, load_repertoire
 from scheduler.pose_tracking import PoseTracker
 from scheduler.recorder import RunRecorder
 from scheduler.runtime.bus import Bus
@@ -107,133 +105,6 @@ __all__ = [
     "navigate",
     "run_trial",
 ]
-
-
-@dataclass(frozen=True)
-class Repertoire:
-    """A run's final archive as controllers with outcomes (descriptor and turn)."""
-
-    genotypes: np.ndarray  # (n, 24)
-    descriptors: np.ndarray  # (n, 2): displacement in the start frame (m)
-    turns_rad: np.ndarray  # (n,)
-    source: str
-    # (n, k, 2) body paths in the start frame as the run recorded them, NaN rows where it
-    # did not (replay.controller_paths); None: not read (navigation.move_check = "line").
-    paths_m: np.ndarray | None = None
-    # (n,) the largest tilt of each controller's recorded completed executions (rad), NaN
-    # where none; None: not read (replay.controller_paths).
-    max_tilt_rad: np.ndarray | None = None
-
-    @classmethod
-    def from_archive(cls, archive: UnstructuredArchive, source: str) -> Repertoire:
-        if len(archive) == 0:
-            raise ValueError(f"{source}: the archive is empty: nothing to navigate with")
-        turns = archive.extras[:, 0] if archive.extra_dim else np.zeros(len(archive))
-        return cls(archive.genotypes.copy(), archive.descriptors.copy(), turns.copy(), source)
-
-    def __len__(self) -> int:
-        return len(self.genotypes)
-
-    def subset(self, n: int, rng: np.random.Generator) -> Repertoire:
-        """``n`` controllers drawn uniformly without replacement (to compare repertoires of
-        the same size)."""
-        if not 1 <= n <= len(self):
-            raise ValueError(
-                f"controllers = {n}: the repertoire has {len(self)} (need 1-{len(self)})"
-            )
-        keep = np.sort(rng.choice(len(self), size=n, replace=False))
-        paths, tilts = self.paths_m, self.max_tilt_rad
-        return Repertoire(self.genotypes[keep], self.descriptors[keep], self.turns_rad[keep],
-                          f"{self.source} ({n} of {len(self)})",
-                          None if paths is None else paths[keep],
-                          None if tilts is None else tilts[keep])  # fmt: skip
-
-    def with_recorded_paths(self, run_path: Path) -> tuple[Repertoire, ControllerPaths]:
-        """This repertoire with the body paths and largest tilts its run (or every robot of
-        its fleet) recorded, and what was found."""
-        recordings = [p for f in run_folders(Path(run_path))
-                      for p in RunDirectory.existing(f).segments()]  # fmt: skip
-        found = recorded_paths(recordings, self.genotypes)
-        return dataclasses.replace(
-            self, paths_m=found.paths_m, max_tilt_rad=found.max_tilt_rad
-        ), found
-
-    def near_tipping(self, max_tilt_rad: float) -> np.ndarray:
-        """(n,) bool: the controllers whose recorded tilt passed ``max_tilt_rad`` (none
-        when it is 0 or nothing was read; a controller never recorded is not)."""
-        if max_tilt_rad <= 0 or self.max_tilt_rad is None:
-            return np.zeros(len(self), dtype=bool)
-        return np.nan_to_num(self.max_tilt_rad, nan=0.0) > max_tilt_rad
-
-    def left_out(self, max_tilt_rad: float) -> np.ndarray:
-        """(n,) bool: the controllers a trial does not offer for ``max_tilt_rad``: those
-        :meth:`near_tipping`, unless that is all of them (then none)."""
-        near = self.near_tipping(max_tilt_rad)
-        return np.zeros_like(near) if near.all() else near
-
-    def outcomes(self) -> np.ndarray:
-        pairs = zip(self.descriptors, self.turns_rad, strict=True)
-        return np.stack([outcome_vector(d[0], d[1], t) for d, t in pairs])
-
-
-def _is_fleet(path: Path) -> bool:
-    from scheduler.fleet.launch import PLAN_FILE
-
-    return (Path(path) / PLAN_FILE).is_file()
-
-
-def run_folders(path: Path) -> list[Path]:
-    """The run folders behind a navigation's ``path``: each robot's for a fleet's folder
-    (``rfqd-rt fleet``), else the run's own."""
-    if not _is_fleet(path):
-        return [Path(path)]
-    from scheduler.fleet.launch import FleetPlan
-
-    return [Path(path) / robot for robot in FleetPlan.load(Path(path)).robot_names]
-
-
-def load_repertoire(path: Path) -> tuple[Repertoire, ExperimentConfig]:
-    """The archive of the run at ``path`` (from its checkpoint) and the run's config; for a
-    fleet's folder (``rfqd-rt fleet``), the fleet's repertoire (:func:`fleet_archive`)."""
-    if _is_fleet(path):
-        archive, config, name = fleet_archive(Path(path))
-        return Repertoire.from_archive(archive, f"fleet {name}"), config
-    archive, config, run_id = _run_archive(Path(path))
-    return Repertoire.from_archive(archive, run_id), config
-
-
-def _run_archive(path: Path) -> tuple[UnstructuredArchive, ExperimentConfig, str]:
-    directory = RunDirectory.existing(path)
-    config = directory.recorded_config()
-    checkpoint = read_checkpoint(directory.checkpoint_path, config)
-    return checkpoint.algorithm.archive, config, directory.run_id
-
-
-def fleet_archive(path: Path) -> tuple[UnstructuredArchive, ExperimentConfig, str]:
-    """A fleet's repertoire: every robot's archive (its last checkpoint) judged into one,
-    robot after robot, oldest entry first, by the archive's own rules, as the fleet's
-    learner rebuilds its shared archive when it restarts; with the first robot's config.
-
-    Raises:
-        FileNotFoundError: a robot of the fleet has no run folder or checkpoint.
-    """
-    from rfqd_rt.archive_mirror import ArchiveDelta
-    from rfqd_rt.qd import REAL_EXTRAS, make_archive
-    from scheduler.fleet.launch import FleetPlan
-    from scheduler.learner.core import judge_into
-
-    plan = FleetPlan.load(path)
-    merged: UnstructuredArchive | None = None
-    config: ExperimentConfig | None = None
-    for folder in run_folders(path):
-        archive, robot_config, _ = _run_archive(folder)
-        if merged is None:
-            merged, config = make_archive(robot_config, REAL_EXTRAS), robot_config
-        oldest_first = np.argsort(archive.ids, kind="stable")
-        judge_into(merged, ArchiveDelta.of_entries(archive, oldest_first))
-    assert merged is not None
-    assert config is not None
-    return merged, config, plan.name
 
 
 @dataclass
@@ -336,8 +207,8 @@ def run_trial(
                 await robot.set_torque(True)
                 await robot.stand()
                 await asyncio.wait_for(ready.wait(), timeout=2.0)
-                await _actions(config, maze, repertoire, gp, (grid, moves, clear), robot, world,
-                               estimator, clock, bus, result)  # fmt: skip
+                await _Trial(config, maze, repertoire, gp, _Grids(grid, moves, clear), robot,
+                             world, estimator, clock, bus, result).run()  # fmt: skip
             finally:
                 tracker.cancel()
                 if recorder is not None:
@@ -353,150 +224,220 @@ def run_trial(
     return result
 
 
-async def _actions(config, maze, repertoire, gp, grids, robot, world, estimator, clock, bus,  # type: ignore[no-untyped-def]
-                   result: TrialResult) -> None:  # fmt: skip
-    nav = config.navigation
-    grid, moves, clear = grids
-    started = clock.now_s()
+@dataclass(frozen=True)
+class _Grids:
+    """The maze's occupancy grids: planning, the moves allowed, the moves preferred."""
 
-    def pose_now() -> Pose2D:
-        return estimator.estimate(clock.now_s()).pose2d()
+    plan: OccupancyGrid  # walls grown by navigation.robot_radius_m
+    moves: OccupancyGrid  # by navigation.collision_radius_m
+    clear: OccupancyGrid | None  # by navigation.clearance_m (None: no preference)
 
-    blocked_starts: list[Pose2D | None] = []  # per GP observation: a censored one's start
-    # The paths moves are checked along (navigation.move_check): the run's (none read: all
-    # unknown, checked as lines), then each controller's as measured here once it has moved
-    # without touching a wall.
-    paths = None
-    if nav.move_check == "path":
-        paths = (
-            repertoire.paths_m.copy()
-            if repertoire.paths_m is not None
-            else np.full((len(repertoire), PATH_POINTS, 2), np.nan)
+
+@dataclass(frozen=True)
+class _Pick:
+    """An action's chosen controller and the predictions it was chosen on."""
+
+    choice: ActionChoice
+    predicted: np.ndarray  # (n, 4) outcomes, the walls met here taken into account
+    own: Callable[[], np.ndarray]  # the controllers' own predictions, no wall met here
+    source: str  # what chose it, for the record ("", ", mapped prior", ...)
+
+
+@dataclass
+class _Trial:
+    """One trial's world and its state: what every action reads and updates."""
+
+    config: ExperimentConfig
+    maze: Maze
+    repertoire: Repertoire
+    gp: RepertoireGP
+    grids: _Grids
+    robot: SimulatedQutee
+    world: QuteeSimulation
+    estimator: KalmanPoseEstimator
+    clock: LoopClock
+    bus: Bus
+    result: TrialResult
+    started_s: float = 0.0
+    blocked_starts: list[Pose2D | None] = field(default_factory=list)  # per GP observation
+    paths: np.ndarray | None = None  # the moves' paths (navigation.move_check = "path")
+    allowed: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    judge: Callable[[float], SafetyVerdict] | None = None
+
+    def __post_init__(self) -> None:
+        nav = self.config.navigation
+        self.started_s = self.clock.now_s()
+        # The paths moves are checked along: the run's (none read: all unknown, checked as
+        # lines), then each controller's as measured here once it has moved without a wall.
+        if nav.move_check == "path":
+            rep = self.repertoire
+            self.paths = (
+                rep.paths_m.copy()
+                if rep.paths_m is not None
+                else np.full((len(rep), PATH_POINTS, 2), np.nan)
+            )
+        # Not banned for tipping the robot: here, or near it in the run.
+        self.allowed = ~self.repertoire.left_out(nav.max_recorded_tilt_rad)
+        self.judge = functools.partial(
+            _tilt_verdict, Watchdog.tilt_rules(self.config), self.estimator
         )
-    # Not banned for tipping the robot: here, or near it in the run (navigation.
-    # max_recorded_tilt_rad).
-    allowed = ~repertoire.left_out(nav.max_recorded_tilt_rad)
-    judge = functools.partial(_tilt_verdict, Watchdog.tilt_rules(config), estimator)
 
-    for action in range(nav.max_actions + 1):
-        pose = pose_now()
-        result.distance_to_goal_m = math.dist((pose.x_m, pose.y_m), maze.goal)
-        result.time_s = clock.now_s() - started
+    def pose_now(self) -> Pose2D:
+        return self.estimator.estimate(self.clock.now_s()).pose2d()
+
+    async def run(self) -> None:
+        """Action after action until the trial ends (``result.stop_reason`` says why)."""
+        for action in range(self.config.navigation.max_actions + 1):
+            pose = self.pose_now()
+            if self._ended(action, pose):
+                return
+            waypoint = self._waypoint(pose)
+            if waypoint is None:
+                return
+            pick = self._pick(pose, waypoint)
+            if pick is None:
+                return
+            if await self._act(action, pose, waypoint, pick):
+                return
+
+    def _ended(self, action: int, pose: Pose2D) -> bool:
+        nav, result = self.config.navigation, self.result
+        result.distance_to_goal_m = math.dist((pose.x_m, pose.y_m), self.maze.goal)
+        result.time_s = self.clock.now_s() - self.started_s
         if result.distance_to_goal_m <= nav.goal_tolerance_m:
             result.success, result.stop_reason = True, "goal"
-            return
+            return True
         if action == nav.max_actions:
             result.stop_reason = f"{nav.max_actions} actions"
-            return
+            return True
+        return False
+
+    def _waypoint(self, pose: Pose2D) -> tuple[float, float] | None:
+        grid = self.grids.plan
         here = (
             (pose.x_m, pose.y_m)
             if grid.free(pose.x_m, pose.y_m)
             else grid.nearest_free(pose.x_m, pose.y_m)
         )
         try:
-            path = astar(grid, here, maze.goal)
+            path = astar(grid, here, self.maze.goal)
         except NoPathError as err:
-            result.stop_reason = f"no path: {err}"
-            return
-        waypoint = waypoint_along(path, nav.waypoint_distance_m)
+            self.result.stop_reason = f"no path: {err}"
+            return None
+        return waypoint_along(path, self.config.navigation.waypoint_distance_m)
 
-        def choose(
-            predicted: np.ndarray,
-            pose: Pose2D = pose,
-            waypoint: tuple[float, float] = waypoint,
-            allowed: np.ndarray = allowed,
-        ) -> ActionChoice | None:
-            return choose_action(
-                pose, predicted, waypoint, moves, displacement_var_m2=gp.displacement_var_m2(),
-                uncertainty_weight=nav.uncertainty_weight, clear_grid=clear, allowed=allowed,
-                paths_m=paths,
-            )  # fmt: skip
+    def _choose(
+        self, predicted: np.ndarray, pose: Pose2D, waypoint: tuple[float, float]
+    ) -> ActionChoice | None:
+        nav = self.config.navigation
+        return choose_action(
+            pose, predicted, waypoint, self.grids.moves,
+            displacement_var_m2=self.gp.displacement_var_m2(),
+            uncertainty_weight=nav.uncertainty_weight, clear_grid=self.grids.clear,
+            allowed=self.allowed, paths_m=self.paths,
+        )  # fmt: skip
 
+    def _pick(self, pose: Pose2D, waypoint: tuple[float, float]) -> _Pick | None:
+        gp, nav = self.gp, self.config.navigation
         # A censored action's wall is still there for a pick from about where it started.
         here_blocked = [
-            k for k, start in enumerate(blocked_starts)
+            k for k, start in enumerate(self.blocked_starts)
             if start is not None and _near(start, pose, nav.blocked_radius_m)
         ]  # fmt: skip
         predicted = gp.mean(here_blocked)
-        own = gp.mean  # the controllers' own predictions, with no wall met here
-        choice = choose(predicted)
-        mapped = ", mapped prior" if gp.uses_mapped_prior else ""  # what chose, for the record
+        own: Callable[[], np.ndarray] = gp.mean
+        choice = self._choose(predicted, pose, waypoint)
+        source = ", mapped prior" if gp.uses_mapped_prior else ""
         if choice is None and gp.uses_mapped_prior:
             # A map that shrinks every move can leave none that gets out of a wall's
             # collision band (a damaged trial stopped there, seed 0): ask the records.
             predicted = gp.mean_over_records(here_blocked)
             own = gp.mean_over_records
-            choice = choose(predicted)
-            mapped = ", records: the mapped prior had no clear move"
+            choice = self._choose(predicted, pose, waypoint)
+            source = ", records: the mapped prior had no clear move"
         if choice is None:
-            result.stop_reason = (
-                "no controller moves without crossing a wall" if allowed.any()
+            self.result.stop_reason = (
+                "no controller moves without crossing a wall" if self.allowed.any()
                 else "every controller is banned for tipping the robot (or near one that did)"
             )  # fmt: skip
-            return
-        ticks = _ActionTicks(bus, world, action, judge=judge)
-        genotype = repertoire.genotypes[choice.index]
+            return None
+        return _Pick(choice, predicted, own, source)
+
+    async def _act(
+        self, action: int, pose: Pose2D, waypoint: tuple[float, float], pick: _Pick
+    ) -> bool:
+        """Execute the pick, learn from it, record it; whether the trial ends there."""
+        config, result = self.config, self.result
+        assert self.judge is not None
+        ticks = _ActionTicks(self.bus, self.world, action, judge=self.judge)
+        index = pick.choice.index
+        genotype = self.repertoire.genotypes[index]
         first_frame = len(result.path_xy)
         trace = await execute_controller(
-            robot, PeriodicGaitController(genotype, config.controller), clock,
+            self.robot, PeriodicGaitController(genotype, config.controller), self.clock,
             control_hz=config.robot.control_hz, duration_s=config.controller.execution_s,
             on_tick=ticks, stop=ticks.stopped,
         )  # fmt: skip
         if ticks.tipped is not None and ticks.fall is None:
             result.tip_preemptions += 1
             # The daemon's ban (imagination.tip_ban_radius): its close relatives tip too.
-            allowed[choice.index] = False
-            allowed &= ~near_any(repertoire.genotypes, genotype[None, :],
-                                 config.imagination.tip_ban_radius)  # fmt: skip
-            ticks.fall = await _crouch_then_stand(robot, clock, config, judge)
-        end = pose_now()
+            self.allowed[index] = False
+            self.allowed &= ~near_any(self.repertoire.genotypes, genotype[None, :],
+                                      config.imagination.tip_ban_radius)  # fmt: skip
+            ticks.fall = await _crouch_then_stand(self.robot, self.clock, config, self.judge)
+        end = self.pose_now()
         moved = end.relative_to(pose)
-        guess = predicted[choice.index]
         learnable = ticks.fall is None and ticks.tipped is None
-        if paths is not None and learnable and not ticks.touched and trace.completed:
+        if self.paths is not None and learnable and not ticks.touched and trace.completed:
             measured_path = path_in_start_frame(
                 np.array(result.path_time_s[first_frame:]), np.array(result.path_xy[first_frame:]),
                 (pose.x_m, pose.y_m, pose.yaw_rad), trace.start_s, trace.end_s,
-                points=paths.shape[1],
+                points=self.paths.shape[1],
             )  # fmt: skip
             if measured_path is not None:
-                paths[choice.index] = measured_path
-        if nav.learning and learnable and (nav.learn_from_collisions or not ticks.touched):
-            doubted = ticks.touched and nav.collision_noise_var > 0
-            measured = outcome_vector(moved.x_m, moved.y_m, moved.yaw_rad)
-            censored = ticks.touched and nav.censor_collisions
-            # Censored against the controller's own prediction, not the one a wall met
-            # near here already shortened (what it would do with no wall in the way).
-            outcome = (censored_outcome(own()[choice.index], measured,
-                                        ticks.into_walls(pose.yaw_rad))
-                       if censored else measured)  # fmt: skip
-            gp.observe(choice.index, outcome,
-                       noise_var=nav.collision_noise_var if doubted else None,
-                       fits_prior=not ticks.touched,
-                       measured=measured if censored else None)  # fmt: skip
-            blocked_starts.append(pose if censored else None)
+                self.paths[index] = measured_path
+        if learnable:
+            self._learn(pick, ticks, pose, moved)
         result.actions += 1
         result.collisions += int(ticks.touched)
         result.action_ends_xy.append((end.x_m, end.y_m))
-        if ticks.fall is not None or (ticks.touched and nav.stop_on_collision):
-            result.distance_to_goal_m = math.dist((end.x_m, end.y_m), maze.goal)
-            result.time_s = clock.now_s() - started
+        if ticks.fall is not None or (ticks.touched and config.navigation.stop_on_collision):
+            result.distance_to_goal_m = math.dist((end.x_m, end.y_m), self.maze.goal)
+            result.time_s = self.clock.now_s() - self.started_s
             result.stop_reason = "collision" if ticks.fall is None else ticks.fall
             result.fell = ticks.fall is not None
-        bus.publish(msg.EpisodeMessage(
+        guess = pick.predicted[index]
+        self.bus.publish(msg.EpisodeMessage(
             index=action, mode="explore", reason=f"rte: waypoint ({waypoint[0]:+.2f}, "
-            f"{waypoint[1]:+.2f}){mapped}", outcome="completed" if trace.completed else "preempted",
-            genotype=genotype.tolist(),
-            start=msg.PoseMessage(x_m=pose.x_m, y_m=pose.y_m, yaw_rad=pose.yaw_rad),
-            end=msg.PoseMessage(x_m=end.x_m, y_m=end.y_m, yaw_rad=end.yaw_rad),
+            f"{waypoint[1]:+.2f}){pick.source}",
+            outcome="completed" if trace.completed else "preempted",
+            genotype=genotype.tolist(), start=msg.pose_message(pose), end=msg.pose_message(end),
             descriptor_m=(moved.x_m, moved.y_m),
             fitness=arc_fitness(moved.x_m, moved.y_m, moved.yaw_rad), verdict="not judged",
             predicted_descriptor_m=(float(guess[0]), float(guess[1])), start_s=trace.start_s,
             end_s=trace.end_s, missed_ticks=trace.missed_ticks,
             max_lateness_s=trace.max_lateness_s, model_version=0,
         ))  # fmt: skip
-        if result.stop_reason == "collision" or result.fell:
+        return result.stop_reason == "collision" or result.fell
+
+    def _learn(self, pick: _Pick, ticks: _ActionTicks, pose: Pose2D, moved: Pose2D) -> None:
+        """What the action teaches the GP (RTE), as navigation.collision_learning says."""
+        nav = self.config.navigation
+        if not nav.learning or (ticks.touched and nav.collision_learning == "ignored"):
             return
+        doubted = ticks.touched and nav.collision_noise_var > 0
+        measured = outcome_vector(moved.x_m, moved.y_m, moved.yaw_rad)
+        censored = ticks.touched and nav.collision_learning == "censored"
+        # Censored against the controller's own prediction, not the one a wall met near
+        # here already shortened (what it would do with no wall in the way).
+        index = pick.choice.index
+        outcome = (censored_outcome(pick.own()[index], measured, ticks.into_walls(pose.yaw_rad))
+                   if censored else measured)  # fmt: skip
+        self.gp.observe(index, outcome,
+                        noise_var=nav.collision_noise_var if doubted else None,
+                        fits_prior=not ticks.touched,
+                        measured=measured if censored else None)  # fmt: skip
+        self.blocked_starts.append(pose if censored else None)
 
 
 # A blocked action's measured outcome predicts its controller from within

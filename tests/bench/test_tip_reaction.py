@@ -1,4 +1,4 @@
-"""bench/tip_reaction.py: controllers stopped for tipping, run again from standing."""
+"""bench/diagnostics/tip_reaction.py: controllers stopped for tipping, run again from standing."""
 
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ def test_a_stopped_tip_a_fall_and_a_walk_are_told_apart() -> None:
     assert walk.peak_tilt_rad < 0.2
     off = dataclasses.replace(
         stand,
-        watchdog=dataclasses.replace(stand.watchdog, tip_horizon_s=0.0, tip_fast_horizon_s=0.0),
+        watchdog=dataclasses.replace(stand.watchdog, tip_tiers=()),
     )
     assert _outcome(tip.replay_one(off, np.array(FLIPPER))) == (False, True)  # no rule: it falls
     counted = tip.replay_from_standing(stand, [np.array(FLIPPER), np.array(FALLER)])
@@ -60,7 +60,7 @@ def _default_and_weaker(genotype: list[float], **weaker: float):  # type: ignore
 
 def test_the_default_rule_catches_in_time_a_tip_a_weaker_one_catches_too_late() -> None:
     # Without the fast tier (2026-12-21) it is caught by the other one at 0.5 rad: too late.
-    saved, late = _default_and_weaker(FAST_TIPPER, tip_fast_horizon_s=0.0)
+    saved, late = _default_and_weaker(FAST_TIPPER, tip_tiers=((0.5, 0.4),))
     assert _outcome(saved) == (True, False)
     assert saved.peak_tilt_rad < 0.8
     assert _outcome(late) == (True, True)  # caught, fell
@@ -70,7 +70,7 @@ def test_a_crouch_that_starts_at_the_watchdogs_call_saves_what_the_next_tick_los
     """The 0.4 s horizon was chosen (2026-12-18) because at 0.25 s LATE_TIPPER fell (1.10
     rad) when the crouch waited for the next control tick, 8 ms after the call; started at
     the call (the execution wakes on its stop), it peaks at 0.73 rad at 0.25 s."""
-    saved, shorter = _default_and_weaker(LATE_TIPPER, tip_horizon_s=0.25)
+    saved, shorter = _default_and_weaker(LATE_TIPPER, tip_tiers=((0.5, 0.25), (0.35, 0.1)))
     assert _outcome(saved) == (True, False)
     assert saved.peak_tilt_rad < 0.6
     assert _outcome(shorter) == (True, False)

@@ -13,14 +13,17 @@ from rfqd_rt.config import (
     ADDED_KEYS,
     ConfigError,
     ExperimentConfig,
+    annotated_config,
     config_from_mapping,
     config_to_mapping,
+    configuration_reference,
     dotted_keys,
     field_docs,
     parse_config,
     parse_recorded_config,
     resume_frozen_keys,
 )
+from rfqd_rt.config_schema import DOC_LIMIT, field_decisions
 from tests.helpers import DATA, ROOT
 
 SHIPPED = ROOT / "config.toml"
@@ -38,6 +41,66 @@ def test_shipped_config_lists_every_key_with_a_comment() -> None:
     for line in text.splitlines():
         if re.match(r"^\w+\s*=", line):
             assert "#" in line, f"no comment on: {line}"
+
+
+def test_the_shipped_config_is_the_generated_one() -> None:
+    """config.toml is `rfqd-rt config --annotated`: each key's doc is written once."""
+    assert SHIPPED.read_text(encoding="utf-8") == annotated_config()
+
+
+def test_the_configuration_reference_is_the_generated_one() -> None:
+    reference = ROOT / "docs" / "configuration.md"
+    assert reference.read_text(encoding="utf-8") == configuration_reference()
+
+
+def test_every_key_has_a_one_line_doc_and_its_decision_record_exists() -> None:
+    too_long = {k: len(d) for k, d in field_docs().items() if len(d) > DOC_LIMIT or not d}
+    assert too_long == {}
+    assert [k for k, d in field_docs().items() if "\n" in d or re.search(r"20\d\d-\d\d", d)] == []
+    missing = {
+        k: slug
+        for k, slug in field_decisions(ExperimentConfig).items()
+        if not (ROOT / "docs" / "decisions" / f"{slug}.md").is_file()
+    }
+    assert missing == {}
+
+
+@pytest.mark.parametrize(
+    ("old", "new"),
+    [
+        ("watchdog.tip_horizon_s=0.25", "watchdog.tip_tiers"),
+        ("navigation.censor_collisions=false", "navigation.collision_learning"),
+    ],
+)
+def test_a_replaced_key_is_refused_in_one_line_naming_its_replacement(old: str, new: str) -> None:
+    with pytest.raises(ConfigError, match=f"{old.split('=')[0]} was replaced by {new}"):
+        parse_config("", [old])
+
+
+def test_a_recorded_config_with_replaced_keys_reads_as_it_ran() -> None:
+    recorded = """
+[watchdog]
+tip_min_tilt_rad = 0.45
+tip_horizon_s = 0.25
+tip_fast_horizon_s = 0.0
+[navigation]
+learn_from_collisions = true
+censor_collisions = false
+"""
+    config = parse_recorded_config(recorded)
+    assert config.watchdog.tip_tiers == ((0.45, 0.25),)  # the fast tier was off
+    assert config.navigation.collision_learning == "observed"
+    ignored = parse_recorded_config("[navigation]\nlearn_from_collisions = false\n")
+    assert ignored.navigation.collision_learning == "ignored"
+    assert parse_recorded_config("").watchdog.tip_tiers == ExperimentConfig().watchdog.tip_tiers
+
+
+def test_infinity_is_refused_where_a_finite_number_is_meant() -> None:
+    with pytest.raises(ConfigError, match=r"controller.execution_s = inf: must be a finite number"):
+        parse_config("", ["controller.execution_s=inf"])
+    with pytest.raises(ConfigError, match="must be a finite number"):
+        parse_config("", ["watchdog.tip_tiers=[[0.5, inf]]"])
+    assert math.isinf(parse_config("", ["run.speed=inf"]).run.speed)
 
 
 def test_paper_values() -> None:

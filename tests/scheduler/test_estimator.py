@@ -156,10 +156,8 @@ def test_the_false_fall_fixture_gives_no_stop_and_an_honest_tilt() -> None:
         exploration_radius_m=50.0, recovery_radius_m=100.0,
         fall_tilt_rad=config.robot.fall_tilt_rad, mocap_stale_s=config.watchdog.mocap_stale_s,
         preempt_on_exploration_exit=True, max_coast_s=config.watchdog.max_coast_s,
-        tip_min_tilt_rad=config.watchdog.tip_min_tilt_rad,
-        tip_horizon_s=0.25,  # on, as tuned to catch the flipping controller of test_runtime
-        tip_fast_tilt_rad=config.watchdog.tip_fast_tilt_rad,
-        tip_fast_horizon_s=config.watchdog.tip_fast_horizon_s,
+        # the first tier's horizon as tuned to catch the flipping controller of test_runtime
+        tip_tiers=[(config.watchdog.tip_tiers[0][0], 0.25), *config.watchdog.tip_tiers[1:]],
     )  # fmt: skip
     worst = 0.0
     for f in frames:

@@ -183,7 +183,7 @@ def test_an_action_that_touched_a_wall_is_learned_only_if_asked(small_run: Path,
     def predictions_off_the_record(learn: bool) -> list[float]:
         """Per action, how far the GP's prediction was from the controller's record (m)."""
         record = RunDirectory.at(tmp_path / f"learn-{learn}")
-        learning = f"navigation.learn_from_collisions={str(learn).lower()}"
+        learning = f"navigation.collision_learning={'censored' if learn else 'ignored'}"
         config = parse_config("", [*common, learning])
         result = run_trial(config, box, repertoire, trial=0, record_in=record)
         assert result.collisions == result.actions == 4
@@ -261,7 +261,7 @@ def test_when_the_mapped_prior_has_no_clear_move_the_records_are_asked(
 def test_a_censored_collision_is_learned_nearer_its_prediction(
     small_run: Path, tmp_path, monkeypatch
 ) -> None:
-    # censored_outcome itself is tested in test_rte: here, that navigation.censor_collisions
+    # censored_outcome itself is tested in test_rte: here, that navigation.collision_learning
     # reaches the learning of a trial whose every action touches a wall, and that what is
     # learned is the measured move pulled towards the prediction, never away from it.
     from rfqd_rt.rte import RepertoireGP
@@ -281,7 +281,7 @@ def test_a_censored_collision_is_learned_nearer_its_prediction(
         """Per action: (predicted, measured, learned) displacements."""
         learned.clear()
         record = RunDirectory.at(tmp_path / f"censor-{censor}")
-        censoring = f"navigation.censor_collisions={str(censor).lower()}"
+        censoring = f"navigation.collision_learning={'censored' if censor else 'observed'}"
         # No blocked memory: each action's recorded prediction is then its controller's
         # own, the one it is censored against.
         config = parse_config("", [*box_trial_overrides(4), censoring,
@@ -333,7 +333,7 @@ def test_a_tipping_action_is_stopped_and_its_controller_banned(small_run: Path, 
     # learned, and its controller is not taken again.
     repertoire, _ = load_repertoire(small_run)
     assert len(repertoire) == 3
-    tipping = ["watchdog.tip_min_tilt_rad=0.001", "watchdog.tip_horizon_s=100"]
+    tipping = ["watchdog.tip_tiers=[[0.001, 100], [0.35, 0.1]]"]
     record = RunDirectory.at(tmp_path / "tip")
     config = parse_config("", [*box_trial_overrides(3), *tipping, "imagination.tip_ban_radius=0"])
     result = run_trial(config, box_maze(1.5), repertoire, trial=0, record_in=record)

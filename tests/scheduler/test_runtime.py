@@ -222,8 +222,7 @@ def test_a_real_fall_stops_the_robot_and_ends_the_run() -> None:
     # Without the tipping rule (both tiers' horizons 0): the fall itself is tested here.
     config = parse_config(
         "",
-        ["run.variant=random", "run.evaluations=3", "watchdog.tip_horizon_s=0",
-         "watchdog.tip_fast_horizon_s=0"],
+        ["run.variant=random", "run.evaluations=3", "watchdog.tip_tiers=[]"],
     )  # fmt: skip
     truth: list[tuple[float, float]] = []
 
@@ -267,7 +266,12 @@ def test_a_real_fall_stops_the_robot_and_ends_the_run() -> None:
 
 def test_a_controller_that_would_flip_the_robot_is_preempted_before_the_fall() -> None:
     config = parse_config(
-        "", ["run.variant=random", "run.evaluations=3", "watchdog.tip_horizon_s=0.25"]
+        "",
+        [
+            "run.variant=random",
+            "run.evaluations=3",
+            "watchdog.tip_tiers=[[0.5, 0.25], [0.35, 0.1]]",
+        ],
     )
     truth: list[float] = []
 
@@ -304,7 +308,7 @@ def test_a_controller_that_would_flip_the_robot_is_preempted_before_the_fall() -
     assert 1 <= statuses[-1].tip_preemptions <= len(tipping)  # the last may follow it
     assert statuses[-1].falls == 0
     # Each tipping controller is discarded: never proposed again (else the BSP, with the
-    # controller unjudged, picks it again and again: bench/soak.py saw 1,990 in a row).
+    # controller unjudged, picks it again and again: bench/reliability/soak.py saw 1,990 in a row).
     assert len(discarded) == len(tipping)
     assert summary.evaluations == 0
 
@@ -328,7 +332,7 @@ class _CommandLog(SimulatedQutee):
 @pytest.mark.parametrize("crouch_s", [0.5, 0.0])
 def test_after_a_tipping_preemption_the_robot_crouches_then_stands(crouch_s: float) -> None:
     """The controller a 2-hour run fell from, 0.2 s after the watchdog stopped it, standing at
-    once (bench/tip_reaction.py): the crouch catches it."""
+    once (bench/diagnostics/tip_reaction.py): the crouch catches it."""
     config = parse_config(
         "", ["run.variant=random", "run.evaluations=1", f"watchdog.tip_crouch_s={crouch_s}", JUMP]
     )
@@ -375,7 +379,7 @@ def test_after_a_tipping_preemption_the_robot_crouches_then_stands(crouch_s: flo
 
 def test_a_stop_between_two_ticks_ends_the_execution_at_once() -> None:
     """The crouch after a tipping stop must not wait for the next control tick: 8 ms of it
-    let bench/tip_reaction.py's LATE_TIPPER fall (tests/bench/test_tip_reaction.py)."""
+    let bench/diagnostics/tip_reaction.py's LATE_TIPPER fall (tests/bench/test_tip_reaction.py)."""
     from rfqd_rt.controller import PeriodicGaitController
     from scheduler.execution import execute_controller
 

@@ -75,7 +75,7 @@ def test_radii_are_checked() -> None:
 def test_a_body_tipping_towards_a_fall_is_preempted_while_exploring(
     tilt: float, rate: float, action: SafetyAction
 ) -> None:
-    w = dog(fall_tilt_rad=1.0, tip_min_tilt_rad=0.5, tip_horizon_s=0.25, tip_fast_horizon_s=0.0)
+    w = dog(fall_tilt_rad=1.0, tip_tiers=[(0.5, 0.25)])
     verdict = w.judge_state(
         distance_from_centre_m=0.1, tilt_rad=tilt, exploring=True, tilt_rate_rad_s=rate
     )
@@ -100,8 +100,7 @@ def test_a_body_tipping_towards_a_fall_is_preempted_while_exploring(
 def test_a_tilt_rising_fast_is_tipping_before_the_slow_tiers_tilt(
     tilt: float, rate: float, action: SafetyAction, horizon_s: float | None
 ) -> None:
-    w = dog(fall_tilt_rad=1.0, tip_min_tilt_rad=0.5, tip_horizon_s=0.25,
-            tip_fast_tilt_rad=0.4, tip_fast_horizon_s=0.1)  # fmt: skip
+    w = dog(fall_tilt_rad=1.0, tip_tiers=[(0.5, 0.25), (0.4, 0.1)])
     verdict = w.judge_state(
         distance_from_centre_m=0.1, tilt_rad=tilt, exploring=True, tilt_rate_rad_s=rate
     )
@@ -110,11 +109,9 @@ def test_a_tilt_rising_fast_is_tipping_before_the_slow_tiers_tilt(
     if horizon_s is not None:
         assert verdict.detail.endswith(f"within {horizon_s} s")  # which tier, in words
     # Each tier's horizon 0 turns that tier off, and only that one.
-    fast_off = dog(fall_tilt_rad=1.0, tip_min_tilt_rad=0.5, tip_horizon_s=0.25,
-                   tip_fast_tilt_rad=0.4, tip_fast_horizon_s=0.0)  # fmt: skip
+    fast_off = dog(fall_tilt_rad=1.0, tip_tiers=[(0.5, 0.25)])
     assert (fast_off.tipping_horizon_s(tilt, rate) is None) is (horizon_s != 0.25)
-    slow_off = dog(fall_tilt_rad=1.0, tip_min_tilt_rad=0.5, tip_horizon_s=0.0,
-                   tip_fast_tilt_rad=0.4, tip_fast_horizon_s=0.1)  # fmt: skip
+    slow_off = dog(fall_tilt_rad=1.0, tip_tiers=[(0.4, 0.1)])
     assert slow_off.tipping_horizon_s(tilt, rate) == (0.1 if horizon_s == 0.1 else None)
 
 
