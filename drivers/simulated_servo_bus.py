@@ -135,10 +135,6 @@ class SimulatedServoBus:
         with self._lock:
             self._faults[servo_id] = _Injected(fault, times, delay_s, error)
 
-    def clear_faults(self) -> None:
-        with self._lock:
-            self._faults.clear()
-
     def set_hardware_error(self, servo_id: int, bits: int) -> None:
         """Set the servo's Hardware Error Status (e.g. 0x20 overload): its answers alert."""
         with self._lock:

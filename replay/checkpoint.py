@@ -17,9 +17,10 @@ Every execution appends a few tens of kilobytes and rewrites a state file the si
 archives, instead of rewriting a buffer of up to 140 MB. Nothing is pickled: tensors,
 JSON and raw float64. A checkpoint that is truncated, damaged, of another format, or taken
 under a configuration that differs in a key the state depends on is refused with a one-line
-:class:`CheckpointError`, and reading never modifies the run directory. (~410 lines: writing
-and reading one format.)
+:class:`CheckpointError`, and reading never modifies the run directory.
 """
+
+# Long module: writing and reading one format, side by side.
 
 from __future__ import annotations
 

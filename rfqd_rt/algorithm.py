@@ -47,10 +47,9 @@ model (``recovery.avoid_tipping``), recovery first asks it which
 of the elites it may pick it predicts would tip the robot from its state (a predicted tilt
 within ``imagination.tip_margin_rad`` of ``robot.fall_tilt_rad``, the BSP's test) and
 passes those over: an elite was once executed whole, but from another state.
-
-(~470 lines: the six variants' ask/tell over one archive; the model side is
-:mod:`rfqd_rt.learning`.)
 """
+
+# Long module: the six variants' ask/tell over one archive, read as one decision.
 
 from __future__ import annotations
 

@@ -25,9 +25,9 @@ Positions (``index``) are rows of the array views and change when an entry is re
 changes while it lives, kept across :meth:`update`, and ``extra_dim`` numbers of payload
 (``extras``) that travel with it but take no part in the rules (RF-QD keeps each elite's
 heading change there; the imagined archive its disagreement too).
-
-(~450 lines: the storage and the rules above are one invariant, kept together.)
 """
+
+# Long module: the storage and the archive's rules are one invariant, kept together.
 
 from __future__ import annotations
 
@@ -258,11 +258,6 @@ class UnstructuredArchive:
 
     def _row(self, i: int) -> dict[str, Any]:
         return {name: column[i].copy() for name, column in self._columns.items()}
-
-    def _new_id(self) -> int:
-        entry_id = self._next_id
-        self._next_id += 1
-        return entry_id
 
     def _squared_distances(self, descriptor: np.ndarray) -> np.ndarray:
         diff = self._descriptors[: self._size] - descriptor

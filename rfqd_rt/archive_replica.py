@@ -5,10 +5,10 @@ two things of it: the elites' genotypes, to re-predict them on every new model, 
 descriptors, to rank imagined candidates by novelty. So after every judged execution the
 daemon sends an :class:`ArchiveDelta` (:class:`ArchiveDeltaTracker` computes it: the ids
 that left and the entries that are new or changed), and the learner applies it to its
-:class:`ArchiveMirror`. Each delta carries the archive's size afterwards, which the mirror
+:class:`ArchiveReplica`. Each delta carries the archive's size afterwards, which the replica
 checks, so a lost or reordered delta is noticed rather than silently diverging.
 
-The mirror orders its entries by id (their age), which is deterministic whatever order
+The replica orders its entries by id (their age), which is deterministic whatever order
 the deltas' entries come in.
 """
 
@@ -20,11 +20,11 @@ import numpy as np
 
 from rfqd_rt.archive import UnstructuredArchive, knn_novelty
 
-__all__ = ["ArchiveDelta", "ArchiveDeltaTracker", "ArchiveMirror", "MirrorError"]
+__all__ = ["ArchiveDelta", "ArchiveDeltaTracker", "ArchiveReplica", "ReplicaError"]
 
 
-class MirrorError(ValueError):
-    """A delta that does not fit the mirror (lost or out of order): re-sync needed."""
+class ReplicaError(ValueError):
+    """A delta that does not fit the replica (lost or out of order): re-sync needed."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -60,7 +60,7 @@ class ArchiveDeltaTracker:
         self._sent: dict[int, tuple[float, bytes]] = {}
 
     def full(self, archive: UnstructuredArchive) -> ArchiveDelta:
-        """Every entry (a re-sync): the learner's mirror starts from this."""
+        """Every entry (a re-sync): the learner's replica starts from this."""
         self._sent = self._signatures(archive)
         return ArchiveDelta.of_entries(archive, np.arange(len(archive)))
 
@@ -87,7 +87,7 @@ class ArchiveDeltaTracker:
         }
 
 
-class ArchiveMirror:
+class ArchiveReplica:
     """The learner's copy of the real archive (module docstring); ``k`` for novelty."""
 
     def __init__(self, *, genotype_dim: int, descriptor_dim: int, extra_dim: int, k: int) -> None:
@@ -97,8 +97,8 @@ class ArchiveMirror:
         self._arrays: tuple[np.ndarray, ...] | None = None
 
     @classmethod
-    def like(cls, archive: UnstructuredArchive) -> ArchiveMirror:
-        """An empty mirror for archives shaped like ``archive``."""
+    def like(cls, archive: UnstructuredArchive) -> ArchiveReplica:
+        """An empty replica for archives shaped like ``archive``."""
         return cls(
             genotype_dim=archive.genotype_dim, descriptor_dim=archive.descriptor_dim,
             extra_dim=archive.extra_dim, k=archive.k,
@@ -112,13 +112,13 @@ class ArchiveMirror:
         self._arrays = None
 
     def apply(self, delta: ArchiveDelta) -> None:
-        """Apply ``delta``; raises :class:`MirrorError` (and changes nothing) if it does not
+        """Apply ``delta``; raises :class:`ReplicaError` (and changes nothing) if it does not
         fit: an id to remove that is not here, or the wrong size afterwards."""
         missing = [int(i) for i in delta.removed_ids if int(i) not in self._entries]
         upserted = {int(i) for i in delta.ids}
         size = len(self._entries.keys() - set(delta.removed_ids.tolist()) | upserted)
         if missing or size != delta.size:
-            raise MirrorError(
+            raise ReplicaError(
                 f"archive delta does not fit the learner's copy (missing ids {missing[:5]}, "
                 f"size {size} after it, the daemon's is {delta.size}): re-sync needed"
             )
@@ -167,5 +167,5 @@ class ArchiveMirror:
         return self._columns()[4]
 
     def novelty(self, descriptors: np.ndarray) -> np.ndarray:
-        """As :meth:`UnstructuredArchive.novelty`, against the mirrored elites."""
+        """As :meth:`UnstructuredArchive.novelty`, against the replica's elites."""
         return knn_novelty(self.descriptors, np.asarray(descriptors, dtype=np.float64), self.k)

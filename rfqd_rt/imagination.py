@@ -19,20 +19,14 @@ no longer offered as candidates: the BSP picks among what the robot has not trie
 
 A genotype the watchdog stopped for tipping the robot is marked *tipped*
 (:meth:`ImaginedQD.mark_tipped`): no genotype within ``tip_ban_radius`` of it (Euclidean,
-genes in [0, 1]) is offered or kept in the imagined archive any more. The model had
-predicted it safe, and it predicts its close relatives safe too: in a concurrent RF-QD run
-at compute scale 2.95 with the tipping rule on (225 executions, 74 preempted as tipping),
-76 % of the picks within 0.2 of an earlier tipper tipped too, against 24 % of the others
-(``bench/tip_rule.py --neighbours``).
-
-Picks of a run that tips often land just outside that ball (seed 3's 2-hour cell: 454
-tipping stops, 17 of 1615 picks within 0.2 of an earlier tipper): ``tip_risk_share``
-(off by default) offers no candidate whose ``tip_risk_neighbours`` nearest executed
-genotypes hold that share of tippers or more (:func:`tip_risk`). Replayed on the four
-2-hour concurrent cells (k = 10, share 0.5), the picks it would have withheld tipped 49-70 %
-of the time, against 6-28 % for all picks; it would have withheld 3-25 % of them, more
-where tipping was common.
+genes in [0, 1]) is offered or kept in the imagined archive any more: the model had
+predicted it safe, and it predicts its close relatives safe too (docs/decisions/tip-ban.md).
+With ``tip_risk_share`` no candidate is offered whose ``tip_risk_neighbours`` nearest
+executed genotypes hold that share of tippers or more (:func:`tip_risk`; off,
+docs/decisions/tip-risk.md).
 """
+
+# Long module: the imagined archive's slices, bans and risk memo share one state.
 
 from __future__ import annotations
 

@@ -4,7 +4,7 @@
 the probabilistic ensemble, the imagined archive, and the behaviour selection policy over
 the imagined candidates. It reads the real archive through an :class:`ArchiveView`: the
 real archive itself when everything runs in one process (``RFQD.ask`` in tests and
-benches), the learner node's :class:`~rfqd_rt.archive_mirror.ArchiveMirror` otherwise.
+benches), the learner node's :class:`~rfqd_rt.archive_replica.ArchiveReplica` otherwise.
 The real side (archive, recovery, counters) is :class:`rfqd_rt.algorithm.RFQD`.
 
 A retraining is a pure job (:func:`run_training_job`): the weights to start from, the

@@ -28,17 +28,14 @@ spread (RMS distance to that mean) of the members' final positions. Asked for
 (``predictive=True``: the BSP's shortlist), a rollout also gives the *predictive* spread of
 the end point, ``sqrt(disagreement^2 + a^2)`` with ``a^2`` the members' mean of the
 per-step variances they predict for (dx, dy), summed over the steps (moment matching, the
-steps' noise taken as independent). Why: the disagreement alone leaves out the noise the
-model knows it cannot predict. Measured offline (two sets of 300 executions of MAP-Elites
-offspring on the simulated Qutee, the last 60 held out; ``bench/model_accuracy.py
---diagnose``): median error / disagreement 1.90 and 1.81, error / predictive spread 1.40
-and 1.30 (on the 15 most novel predictions: 2.11 and 2.13 against 1.75 and 1.73). PETS's
-sampling propagation (8 particles per member) calibrates as well (1.30) at 8 times the
-cost, and its mean is no more accurate.
+steps' noise taken as independent): the disagreement alone leaves out the noise the model
+knows it cannot predict (measured: results/2026-12-24-model-accuracy-offline.md).
 
 Weights (with normaliser and optimiser state) save to and load from ``safetensors`` bytes:
-no pickle anywhere. (~480 lines: network, wrapper and trainer, each small.)
+no pickle anywhere.
 """
+
+# Long module: the network, the normalising wrapper and the trainer, each small, side by side.
 
 from __future__ import annotations
 
@@ -46,7 +43,7 @@ import itertools
 import json
 import math
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -159,6 +156,18 @@ def _nll(mean: torch.Tensor, logvar: torch.Tensor, target: torch.Tensor) -> torc
     return 0.5 * ((mean - target) ** 2 * torch.exp(-logvar) + logvar).mean()
 
 
+@dataclass(frozen=True)
+class _TrainingSet:
+    """One retraining's normalised rows: all of them, the training indices, the holdout's."""
+
+    x: torch.Tensor
+    y: torch.Tensor
+    train: np.ndarray
+    epoch_rows: int
+    x_hold: torch.Tensor
+    y_hold: torch.Tensor
+
+
 class ProbabilisticEnsemble:
     """The dynamics model of RF-QD: train on transitions, roll controllers out in imagination."""
 
@@ -252,6 +261,44 @@ class ProbabilisticEnsemble:
         if n < 2:
             raise ValueError(f"train: {n} transitions, need at least 2")
         c = self.config
+        data = self._training_set(transitions, rng)
+        best_mse, nll_before = self._holdout_scores(data)
+        best_nll = nll_before
+        best_state = self._weights_copy()
+        epochs_of = self._epochs(data, self._bootstrap(data, rng))
+        stale = epochs = 0
+        train_nll = math.nan
+        for epoch_nll in itertools.islice(epochs_of, c.max_epochs):
+            epochs, train_nll = epochs + 1, epoch_nll
+            mse, nll = self._holdout_scores(data)
+            if on_epoch is not None:
+                on_epoch(epochs, nll)
+            # Early stop on holdout NLL (what is trained): selecting on MSE let the variance
+            # heads overfit small buffers (holdout NLL rose while MSE fell).
+            if nll < best_nll - 1e-3 * max(1.0, abs(best_nll)):
+                best_mse, best_nll, best_state, stale = mse, nll, self._weights_copy(), 0
+            else:
+                stale += 1
+                if stale >= c.patience:
+                    break
+        self.net.load_state_dict(best_state)
+        self.version += 1
+        self.trained_on = n
+        return TrainReport(
+            transitions=n,
+            epochs=epochs,
+            train_nll=train_nll,
+            holdout_mse=best_mse,
+            holdout_nll=best_nll,
+            holdout_nll_before=nll_before,
+            duration_s=time.perf_counter() - start,
+        )
+
+    def _training_set(self, transitions: Transitions, rng: np.random.Generator) -> _TrainingSet:
+        """The normalised inputs and targets of ``transitions`` and their images, split into
+        training and holdout rows; refits the normalisation."""
+        c = self.config
+        n = len(transitions)
         inputs = self._inputs(transitions)
         targets = model_targets(transitions.states, transitions.next_states)
         order = rng.permutation(n)
@@ -280,36 +327,50 @@ class ProbabilisticEnsemble:
         self._out_std = self._tensor(np.maximum(targets[train].std(axis=0), 1e-6))
         x = self.normalize_inputs(self._tensor(inputs))
         y = self.normalize_outputs(self._tensor(targets))
-        x_hold, y_hold = x[hold].expand(self.members, -1, -1), y[hold].expand(self.members, -1, -1)
+        return _TrainingSet(
+            x=x, y=y, train=train, epoch_rows=epoch_rows,
+            x_hold=x[hold].expand(self.members, -1, -1),
+            y_hold=y[hold].expand(self.members, -1, -1),
+        )  # fmt: skip
 
-        def holdout_scores() -> tuple[float, float]:
-            with torch.inference_mode():
-                mean, logvar = self.net(x_hold)
-                return float(((mean - y_hold) ** 2).mean()), float(_nll(mean, logvar, y_hold))
+    def _holdout_scores(self, data: _TrainingSet) -> tuple[float, float]:
+        """(MSE, NLL) of the ensemble on the holdout rows."""
+        with torch.inference_mode():
+            mean, logvar = self.net(data.x_hold)
+            return float(((mean - data.y_hold) ** 2).mean()), float(_nll(mean, logvar, data.y_hold))
 
-        best_mse, nll_before = holdout_scores()
-        best_nll = nll_before
-        best_state = {k: v.detach().clone() for k, v in self.net.state_dict().items()}
+    def _weights_copy(self) -> dict[str, torch.Tensor]:
+        return {k: v.detach().clone() for k, v in self.net.state_dict().items()}
+
+    def _bootstrap(
+        self, data: _TrainingSet, rng: np.random.Generator
+    ) -> tuple[torch.Tensor, torch.Generator]:
+        """Each member's bootstrap resample (members, n train) and the epochs' shuffle stream."""
         bootstrap = torch.as_tensor(
-            rng.integers(0, len(train), size=(self.members, len(train))), device=self.device
+            rng.integers(0, len(data.train), size=(self.members, len(data.train))),
+            device=self.device,
         )
-        train_index = torch.as_tensor(train, device=self.device)
-        member = torch.arange(self.members, device=self.device)[:, None]
         shuffles = torch.Generator(device=self.device).manual_seed(int(rng.integers(2**62)))
-        stale = 0
-        epochs = 0
-        train_nll = math.nan
-        batch = min(c.batch_size, epoch_rows)
-        for _ in range(c.max_epochs):
-            epochs += 1
+        return bootstrap, shuffles
+
+    def _epochs(
+        self, data: _TrainingSet, resample: tuple[torch.Tensor, torch.Generator]
+    ) -> Iterator[float]:
+        """Train one epoch per step, over each member's bootstrap of the training rows
+        (``epoch_rows`` of them, shuffled afresh); yields the epoch's mean training NLL."""
+        bootstrap, shuffles = resample
+        train_index = torch.as_tensor(data.train, device=self.device)
+        member = torch.arange(self.members, device=self.device)[:, None]
+        batch = min(self.config.batch_size, data.epoch_rows)
+        while True:
             keys = torch.rand(bootstrap.shape, generator=shuffles, device=self.device)
-            shuffled = bootstrap[member, torch.argsort(keys, dim=1)[:, :epoch_rows]]
+            shuffled = bootstrap[member, torch.argsort(keys, dim=1)[:, : data.epoch_rows]]
             total = 0.0
             steps = 0
-            for lo in range(0, epoch_rows, batch):
+            for lo in range(0, data.epoch_rows, batch):
                 rows = train_index[shuffled[:, lo : lo + batch]]  # (members, b)
-                mean, logvar = self.net(x[rows])
-                loss = _nll(mean, logvar, y[rows])
+                mean, logvar = self.net(data.x[rows])
+                loss = _nll(mean, logvar, data.y[rows])
                 loss_total = (
                     loss
                     + 0.01 * (self.net.max_logvar.sum() - self.net.min_logvar.sum()) / OUTPUT_DIM
@@ -319,32 +380,7 @@ class ProbabilisticEnsemble:
                 self.optimizer.step()
                 total += loss.item()
                 steps += 1
-            train_nll = total / steps
-            mse, nll = holdout_scores()
-            if on_epoch is not None:
-                on_epoch(epochs, nll)
-            # Early stop on holdout NLL (what is trained): selecting on MSE let the variance
-            # heads overfit small buffers (holdout NLL rose while MSE fell).
-            if nll < best_nll - 1e-3 * max(1.0, abs(best_nll)):
-                best_mse, best_nll = mse, nll
-                best_state = {k: v.detach().clone() for k, v in self.net.state_dict().items()}
-                stale = 0
-            else:
-                stale += 1
-                if stale >= c.patience:
-                    break
-        self.net.load_state_dict(best_state)
-        self.version += 1
-        self.trained_on = n
-        return TrainReport(
-            transitions=n,
-            epochs=epochs,
-            train_nll=train_nll,
-            holdout_mse=best_mse,
-            holdout_nll=best_nll,
-            holdout_nll_before=nll_before,
-            duration_s=time.perf_counter() - start,
-        )
+            yield total / steps
 
     # -- imagination ---------------------------------------------------------------------------
 

@@ -1,89 +1,26 @@
 """Reset-free Trial-and-Error: the repertoire corrected by what the robot does (pure).
 
-Each archive entry is a controller with a recorded outcome: the displacement ``(dx, dy)``
-in the frame of its start pose (its descriptor) and its heading change, kept as
-``(cos, sin)`` so that angles average correctly. :class:`RepertoireGP` holds one Gaussian
-process per output over the archive's descriptors whose prior mean is each controller's
-recorded outcome: with nothing observed, the prediction *is* the archive. Each executed
-action adds its observed outcome at that controller's descriptor, and the posterior mean
-moves every controller nearby towards what was seen (a damaged leg, another floor).
+:class:`RepertoireGP` holds one Gaussian process per output (dx, dy, cos and sin of the
+turn) over the archive's descriptors, whose prior mean is each controller's recorded
+outcome: with nothing observed the prediction *is* the archive; each executed action moves
+the controllers near it towards what was seen. An exact GP in numpy (Cholesky,
+squared-exponential kernel with the fixed hyper-parameters of ``[navigation]``), as in the
+RTE paper: a few hundred observations over a few hundred descriptors.
 
-An exact GP in numpy (Cholesky, squared-exponential kernel), not scikit-learn: at most a
-few hundred observations (one per action) over a few hundred descriptors, where the exact
-solve takes well under a millisecond, the prior mean is per-point (the archive), and the
-kernel stays fixed (``[navigation]`` gives length scale, signal and noise variances) rather
-than refitted, as in the RTE paper. scikit-learn would be a new dependency for a 3-line solve.
-
-:func:`choose_action` picks the controller whose predicted end point, applied from the
-robot's pose, lands nearest the next waypoint without its move crossing a wall (the straight
-line to that end point, or with ``paths_m`` the controller's recorded body path brought to
-it by :func:`path_to_end`: ``navigation.move_check``),
-the distance optionally counted with the GP's uncertainty about that end point: the root
-of the expected squared distance, ``sqrt(d^2 + w (var_dx + var_dy))``. The idea: with
-``w = 0`` (the RTE paper) a larger repertoire offers more controllers whose *recorded*
-outcome happens to land on the waypoint, and the best-looking one is the most likely to be
-wrong; with ``w = 1`` a controller the robot has just been seen to do (posterior variance
-near the noise) beats an untried one whose record lands a few centimetres closer. Measured
-(``bench/navigation.py --weights 0 1 --sizes 30``, a 200-evaluation RF-QD archive of 88
-controllers, the three shipped mazes, 5 trials): ``w = 1`` was never better; on the default
-maze ``w = 0`` reached the goal 5/5 with 30 and with 88 controllers (median 13 and 15
-actions), ``w = 1`` 3/5 and 4/5 (15 and 25 actions), repeating seen controllers into the
-walls (35 collisions per trial against 8). So the default stays 0
-(``navigation.uncertainty_weight``); the README has the three mazes.
-
-What made a large repertoire slow was the walls, not its size. Two rules, both off by
-default (below):
-
-- *keep clear* (``clear_grid``, ``navigation.clearance_m``; 0.18 m, the planner's robot
-  radius, measured): the best-scoring move whose straight line also stays that far from
-  every wall is taken, and only if there is none the best one that keeps
-  ``collision_radius_m``. Why: the RTE choice lands nearest the waypoint, and with 185
-  controllers that is often a move that grazes a wall on the way (the real path is an arc
-  with a sway, not the straight line);
-- *doubt a blocked outcome* (``navigation.collision_noise_var``; 0.01, ten times
-  ``gp_noise_var``, measured): an action that touched a wall is observed with that noise,
-  so it moves that controller's prediction, and its neighbours', much less. Why: at full
-  weight, forty blocked outcomes in a corridor pull much of the repertoire towards "does
-  not move", and the robot then wanders around a goal in the open (the per-action error
-  within 0.3 m of the goal was 15-18 cm, against 4 cm for the same archive re-executed in
-  the open).
-
-Measured on the 2-hour sequential RF-QD repertoire (185 controllers), 5 trials per maze
-(default / u-turn / zigzag), median actions, 5/5 each: 47 / 58 / 66 with neither rule,
-16 / 16 / 21 with both. With leg 1 damaged (default maze) they fail: 0/2 trials with both,
-0/3 with the clearance alone, 1/4 with the doubt alone, 1/3 with both at a noise of 0.003,
-against 5/5 without either (the damaged robot's moves stray and most touch a wall, so
-RTE learns mostly from blocked outcomes; why the clearance alone hurts it is not
-measured). So they stay off by default, and the README says to turn them on for an intact
-robot.
-
-*A mapped prior for a changed robot* (``prior_map_ridge``, :attr:`RepertoireGP.uses_mapped_prior`).
-The GP corrects a controller only near the ones executed (0.1 m in descriptor space), so
-with a damaged leg every untried controller still predicts its intact record and the
-best-looking one is wrong again: in the 2-hour repertoires' damaged trials the error of
-each action's prediction stayed at 25-30 cm for the first half of a trial. A similarity
-fitted to the actions that touched no wall (every recorded move turned, scaled and shifted
-alike) moves the whole prior with the first few of them; the GP corrects what it does not
-explain. It is used only once the GP over the records has missed those actions by
-:data:`MAP_MISS_FACTOR` times what its own variance expects, and the mapped one by less:
-used at once, it made an intact robot's picks worse. (The damaged trials it was measured on
-were found, on 2026-12-20, to be of a robot that had flipped onto its back in its first
-actions: a turn by pi, which the similarity learns. It stays the default because the
-intact trials do not change wherever the gate stays shut; the README has the correction.)
-
-*A blocked outcome, censored* (``navigation.censor_collisions``, :func:`censored_outcome`).
-Learned as it is, an action a wall stopped teaches the GP that its controller, and every
-controller near it in descriptor space, goes nowhere, everywhere: along a wall, forty such
-actions left nothing predicted to leave it (the wall trap). Ignored
-(``learn_from_collisions = false``), a damaged robot, whose every action touches a wall,
-learns nothing. Censored, the action teaches what the wall cannot explain: along each
-touched wall's normal the controller went at least as far as measured, so the prediction is
-kept where it says further; along the wall and away from it the measurement is learned.
-The wall is still there for the next pick from about the same place, so there the
-measurement itself predicts the controller (:meth:`RepertoireGP.mean`'s ``measured_at``):
-learned only as censored, one controller was picked 60 times in a corner, every time
-stopped by the same wall.
+- :func:`choose_action`: the controller whose predicted end point lands nearest the next
+  waypoint without its move crossing a wall (a straight line, or the recorded body path
+  brought to the end by :func:`path_to_end`), scored ``sqrt(d^2 + w (var_dx + var_dy))``
+  (docs/decisions/uncertainty-weight.md); ``clear_grid`` prefers moves clear of the walls
+  (docs/decisions/collision-rules.md).
+- The mapped prior (:attr:`RepertoireGP.uses_mapped_prior`): a similarity fitted to the
+  moves that touched no wall corrects every record at once, used once the records miss by
+  :data:`MAP_MISS_FACTOR` times what the GP expects (docs/decisions/mapped-prior.md).
+- :func:`censored_outcome`: an action a wall stopped teaches, along each touched wall's
+  normal, only what the wall cannot explain; the measurement itself still predicts the
+  controller from about the same place (docs/decisions/collision-learning.md).
 """
+
+# Long module: the GP, the mapped prior, censoring and the move choice are one predictor.
 
 from __future__ import annotations
 

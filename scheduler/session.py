@@ -39,9 +39,11 @@ frame, and its learner is synced from the checkpoint's model and imagination.
 What it delegates: the supervision state (:mod:`scheduler.supervisor`), pose tracking
 (:mod:`scheduler.pose_tracking`), the episode report and its messages
 (:mod:`scheduler.episode`), streaming a controller (:mod:`scheduler.execution`), the
-learner (:mod:`scheduler.learner.client`). What stays (~680 lines) is the wiring of the
-tasks and the executor's loop, which reads the state of all of them.
+learner (:mod:`scheduler.learner.client`). What stays is the wiring of the tasks and the
+executor's loop, which reads the state of all of them.
 """
+
+# Long module: the executor's loop reads every task's state; split, it would pass it around.
 
 from __future__ import annotations
 
@@ -542,12 +544,12 @@ class Session:
             self.preempted += 1
             if tipped:
                 # Never again: unjudged, it would stay the BSP's best pick (found by
-                # bench/soak.py: 1,990 preemptions in a row of nearly the same controller).
+                # bench/reliability/soak.py: 1,990 preemptions in a row of nearly one controller).
                 self.algorithm.discard(plan)
                 if self.learner is not None:
                     self.learner.told(plan, self.episodes, tipped=True)
             elif self.learner is not None:
-                self.learner.notify()
+                self.learner.wake()
         latency = None
         if supervisor.preempted_at_s is not None and not trace.completed:
             latency = trace.end_s - supervisor.preempted_at_s

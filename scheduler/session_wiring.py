@@ -116,35 +116,14 @@ def session_main(
             checkpoint=writer.write if writer is not None else None,
             resume=resume.progress if resume is not None else None, segment=o.segment,
         )  # fmt: skip
-        recorder = None
-        if o.run_dir is not None:
-            recorder = RunRecorder(
-                o.run_dir,
-                config,
-                bus,
-                clock=session.run_time_s,
-                segment=o.segment,
-                on_failure=session.fail,
-            )
-            progress = resume.progress if resume is not None else None
-            if progress is not None and progress.last_episode_json is not None:
-                assert progress.last_archive_json is not None
-                recorder.restore_episode(
-                    progress.last_episode_json, progress.last_archive_json,
-                    run_time_s=progress.run_time_s,
-                )  # fmt: skip
+        recorder = _recorder(config, o, bus, session) if o.run_dir is not None else None
         # Announced on the bus while it runs: `rfqd-rt monitor --list` finds the robots there.
         presence = bus.declare_presence(topics.DAEMON_PRESENCE_TOPIC)
         feed = None
         if o.foxglove is not None:
             feed = FoxgloveFeed(o.foxglove, scene_for(config.run.name, config.foxglove))
             feed.attach(bus)
-        if printer:
-            printer.run_time_of = session.run_time_at
-            bus.subscribe(msg.SafetyMessage, printer.safety, remote=False)
-        if o.log_json and o.out is not None:
-            for message_type in _LOGGED:
-                bus.subscribe(message_type, functools.partial(_log_line, o.out, bus), remote=False)
+        _print_and_log(o, bus, session, printer)
         o.on_start(session)
         try:
             return await session.run()
@@ -162,3 +141,34 @@ def session_main(
             printer.close()
 
     return main, cleanup
+
+
+def _recorder(
+    config: ExperimentConfig, o: SessionOptions, bus: Bus, session: Session
+) -> RunRecorder:
+    """The run's recorder; a resumed run's last episode re-recorded if a crash lost it."""
+    assert o.run_dir is not None
+    recorder = RunRecorder(
+        o.run_dir, config, bus, clock=session.run_time_s, segment=o.segment,
+        on_failure=session.fail,
+    )  # fmt: skip
+    progress = o.resume.progress if o.resume is not None else None
+    if progress is not None and progress.last_episode_json is not None:
+        assert progress.last_archive_json is not None
+        recorder.restore_episode(
+            progress.last_episode_json, progress.last_archive_json,
+            run_time_s=progress.run_time_s,
+        )  # fmt: skip
+    return recorder
+
+
+def _print_and_log(
+    o: SessionOptions, bus: Bus, session: Session, printer: ProgressPrinter | None
+) -> None:
+    """Safety lines to the printer; with ``log_json`` the daemon's events as JSON lines."""
+    if printer:
+        printer.run_time_of = session.run_time_at
+        bus.subscribe(msg.SafetyMessage, printer.safety, remote=False)
+    if o.log_json and o.out is not None:
+        for message_type in _LOGGED:
+            bus.subscribe(message_type, functools.partial(_log_line, o.out, bus), remote=False)

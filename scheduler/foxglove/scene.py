@@ -22,9 +22,10 @@ and the recovery ring as circles, the run-frame origin as an arrow along +x), ``
 per execution, blue when exploring, orange when recovering, grey while running),
 ``archive`` (each real elite at its descriptor, coloured by fitness from red, the worst, to
 green, the best), ``candidates`` (the BSP's candidates' predicted descriptors, optional).
-Episodes and safety events go to ``<prefix>/log`` as ``foxglove.Log``. (~460 lines, most of
-them the keyword arguments of Foxglove's message constructors.)
+Episodes and safety events go to ``<prefix>/log`` as ``foxglove.Log``.
 """
+
+# Long module: most of it is the keyword arguments of Foxglove's message constructors.
 
 from __future__ import annotations
 

@@ -15,7 +15,7 @@ work, in its own process; they meet only on ``rfqd/<robot>/learner/...``.
   the watchdog, the heartbeat and operator commands meanwhile).
 
 The executor asks :meth:`select` for the BSP's pick and :meth:`told` after each judged
-execution (the archive's change goes to the learner's mirror).
+execution (the archive's change goes to the learner's replica).
 
 **Time.** On hardware the clock is the wall and a result is used when it arrives. In
 simulation every job costs simulated time (:mod:`rfqd_rt.compute_cost`, scaled by
@@ -46,12 +46,10 @@ process died meanwhile is started again.
 
 Which learner to sync next and how long its sync is waited for is the roster's
 (:mod:`scheduler.learner.roster`, plain bookkeeping on the wall clock); this module acts on
-it. Why ~1000 lines, still the largest module: it is the daemon's side of one protocol with
-one ordering invariant (jobs numbered and served in order, results held until their
-simulated cost has passed), and the schedules, the cost holds and the loss handling all
-read and move the same job sequence. The next split, when it is needed: the watchdog
-thread's loss rules (:meth:`LearnerClient._why_lost`) behind a view of the jobs in flight.
+it.
 """
+
+# Long module: one protocol's daemon side; schedules, cost holds and loss move one job queue.
 
 from __future__ import annotations
 
@@ -76,7 +74,7 @@ from replay.buffer import TransitionBuffer
 from rfqd_rt import messages as msg
 from rfqd_rt.algorithm import RFQD, Context, LearningSnapshot, Plan
 from rfqd_rt.archive import knn_novelty
-from rfqd_rt.archive_mirror import ArchiveDelta, ArchiveDeltaTracker
+from rfqd_rt.archive_replica import ArchiveDelta, ArchiveDeltaTracker
 from rfqd_rt.compute_cost import (
     selection_cost_s,
     slice_cost_s,
@@ -179,7 +177,7 @@ class _Stats:
     imagined_evaluations: int = 0
     candidates: int = 0
     busy_s: dict[str, float] = field(default_factory=dict)
-    # Wall time from a job's issue to its result, by kind (bench/realtime.py): at most the
+    # Wall time from a job's issue to its result, by kind (bench/perf/realtime.py): at most the
     # last 10,000 of each.
     round_trips_s: dict[str, list[float]] = field(default_factory=dict)
 
@@ -848,10 +846,6 @@ class LearnerClient:
         )  # fmt: skip
         self._issue(job, _NONE, None, timed=False)
 
-    def notify(self) -> None:
-        """New transitions without a judged execution (a preempted one)."""
-        self._wake.set()
-
     async def snapshot(self) -> None:
         """Bring :attr:`RFQD.snapshot` up to date from the learner (before a checkpoint)."""
         a = self.algorithm
@@ -955,16 +949,8 @@ class LearnerClient:
         self.stats.slices += 1
         self.stats.imagined_evaluations = outcome.imagined_evaluations
         self.candidates_offered = outcome.candidates
-        self._last_commit = outcome
         self._on_imagined(outcome)
         return outcome
-
-    _last_commit: proto.CommitOutcome | None = None
-
-    @property
-    def last_commit(self) -> proto.CommitOutcome | None:
-        """The latest slice's view of the candidates (what ``/candidates`` shows)."""
-        return self._last_commit
 
     def has_work(self) -> bool:
         """True when :meth:`between_executions` would do something (sequential)."""
@@ -1004,7 +990,8 @@ class LearnerClient:
             await self._wake.wait()
 
     def wake(self) -> None:
-        """Something changed that the schedule may act on (a context, new data)."""
+        """Something changed that the schedule may act on: a context, new transitions (a
+        preempted execution's)."""
         self._wake.set()
 
     @property

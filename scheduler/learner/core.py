@@ -21,7 +21,7 @@ import numpy as np
 
 from rfqd_rt import messages as msg
 from rfqd_rt.archive import UnstructuredArchive
-from rfqd_rt.archive_mirror import ArchiveDelta, ArchiveMirror
+from rfqd_rt.archive_replica import ArchiveDelta, ArchiveReplica
 from rfqd_rt.config import ExperimentConfig
 from rfqd_rt.controller import GENOTYPE_DIM
 from rfqd_rt.learning import ModelLearner
@@ -52,7 +52,7 @@ class LearnerCore:
     real archive novelty is judged against (touched on the imagination worker only).
 
     A single robot's learner makes a new core at every sync, from the daemon's state, with a
-    :class:`~rfqd_rt.archive_mirror.ArchiveMirror` of the daemon's archive. A fleet's
+    :class:`~rfqd_rt.archive_replica.ArchiveReplica` of the daemon's archive. A fleet's
     learner keeps one core for all its robots (:class:`FleetShare`): the first sync makes
     it, later ones (other robots, re-syncs) are merged into it, and its real archive is the
     fleet's *shared* archive, which the learner owns and judges every robot's tells into.
@@ -61,14 +61,14 @@ class LearnerCore:
     def __init__(self, config: ExperimentConfig, sync: SyncPayload, *, shared: bool) -> None:
         self.config = config
         self.shared = shared
-        self.mirror: ArchiveMirror | UnstructuredArchive
+        self.replica: ArchiveReplica | UnstructuredArchive
         if shared:
-            self.mirror = make_archive(config, REAL_EXTRAS)
-            judge_into(self.mirror, sync.archive)
+            self.replica = make_archive(config, REAL_EXTRAS)
+            judge_into(self.replica, sync.archive)
         else:
-            self.mirror = ArchiveMirror.like(make_archive(config, REAL_EXTRAS))
-            self.mirror.apply(sync.archive)
-        self.learner = ModelLearner(config, lambda: self.mirror)
+            self.replica = ArchiveReplica.like(make_archive(config, REAL_EXTRAS))
+            self.replica.apply(sync.archive)
+        self.learner = ModelLearner(config, lambda: self.replica)
         self.learner.load(sync.weights, sync.imagination)
         self.mark_executed(sync.executed, sync.tipped)
         self.weights = sync.weights
@@ -99,8 +99,8 @@ class LearnerCore:
                 f"this robot's [{'], ['.join(differing)}] differ from the fleet's: a fleet "
                 "learns one repertoire with one model, so these must be the same everywhere"
             )
-        assert isinstance(self.mirror, UnstructuredArchive)
-        judge_into(self.mirror, sync.archive)
+        assert isinstance(self.replica, UnstructuredArchive)
+        judge_into(self.replica, sync.archive)
         if self.weights is None and sync.weights is not None:  # the first with a model
             # Its imagination replaces the core's: the robots merged so far keep their marks.
             imagination = self.learner.imagination
@@ -200,7 +200,7 @@ class FleetShare:
         and the other robots' picks in flight (imagination worker).
 
         Robots choosing at the same time from one imagined archive would otherwise pick
-        overlapping controllers: in ``bench/fleet.py`` (3 seeds), at two robots' 143
+        overlapping controllers: in ``bench/harnesses/fleet.py`` (3 seeds), at two robots' 143
         evaluations four robots had 0.66-0.90 of their QD score without this, 0.90-1.07
         with it, and a final QD score of 205 against 242."""
         others = [d for r, d in sorted(self._in_flight.items()) if r != robot]

@@ -1,8 +1,8 @@
 """The learner node: training and QD in imagination, a zenoh node of its own.
 
 It owns the model side of RF-QD (:class:`rfqd_rt.learning.ModelLearner`: the ensemble and
-the imagined archive), a copy of the replay buffer it trains on and a mirror of the real
-archive (:class:`rfqd_rt.archive_mirror.ArchiveMirror`), and meets its daemon only on the
+the imagined archive), a copy of the replay buffer it trains on and a replica of the real
+archive (:class:`rfqd_rt.archive_replica.ArchiveReplica`), and meets its daemon only on the
 bus, under ``rfqd/<robot>/``:
 
 ======================== ========= ===========================================================
@@ -35,7 +35,7 @@ Sharing, written down (the node's concurrency contract):
 state                        who reads and writes           how
 ============================ ============================== ==================================
 model, imagined archive,     the imagination worker only    jobs queued in seq order
-archive mirror, uncommitted
+archive replica, uncommitted
 slices, trained weights by
 version
 replay buffer copy           the node's loop thread         transitions and the sync arrive
@@ -48,11 +48,9 @@ results, progress, status    published on the loop thread   ``call_soon_threadsa
 The node runs as ``rfqd-rt learner`` (on any machine of the bus), spawned by the daemon
 (``learner.mode = "local"``), or on threads beside a daemon whose bus has no zenoh session
 (tests and benches: the same code, an in-process transport).
-
-Why ~750 lines: the node is one protocol's server side, and its job handlers, the two
-workers and the liveliness/heartbeat form one state (the contract above) that splitting
-would spread over modules sharing private fields.
 """
+
+# Long module: one protocol's server side; handlers, workers and heartbeat share one state.
 
 from __future__ import annotations
 
@@ -73,7 +71,7 @@ import numpy as np
 from replay.buffer import TransitionBuffer
 from rfqd_rt import messages as msg
 from rfqd_rt.archive import UnstructuredArchive
-from rfqd_rt.archive_mirror import MirrorError
+from rfqd_rt.archive_replica import ReplicaError
 from rfqd_rt.compute_cost import (
     selection_cost_s,
     slice_cost_s,
@@ -97,7 +95,7 @@ from scheduler.protocol.payloads import (
 )
 from scheduler.runtime.bus import Bus, Subscription
 
-__all__ = ["LOCAL_KEYS", "FleetShare", "LearnerNode", "learner_id"]
+__all__ = ["JOB_HANDLERS", "LOCAL_KEYS", "FleetShare", "LearnerNode", "learner_id"]
 
 # Keys a learner may set for itself over what its daemon's sync says: where and how it
 # computes, never what it computes.
@@ -129,6 +127,20 @@ class _SessionState:
         self.session = session
         self.core = core
         self.slices: dict[int, _Slice] = {}
+
+
+# Each job kind and the LearnerNode method that serves it on the imagination worker.
+JOB_HANDLERS: dict[type, str] = {
+    proto.TellJob: "_do_tell",
+    proto.AdoptJob: "_do_adopt",
+    proto.ImagineJob: "_do_imagine",
+    proto.CommitJob: "_do_commit",
+    proto.SelectJob: "_do_select",
+    proto.PickJob: "_do_pick",
+    proto.ShortlistJob: "_do_shortlist",
+    proto.TipCheckJob: "_do_tip_check",
+    proto.SnapshotJob: "_do_snapshot",
+}
 
 
 class LearnerNode:
@@ -345,19 +357,19 @@ class LearnerNode:
             torch.set_num_threads(config.model.threads or 1)
             state = self._session_state(config, sync)
         except Exception as err:  # on a worker thread: unanswered, the daemon would wait
-            why = str(err) if isinstance(err, ValueError | MirrorError) else repr(err)
+            why = str(err) if isinstance(err, ValueError | ReplicaError) else repr(err)
             self._post(self._result, sync.session, 0, proto.ErrorOutcome(message=why), 0.0, 0.0)
             return
         self._state = state
         self._summarise(state)
         outcome = proto.SyncOutcome(
-            model_version=state.core.model_version, archive_size=len(state.core.mirror),
+            model_version=state.core.model_version, archive_size=len(state.core.replica),
             buffer_rows=len(sync.buffer["executions"]),
         )  # fmt: skip
         wall = time.perf_counter() - started
         self._post(self._result, sync.session, 0, outcome, unit_cost_s(config), wall)
         self._post(self._say, f"learner {self.name}: serving session {sync.session} "
-                   f"(model v{state.core.model_version}, {len(state.core.mirror)} elites, "
+                   f"(model v{state.core.model_version}, {len(state.core.replica)} elites, "
                    f"{len(sync.buffer['executions'])} transitions)")  # fmt: skip
 
     def _session_state(self, config: ExperimentConfig, sync: SyncPayload) -> _SessionState:
@@ -375,7 +387,7 @@ class LearnerNode:
     def _summarise(self, state: _SessionState) -> None:
         imagination = state.core.learner.imagination
         self._summary = {
-            "model_version": state.core.model_version, "archive_size": len(state.core.mirror),
+            "model_version": state.core.model_version, "archive_size": len(state.core.replica),
             "candidates": len(imagination.archive),
         }  # fmt: skip
 
@@ -522,7 +534,7 @@ class LearnerNode:
                 return
             outcome, cost = self._serve(state, message.seq, message.job)
             self._summarise(state)
-        except MirrorError as err:
+        except ReplicaError as err:
             outcome, cost = proto.ErrorOutcome(message=str(err), resync=True), 0.0
         except Exception as err:  # a failed job is answered, never silently lost
             outcome, cost = proto.ErrorOutcome(message=f"{message.job.kind}: {err}"), 0.0
@@ -534,104 +546,129 @@ class LearnerNode:
 
     def _serve(self, state: _SessionState, seq: int, job: Any) -> tuple[Any, float]:
         """One job on the imagination worker: its outcome and modelled cost."""
+        name = JOB_HANDLERS.get(type(job))
+        if name is None:
+            raise ValueError(f"unknown job {job!r}")
+        return getattr(self, name)(state, seq, job)
+
+    def _do_tell(self, state: _SessionState, seq: int, job: proto.TellJob) -> tuple[Any, float]:
+        learner = state.core.learner
+        core = state.core
+        if isinstance(core.replica, UnstructuredArchive):  # the fleet's shared archive
+            judge_into(core.replica, delta_from_message(job.archive))
+            assert self._fleet is not None
+            self._fleet.told(self.bus.robot, job, core.replica)
+        else:
+            core.replica.apply(delta_from_message(job.archive))
+        if job.tipped:
+            learner.mark_tipped(np.array(job.genotype), job.candidate_id)
+        else:
+            learner.mark_executed(np.array(job.genotype), job.candidate_id)
+        return proto.TellOutcome(archive_size=len(core.replica)), 0.0
+
+    def _do_adopt(self, state: _SessionState, seq: int, job: proto.AdoptJob) -> tuple[Any, float]:
         config, learner = state.core.config, state.core.learner
-        if isinstance(job, proto.TellJob):
-            core = state.core
-            if isinstance(core.mirror, UnstructuredArchive):  # the fleet's shared archive
-                judge_into(core.mirror, delta_from_message(job.archive))
-                assert self._fleet is not None
-                self._fleet.told(self.bus.robot, job, core.mirror)
-            else:
-                core.mirror.apply(delta_from_message(job.archive))
-            if job.tipped:
-                learner.mark_tipped(np.array(job.genotype), job.candidate_id)
-            else:
-                learner.mark_executed(np.array(job.genotype), job.candidate_id)
-            return proto.TellOutcome(archive_size=len(core.mirror)), 0.0
-        if isinstance(job, proto.AdoptJob):
-            if state.core.shared and job.version <= state.core.model_version:
-                # Another robot of the fleet adopted this version (or a newer) already: two
-                # retrainings from the same model get the same number; the first one wins.
-                state.core.trained.pop(job.version, None)
-                outcome = proto.AdoptOutcome(
-                    version=state.core.model_version, pending=learner.imagination.pending
-                )
-                return outcome, unit_cost_s(config)
-            weights = state.core.trained.pop(job.version, None)
-            if weights is None:
-                raise ValueError(f"adopt: model v{job.version} was never trained here")
-            state.core.trained = {v: w for v, w in state.core.trained.items() if v > job.version}
-            learner.adopt(weights, np.array(job.reference_state))
-            state.core.weights, state.core.model_version = weights, job.version
-            state.slices.clear()  # rolled out on the previous model: void
-            return (
-                proto.AdoptOutcome(version=job.version, pending=learner.imagination.pending),
-                unit_cost_s(config),
+        if state.core.shared and job.version <= state.core.model_version:
+            # Another robot of the fleet adopted this version (or a newer) already: two
+            # retrainings from the same model get the same number; the first one wins.
+            state.core.trained.pop(job.version, None)
+            outcome = proto.AdoptOutcome(
+                version=state.core.model_version, pending=learner.imagination.pending
             )
-        if isinstance(job, proto.ImagineJob):
-            genotypes = learner.propose() if learner.ready else None
-            rolled = 0
-            if genotypes is not None:
-                state.slices[seq] = _Slice(genotypes, learner.rollout(genotypes),
-                                           state.core.model_version)  # fmt: skip
-                rolled = len(genotypes)
-            return proto.ImagineOutcome(rolled_out=rolled), slice_cost_s(config)
-        if isinstance(job, proto.CommitJob):
-            return self._commit(state, job.slice_seq), unit_cost_s(config)
-        if isinstance(job, proto.SelectJob):
-            pose = Pose2D(job.pose.x_m, job.pose.y_m, job.pose.yaw_rad)
-            selection = learner.select(pose, np.array(job.state), job.purpose)
-            if self._fleet is not None and selection.predicted_descriptor is not None:
-                self._fleet.picked(self.bus.robot, selection.predicted_descriptor)
-            return select_outcome(selection), selection_cost_s(config)
-        if isinstance(job, proto.PickJob):
-            if self._fleet is None:  # a single robot's learner has no one to tell
-                return proto.PickOutcome(in_flight=0), 0.0
-            count = self._fleet.picked(self.bus.robot, np.array(job.predicted_descriptor_m))
-            return proto.PickOutcome(in_flight=count), 0.0
-        if isinstance(job, proto.ShortlistJob):
-            pose = Pose2D(job.pose.x_m, job.pose.y_m, job.pose.yaw_rad)
-            pool = learner.shortlist(pose, np.array(job.state))
-            offered = len(learner.imagination.candidates()) if learner.ready else 0
-            elites = None
-            if self._fleet is not None and isinstance(state.core.mirror, UnstructuredArchive):
-                # The daemon's final choice ranks novelty against the fleet's archive (and
-                # the other robots' picks in flight), which it does not hold: they come
-                # with the shortlist.
-                elites = self._fleet.novelty_elites(self.bus.robot, state.core.mirror)
-            outcome = proto.ShortlistOutcome(
-                offered=offered,
-                model_version=state.core.model_version,
-                shortlist=candidates_block(pool),
-                archive_descriptors_m=(
-                    None if elites is None else [tuple(d) for d in elites.tolist()]
-                ),
-            )
-            return outcome, selection_cost_s(config)
-        if isinstance(job, proto.TipCheckJob):
-            tipping = learner.predicted_tipping(np.array(job.state), np.array(job.genotypes))
-            outcome = proto.TipCheckOutcome(
-                tipping=tipping.tolist(), model_version=state.core.model_version
-            )
-            return outcome, tip_check_cost_s(config, len(job.genotypes))
-        if isinstance(job, proto.SnapshotJob):
-            imagination = dict(learner.state())
-            uncommitted = [s.genotypes for _, s in sorted(state.slices.items())]
-            if uncommitted:  # proposed but not judged yet: to be re-predicted on resume
-                imagination["pending"] = np.concatenate([*uncommitted, imagination["pending"]])
-            # A fleet's model may be newer than the one this robot adopted (another robot
-            # adopted since): its weights come along, so the checkpoint's pair matches.
-            payload = pack_tagged(
-                "state", session=state.session, seq=seq, model_version=state.core.model_version,
-                tree=imagination, data=state.core.weights if state.core.shared else None,
-            )  # fmt: skip
-            self._post(self._publish_bytes, topics.LEARNER_STATE_TOPIC, payload)
-            version = state.core.model_version
-            return (
-                proto.SnapshotOutcome(model_version=version, state_bytes=len(payload)),
-                unit_cost_s(config),
-            )
-        raise ValueError(f"unknown job {job!r}")
+            return outcome, unit_cost_s(config)
+        weights = state.core.trained.pop(job.version, None)
+        if weights is None:
+            raise ValueError(f"adopt: model v{job.version} was never trained here")
+        state.core.trained = {v: w for v, w in state.core.trained.items() if v > job.version}
+        learner.adopt(weights, np.array(job.reference_state))
+        state.core.weights, state.core.model_version = weights, job.version
+        state.slices.clear()  # rolled out on the previous model: void
+        return (
+            proto.AdoptOutcome(version=job.version, pending=learner.imagination.pending),
+            unit_cost_s(config),
+        )
+
+    def _do_imagine(
+        self, state: _SessionState, seq: int, job: proto.ImagineJob
+    ) -> tuple[Any, float]:
+        config, learner = state.core.config, state.core.learner
+        genotypes = learner.propose() if learner.ready else None
+        rolled = 0
+        if genotypes is not None:
+            state.slices[seq] = _Slice(genotypes, learner.rollout(genotypes),
+                                       state.core.model_version)  # fmt: skip
+            rolled = len(genotypes)
+        return proto.ImagineOutcome(rolled_out=rolled), slice_cost_s(config)
+
+    def _do_commit(self, state: _SessionState, seq: int, job: proto.CommitJob) -> tuple[Any, float]:
+        config = state.core.config
+        return self._commit(state, job.slice_seq), unit_cost_s(config)
+
+    def _do_select(self, state: _SessionState, seq: int, job: proto.SelectJob) -> tuple[Any, float]:
+        config, learner = state.core.config, state.core.learner
+        pose = Pose2D(job.pose.x_m, job.pose.y_m, job.pose.yaw_rad)
+        selection = learner.select(pose, np.array(job.state), job.purpose)
+        if self._fleet is not None and selection.predicted_descriptor is not None:
+            self._fleet.picked(self.bus.robot, selection.predicted_descriptor)
+        return select_outcome(selection), selection_cost_s(config)
+
+    def _do_pick(self, state: _SessionState, seq: int, job: proto.PickJob) -> tuple[Any, float]:
+        if self._fleet is None:  # a single robot's learner has no one to tell
+            return proto.PickOutcome(in_flight=0), 0.0
+        count = self._fleet.picked(self.bus.robot, np.array(job.predicted_descriptor_m))
+        return proto.PickOutcome(in_flight=count), 0.0
+
+    def _do_shortlist(
+        self, state: _SessionState, seq: int, job: proto.ShortlistJob
+    ) -> tuple[Any, float]:
+        config, learner = state.core.config, state.core.learner
+        pose = Pose2D(job.pose.x_m, job.pose.y_m, job.pose.yaw_rad)
+        pool = learner.shortlist(pose, np.array(job.state))
+        offered = len(learner.imagination.candidates()) if learner.ready else 0
+        elites = None
+        if self._fleet is not None and isinstance(state.core.replica, UnstructuredArchive):
+            # The daemon's final choice ranks novelty against the fleet's archive (and
+            # the other robots' picks in flight), which it does not hold: they come
+            # with the shortlist.
+            elites = self._fleet.novelty_elites(self.bus.robot, state.core.replica)
+        outcome = proto.ShortlistOutcome(
+            offered=offered,
+            model_version=state.core.model_version,
+            shortlist=candidates_block(pool),
+            archive_descriptors_m=(None if elites is None else [tuple(d) for d in elites.tolist()]),
+        )
+        return outcome, selection_cost_s(config)
+
+    def _do_tip_check(
+        self, state: _SessionState, seq: int, job: proto.TipCheckJob
+    ) -> tuple[Any, float]:
+        config, learner = state.core.config, state.core.learner
+        tipping = learner.predicted_tipping(np.array(job.state), np.array(job.genotypes))
+        outcome = proto.TipCheckOutcome(
+            tipping=tipping.tolist(), model_version=state.core.model_version
+        )
+        return outcome, tip_check_cost_s(config, len(job.genotypes))
+
+    def _do_snapshot(
+        self, state: _SessionState, seq: int, job: proto.SnapshotJob
+    ) -> tuple[Any, float]:
+        config, learner = state.core.config, state.core.learner
+        imagination = dict(learner.state())
+        uncommitted = [s.genotypes for _, s in sorted(state.slices.items())]
+        if uncommitted:  # proposed but not judged yet: to be re-predicted on resume
+            imagination["pending"] = np.concatenate([*uncommitted, imagination["pending"]])
+        # A fleet's model may be newer than the one this robot adopted (another robot
+        # adopted since): its weights come along, so the checkpoint's pair matches.
+        payload = pack_tagged(
+            "state", session=state.session, seq=seq, model_version=state.core.model_version,
+            tree=imagination, data=state.core.weights if state.core.shared else None,
+        )  # fmt: skip
+        self._post(self._publish_bytes, topics.LEARNER_STATE_TOPIC, payload)
+        version = state.core.model_version
+        return (
+            proto.SnapshotOutcome(model_version=version, state_bytes=len(payload)),
+            unit_cost_s(config),
+        )
 
     def _commit(self, state: _SessionState, slice_seq: int) -> proto.CommitOutcome:
         learner = state.core.learner

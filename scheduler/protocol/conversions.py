@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rfqd_rt.archive_mirror import ArchiveDelta
+from rfqd_rt.archive_replica import ArchiveDelta
 from rfqd_rt.controller import GENOTYPE_DIM
 from rfqd_rt.imagination import Candidates
 from rfqd_rt.learning import Selection
@@ -100,7 +100,7 @@ def selection_from_outcome(outcome: object) -> Selection | None:
 
 
 def delta_message(delta: ArchiveDelta) -> proto.ArchiveDeltaMessage:
-    """A change of the real archive as the message the learner's mirror applies."""
+    """A change of the real archive as the message the learner's replica applies."""
     return proto.ArchiveDeltaMessage(
         removed_ids=delta.removed_ids.tolist(), ids=delta.ids.tolist(),
         genotypes=delta.genotypes.tolist(), fitnesses=delta.fitnesses.tolist(),

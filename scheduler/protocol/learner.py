@@ -19,7 +19,7 @@ Genotype = Annotated[list[Finite], Field(min_length=24, max_length=24)]
 
 
 class ArchiveDeltaMessage(BaseModel):
-    """What changed in the real archive (rfqd_rt.archive_mirror.ArchiveDelta)."""
+    """What changed in the real archive (rfqd_rt.archive_replica.ArchiveDelta)."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
     removed_ids: list[int]

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from replay.tensor_tree import dumps_tree, loads_tree
-from rfqd_rt.archive_mirror import ArchiveDelta
+from rfqd_rt.archive_replica import ArchiveDelta
 from rfqd_rt.imagination import Candidates
 
 __all__ = [

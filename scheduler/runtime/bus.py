@@ -21,6 +21,8 @@ session keeps the process alive at exit. zenoh cannot be used in a forked child;
 worker process that opens a session must be started with the ``spawn`` method.
 """
 
+# Long module: typed pub/sub: in-process delivery, zenoh, and the bounds on what arrives.
+
 from __future__ import annotations
 
 import asyncio

@@ -1,4 +1,4 @@
-"""rfqd_rt.learning and rfqd_rt.archive_mirror: the model side apart from the real side."""
+"""rfqd_rt.learning and rfqd_rt.archive_replica: the model side apart from the real side."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from rfqd_rt.algorithm import RFQD, Context, Outcome, SelectionRequest
-from rfqd_rt.archive_mirror import ArchiveDeltaTracker, ArchiveMirror, MirrorError
+from rfqd_rt.archive_replica import ArchiveDeltaTracker, ArchiveReplica, ReplicaError
 from rfqd_rt.compute_cost import (
     selection_cost_s,
     slice_cost_s,
@@ -30,8 +30,8 @@ def test_a_mirror_fed_by_deltas_equals_the_archive_through_adds_replacements_and
     config = parse_config("")
     archive = make_archive(config)
     tracker = ArchiveDeltaTracker()
-    mirror = ArchiveMirror.like(archive)
-    mirror.apply(tracker.full(archive))
+    replica = ArchiveReplica.like(archive)
+    replica.apply(tracker.full(archive))
     rng = np.random.default_rng(3)
     for step in range(400):
         if step % 7 == 0 and len(archive):  # a recovery's controller update: moves, may go
@@ -39,29 +39,29 @@ def test_a_mirror_fed_by_deltas_equals_the_archive_through_adds_replacements_and
                               rng.uniform(-0.3, 0.3, 2), 0.1, alpha=0.8)  # fmt: skip
         else:
             archive.add(rng.random(24), -rng.random(), rng.uniform(-0.3, 0.3, 2), np.zeros(1))
-        mirror.apply(tracker.delta(archive))
+        replica.apply(tracker.delta(archive))
         order = np.argsort(archive.ids)
-        np.testing.assert_array_equal(mirror.ids, archive.ids[order])
-        np.testing.assert_array_equal(mirror.genotypes, archive.genotypes[order])
-        np.testing.assert_array_equal(mirror.descriptors, archive.descriptors[order])
-        np.testing.assert_array_equal(mirror.extras, archive.extras[order])
+        np.testing.assert_array_equal(replica.ids, archive.ids[order])
+        np.testing.assert_array_equal(replica.genotypes, archive.genotypes[order])
+        np.testing.assert_array_equal(replica.descriptors, archive.descriptors[order])
+        np.testing.assert_array_equal(replica.extras, archive.extras[order])
     queries = rng.uniform(-0.3, 0.3, (50, 2))
-    np.testing.assert_allclose(mirror.novelty(queries), archive.novelty(queries))
+    np.testing.assert_allclose(replica.novelty(queries), archive.novelty(queries))
 
 
 def test_a_lost_delta_is_noticed_not_applied() -> None:
     config = parse_config("")
     archive = make_archive(config)
     tracker = ArchiveDeltaTracker()
-    mirror = ArchiveMirror.like(archive)
-    mirror.apply(tracker.full(archive))
+    replica = ArchiveReplica.like(archive)
+    replica.apply(tracker.full(archive))
     for x in (0.0, 0.2):
         archive.add(np.full(24, 0.5), -1.0, np.array([x, 0.0]), np.zeros(1))
         lost = tracker.delta(archive)  # never applied
     archive.add(np.full(24, 0.4), -1.0, np.array([0.0, 0.2]), np.zeros(1))
-    with pytest.raises(MirrorError, match="re-sync needed"):
-        mirror.apply(tracker.delta(archive))
-    assert len(mirror) == 0  # unchanged
+    with pytest.raises(ReplicaError, match="re-sync needed"):
+        replica.apply(tracker.delta(archive))
+    assert len(replica) == 0  # unchanged
     assert lost.size == 2
 
 
@@ -181,7 +181,7 @@ def test_the_cost_model() -> None:
     # Mirror images double what every epoch runs over, and so the charge.
     mirrored = parse_config("", [*costs, "model.mirror_augment=true"])
     assert training_cost_s(mirrored, transitions=1000, epochs=20) == pytest.approx(0.402)
-    # Quarter turns too: all 8 of the square's images (4 without the mirror).
+    # Quarter turns too: all 8 of the square's images (4 without the replica).
     both = parse_config("", [*costs, "model.mirror_augment=true", "model.turn_augment=true"])
     assert training_cost_s(both, transitions=1000, epochs=20) == pytest.approx(1.602)
     turns = parse_config("", [*costs, "model.mirror_augment=false", "model.turn_augment=true"])

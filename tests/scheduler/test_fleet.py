@@ -110,19 +110,19 @@ def test_one_model_of_every_robots_transitions_and_one_archive_of_every_robots_e
         assert outcomes
         assert outcomes[0].transitions == len(robot_transitions)
     # The shared archive holds the executions of both robots: a's and b's corners.
-    descriptors = share.core.mirror.descriptors
+    descriptors = share.core.replica.descriptors
     assert np.any(np.all(np.isclose(descriptors, [0.3, 0.3]), axis=1))
     assert np.any(np.all(np.isclose(descriptors, [-0.3, -0.3]), axis=1))
     assert np.any(descriptors[:, 0] < -0.1)
     assert np.any(descriptors[:, 0] > 0.1)
-    assert len(share.core.mirror) > max(len(r[1].archive) for r in robots)
+    assert len(share.core.replica) > max(len(r[1].archive) for r in robots)
     # One progress message per tell, counting both robots.
     assert fleet_messages[-1].evaluations == 2
     assert fleet_messages[-1].robots == {"a": 1, "b": 1}
     assert selection is not None
     assert selection.chosen
     # a's final choice was told to the learner as it started: it counts for b's novelty.
-    shared = share.core.mirror
+    shared = share.core.replica
     assert len(share.novelty_elites("b", shared)) == len(shared) + 1
     assert len(share.novelty_elites("a", shared)) == len(shared)
     # b retrained from a's model and adopted after a: both checkpoint the shared model (a's
@@ -249,7 +249,7 @@ def test_a_fleet_survives_its_robot_learner_and_router_dying_stops_on_ctrl_c_and
 ) -> None:
     from replay.integrity import check_run
     from rfqd_rt.config import BusConfig
-    from scheduler.navigation.trials import _run_archive, fleet_archive, load_repertoire
+    from scheduler.navigation.repertoire import _run_archive, fleet_archive, load_repertoire
     from scheduler.runtime.errors import BusError
     from scheduler.tools.monitor import list_robots
     from tests.helpers import free_tcp_endpoint

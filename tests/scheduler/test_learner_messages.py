@@ -9,7 +9,7 @@ import pytest
 
 from rfqd_rt import messages as msg
 from rfqd_rt.algorithm import Context
-from rfqd_rt.archive_mirror import ArchiveDelta
+from rfqd_rt.archive_replica import ArchiveDelta
 from rfqd_rt.imagination import Candidates
 from rfqd_rt.learning import Selection
 from rfqd_rt.pose import Pose2D
@@ -111,3 +111,13 @@ def test_a_tip_check_carries_at_most_the_homing_choices_first_steps() -> None:
         proto.TipCheckJob(state=state, genotypes=[[0.5] * 24] * (MAX_FIRST_STEPS + 1))
     with pytest.raises(ValidationError):
         proto.TipCheckJob(state=state, genotypes=[[0.5] * 23])  # not a genotype
+
+
+def test_every_job_kind_has_a_handler_on_the_node() -> None:
+    import typing
+
+    from scheduler.learner.node import JOB_HANDLERS, LearnerNode
+
+    kinds = set(typing.get_args(typing.get_args(proto.LearnerJob)[0]))
+    assert set(JOB_HANDLERS) == kinds - {proto.TrainJob}  # a retraining: the training worker
+    assert all(callable(getattr(LearnerNode, name, None)) for name in JOB_HANDLERS.values())
