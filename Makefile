@@ -42,9 +42,9 @@ format: $(STAMP)
 	$(BIN)/ruff check --fix .
 
 bench: $(STAMP)
-	$(BIN)/python bench/sim_speed.py
-	$(BIN)/python bench/archive_add.py
-	$(BIN)/python bench/model.py
+	$(BIN)/python -m bench.perf.sim_speed
+	$(BIN)/python -m bench.perf.archive_add
+	$(BIN)/python -m bench.perf.model
 
 clean:
 	rm -rf $(VENV) build *.egg-info

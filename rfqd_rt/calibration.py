@@ -3,8 +3,8 @@
 The ensemble's disagreement (the spread of its members' end points) under-states the error
 of the controllers the BSP picks by a stable factor: ~3 in every block of 100 executions
 of the 2-hour runs (2.0-4.1 from the first model to the 1,600th execution, 4 seeds;
-``bench/model_accuracy.py --run``), with or without mirror images. The members, trained on
-the same data from a warm start, agree with each other more than with the robot.
+``bench/diagnostics/model_accuracy.py --run``), with or without mirror images. The members,
+trained on the same data from a warm start, agree with each other more than with the robot.
 
 :class:`DisagreementCalibration` fits that factor where it matters, on the executed picks:
 the scale is the median of ``error / disagreement`` over the last ``window`` picks (the

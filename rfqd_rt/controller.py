@@ -191,7 +191,7 @@ class PeriodicGaitController:
     the joints are, from ``ramp_s`` on the gait's own (``ramp_s = 0``, the default: they
     jump to the gait's at once). Why it exists: jumping swings every servo at full speed
     at once; from standing, 27 of a 2-hour repertoire's 210 controllers tipped the robot
-    within 0.12 s that way (seed 1, ``bench/damage_survey.py``, 2026-12-20), none over a
+    within 0.12 s that way (seed 1, ``bench/diagnostics/damage_survey.py``, 2026-12-20), none over a
     0.3 s ramp. Why it is off: a repertoire learned with the ramp (seed 4, 250
     evaluations) was stopped for tipping 122 times in 15 maze trials, against 12 for one
     learned jumping (README, the watchdog). The model's actions (:func:`step_actions`) stay

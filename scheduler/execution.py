@@ -89,7 +89,7 @@ async def execute_controller(
     wakes when it is, between two ticks, so the caller's reaction (the crouch after a
     tipping stop) is not held back for up to a control period. Waiting for the next tick
     crouched a fast tipper 8 ms after the watchdog's call, 0.07 rad further over
-    (``bench/tip_reaction.py``).
+    (``bench/diagnostics/tip_reaction.py``).
 
     The targets ramp in from the joint angles read at the first tick over
     ``controller.config.ramp_s`` (:meth:`PeriodicGaitController.starting_from`), so an
@@ -149,8 +149,8 @@ async def hold_crouch(robot: RobotDriver, clock: LoopClock, watchdog: WatchdogCo
     ``watchdog.tip_crouch_s`` (nothing when 0); the caller stands the robot after it.
 
     Standing at once is what a tipping body is least able to take: it raises the centre of
-    mass while the body still turns (bench/tip_reaction.py: the controller a 2-hour run fell
-    from, 0.2 s after its tipping stop, peaks at 0.76 rad with a 0.5 s crouch).
+    mass while the body still turns (bench/diagnostics/tip_reaction.py: the controller a 2-hour
+    run fell from, 0.2 s after its tipping stop, peaks at 0.76 rad with a 0.5 s crouch).
     """
     if watchdog.tip_crouch_s > 0:
         await robot.send_joint_targets(crouch_targets(watchdog.tip_crouch_elbow_rad))

@@ -116,7 +116,7 @@ class RunRecorder:
         if self.failure is not None:
             return
         # Not timed here: two clock reads per message cost more than some messages' writing
-        # (bench/recorder.py times a subclass instead).
+        # (bench/perf/recording.py times a subclass instead).
         try:
             self._on_bus_message(message)
         except OSError as err:  # never into the publishing task: the robot comes first
@@ -141,7 +141,7 @@ class RunRecorder:
             # The recording first: a row in metrics.csv then says the episode is in the
             # MCAP too, and a crash loses at most the checkpoint's last episode from both
             # (which the resume records again). At --speed max a second of flush interval
-            # is several executions (found by bench/chaos.py); one chunk per execution.
+            # is several executions (found by bench/reliability/chaos.py); one chunk per execution.
             if self._mcap is not None:
                 self._mcap.flush()
             self._metrics.append(_metrics_row(self._episode, message, run_time_s=now))

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import asyncio
 import importlib.util
-import sys
 from pathlib import Path
 from types import ModuleType
 
@@ -161,16 +160,10 @@ def wait_until(condition, what: str, timeout_s: float, *, poll_s: float = 0.05) 
 
 
 def bench_module(name: str) -> ModuleType:
-    """``bench/<name>.py`` imported as the module ``<name>_bench`` (bench scripts are not a
-    package); registered in ``sys.modules`` so that its dataclasses can find themselves."""
-    path = ROOT / "bench" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(f"{name}_bench", path)
-    assert spec is not None
-    assert spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+    """The bench script ``bench/<kind>/<name>.py`` as a module (``bench.<kind>.<name>``)."""
+    found = sorted((ROOT / "bench").glob(f"*/{name}.py"))
+    assert len(found) == 1, f"bench script {name!r}: {found}"
+    return importlib.import_module(f"bench.{found[0].parent.name}.{name}")
 
 
 class LoggedSession:

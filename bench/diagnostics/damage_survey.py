@@ -15,13 +15,13 @@ estimator's), and counts per case:
   eight 45-degree sectors of the start frame their displacements point into (8: every
   direction is still reachable by some controller; the maze needs several).
 
-    .venv/bin/python bench/damage_survey.py RUN_DIR [--leg 1] [--jobs 2] [--limit N]
+    python -m bench.diagnostics.damage_survey RUN_DIR [--leg 1] [--jobs 2] [--limit N]
         [--set SECTION.KEY=VALUE]
 
 Each execution starts as the run's config says: jumping to the first targets, or ramped in
 from the stand (``--set controller.ramp_s=0.3``).
 
-Measured 2026-12-20 on seed 1's 2-hour concurrent RF-QD repertoire (``bench/paper.py``'s
+Measured 2026-12-20 on seed 1's 2-hour concurrent RF-QD repertoire (``bench/harnesses/paper.py``'s
 cell at compute scale 2.95, 210 controllers), leg 1, 5-s executions: see the README's
 ``rfqd-rt navigate`` section (Damage kinds).
 """
@@ -31,26 +31,22 @@ from __future__ import annotations
 import argparse
 import math
 import statistics
-import sys
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from drivers.sim_qutee import QuteeSimulation  # noqa: E402
-from rfqd_rt.config import (  # noqa: E402
+from drivers.sim_qutee import QuteeSimulation
+from rfqd_rt.config import (
     ExperimentConfig,
     apply_overrides,
     config_from_mapping,
     config_to_mapping,
 )
-from rfqd_rt.controller import N_JOINTS, PeriodicGaitController  # noqa: E402
-from scheduler.navigation.trials import DAMAGE_KINDS, apply_damage, leg_joints, load_repertoire  # noqa: E402
-from scheduler.watchdog import SafetyCause, Watchdog  # noqa: E402
+from rfqd_rt.controller import N_JOINTS, PeriodicGaitController
+from scheduler.navigation.trials import DAMAGE_KINDS, apply_damage, leg_joints, load_repertoire
+from scheduler.watchdog import SafetyCause, Watchdog
 
 CASES = ("intact", *DAMAGE_KINDS)
 SECTORS = 8  # 45-degree sectors of the start frame that the displacements are sorted into

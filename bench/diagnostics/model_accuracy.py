@@ -11,7 +11,7 @@ The baseline is the constant predictor: the mean displacement of the training ex
 
 Prints the median and mean error (cm) of both, and the training report.
 
-    .venv/bin/python bench/model_accuracy.py [--evaluations 300] [--test 50] [--seed 0]
+    python -m bench.diagnostics.model_accuracy [--evaluations 300] [--test 50] [--seed 0]
         [--states estimated|truth]
 
 ``--states truth`` trains and judges the model on the simulator's body states and
@@ -36,7 +36,7 @@ With ``--run RUN_DIR`` it reads a recorded run instead and reports, per ``--bloc
 executions, the error of the model on the controllers the BSP actually chose and its ratio to
 the ensemble's disagreement (:mod:`replay.prediction_accuracy`).
 
-    .venv/bin/python bench/model_accuracy.py --run runs/<id> [--block 30]
+    python -m bench.diagnostics.model_accuracy --run runs/<id> [--block 30]
         [--calibration-window 30]
 
 With ``--independent-at K`` (and ``--run``) it trains an ensemble afresh on the data the
@@ -44,83 +44,27 @@ run's model had at execution K+1 (``--seeds``; ``--warm-chain N``: also one retr
 every ``model.retrain_every`` executions from N earlier, as a run) and judges it and the
 run's own predictions on the model picks of the next ``--horizon`` executions, from each
 pick's real start state: how much of the picks' error and over-confidence is the choice (the
-run's model picked them for being novel and certain) rather than the model. Measured
-2026-12-18 on the 2-hour concurrent cells (seeds 0-3 at K = 800, 400, 400, 200), on the
-picks of the four versions from K: the run's models 9.5-17.0 cm, disagreement 3.2-3.5 cm,
-ratio 2.91-4.34; afresh on the same data 8.8-15.7 cm, 4.4-6.0 cm, 1.91-2.69. Seed 2 warm
-from 200: ratio 1.82 over the 200 executions (afresh 2.30, the run's 3.00): not the warm
-start.
+run's model picked them for being novel and certain) rather than the model.
 
 ``--set model.KEY=VALUE`` (repeatable) trains the fresh ensembles with another model config
 than the run's, on the same data, judged on the same picks: e.g. ``--set
 model.turn_augment=true`` for the quarter-turn images, with ``--set model.images_per_epoch=2``
-too for them at the mirror images' compute (both measured in the README's RF-QD section,
-"Quarter-turn images").
+too for them at the mirror images' compute.
 
 With ``--direct`` too (``--seeds`` with no value skips the fresh ensembles) one more judge
 of the same picks: a surrogate from the genotype straight to the descriptor
 (:class:`DirectSurrogate`, one example per completed execution before K), what a QD method
-without a dynamics model would predict with. Measured 2026-12-21 on the 4 seeds' 2-hour
-concurrent cells at today's defaults, K = 200, 400 and 800 (12 cases, 124-194 picks each):
-it errs 14.6-22.5 cm where the run's own models err 8.3-13.2 cm on the picks they chose
-(1.3-2.3x, median 1.7x), and it is no better calibrated (error / disagreement 2.26-4.87,
-rank correlation 0.02-0.18 in 11 cases of 12, 0.62 in one). The 50 transitions an execution
-gives the dynamics model are worth more than its one descriptor, even judged on the picks
-that model's own choice made hardest for it.
+without a dynamics model would predict with.
 
 It also gives the error's ratio to the *expected* error the run stated for each pick (the
 disagreement times the online calibration's factor, :mod:`rfqd_rt.calibration`), replayed
 with ``--calibration-window`` for a recording made before the calibration, and one line for
-every pick from the 100th execution on. Measured 2026-12-18 on the 4 seeds' 2-hour
-concurrent cells (replayed, window 30): error / disagreement 2.69-3.06, error / expected
-error 0.99-1.00 (0.78-1.21 per block of 100 executions); the rank correlation of
-disagreement and error is 0.24-0.28, and a constant expected error (the median of the last
-30 errors) is as close to each pick's error (interquartile range of the log ratio 0.89-1.01
-either way).
+every pick from the 100th execution on.
 
-Measured 2026-12-17 (``--evaluations 300 --test 60 --diagnose``, data seeds 0 and 1):
-free rollout 10.1 / 6.5 cm, teacher-forced 9.7 / 7.8 cm (the one-step displacement, not
-compounding); on training executions 6.7 / 5.4 cm; the 15 most novel 14.8 / 9.3 cm; error /
-disagreement 1.90 / 1.81, error / predictive spread 1.40 / 1.30. The same controller run 5
-times reset-free lands within a median 2.1 cm of its mean (10 controllers): the floor.
-On the simulator's true states (``--states truth``, the same 300 executions of data seeds 0
-and 1; the estimated and true descriptors differ by a median 0.4 cm): free rollout 10.6 /
-7.8 cm (10.1 / 6.5 on the estimated states), teacher-forced 4.4 / 4.4 cm (9.7 / 7.8), on
-training executions free 6.6 / 4.8 cm, error / disagreement 1.38 / 1.98. The estimator's
-velocities are noisy (8.5 cm/s RMS against the truth's 14.5 cm/s spread), which is why
-teacher-forcing on them errs as much as the free rollout; on clean states the one-step error
-halves and what is left is the rollout compounding its own state: with the true velocities
-and rates put back at every step (the rest imagined) the error falls from 10.6 to 7.2 cm,
-with the true joints to 9.7 cm, so it is the imagined body velocity that drifts (deriving it
-from the predicted displacement instead: 13.7 cm, worse). On the estimated states putting
-back the estimated velocities gains nothing (10.1 to 9.8 cm). Either way an unseen
-controller's end point is off by about 10 cm: not the estimator's fault. Nor the inputs':
-giving every step the controller's 24 parameters and its gait phase (sin, cos) fits the
-training executions to 3.9 cm with 200 epochs, yet unseen controllers stay at 9.9 cm (the 15
-most novel 12.0): with 240 executions in a 24-dimensional controller space the gap is
-generalisation, and it closes with data (data seed 1: 12.4 cm trained on 120 executions, 6.5
-cm on 240).
-Tried and not kept (same data): 300 epochs with patience 30 (10.8 cm), 200 hidden units
-(11.9), a holdout of whole executions for early stopping (11.2), the pose-change outputs
-weighted 10 or 30 times in the loss (9.5 / 6.3 and 9.6: within the training-seed spread of
-about 1.5 cm, and it fits the other 33 outputs worse). Nor a larger ensemble (2026-12-24,
-``--run`` concurrent seed 0's cell, ``--independent-at 200 --horizon 200 --set
-model.members=M``, its 162 picks): 4 members 12.1 / 12.2 cm (two training seeds), error /
-disagreement 2.17 / 1.84; 8 members 12.4 cm, 1.86; 16 members 13.1 cm, 1.80.
-A multi-step loss (2026-12-18, data seed 0, after the usual training, fine-tuning on the
-one-step NLL plus the error of each member's own rollout of every window of H steps of the
-training executions, pose and invariant state, each step's error weighted 1/step): H = 10
-(1 s), 6 epochs, 10.1 cm after (10.1 before), error / disagreement 1.90 to 1.56; H = 50
-(the whole execution; learning rate 3e-4, gradients clipped at norm 1, at 3e-3 it
-diverged), 10 epochs, 9.9-11.7 cm along the way and 10.1 at the end. The rollout then fits
-its own training windows better but unseen controllers no better: it is not the
-compounding, again; and it would cost H times the training compute a run is charged.
-Mirror images (2026-12-18, ``model.mirror_augment``, the default since; ``--set
-model.mirror_augment=false`` for without: every transition and its left-right mirror image,
-:mod:`rfqd_rt.symmetry`), data seeds 0 / 1 regenerated with the current code (without:
-10.3 / 7.8 cm, the 15 most novel 14.5 / 9.8): 10.2 / 5.6 cm, the 15 most novel 10.6 / 7.5,
-error / disagreement 1.64 / 1.93 (1.90 / 1.85 without).
+What it measured: docs/results/2026-12-24-model-accuracy-bench.md.
 """
+
+# Long module: one diagnostic with four modes over the same data and models.
 
 from __future__ import annotations
 
@@ -207,6 +151,7 @@ def collect(
     simulator's body states and descriptor in place of the estimator's, taken at the same
     moments (the run itself is unchanged: it still acts on the estimate).
     """
+    # Long function: one simulated session whose closure keeps the estimated and true states.
 
     def record(genotype: np.ndarray, states: np.ndarray, bd: np.ndarray) -> dict:
         """One execution's record from its states at every tick (ticks + 1, 37)."""
@@ -604,6 +549,7 @@ def judge_independently(
         ValueError: no model live at ``at``, or no pick in the horizon (or, with
             ``direct``, fewer than 2 completed executions before ``at``).
     """
+    # Long function: the run's, the fresh, the warm and the direct judges of the same picks.
     if at not in learning.episodes:
         raise ValueError(f"execution {at}: not in the recording (0-{max(learning.episodes)})")
     version = int(learning.episodes[at]["model_version"])
@@ -712,7 +658,7 @@ def print_independent(
               f"({n['picks']} picks) |")  # fmt: skip
 
 
-def main() -> None:
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--evaluations", type=int, default=300)
     parser.add_argument("--test", type=int, default=50)
@@ -770,7 +716,13 @@ def main() -> None:
         help="--independent-at: also one trained from N executions earlier and retrained "
         "warm every model.retrain_every executions (as a run)",
     )
+    return parser
+
+
+def main() -> None:
+    parser = _parser()
     args = parser.parse_args()
+    defaults = parse_config("").imagination
     if args.run is not None:
         if args.independent_at is not None:
             if args.independent_at < 0 or args.horizon < 1 or args.warm_chain < 0:
@@ -794,6 +746,11 @@ def main() -> None:
             args.run, args.block, args.calibration_window, defaults.calibration_min_picks
         )
         return
+    _offline(args)
+
+
+def _offline(args: argparse.Namespace) -> None:
+    """The error on unseen controllers of executions collected (or read) offline."""
     config = parse_config("", args.overrides)
     t0 = time.perf_counter()
     if args.data and args.data.exists():

@@ -14,7 +14,7 @@ Runs ``rfqd-rt navigate``'s trials (the default maze, ``--trials`` each, default
 and prints one row per case: success rate, median actions, median simulated time (over
 all trials, failures at their last action), collisions per trial.
 
-    .venv/bin/python bench/navigation.py --rfqd runs/<rfqd run> --random runs/<random-recovery run>
+    python -m bench.diagnostics.navigation --rfqd runs/<rfqd run> --random runs/<random run>
         [--trials 5] [--damage 1] [--damage-kind limp] [--mazes FILE ...]
 
 With ``--weights 0 1 [--sizes 50 100]`` it instead walks the RF-QD archive (and subsets of

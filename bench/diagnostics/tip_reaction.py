@@ -7,7 +7,7 @@ from standing at the arena's centre in a fresh simulation (seed 0), through a
 :class:`scheduler.session.Session` with the run's safety rules, and counts how many tip
 again (preempted) and how many of those the robot still falls from.
 
-    .venv/bin/python bench/tip_reaction.py RUN_DIR... [--limit N] [--crouch-s S...]
+    python -m bench.diagnostics.tip_reaction RUN_DIR... [--limit N] [--crouch-s S...]
         [--elbow-rad A] [--set SECTION.KEY=VALUE]
 
 Each reaction compared is a ``watchdog.tip_crouch_s`` (0: stand at once, the reaction
@@ -15,7 +15,7 @@ before 2026-12-18; default 0 and the config's), at ``--elbow-rad``; per reaction
 how many tip again, the falls, the near falls (past 0.8 rad without falling) and the
 largest tilt of each trial (median, 90th percentile, max).
 
-Measured 2026-12-18 on the 2-hour concurrent RF-QD cell of ``bench/paper.py`` at compute
+Measured 2026-12-18 on the 2-hour concurrent RF-QD cell of ``bench/harnesses/paper.py`` at compute
 scale 2.95 with the tipping rule and the tip ban (130 controllers stopped for tipping; it
 fell at the 1,015th execution, 0.2 s after such a stop): 110 of the 130 tip again from
 standing, and the robot falls once (the controller it fell from). Two other reactions were
@@ -42,27 +42,21 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "bench"))  # its sibling tip_rule.py reads the recordings
-
-from tip_rule import exploring_records, recordings  # noqa: E402
-
-from drivers.sim_mocap import SimulatedMocap  # noqa: E402
-from drivers.sim_qutee import QuteeSimulation, SimulatedQutee  # noqa: E402
-from rfqd_rt.algorithm import RFQD, Context, Plan  # noqa: E402
-from rfqd_rt.config import ConfigError, ExperimentConfig, parse_config, parse_recorded_config  # noqa: E402
-from scheduler.episode import StopReason  # noqa: E402
-from scheduler.runtime.bus import Bus  # noqa: E402
-from scheduler.runtime.clock import run_simulated  # noqa: E402
-from scheduler.session import Session  # noqa: E402
-from scheduler.watchdog import SafetyCause  # noqa: E402
+from bench.diagnostics.tip_rule import exploring_records, recordings
+from drivers.sim_mocap import SimulatedMocap
+from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
+from rfqd_rt.algorithm import RFQD, Context, Plan
+from rfqd_rt.config import ConfigError, ExperimentConfig, parse_config, parse_recorded_config
+from scheduler.episode import StopReason
+from scheduler.runtime.bus import Bus
+from scheduler.runtime.clock import run_simulated
+from scheduler.session import Session
+from scheduler.watchdog import SafetyCause
 
 # A gait with every gene at mid-range: after the replayed controller, one completed
 # execution ends the trial (it walks, the robot does not tip).

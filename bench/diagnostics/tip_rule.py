@@ -17,7 +17,7 @@ The recording keeps 25 of the 100 ``/state`` per second the watchdog judges
 counts fewer preemptions (on the two 2-hour concurrent cells with the crouch, 54 and 83
 at 0.5 rad and 0.25 s against 92 and 124 live): compare rules by ratio.
 
-    .venv/bin/python bench/tip_rule.py RUN_DIR [RUN_DIR ...] [--min-tilt 0.5 0.6 0.7]
+    python -m bench.diagnostics.tip_rule RUN_DIR [RUN_DIR ...] [--min-tilt 0.5 0.6 0.7]
         [--horizon 0.1 0.15 0.25] [--fast-tilt 0.35] [--fast-horizon 0 0.1]
         [--neighbours 0.1 0.2 0.3]
 
@@ -33,8 +33,8 @@ how many were added to the archive. That is what ``imagination.tip_ban_radius`` 
 withheld (the BSP would have picked something else instead, which this does not replay).
 
 Measured 2026-12-18 (the two runs the defaults were chosen on): the 2-hour sequential RF-QD
-cell of ``bench/paper.py`` at compute scale 1.7 (752 exploring executions, no fall, largest
-tilt 0.88 rad) and the concurrent cell at 2.95 that flipped over at its 126th execution
+cell of ``bench/harnesses/paper.py`` at compute scale 1.7 (752 exploring executions, no fall,
+largest tilt 0.88 rad) and the concurrent cell at 2.95 that flipped over at its 126th execution
 (96 exploring executions, one fall):
 
 | min tilt, horizon | 2 h sequential: preempted | concurrent: preempted | its fall caught |
@@ -60,7 +60,7 @@ Only 0.5 rad with 0.25 s preempts ``tests/scheduler/test_runtime.py``'s flipping
 over from standing 2.6 s in) before it falls; 0.6 or 0.7 with 0.25 s, and 0.5 with 0.15 s,
 let it fall. So the default is 0.5 rad and 0.25 s (0.4 s since 2026-12-18: with it none of the 216
 controllers the two 2-hour concurrent cells with the crouch stopped for tipping falls when
-replayed, ``bench/tip_reaction.py``; the share preempted, replayed on those two runs:
+replayed, ``bench/diagnostics/tip_reaction.py``; the share preempted, replayed on those two runs:
 
 | min tilt, horizon | seed 0 (1446 exploring) | seed 1 (1478) |
 |---|---|---|
@@ -76,20 +76,16 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from replay.mcap_file import read_recording  # noqa: E402
-from replay.run_directory import RunDirectory  # noqa: E402
-from rfqd_rt.config import ExperimentConfig, parse_config  # noqa: E402
-from rfqd_rt.imagination import near_any  # noqa: E402
-from scheduler.watchdog import SafetyCause, Watchdog  # noqa: E402
+from replay.mcap_file import read_recording
+from replay.run_directory import RunDirectory
+from rfqd_rt.config import ExperimentConfig, parse_config
+from rfqd_rt.imagination import near_any
+from scheduler.watchdog import SafetyCause, Watchdog
 
 
 @dataclass(frozen=True)
@@ -160,9 +156,8 @@ def replay(
     dog = Watchdog(
         exploration_radius_m=1e6, recovery_radius_m=2e6, fall_tilt_rad=config.robot.fall_tilt_rad,
         mocap_stale_s=config.watchdog.mocap_stale_s, preempt_on_exploration_exit=False,
-        max_coast_s=config.watchdog.max_coast_s, tip_min_tilt_rad=min_tilt_rad,
-        tip_horizon_s=horizon_s, tip_fast_tilt_rad=fast_tilt_rad,
-        tip_fast_horizon_s=fast_horizon_s,
+        max_coast_s=config.watchdog.max_coast_s,
+        tip_tiers=[(min_tilt_rad, horizon_s), (fast_tilt_rad, fast_horizon_s)],
     )  # fmt: skip
     times = np.array([s["time_s"] for s in states])
     preempted = falls = caught = 0
@@ -261,11 +256,11 @@ def main() -> None:
     parser.add_argument("--horizon", nargs="+", type=float, default=[0.1, 0.15, 0.25])
     parser.add_argument(
         "--fast-tilt", nargs="+", type=float, default=[0.35],
-        help="the fast tier's watchdog.tip_fast_tilt_rad, one row each (rad)",
+        help="the fast tier's tilt (watchdog.tip_tiers' second), one row each (rad)",
     )  # fmt: skip
     parser.add_argument(
         "--fast-horizon", nargs="+", type=float, default=[0.0],
-        help="the fast tier's watchdog.tip_fast_horizon_s, one row each (s; 0: off, the default)",
+        help="the fast tier's horizon, one row each (s; 0: off, the default)",
     )  # fmt: skip
     parser.add_argument(
         "--neighbours", nargs="+", type=float, metavar="RADIUS",

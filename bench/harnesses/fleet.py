@@ -25,7 +25,7 @@ N robots share its compute, as they would share one learner on the lab's machine
 runs are not reproducible byte for byte: which robot's job the shared learner runs first
 depends on timing (a single robot's run still is).
 
-    .venv/bin/python bench/fleet.py [--robots 1 2 4] [--duration 6m] [--speed 2] [--seeds 3]
+    python -m bench.harnesses.fleet [--robots 1 2 4] [--duration 6m] [--speed 2] [--seeds 3]
         [--out runs/bench-fleet] [--set KEY=VALUE ...]
 
 ``--set`` goes to every daemon (default: a lighter network, ``model.hidden_units=100`` and
@@ -45,8 +45,8 @@ import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-CLI = [sys.executable, "-m", "scheduler.cli"]
+from bench.common import CLI, ROOT
+
 LIGHT = ["model.hidden_units=100", "imagination.batch_size=128"]
 
 

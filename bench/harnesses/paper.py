@@ -31,7 +31,7 @@ fitness against evaluations and against time, every cell overlaid), ``navigation
 (success and actions per maze) and each cell's own report (``OUT/runs/<cell>/report/``,
 ``archive.png`` among them).
 
-    .venv/bin/python bench/paper.py [--out runs/paper] [--seeds 4] [--hours 2] [--jobs N]
+    python -m bench.harnesses.paper [--out runs/paper] [--seeds 4] [--hours 2] [--jobs N]
         [--variants rfqd-sequential rfqd-concurrent no-da no-recovery map-elites
                     random-recovery]
         [--compute-scale 2.0] [--trials 5] [--set SECTION.KEY=VALUE] [--only-seeds S ...]
@@ -57,6 +57,8 @@ RF-QD: at most 20 % over the 2 h).
 the figures, each a few functions; nothing here is imported by the packages.)
 """
 
+# Long module: the cells, their runner, the resumable state and the table of one script.
+
 from __future__ import annotations
 
 import argparse
@@ -78,11 +80,10 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from bench.common import CLI, ROOT
 from rfqd_rt.config import ConfigError, parse_config
 from scheduler.navigation.trials import DAMAGE_KINDS
 
-ROOT = Path(__file__).resolve().parents[1]
-CLI = [sys.executable, "-m", "scheduler.cli"]
 MAZES = ROOT / "rfqd_rt" / "mazes"
 
 # name -> run flags. The paper's variants, both schedules of RF-QD, and random controllers.
@@ -515,6 +516,7 @@ def cell_figures(run_dir: Path) -> dict:
 
 
 def table(cells: list[Cell], args: argparse.Namespace, state: State) -> str:
+    # Long function: the paper's table is one long report; rfqd-rt experiment table replaces it.
     variants = list(dict.fromkeys(c.variant for c in cells))
     figures: dict[str, list[dict]] = {v: [] for v in variants}
     reasons: dict[str, list[str]] = {v: [] for v in variants}

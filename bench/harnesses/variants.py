@@ -22,7 +22,7 @@ Prints one row per run (with why it stopped) and four tables:
 4. paired by seed, each variant's QD score at the evaluation where that seed's MAP-Elites
    run ended (the fair "per real evaluation" comparison: same seed, same count).
 
-    .venv/bin/python bench/variants.py --evaluations 200 [--seeds 3] [--first-seed 0]
+    python -m bench.harnesses.variants --evaluations 200 [--seeds 3] [--first-seed 0]
         [--variants ...] [--schedule sequential|concurrent] [--at 10 20 50 100 200]
         [--workers 2] [--set SECTION.KEY=VALUE] [--out DIR]
 """
@@ -40,9 +40,9 @@ import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
+from bench.common import ROOT
 from replay.run_directory import read_metrics
 
-ROOT = Path(__file__).resolve().parents[1]
 # The CLI's last line: "stopped after N evaluations[ (+M preempted)]: REASON (...)".
 _STOPPED = re.compile(r"^stopped after \d+ evaluations(?: \(\+\d+ preempted\))?: (.*) \(")
 ZONE_EXIT = "left the recovery zone"

@@ -6,7 +6,7 @@ fresh random candidates over the same area: a mix of new niches, competitions an
 rejections, as in a run; the archive drifts by at most a few percent during the timing.
 Prints the median over 5 runs of the mean add time.
 
-    .venv/bin/python bench/archive_add.py
+    python -m bench.perf.archive_add
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ import time
 
 import numpy as np
 
+from bench.common import argument_parser
 from rfqd_rt.archive import UnstructuredArchive
 
 L_M = 0.045
@@ -54,12 +55,16 @@ def mean_add_s(size: int, seed: int, adds: int = 2000) -> float:
 
 
 def main() -> None:
+    parser = argument_parser(__doc__)
+    parser.add_argument("--sizes", nargs="+", type=int, default=[1_000, 5_000, 20_000])
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args()
     print("UnstructuredArchive.add, l = 4.5 cm, k = 15, 2-D descriptors, 24-D genotypes")
-    for size in (1_000, 5_000, 20_000):
-        runs = [mean_add_s(size, seed) * 1e6 for seed in range(5)]
+    for size in args.sizes:
+        runs = [mean_add_s(size, seed) * 1e6 for seed in range(args.repeats)]
         print(
             f"  {size:6d} elites: mean add {statistics.median(runs):6.1f} us "
-            f"(5 runs: {', '.join(f'{r:.1f}' for r in runs)})"
+            f"({args.repeats} runs: {', '.join(f'{r:.1f}' for r in runs)})"
         )
 
 

@@ -16,7 +16,7 @@ read of present velocity and position (8 bytes each) of the 12 servos. Prints:
     with the U2D2's USB latency at 1 ms per read (the FTDI latency timer set to 1 ms, as
     it must be: Linux's default is 16 ms).
 
-    .venv/bin/python bench/bus.py [--ticks 500]
+    python -m bench.perf.bus [--ticks 500]
 """
 
 from __future__ import annotations

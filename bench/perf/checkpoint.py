@@ -6,7 +6,7 @@ replay buffer holding that many executions' transitions (50 each), times ``--wri
 fsync, and prints the median time, the state file's size and the bytes appended to the
 transition log; plus the one-off cost of writing the model file (at a retraining).
 
-    .venv/bin/python bench/checkpoint.py [--writes 15]
+    python -m bench.perf.checkpoint [--writes 15]
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ same thread count), so the figures read as a fraction of what the hardware allow
 Targets (issue 4): >= 1,000 imagined evaluations per second for a batch of 256 on 4 members,
 and training at more than half of the matmul throughput.
 
-    .venv/bin/python bench/model.py [--repeats 5] [--transitions 20000]
+    python -m bench.perf.model [--repeats 5] [--transitions 20000]
 """
 
 from __future__ import annotations

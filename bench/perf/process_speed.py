@@ -14,11 +14,11 @@ Prints, as medians over the repeats:
   execution's wall time (the spacing of the first two lines) (target: <= 1.5 s for random);
 - ``rfqd-rt --help`` (target: <= 0.3 s);
 - the baseline, measured in the same call between the runs: the physics alone (one 5 s
-  execution stepped in a plain loop, ``bench/sim_speed.py``'s), and each variant's speed as
+  execution stepped in a plain loop, ``bench/perf/sim_speed.py``'s), and each variant's speed as
   a fraction of it. This host's speed varies between days by 2.5x (physics alone: 57x on
   2026-12-16, 22x on 2026-12-17), so a speed only means something next to its baseline.
 
-    .venv/bin/python bench/process_speed.py [--repeats 3] [--evaluations 40]
+    python -m bench.perf.process_speed [--repeats 3] [--evaluations 40]
 """
 
 from __future__ import annotations
@@ -27,18 +27,13 @@ import argparse
 import csv
 import statistics
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-CLI = [sys.executable, "-m", "scheduler.cli"]
-sys.path.insert(0, str(ROOT / "bench"))
-
-from sim_speed import physics_only  # noqa: E402  (a sibling bench script)
-
-from rfqd_rt.config import ExperimentConfig  # noqa: E402
+from bench.common import CLI, ROOT
+from bench.perf.sim_speed import physics_only
+from rfqd_rt.config import ExperimentConfig
 
 
 def one_run(variant: str, evaluations: int, seed: int) -> dict[str, float]:

@@ -25,7 +25,7 @@ With ``--foxglove`` a third run, concurrent again, serves the live Foxglove view
 daemon (``foxglove.enabled``) with a WebSocket client subscribed to every channel, and (a),
 (b) and (c) are printed for it beside the run without: the view must not disturb the loop.
 
-    .venv/bin/python bench/realtime.py [--seconds 150] [--seed 0] [--foxglove]
+    python -m bench.perf.realtime [--seconds 150] [--seed 0] [--foxglove]
 """
 
 from __future__ import annotations

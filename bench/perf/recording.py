@@ -15,7 +15,7 @@
     ``recording.rates`` and ``weights_every``, and with every stream and model recorded,
     split by topic. Target: at most 100 MB per robot-hour.
 
-    .venv/bin/python bench/recorder.py [--seconds 10] [--repeats 3] [--real-seconds 30]
+    python -m bench.perf.recording [--seconds 10] [--repeats 3] [--real-seconds 30]
                                        [--size-duration 30m]
 """
 
@@ -28,6 +28,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from bench.common import ROOT
 from drivers.sim_mocap import SimulatedMocap
 from drivers.sim_qutee import QuteeSimulation, SimulatedQutee
 from replay.mcap_file import read_recording
@@ -175,7 +176,7 @@ def recording_size(duration_s: float, *extra: str) -> dict:
             [sys.executable, "-m", "scheduler.cli", "run", "--speed", "max", "--seed", "1",
              "--duration", str(duration_s), "--run-dir", str(run_dir),
              "--set", 'bus.listen=["tcp/127.0.0.1:0"]', *extra],
-            check=True, capture_output=True, cwd=Path(__file__).resolve().parents[1],
+            check=True, capture_output=True, cwd=ROOT,
         )  # fmt: skip
         path = run_dir / "run.mcap"
         size = path.stat().st_size

@@ -10,7 +10,7 @@ K is found first (unless ``--scale`` gives it) by bisection on sequential runs: 
 for which sequential RF-QD's duty cycle is the paper's 0.42 (about 600 executions of 5 s
 in 2 h). Then both schedules run at that K.
 
-    .venv/bin/python bench/schedules.py [--duration 30m] [--seed 7] [--scale K] [--target 0.42]
+    python -m bench.perf.schedules [--duration 30m] [--seed 7] [--scale K] [--target 0.42]
 """
 
 from __future__ import annotations
@@ -24,10 +24,8 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from scheduler.cli import parse_duration_s  # noqa: E402
+from bench.common import ROOT
+from scheduler.cli import parse_duration_s
 
 
 def run(schedule: str, scale: float, duration_s: float, seed: int, folder: Path) -> dict:

@@ -7,7 +7,7 @@ consuming it, concurrently, exactly as `rfqd-rt run` runs them. Also the physics
 
 Target (issue 2): at least 20x real time on this machine (2 cores). Prints the median of 5.
 
-    .venv/bin/python bench/sim_speed.py [--repeats 5]
+    python -m bench.perf.sim_speed [--repeats 5]
 """
 
 from __future__ import annotations

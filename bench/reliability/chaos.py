@@ -13,7 +13,7 @@ Then :func:`replay.integrity.check_run` checks the folder: every resume succeede
 down, every MCAP segment reads, at most one execution lost per kill, and the checkpoint's
 archive equals the recorded executions judged again. Prints the counts.
 
-    .venv/bin/python bench/chaos.py [--kills 20] [--learner-kills 5] [--seed 0]
+    python -m bench.reliability.chaos [--kills 20] [--learner-kills 5] [--seed 0]
 """
 
 from __future__ import annotations
@@ -31,11 +31,9 @@ import threading
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from replay.integrity import check_run  # noqa: E402
-from replay.run_directory import read_metrics  # noqa: E402
+from bench.common import ROOT
+from replay.integrity import check_run
+from replay.run_directory import read_metrics
 
 MOMENTS = ("model adopted", "checkpoint", "execution reported", "random")
 # Small enough to retrain and checkpoint often in a few wall seconds; the zones are wide so

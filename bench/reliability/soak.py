@@ -18,7 +18,7 @@ The zones are wide (nothing but the budget ends the run) and the replay buffer i
 small (``--buffer-capacity`` transitions, default 20,000: full after about a third of the
 default run) so that the run shows what happens *beyond* what the buffer keeps.
 
-    .venv/bin/python bench/soak.py [--evaluations 3000] [--every 100] [--seed 0]
+    python -m bench.reliability.soak [--evaluations 3000] [--every 100] [--seed 0]
 """
 
 from __future__ import annotations
@@ -35,10 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from replay.run_directory import read_metrics  # noqa: E402
+from bench.common import ROOT
+from replay.run_directory import read_metrics
 
 
 @dataclass(frozen=True)

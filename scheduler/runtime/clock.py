@@ -135,7 +135,7 @@ class _WorldAdvancingSelector(selectors.BaseSelector):
         # step at or past its target, so aim one and a half steps early.
         step = float(getattr(world, "physics_dt_s", 0.0))
         self._hold_margin_s = max(1.5 * step, 1e-6)
-        self.held_wall_s = 0.0  # wall time spent waiting for holds (bench/realtime.py)
+        self.held_wall_s = 0.0  # wall time spent waiting for holds (bench/perf/realtime.py)
 
     def _hold_target(self, target_s: float) -> float | None:
         """``target_s`` clamped by the holds; None when the world may not move at all."""

@@ -1,4 +1,4 @@
-"""bench/damage_survey.py: every controller once from standing, per kind of leg damage."""
+"""bench/diagnostics/damage_survey.py: every controller once from standing, per damage."""
 
 from __future__ import annotations
 

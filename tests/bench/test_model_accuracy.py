@@ -1,5 +1,5 @@
-"""bench/model_accuracy.py --independent-at: a run's picks judged by ensembles that did not
-choose them, on the data the run's model had (a tiny recorded run)."""
+"""bench/diagnostics/model_accuracy.py --independent-at: a run's picks judged by ensembles that
+did not choose them, on the data the run's model had (a tiny recorded run)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""bench/paper.py: cells run as processes, resume, the table and the figures (tiny budgets)."""
+"""bench/harnesses/paper.py: cells as processes, resume, the table and figures (tiny budgets)."""
 
 from __future__ import annotations
 

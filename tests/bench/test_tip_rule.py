@@ -1,4 +1,4 @@
-"""bench/tip_rule.py: the watchdog's tipping rule replayed over recorded states."""
+"""bench/diagnostics/tip_rule.py: the watchdog's tipping rule replayed over recorded states."""
 
 from __future__ import annotations
 

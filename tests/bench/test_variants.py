@@ -1,4 +1,4 @@
-"""bench/variants.py: QD score at k real evaluations (not executions), paired by seed."""
+"""bench/harnesses/variants.py: QD score at k real evaluations (not executions), paired by seed."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""The short form of ``bench/chaos.py``: SIGKILLs of a concurrent RF-QD run, each resumed.
+"""The short form of ``bench/reliability/chaos.py``: SIGKILLs of a concurrent RF-QD run, each
+resumed.
 
 Three SIGKILLs of the daemon (after 3, 6 and 9 recorded executions) and one of its learner
 alone; every resume succeeds, the run finishes, and :func:`replay.integrity.check_run`

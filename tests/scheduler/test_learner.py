@@ -336,7 +336,8 @@ class PlayedLearner:
 def test_a_job_issued_while_the_learner_is_lost_takes_no_number(robot_transitions) -> None:
     # Jobs are numbered without gaps and a learner serves them in order. A coroutine that
     # resumes after a loss and a new sync (an imagined slice's commit) issued a job that was
-    # never sent but took a number: the next learner waited for it forever (bench/chaos.py).
+    # never sent but took a number: the next learner waited for it forever (found by
+    # bench/reliability/chaos.py).
     import asyncio
 
     from scheduler.learner.client import LearnerLostError
@@ -366,7 +367,7 @@ def test_a_job_issued_while_the_learner_is_lost_takes_no_number(robot_transition
 def test_a_learner_lost_before_its_sync_leaves_no_gap_for_the_next_one(robot_transitions) -> None:
     # Jobs issued while the first learner starts are queued for it; if it dies before its
     # sync they are dropped, and the next learner must not be told to wait for them (the
-    # baseline taken at the start named the first of them: found by bench/chaos.py).
+    # baseline taken at the start named the first of them: found by bench/reliability/chaos.py).
     import asyncio
 
     async def main() -> tuple[int, list[int]]:

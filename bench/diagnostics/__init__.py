@@ -1,0 +1,1 @@
+"""Diagnostics: why the model errs, what the tipping rule and the reaction do, damage."""

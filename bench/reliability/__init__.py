@@ -1,0 +1,1 @@
+"""Reliability: kills and resumes (chaos), long runs (soak)."""
