@@ -127,7 +127,7 @@ def fleet_archive(path: Path) -> tuple[UnstructuredArchive, ExperimentConfig, st
     Raises:
         FileNotFoundError: a robot of the fleet has no run folder or checkpoint.
     """
-    from rfqd_rt.archive_mirror import ArchiveDelta
+    from rfqd_rt.archive_replica import ArchiveDelta
     from rfqd_rt.qd import REAL_EXTRAS, make_archive
     from scheduler.fleet.launch import FleetPlan
     from scheduler.learner.core import judge_into
