@@ -9,6 +9,8 @@ Layout:
 - ``checkpoint/``: the state after the latest execution (``replay.checkpoint``);
 - ``metrics.csv``: one row per execution with the archive's metrics after it
   (:class:`MetricsCsv`);
+- ``stopped.json``: how the latest segment ended (its stop reason, evaluations, simulated
+  time), written once it has;
 - ``report/``: what ``rfqd-rt report`` draws (``replay.report``).
 
 Run ids are ``<UTC yyyymmdd-hhmmss>-<variant>-s<seed>``, with ``-2``, ``-3``... when that
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import csv
 import datetime
+import json
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -105,6 +108,24 @@ class RunDirectory:
     @property
     def report_path(self) -> Path:
         return self.path / "report"
+
+    @property
+    def stop_path(self) -> Path:
+        return self.path / "stopped.json"
+
+    def write_stop(self, record: Mapping[str, Any]) -> None:
+        """How the latest segment ended, replaced atomically (what experiments read)."""
+        tmp = self.stop_path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(dict(record), indent=1, sort_keys=True), encoding="utf-8")
+        tmp.replace(self.stop_path)
+
+    def stop_record(self) -> dict[str, Any] | None:
+        """:meth:`write_stop`'s record, or None if no segment has ended (or it is torn)."""
+        try:
+            record = json.loads(self.stop_path.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return None
+        return record if isinstance(record, dict) else None
 
     @property
     def metrics_path(self) -> Path:

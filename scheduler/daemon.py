@@ -8,6 +8,7 @@ closes the bus, and the process exits 0 after its summary; a second signal exits
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import dataclasses
 import os
 import signal
@@ -122,4 +123,11 @@ def _run(
             from scheduler.hardware_run import run_hardware_session as run
         else:
             run = simulate
-        return run(config, options)
+        summary = run(config, options)
+        with contextlib.suppress(OSError):  # a full disk: the experiment resumes the cell
+            directory.write_stop({
+            "stop_reason": summary.stop_reason, "evaluations": summary.evaluations,
+            "preempted": summary.preempted, "simulated_s": summary.simulated_s,
+            "segment": options.segment, "failure": summary.failure,
+            })  # fmt: skip
+        return summary

@@ -28,6 +28,7 @@ SCHEDULER_ROOMS = [
     ["tools"],
     ["fleet"],
     ["navigation"],
+    ["experiment"],
     ["cli"],
 ]
 

@@ -21,9 +21,7 @@ estimator's), and counts per case:
 Each execution starts as the run's config says: jumping to the first targets, or ramped in
 from the stand (``--set controller.ramp_s=0.3``).
 
-Measured 2026-12-20 on seed 1's 2-hour concurrent RF-QD repertoire (``bench/harnesses/paper.py``'s
-cell at compute scale 2.95, 210 controllers), leg 1, 5-s executions: see the README's
-``rfqd-rt navigate`` section (Damage kinds).
+What it measured: docs/results/2026-12-23-tipping-diagnostics.md.
 """
 
 from __future__ import annotations

@@ -15,27 +15,7 @@ before 2026-12-18; default 0 and the config's), at ``--elbow-rad``; per reaction
 how many tip again, the falls, the near falls (past 0.8 rad without falling) and the
 largest tilt of each trial (median, 90th percentile, max).
 
-Measured 2026-12-18 on the 2-hour concurrent RF-QD cell of ``bench/harnesses/paper.py`` at compute
-scale 2.95 with the tipping rule and the tip ban (130 controllers stopped for tipping; it
-fell at the 1,015th execution, 0.2 s after such a stop): 110 of the 130 tip again from
-standing, and the robot falls once (the controller it fell from). Two other reactions were
-tried by replacing the session's stand, on the same 130, and not kept: torque held at the
-measured joint angles, then ramped to the stand over 1 s: 10 falls; limp for 1 s (which
-does stop the one fall: largest tilt 0.84 rad), then ramped to the stand over 1 s: 37
-falls, standing up from the collapsed pose tips the robot over. The one that falls was not
-stopped at an extreme tilt rate either (3.9 rad/s; 33 of the 130 were at least as fast).
-
-A crouch before the stand (``watchdog.tip_crouch_s``, 0.5 s by default since 2026-12-18)
-saves that one (largest tilt 0.76 rad). On 92 controllers two 25-minute concurrent runs
-without the tip ban stopped for tipping (mild tips: none falls either way), standing at
-once / crouching 0.5 s: largest tilt 0.81 / 0.71 rad on the default floor, 0.64 / 0.70 at
-``sim.foot_friction=0.4``, 0.77 / 0.76 at 0.8; 90th percentile 0.01-0.02 rad higher
-crouching; 0.25, 0.5 and 1 s alike.
-
-Since 2026-12-23 the crouch starts at the watchdog's call rather than at the next control
-tick (up to 20 ms later): on 82 controllers runs stopped for tipping, 55 peak lower, 7
-higher, the median by 0.012 rad less, the worst 0.774 rad down to 0.678 (README, the
-watchdog section). Every figure above was measured with the crouch a tick late.
+What it measured: docs/results/2026-12-23-tipping-diagnostics.md.
 """
 
 from __future__ import annotations

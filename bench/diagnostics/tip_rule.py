@@ -1,8 +1,8 @@
 """Which executions of recorded runs would the watchdog's tipping rule have preempted?
 
-The rule (:mod:`scheduler.watchdog`, rule 1) preempts an exploring controller when the tilt
-is above ``watchdog.tip_min_tilt_rad`` and, at its current rate, would pass
-``robot.fall_tilt_rad`` within ``watchdog.tip_horizon_s``. Its cost is the executions it
+The rule (:mod:`scheduler.watchdog`, rule 1) preempts an exploring controller when, for a
+tier of ``watchdog.tip_tiers``, the tilt is above the tier's and, at its current rate, would
+pass ``robot.fall_tilt_rad`` within the tier's horizon. Its cost is the executions it
 cuts short that would not have fallen; its worth, the falls it cuts short in time. Both can
 be read off a run's recording: the ``/state`` the watchdog judged are in ``run.mcap`` and a
 resumed run's ``run-2.mcap``... (tilt, tilt rate, how long the estimate coasted; thinned,
@@ -21,9 +21,9 @@ at 0.5 rad and 0.25 s against 92 and 124 live): compare rules by ratio.
         [--horizon 0.1 0.15 0.25] [--fast-tilt 0.35] [--fast-horizon 0 0.1]
         [--neighbours 0.1 0.2 0.3]
 
-``--fast-horizon`` adds the fast tier (``watchdog.tip_fast_tilt_rad`` and
-``watchdog.tip_fast_horizon_s``) to every row: off (0) by default, so that a row is the
-one tier it names.
+``--fast-tilt`` and ``--fast-horizon`` add a second tier (the shipped second tier of
+``watchdog.tip_tiers`` is 0.35 rad, 0.1 s) to every row: off (0) by default, so that a row
+is the one tier it names.
 
 ``--neighbours R...`` asks something else of a run recorded *with* the rule: are the
 controllers the watchdog stopped for tipping the robot alike? For each radius R, the
@@ -32,43 +32,7 @@ earlier tipping one and the others, and for each part it counts how many tipped 
 how many were added to the archive. That is what ``imagination.tip_ban_radius`` would have
 withheld (the BSP would have picked something else instead, which this does not replay).
 
-Measured 2026-12-18 (the two runs the defaults were chosen on): the 2-hour sequential RF-QD
-cell of ``bench/harnesses/paper.py`` at compute scale 1.7 (752 exploring executions, no fall,
-largest tilt 0.88 rad) and the concurrent cell at 2.95 that flipped over at its 126th execution
-(96 exploring executions, one fall):
-
-| min tilt, horizon | 2 h sequential: preempted | concurrent: preempted | its fall caught |
-|---|---|---|---|
-| 0.5 rad, 0.25 s | 5.2 % | 15.6 % | yes, 2 s before |
-| 0.6 rad, 0.25 s | 1.2 % | 5.2 % | yes |
-| 0.7 rad, 0.25 s | 0.8 % | 3.1 % | yes |
-| 0.5 rad, 0.15 s | 1.9 % | 7.3 % | yes |
-
-``--neighbours`` on a concurrent RF-QD run at compute scale 2.95 with the rule on (0.5 rad,
-0.25 s; 15 min, 203 exploring executions, 74 stopped for tipping), before the ban existed:
-
-| radius | near an earlier tipper: executions, tipped, added | the others: executions, tipped |
-|---|---|---|
-| 0.1 | 18, 15 (83 %), 2 | 185, 59 (32 %) |
-| 0.2 | 49, 37 (76 %), 10 | 154, 37 (24 %) |
-| 0.3 | 81, 53 (65 %), 23 | 122, 21 (17 %) |
-
-So ``imagination.tip_ban_radius`` is 0.2: it would have withheld half the tippers for 10
-archive additions.
-
-Only 0.5 rad with 0.25 s preempts ``tests/scheduler/test_runtime.py``'s flipping controller (it tips
-over from standing 2.6 s in) before it falls; 0.6 or 0.7 with 0.25 s, and 0.5 with 0.15 s,
-let it fall. So the default is 0.5 rad and 0.25 s (0.4 s since 2026-12-18: with it none of the 216
-controllers the two 2-hour concurrent cells with the crouch stopped for tipping falls when
-replayed, ``bench/diagnostics/tip_reaction.py``; the share preempted, replayed on those two runs:
-
-| min tilt, horizon | seed 0 (1446 exploring) | seed 1 (1478) |
-|---|---|---|
-| 0.5 rad, 0.25 s | 3.7 % | 5.6 % |
-| 0.5 rad, 0.4 s | 7.2 % | 8.9 % |
-| 0.45 rad, 0.35 s | 14.0 % | 14.9 % |
-| 0.4 rad, 0.25 s | 18.7 % | 18.1 % |
-
+What it measured: docs/results/2026-12-23-tipping-diagnostics.md.
 """
 
 from __future__ import annotations

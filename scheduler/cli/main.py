@@ -18,6 +18,7 @@ from scheduler.cli import (
     calibrate,
     check_hardware,
     config,
+    experiment,
     fleet,
     foxglove,
     learner,
@@ -36,7 +37,7 @@ __all__ = ["build_parser", "main", "parse_duration_s", "parse_speed"]
 # In the order `rfqd-rt --help` lists them.
 COMMANDS = (
     run, monitor, replay, report, navigate, check_hardware, learner, calibrate, foxglove,
-    router, fleet, config,
+    router, fleet, experiment, config,
 )  # fmt: skip
 
 

@@ -55,6 +55,11 @@ def add_parser(commands: argparse._SubParsersAction) -> None:  # type: ignore[ty
         "--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
         help="override a key of the run's config, e.g. --set navigation.waypoint_distance_m=0.2",
     )  # fmt: skip
+    parser.add_argument(
+        "--out", type=Path, metavar="FOLDER",
+        help="write results.csv, paths.png and the trials here (a new or empty folder; "
+        "default: a new one under RUN_DIR/navigation/)",
+    )  # fmt: skip
     parser.set_defaults(handler=_command_navigate)
 
 
@@ -75,7 +80,7 @@ def _command_navigate(args: argparse.Namespace) -> int:
         results, folder = navigate(
             args.run, maze, trials=args.trials, damage_leg=args.damage,
             damage_kind=args.damage_kind, learning=False if args.no_learning else None,
-            overrides=overrides, controllers=args.controllers, out=sys.stdout,
+            overrides=overrides, controllers=args.controllers, out=sys.stdout, folder=args.out,
         )  # fmt: skip
     except (FileNotFoundError, CheckpointError, MazeError, NoPathError, ValueError,
             FleetError) as err:  # fmt: skip

@@ -522,10 +522,11 @@ class _ActionTicks:
 def navigate(
     run_path: Path, maze: Maze, *, trials: int, damage_leg: int | None, learning: bool | None,
     damage_kind: str = "limp", overrides: Sequence[str | tuple[str, object]] = (),
-    controllers: int | None = None, out: TextIO | None = None,
+    controllers: int | None = None, out: TextIO | None = None, folder: Path | None = None,
 ) -> tuple[list[TrialResult], Path]:  # fmt: skip
     """``trials`` trials with the repertoire of the run at ``run_path``; returns the
-    results and the folder they were written to."""
+    results and the folder they were written to (``folder``, a new or empty one, or a new
+    one under the run's ``navigation/``)."""
     from replay.navigation_plot import draw_navigation
 
     repertoire, run_config = load_repertoire(run_path)
@@ -548,7 +549,12 @@ def navigate(
         + (f"-{damage_kind}" if damage_leg and damage_kind != "limp" else "")
         + ("" if config.navigation.learning else "-no-learning")
     )
-    folder = _new_folder(RunDirectory(Path(run_path)).path / "navigation", label)
+    if folder is None:
+        folder = _new_folder(RunDirectory(Path(run_path)).path / "navigation", label)
+    else:
+        folder.mkdir(parents=True, exist_ok=True)
+        if any(folder.iterdir()):
+            raise ValueError(f"--out {folder}: not empty (give a new or an empty folder)")
     if out is not None:
         damage = f", leg {damage_leg} damaged ({damage_kind})" if damage_leg else ""
         learning_text = "on" if config.navigation.learning else "off"
