@@ -17,9 +17,10 @@ $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	# torch first and pinned to 2.13.0, the CPU build: any other version, or torch unpinned
-	# as a dependency of another package, pulls a CUDA build of several GB.
-	$(BIN)/python -m pip install --quiet torch==2.13.0
-	$(BIN)/python -m pip install --quiet -e '.[test]'
+	# as a dependency of another package, pulls a CUDA build of several GB. --no-compile:
+	# Python compiles what it imports anyway; compiling all of torch up front took 20 s.
+	$(BIN)/python -m pip install --quiet --no-compile torch==2.13.0
+	$(BIN)/python -m pip install --quiet --no-compile -e '.[test]'
 	touch $(STAMP)
 
 run: $(STAMP)
@@ -31,7 +32,7 @@ run: $(STAMP)
 TEST_JOBS ?= auto
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n $(TEST_JOBS)
+	$(BIN)/python -m pytest -q -n $(TEST_JOBS) --dist worksteal
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

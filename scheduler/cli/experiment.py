@@ -104,8 +104,8 @@ def _run(args: argparse.Namespace) -> int:
         raise CommandError(str(err)) from None
     except OSError as err:  # e.g. no Dask scheduler at --cluster
         raise CommandError(f"dask: {err}") from None
-    if code != 130:
-        _write_table(out, docs=None, readme=None, figures=True, command=_command(args))
+    if code != 130:  # the tables; the figures are `experiment table`'s
+        _write_table(out, docs=None, readme=None, figures=False, command=_command(args))
     return code
 
 

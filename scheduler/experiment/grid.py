@@ -165,8 +165,9 @@ def dask_client(spec: ExperimentSpec, *, address: str | None, workers: int | Non
                 yield client
         return
     n = workers or max(1, (os.cpu_count() or 2) // 2)
+    # ":0": the scheduler's HTTP server (and dashboard) on a free port, never 8787's clash
     with LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                      dashboard_address=None) as cluster, Client(cluster) as client:  # fmt: skip
+                      dashboard_address=":0") as cluster, Client(cluster) as client:  # fmt: skip
         yield client
 
 
@@ -221,7 +222,11 @@ def _run_grid(
           f"results in {out}", file=stream, flush=True)  # fmt: skip
     view = LiveView(out, spec, [t.name for t in tasks], stream=stream)
     failed: list[str] = []
+    if not todo:
+        return 0
     with dask_client(spec, address=address, workers=workers) as client:
+        print(f"dask: {client.scheduler.address}, dashboard {client.dashboard_link}",
+              file=stream, flush=True)  # fmt: skip
         futures: dict[str, Any] = {}
         for task in todo:
             after = [futures[task.matches]] if task.matches in futures else []

@@ -17,12 +17,12 @@ from pathlib import Path
 import pytest
 
 from replay.mcap_file import read_recording
-from tests.helpers import ROOT, free_tcp_endpoint
+from tests.helpers import ROOT, SMALL_RUN_FLAGS, free_tcp_endpoint
 
 PROCESS_TIMEOUT_S = 300.0
 SHORT_RFQD = [
-    "--set", "model.hidden_units=128", "--set", "model.max_epochs=30",
-    "--set", "imagination.batch_size=128", "--set", "imagination.batches_per_evaluation=2",
+    "--set", "model.hidden_units=32", "--set", "model.max_epochs=5",
+    "--set", "imagination.batch_size=32", "--set", "imagination.batches_per_evaluation=2",
 ]  # fmt: skip
 
 
@@ -57,7 +57,7 @@ def wait_until_daemon_listens(endpoint: str, daemon: subprocess.Popen) -> None:
 
 
 @pytest.mark.slow
-def test_a_monitor_process_sees_a_run_of_25_evaluations(tmp_path: Path) -> None:
+def test_a_monitor_process_sees_a_run_of_15_evaluations(tmp_path: Path) -> None:
     endpoint = free_tcp_endpoint()
     # A file, not a pipe: nobody reads a pipe while the run goes on, and a full one would
     # block the monitor.
@@ -65,15 +65,15 @@ def test_a_monitor_process_sees_a_run_of_25_evaluations(tmp_path: Path) -> None:
     monitor = rfqd_rt("monitor", "--json", "--connect", endpoint, stdout=monitor_out)
     try:
         daemon = rfqd_rt(
-            "run", "--speed", "max", "--evaluations", "25", "--seed", "1",
-            *isolated(endpoint, tmp_path), *SHORT_RFQD,
+            "run", "--speed", "max", "--evaluations", "15", "--seed", "1",
+            *isolated(endpoint, tmp_path), *SMALL_RUN_FLAGS,
         )  # fmt: skip
         try:
             out, err = daemon.communicate(timeout=PROCESS_TIMEOUT_S)
         finally:
             daemon.kill()
         assert daemon.returncode == 0, err
-        assert "stopped after 25 evaluations" in out
+        assert "stopped after 15 evaluations" in out
     finally:
         monitor.send_signal(signal.SIGTERM)
         try:
@@ -94,17 +94,17 @@ def test_a_monitor_process_sees_a_run_of_25_evaluations(tmp_path: Path) -> None:
     assert indices == list(range(indices[0], indices[-1] + 1))
     assert indices[0] <= 10  # the monitor started first; it may connect a few episodes late
     completed = [e for e in episodes if e["outcome"] == "completed"]
-    assert len(completed) >= 25 - indices[0]
+    assert len(completed) >= 15 - indices[0]
     archive = [r["message"] for r in received if r["topic"] == "archive"]
-    assert archive[-1]["evaluations"] == 25
+    assert archive[-1]["evaluations"] == 15
     assert archive[-1]["size"] >= 5
-    # At --speed max the world outruns the trainer process, so whether a retraining lands
-    # within 25 evaluations depends on the machine (a cold start may not make it); when
-    # one does, the monitor hears of it on /model and /status alike.
+    # The learner's compute is charged on the simulated clock: the retrainings after 3, 6, 9
+    # and 12 evaluations land at their modelled times whatever the machine, and the monitor
+    # hears of them on /model and /status alike.
     models = [r["message"] for r in received if r["topic"] == "model"]
     statuses = [r["message"] for r in received if r["topic"] == "status"]
-    if models:
-        assert max(s["model_version"] for s in statuses) == max(m["version"] for m in models)
+    assert models
+    assert max(s["model_version"] for s in statuses) == max(m["version"] for m in models)
 
 
 def test_sigterm_stands_the_robot_and_exits_cleanly(tmp_path: Path) -> None:

@@ -87,7 +87,7 @@ def test_the_local_default_runs_resumes_and_tabulates_a_half_done_grid(
     argv = ["experiment", "run", str(SMOKE), "--out", str(out), "--only-seeds", "1",
             "--workers", "1"]  # fmt: skip
     assert main(argv) == 0
-    for cell in ("rfqd-concurrent-s1", "no-da-s1"):  # as on a cluster: tests/data/smoke/
+    for cell in ("no-da-s1", "random-recovery-s1"):  # as on a cluster: tests/data/smoke/
         expected = (DATA / "smoke" / f"{cell}.csv").read_bytes()
         assert (out / "cells" / cell / "metrics.csv").read_bytes() == expected
     capsys.readouterr()
@@ -103,25 +103,25 @@ def test_the_local_default_runs_resumes_and_tabulates_a_half_done_grid(
              "--no-figures"]  # fmt: skip
     assert main(table) == 0
     text = capsys.readouterr().out
-    assert "Not done (yet): rfqd-concurrent-s0, no-da-s0" in text
+    assert "Not done (yet): no-da-s0, random-recovery-s0" in text
     rows = _rows(out / "results.csv")
     assert {(r["variant"], r["seed"], r["k"]) for r in rows} == {
-        ("rfqd-concurrent", "1", "10"), ("no-da", "1", "10")
+        ("no-da", "1", "10"), ("random-recovery", "1", "10")
     }  # fmt: skip
     metrics = _rows(out / "cells" / "no-da-s1" / "metrics.csv")
     tenth = next(m for m in metrics if int(m["evaluations"]) >= 10)
     no_da = next(r for r in rows if r["variant"] == "no-da")
     assert float(no_da["qd_score"]) == pytest.approx(float(tenth["qd_score"]))
-    assert int(no_da["evaluations"]) == 12
+    assert int(no_da["evaluations"]) == 10
     trials = _rows(out / "trials.csv")
     assert {(t["variant"], t["seed"], t["case"]) for t in trials} == {
-        ("rfqd-concurrent", "1", "default"), ("no-da", "1", "default")
+        ("no-da", "1", "default"), ("random-recovery", "1", "default")
     }  # fmt: skip
     (record_file,) = docs.glob("*-smoke.md")
     body = record_file.read_text()
     for field in ("| commit |", "| host |", "| experiment file | digest", "## Headline"):
         assert field in body
-    assert "| rfqd-concurrent | 1 | 12 |" in readme.read_text()
+    assert "| random-recovery | 1 | 10 |" in readme.read_text()
     assert f"<!-- headline: {docs.name}/{record_file.name} -->" in readme.read_text()
 
 

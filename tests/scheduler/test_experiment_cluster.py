@@ -19,7 +19,7 @@ from replay.integrity import check_run
 from tests.helpers import DATA, ROOT, free_tcp_endpoint, wait_until
 
 DASK = Path(sys.executable).with_name("dask")
-CELLS = ("rfqd-concurrent-s0", "rfqd-concurrent-s1", "no-da-s0", "no-da-s1")
+CELLS = ("no-da-s0", "no-da-s1", "random-recovery-s0", "random-recovery-s1")
 
 
 def _port() -> int:
@@ -57,14 +57,16 @@ def cluster(tmp_path: Path):  # type: ignore[no-untyped-def]
 
 
 def _running_worker(out: Path) -> int | None:
-    """The pid of a worker running a cell whose run has recorded an execution, if any."""
+    """The pid of a worker running a cell whose run has recorded an execution and not ended
+    (its navigation has not started), if any."""
     for cell in CELLS:
         try:
             record = json.loads((out / "records" / f"{cell}.json").read_text())
             rows = (out / "cells" / cell / "metrics.csv").read_text().count("\n")
         except (OSError, ValueError):
             continue
-        if record.get("status") == "running" and rows >= 3:
+        started_navigating = (out / "cells" / cell / "navigation").exists()
+        if record.get("status") == "running" and rows >= 2 and not started_navigating:
             return int(record["worker_pid"])
     return None
 

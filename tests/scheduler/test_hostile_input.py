@@ -31,7 +31,7 @@ from replay.tensor_tree import dumps_tree
 from rfqd_rt import messages as msg
 from scheduler.protocol import learner as proto
 from scheduler.protocol import payloads as lp
-from tests.helpers import ROOT, SMALL_RUN_FLAGS, free_tcp_endpoint
+from tests.helpers import DATA, ROOT, SMALL_RUN_FLAGS, free_tcp_endpoint
 
 # Every JSON message type a remote session can send to the daemon or the learner.
 SUBSCRIBED = [
@@ -215,10 +215,8 @@ def _spray_on(session, until: threading.Event, sent: list[int]) -> None:  # type
 
 @pytest.mark.slow
 def test_a_run_sprayed_with_hostile_payloads_records_the_same_numbers(tmp_path: Path) -> None:
-    clean = _run(tmp_path / "clean", free_tcp_endpoint())
-    out, _ = clean.communicate(timeout=600)
-    assert clean.returncode == 0, out[-2000:]
-
+    # The same run without the spray: tests/data/golden/small-rfqd-s6.csv, made by _run
+    # (the golden runs' test keeps such files honest: a change of behaviour shows there too).
     endpoint = free_tcp_endpoint()
     sprayed = _run(tmp_path / "sprayed", endpoint)
     stop, sent = threading.Event(), [0]
@@ -232,9 +230,8 @@ def test_a_run_sprayed_with_hostile_payloads_records_the_same_numbers(tmp_path: 
     assert sprayed.returncode == 0, out[-2000:]
     assert sent[0] > 0
 
-    assert (tmp_path / "sprayed" / "metrics.csv").read_text() == (
-        tmp_path / "clean" / "metrics.csv"
-    ).read_text()
+    clean = (DATA / "golden" / "small-rfqd-s6.csv").read_text()
+    assert (tmp_path / "sprayed" / "metrics.csv").read_text() == clean
     recording = read_recording(tmp_path / "sprayed" / "run.mcap", attachments=False)
 
     def dropped(key: str) -> list[int]:

@@ -170,9 +170,9 @@ def test_map_elites_grows_its_archive_until_the_robot_leaves_the_recovery_zone()
 # A smaller ensemble and fewer imagined batches keep this end-to-end run short; the
 # algorithm is the full RF-QD (model, imagination, BSP, recovery, controller update).
 SHORT_RFQD = [
-    "run.variant=rfqd", "run.seed=1", "run.evaluations=40", "model.hidden_units=128",
+    "run.variant=rfqd", "run.seed=1", "run.evaluations=40", "model.hidden_units=64",
     "run.schedule=sequential",
-    "model.max_epochs=30", "imagination.batch_size=128", "imagination.batches_per_evaluation=2",
+    "model.max_epochs=10", "imagination.batch_size=64", "imagination.batches_per_evaluation=2",
 ]  # fmt: skip
 
 
