@@ -8,10 +8,15 @@ A checkpoint is the folder ``<run>/checkpoint/``:
   messages) as tensors plus JSON metadata, with a SHA-256 of the tensors. Replaced
   atomically (write ``state.tmp``, fsync, rename): it is the commit point of a checkpoint;
 - ``model-v<N>.safetensors``: the model's weights and optimiser state, written once per
-  model version (they change only when retrained; none before the first model);
-- ``transitions.f64``: the replay buffer as an append-only log of float64 rows
-  (execution, state, action, next state); the state file says how many rows are committed,
-  so rows of an execution whose checkpoint never committed are ignored (and cut on resume).
+  model version (they change only when retrained; none before the first model); the state
+  file holds its SHA-256;
+- ``transitions.f64`` (``transitions-<g>.f64`` after a compaction): the replay buffer as an
+  append-only log of float64 rows (execution, state, action, next state); the state file
+  says how many rows are committed, so rows of an execution whose checkpoint never committed
+  are ignored (and cut on resume), and holds a CRC-32 of every appended chunk. Once the log
+  holds a quarter more rows than the buffer keeps, the next checkpoint writes the buffer's
+  rows into a new log file (its generation named in the state) and removes the old one
+  after it commits: the log stays bounded.
 
 Every execution appends a few tens of kilobytes and rewrites a state file the size of the
 archives, instead of rewriting a buffer of up to 140 MB. Nothing is pickled: tensors,
@@ -29,7 +34,8 @@ import hashlib
 import json
 import os
 import time
-from collections.abc import Mapping
+import zlib
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -63,7 +69,14 @@ __all__ = [
 CHECKPOINT_FORMAT_VERSION = 1
 _FORMAT = "rfqd-rt-checkpoint"
 STATE_FILE = "state.safetensors"
-TRANSITIONS_FILE = "transitions.f64"
+TRANSITIONS_FILE = "transitions.f64"  # generation 0's name (every checkpoint before 2026-12-25)
+COMPACT_AT = 1.25  # the log is compacted past this many times the buffer's capacity
+
+
+def transitions_file(generation: int) -> str:
+    return TRANSITIONS_FILE if generation == 0 else f"transitions-{generation}.f64"
+
+
 # One transition log row: execution index, state, action, next state.
 _ROW = 1 + STATE_DIM + ACTION_DIM + STATE_DIM
 _ROW_BYTES = _ROW * 8
@@ -106,8 +119,11 @@ class Checkpoint:
     algorithm: RFQD
     buffer: TransitionBuffer
     progress: RunProgress
-    log_rows: int  # committed rows of transitions.f64
+    log_rows: int  # committed rows of the transitions log
     model_version: int | None  # of model-v<N>.safetensors (None: no model)
+    log_generation: int = 0  # which transitions log (transitions_file)
+    log_chunks: tuple[tuple[int, int], ...] = ()  # (end row, CRC-32); () before 2026-12-25
+    model_sha256: str | None = None  # None before 2026-12-25: not checked
 
 
 def _pose(value: Mapping[str, float]) -> Pose2D:
@@ -183,19 +199,37 @@ class CheckpointWriter:
         self.directory.mkdir(parents=True, exist_ok=True)
         self._config_json = json.dumps(config_to_mapping(config))
         self._fsync = fsync
-        self._log_path = self.directory / TRANSITIONS_FILE
+        self._generation = 0
         self.log_rows = 0
+        self._chunks: list[tuple[int, int]] = []  # (end row, CRC-32 of its bytes), committed
         self._buffer_added = 0  # buffer.total_added already in the log
         self._model_version: int | None = None  # on disk
+        self._model_sha256: str | None = None
         if resume_from is not None:
+            self._generation = resume_from.log_generation
             # Rows past the commit point belong to an execution whose checkpoint never
             # committed: cut them so the log and the state agree again.
             with self._log_path.open("r+b") as f:
                 f.truncate(resume_from.log_rows * _ROW_BYTES)
             self.log_rows = resume_from.log_rows
+            self._chunks = list(resume_from.log_chunks)
+            if not self._chunks and self.log_rows:  # a checkpoint before the checksums
+                with self._log_path.open("rb") as f:
+                    self._chunks = [(self.log_rows, zlib.crc32(f.read()))]
             self._buffer_added = resume_from.buffer.total_added
             self._model_version = resume_from.model_version
+            self._model_sha256 = resume_from.model_sha256
+            if self._model_sha256 is None and self._model_version is not None:
+                weights = (self.directory / _model_file(self._model_version)).read_bytes()
+                self._model_sha256 = hashlib.sha256(weights).hexdigest()  # checked from now on
+            for stale in self.directory.glob("transitions*.f64"):  # a compaction's leftover
+                if stale.name != self._log_path.name:
+                    stale.unlink(missing_ok=True)
         self.writes = 0
+
+    @property
+    def _log_path(self) -> Path:
+        return self.directory / transitions_file(self._generation)
 
     def write(
         self, algorithm: RFQD, buffer: TransitionBuffer, progress: RunProgress
@@ -206,13 +240,14 @@ class CheckpointWriter:
         previous checkpoint is then left committed and usable (an appended log tail past
         its rows is cut again, a half-written file never replaces a whole one).
         """
-        committed_rows, committed_added = self.log_rows, self._buffer_added
-        committed_model = self._model_version
+        committed = (self.log_rows, self._buffer_added, self._model_version,
+                     self._model_sha256, list(self._chunks), self._generation)  # fmt: skip
         try:
             return self._write(algorithm, buffer, progress)
         except OSError as err:
-            self.log_rows, self._buffer_added = committed_rows, committed_added
-            self._model_version = committed_model
+            (self.log_rows, self._buffer_added, self._model_version, self._model_sha256,
+             self._chunks, self._generation) = committed  # fmt: skip
+            committed_rows = self.log_rows
             with contextlib.suppress(OSError), self._log_path.open("r+b") as f:
                 f.truncate(committed_rows * _ROW_BYTES)
             for leftover in self.directory.glob("*.tmp"):
@@ -228,6 +263,7 @@ class CheckpointWriter:
     ) -> CheckpointWrite:
         start = time.perf_counter()
         appended = self._append_transitions(buffer)
+        old_log = self._compact(buffer)
         model_written = self._write_model(algorithm)
         tensors: dict[str, np.ndarray] = {}
         state = {
@@ -242,7 +278,10 @@ class CheckpointWriter:
             },
             "buffer": {"capacity": buffer.capacity, "total_added": buffer.total_added},
             "log_rows": self.log_rows,
+            "log_generation": self._generation,
+            "log_chunks": self._chunks,
             "model_version": self._model_version,
+            "model_sha256": self._model_sha256,
         }  # fmt: skip
         metadata = {
             "format": _FORMAT,
@@ -253,6 +292,8 @@ class CheckpointWriter:
         }
         data = safetensors.numpy.save(tensors, metadata=metadata)
         _write_atomically(self.directory / STATE_FILE, data, fsync=self._fsync)
+        if old_log is not None:  # the state now names the compacted log
+            old_log.unlink(missing_ok=True)
         self._remove_old_models()
         self.writes += 1
         return CheckpointWrite(time.perf_counter() - start, len(data), appended, model_written)
@@ -266,9 +307,10 @@ class CheckpointWriter:
             [executions[:, None].astype(np.float64), transitions.states, transitions.actions,
              transitions.next_states], axis=1,
         )  # fmt: skip
+        data = np.ascontiguousarray(rows, dtype="<f8").tobytes()
         try:
             with self._log_path.open("ab") as f:
-                f.write(np.ascontiguousarray(rows, dtype="<f8").tobytes())
+                f.write(data)
                 if self._fsync:
                     f.flush()
                     os.fsync(f.fileno())
@@ -277,7 +319,21 @@ class CheckpointWriter:
             raise
         self._buffer_added = buffer.total_added
         self.log_rows += len(rows)
+        self._chunks.append((self.log_rows, zlib.crc32(data)))
         return len(rows)
+
+    def _compact(self, buffer: TransitionBuffer) -> Path | None:
+        """Past :data:`COMPACT_AT` times the buffer's rows, the buffer's rows into the next
+        generation's log (the state, written next, names it); returns the old log."""
+        if self.log_rows <= COMPACT_AT * buffer.capacity:
+            return None
+        keep = buffer.capacity
+        old = self._log_path
+        data = old.read_bytes()[(self.log_rows - keep) * _ROW_BYTES : self.log_rows * _ROW_BYTES]
+        self._generation += 1
+        _write_atomically(self._log_path, data, fsync=self._fsync)
+        self.log_rows, self._chunks = keep, [(keep, zlib.crc32(data))]
+        return old
 
     def _write_model(self, algorithm: RFQD) -> bool:
         snapshot = algorithm.learning_snapshot()
@@ -286,6 +342,7 @@ class CheckpointWriter:
         path = self.directory / _model_file(snapshot.model_version)
         _write_atomically(path, snapshot.weights, fsync=self._fsync)
         self._model_version = snapshot.model_version
+        self._model_sha256 = hashlib.sha256(snapshot.weights).hexdigest()
         return True
 
     def _remove_old_models(self) -> None:
@@ -306,6 +363,8 @@ def _load_state_file(path: Path) -> tuple[dict[str, np.ndarray], dict[str, str]]
             f"no checkpoint at {path}: the run ended before its first execution did "
             "(start a new run instead)"
         ) from None
+    except OSError as err:
+        raise CheckpointError(f"cannot read the checkpoint {path}: {err.strerror}") from None
     try:
         tensors = safetensors.numpy.load(data)
         header_size = int.from_bytes(data[:8], "little")
@@ -349,18 +408,33 @@ def _check_config(saved_json: str, config: ExperimentConfig, path: Path) -> None
 
 
 def _read_transitions(
-    directory: Path, rows: int, capacity: int, total_added: int
-) -> TransitionBuffer:
-    path = directory / TRANSITIONS_FILE
-    size = path.stat().st_size if path.exists() else 0
-    if size < rows * _ROW_BYTES:
+    directory: Path, rows: int, capacity: int, total_added: int, *, generation: int = 0,
+    chunks: Sequence[Sequence[int]] = (),
+) -> TransitionBuffer:  # fmt: skip
+    path = directory / transitions_file(generation)
+    try:
+        data = path.read_bytes()[: rows * _ROW_BYTES]
+    except FileNotFoundError:
+        data = b""
+    except OSError as err:
+        raise CheckpointError(f"checkpoint {directory}: cannot read {path.name}: "
+                              f"{err.strerror}") from None  # fmt: skip
+    if len(data) < rows * _ROW_BYTES:
         raise CheckpointError(
-            f"checkpoint {directory}: {TRANSITIONS_FILE} holds {size // _ROW_BYTES} transitions, "
+            f"checkpoint {directory}: {path.name} holds {len(data) // _ROW_BYTES} transitions, "
             f"the checkpoint committed {rows}: the log is truncated"
         )
+    start = 0
+    for end_row, crc in chunks:  # none before 2026-12-25: nothing to check against
+        if zlib.crc32(data[start * _ROW_BYTES : end_row * _ROW_BYTES]) != crc:
+            raise CheckpointError(
+                f"checkpoint {directory}: {path.name} is damaged (rows {start}-{end_row - 1} "
+                "do not match their checksum)"
+            )
+        start = end_row
     held = min(rows, capacity)
-    table = np.fromfile(path, dtype="<f8", count=held * _ROW, offset=(rows - held) * _ROW_BYTES)
-    table = table.reshape(held, _ROW)
+    table = np.frombuffer(data, dtype="<f8", count=held * _ROW, offset=(rows - held) * _ROW_BYTES)
+    table = table.reshape(held, _ROW).copy()
     s, a = 1, 1 + STATE_DIM
     n = a + ACTION_DIM
     return TransitionBuffer.from_state(
@@ -395,10 +469,21 @@ def read_checkpoint(directory: Path, config: ExperimentConfig) -> Checkpoint:
                 raise CheckpointError(
                     f"checkpoint {directory}: {model_path.name} is missing"
                 ) from None
+            except OSError as err:
+                raise CheckpointError(f"checkpoint {directory}: cannot read {model_path.name}: "
+                                      f"{err.strerror}") from None  # fmt: skip
+            expected = state.get("model_sha256")  # None before 2026-12-25: not checked
+            if expected is not None and hashlib.sha256(weights).hexdigest() != expected:
+                raise CheckpointError(
+                    f"checkpoint {directory}: {model_path.name} is damaged (its checksum does "
+                    "not match)"
+                )
         algorithm = RFQD.from_state(config, unflatten(state["algorithm"], tensors), weights)
+        generation = int(state.get("log_generation", 0))
+        chunks = tuple((int(e), int(c)) for e, c in state.get("log_chunks", []))
         buffer = _read_transitions(
             directory, int(state["log_rows"]), int(state["buffer"]["capacity"]),
-            int(state["buffer"]["total_added"]),
+            int(state["buffer"]["total_added"]), generation=generation, chunks=chunks,
         )  # fmt: skip
         p = state["progress"]
         progress = RunProgress(
@@ -415,4 +500,5 @@ def read_checkpoint(directory: Path, config: ExperimentConfig) -> Checkpoint:
         algorithm=algorithm, buffer=buffer, progress=progress,
         log_rows=int(state["log_rows"]),
         model_version=None if model_version is None else int(model_version),
+        log_generation=generation, log_chunks=chunks, model_sha256=state.get("model_sha256"),
     )  # fmt: skip

@@ -52,16 +52,28 @@ def _pose(value: dict) -> Pose2D:
     return Pose2D(float(value["x_m"]), float(value["y_m"]), float(value["yaw_rad"]))
 
 
+def _whole_row(row: dict[str, str | None]) -> bool:
+    """A metrics row with every column, its counts whole numbers (a torn row is not)."""
+    return (None not in row and all(v is not None for v in row.values())
+            and str(row.get("episode", "")).isdigit()
+            and str(row.get("evaluations", "")).isdigit())  # fmt: skip
+
+
 def check_run(path: Path) -> RunIntegrity:
     """The findings of the module docstring for the run folder ``path``."""
     directory = RunDirectory.existing(path)
     found = RunIntegrity()
     rows = read_metrics(directory.metrics_path)
     found.executions = len(rows)
-    episodes = [int(r["episode"]) for r in rows]
+    whole = [r for r in rows if _whole_row(r)]
+    if len(whole) != len(rows):
+        found.problems.append(f"metrics.csv has {len(rows) - len(whole)} torn or garbled rows")
+    episodes = [int(r["episode"]) for r in whole]
     if episodes != list(range(len(episodes))):
-        found.problems.append(f"metrics.csv numbers its executions {episodes[:3]}...: not 0, 1...")
-    evaluations = [int(r["evaluations"]) for r in rows]
+        off = next((i for i, e in enumerate(episodes) if e != i), 0)
+        found.problems.append(f"metrics.csv numbers its executions {episodes[:3]}...: not 0, 1... "
+                              f"(first off at row {off + 2})")  # fmt: skip
+    evaluations = [int(r["evaluations"]) for r in whole]
     if any(b < a for a, b in itertools.pairwise(evaluations)):
         found.problems.append("metrics.csv: the evaluation count goes down")
     found.evaluations = evaluations[-1] if evaluations else 0
@@ -75,6 +87,8 @@ def check_run(path: Path) -> RunIntegrity:
             found.problems.append(f"{segment.name} is not readable: {err}")
             continue
         found.torn_segments += 0 if recording.complete else 1
+        if recording.damaged:
+            found.problems.append(f"{segment.name} is damaged: {recording.problem}")
         for message in recording.messages:
             topic = message.key.rsplit("/", 1)[-1]
             if topic == "episode":

@@ -23,10 +23,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
+import zstandard
 from mcap.exceptions import McapError
 from mcap.records import Attachment, Channel, Footer, Message, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"  # at both ends of an MCAP file its writer finished
 
 __all__ = [
     "VIEW_SEGMENT",
@@ -187,6 +190,9 @@ class Recording:
     attachments: list[RecordedAttachment]
     complete: bool  # False: the writer never finished (a crash); complete chunks kept
     problem: str = ""  # why reading stopped early, when it did
+    # Reading stopped early in a file its writer finished (it ends with MCAP's magic): not
+    # a crash's torn tail but damage, and what came after it is lost.
+    damaged: bool = False
 
 
 def read_recording(
@@ -240,8 +246,17 @@ def read_recording(
                     )  # fmt: skip
                 elif isinstance(record, Footer):
                     complete = True
-        except (McapError, EOFError, ValueError, KeyError, struct.error) as error:
+        except (McapError, EOFError, ValueError, KeyError, struct.error,
+                zstandard.ZstdError) as error:  # fmt: skip
             # A torn record at the end of a killed recording; what came before is intact
-            # (struct.error: torn within the magic, which mcap unpacks without a check).
+            # (struct.error: torn within the magic, which mcap unpacks without a check;
+            # ZstdError: a damaged chunk that fails to decompress before its CRC is checked).
             problem = f"{type(error).__name__}: {error}".strip()
-    return Recording(messages=messages, attachments=found, complete=complete, problem=problem)
+        damaged = False
+        if problem:
+            stream.seek(0, 2)
+            size = stream.tell()
+            stream.seek(max(0, size - len(MCAP_MAGIC)))
+            damaged = size > 2 * len(MCAP_MAGIC) and stream.read() == MCAP_MAGIC
+    return Recording(messages=messages, attachments=found, complete=complete, problem=problem,
+                     damaged=damaged)  # fmt: skip

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from pydantic import ValidationError
 
 from replay.checkpoint import CheckpointError, read_checkpoint
 from replay.mcap_file import read_recording
@@ -87,11 +88,24 @@ _NUMERIC = (
 )  # fmt: skip
 
 
-def _metrics(rows: list[dict[str, str]]) -> dict[str, np.ndarray]:
-    def number(text: str | None) -> float:
-        return float(text) if text not in (None, "") else np.nan
+def _metrics(rows: list[dict[str, str]], path: Path) -> dict[str, np.ndarray]:
+    """The numeric columns; :class:`ConfigError` (one line) naming the row and the column
+    of a value that is not a number."""
 
-    return {name: np.array([number(r.get(name)) for r in rows], dtype=float) for name in _NUMERIC}
+    def number(text: str | None, row: int, name: str) -> float:
+        if text in (None, ""):
+            return np.nan
+        try:
+            return float(text)
+        except ValueError:
+            raise ConfigError(
+                f"report: {path}, row {row + 2}: {name} = {text!r} is not a number"
+            ) from None
+
+    return {
+        name: np.array([number(r.get(name), i, name) for i, r in enumerate(rows)], dtype=float)
+        for name in _NUMERIC
+    }
 
 
 def _load_config(directory: RunDirectory) -> ExperimentConfig:
@@ -142,26 +156,33 @@ def load_run(path: Path) -> RunData:
             incomplete.append(f"{segment.name}: {recording.problem or 'not finished'}")
         states: list[tuple[float, msg.StateMessage]] = []
         segment_episodes: list[msg.EpisodeMessage] = []
+        foreign = 0
         for m in recording.messages:
             topic = m.key.rsplit("/", 1)[-1]
-            if topic == "state":
-                states.append((m.log_time_s, msg.StateMessage.model_validate_json(m.data)))
-            elif topic == "episode":
-                e = msg.EpisodeMessage.model_validate_json(m.data)
-                segment_episodes.append(e)
-                episodes.setdefault(e.index, (m.log_time_s, e))
-            elif topic == "model":
-                model.append((m.log_time_s, msg.ModelMessage.model_validate_json(m.data)))
-            elif topic == "safety":
-                s = msg.SafetyMessage.model_validate_json(m.data)
-                safety.append(SafetyEvent(m.log_time_s, s.event, s.cause))
+            try:
+                if topic == "state":
+                    states.append((m.log_time_s, msg.StateMessage.model_validate_json(m.data)))
+                elif topic == "episode":
+                    e = msg.EpisodeMessage.model_validate_json(m.data)
+                    segment_episodes.append(e)
+                    episodes.setdefault(e.index, (m.log_time_s, e))
+                elif topic == "model":
+                    model.append((m.log_time_s, msg.ModelMessage.model_validate_json(m.data)))
+                elif topic == "safety":
+                    s = msg.SafetyMessage.model_validate_json(m.data)
+                    safety.append(SafetyEvent(m.log_time_s, s.event, s.cause))
+            except ValidationError:  # another version's message: what can be read is
+                foreign += 1
+        if foreign:
+            incomplete.append(f"{segment.name}: {foreign} messages of another rfqd-rt version "
+                              "left out")  # fmt: skip
         for target, part in zip(
             (run_t, xy, dist, mode), _segment_trace(states, segment_episodes), strict=True
         ):
             target.append(part)
     ordered = [episodes[i] for i in sorted(episodes)]
     return RunData(
-        directory=directory, config=config, metrics=_metrics(rows),
+        directory=directory, config=config, metrics=_metrics(rows, directory.metrics_path),
         outcomes=[r.get("outcome", "") for r in rows], modes=[r.get("mode", "") for r in rows],
         archive=archive, archive_problem=problem,
         trace=Trace(

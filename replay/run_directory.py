@@ -29,9 +29,9 @@ from typing import Any
 
 import tomli_w
 
-from rfqd_rt.config import ExperimentConfig, parse_recorded_config
+from rfqd_rt.config import ConfigError, ExperimentConfig, parse_recorded_config
 
-__all__ = ["METRICS_COLUMNS", "MetricsCsv", "RunDirectory", "read_metrics"]
+__all__ = ["METRICS_COLUMNS", "MetricsCsv", "RunDirectory", "read_metrics", "repair_metrics"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -79,7 +79,18 @@ class RunDirectory:
             ConfigError: the file does not parse here, with its path in the message.
         """
         path = self.latest_config_path()
-        return parse_recorded_config(path.read_text(encoding="utf-8"), source=str(path))
+        return parse_recorded_config(self.read_config_text(path), source=str(path))
+
+    @staticmethod
+    def read_config_text(path: Path) -> str:
+        """A recorded config's text; :class:`ConfigError` (one line) when it cannot be read
+        or is not UTF-8."""
+        try:
+            return path.read_text(encoding="utf-8")
+        except UnicodeDecodeError as err:
+            raise ConfigError(f"{path}: not UTF-8 text (byte {err.start})") from None
+        except OSError as err:
+            raise ConfigError(f"cannot read {path}: {err.strerror}") from None
 
     def segments(self) -> list[Path]:
         """The recordings present, in segment order."""
@@ -214,9 +225,39 @@ def _segment_number(stem: str, prefix: str) -> int:
     return int(number) if number.isdigit() else 0
 
 
+def repair_metrics(path: Path, executions: int) -> str | None:
+    """Cut ``metrics.csv`` back to whole rows of its first ``executions`` executions (what a
+    checkpoint says exists): a crash can tear the last row, and the next row would be glued
+    onto it. Replaced atomically; returns what was dropped, or None if it was whole."""
+    try:
+        lines = path.read_bytes().decode("utf-8", errors="replace").split("\n")
+    except FileNotFoundError:
+        return None
+    header, body, tail = lines[0], lines[1:-1], lines[-1]
+    columns = next(csv.reader([header]), [])
+    kept: list[str] = []
+    for line in body:
+        fields = next(csv.reader([line]), [])
+        if (len(fields) != len(columns) or not fields[0].isdigit()
+                or int(fields[0]) != len(kept) or len(kept) >= executions):  # fmt: skip
+            break
+        kept.append(line)
+    dropped = len(body) - len(kept) + (1 if tail else 0)
+    if not dropped:
+        return None
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text("".join(f"{line}\n" for line in [header, *kept]), encoding="utf-8")
+    tmp.replace(path)
+    return (f"{path.name}: kept its {len(kept)} whole rows, dropped {dropped} torn or not "
+            "checkpointed")  # fmt: skip
+
+
 def read_metrics(path: Path) -> list[dict[str, str]]:
     """The rows of a ``metrics.csv`` (values as text; empty for absent)."""
     if not path.exists():
         return []
-    with path.open(newline="", encoding="utf-8") as f:
-        return list(csv.DictReader(f))
+    try:
+        with path.open(newline="", encoding="utf-8") as f:
+            return list(csv.DictReader(f))
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {err.start})") from None

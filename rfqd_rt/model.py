@@ -156,6 +156,29 @@ def _nll(mean: torch.Tensor, logvar: torch.Tensor, target: torch.Tensor) -> torc
     return 0.5 * ((mean - target) ** 2 * torch.exp(-logvar) + logvar).mean()
 
 
+def device_problem(device: str) -> str | None:
+    """Why this torch cannot compute on ``device`` (``model.device``), or None if it can."""
+    try:
+        where = torch.device(device)
+    except (RuntimeError, ValueError) as err:
+        return f"model.device = {device!r}: not a torch device ({err})"
+    if where.type == "cuda" and not torch.cuda.is_available():
+        build = "a CPU build" if torch.version.cuda is None else f"CUDA {torch.version.cuda}"
+        return (f"model.device = {device!r}: this torch ({torch.__version__}, {build}) sees "
+                "no CUDA device; use 'cpu', or a CUDA build of torch on a GPU host")  # fmt: skip
+    if (
+        where.type == "cuda"
+        and where.index is not None
+        and where.index >= torch.cuda.device_count()
+    ):
+        return f"model.device = {device!r}: this host has {torch.cuda.device_count()} CUDA devices"
+    if where.type == "mps" and not torch.backends.mps.is_available():
+        return f"model.device = {device!r}: this torch has no MPS device"
+    if where.type not in ("cpu", "cuda", "mps"):
+        return f"model.device = {device!r}: one of cpu, cuda, cuda:N, mps"
+    return None
+
+
 @dataclass(frozen=True)
 class _TrainingSet:
     """One retraining's normalised rows: all of them, the training indices, the holdout's."""

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from replay.checkpoint import Checkpoint, read_checkpoint
-from replay.run_directory import RunDirectory
+from replay.run_directory import RunDirectory, repair_metrics
 from rfqd_rt.config import (
     RESUME_OVERRIDABLE_KEYS,
     RESUME_OVERRIDABLE_SECTIONS,
@@ -49,7 +49,7 @@ def plan_resume(path: Path, overrides: Sequence[Override]) -> ResumePlan:
     :class:`~replay.checkpoint.CheckpointError` with a one-line message otherwise."""
     directory = RunDirectory.existing(path)
     recorded_path = directory.latest_config_path()
-    text = recorded_path.read_text(encoding="utf-8")
+    text = RunDirectory.read_config_text(recorded_path)
     try:
         recorded = parse_recorded_config(text, source=str(recorded_path))
     except ConfigError as err:
@@ -70,4 +70,7 @@ def plan_resume(path: Path, overrides: Sequence[Override]) -> ResumePlan:
             )
         changes.append(f"{key} = {after[key]!r} (recorded: {before.get(key)!r})")
     checkpoint = read_checkpoint(directory.checkpoint_path, config)
+    repaired = repair_metrics(directory.metrics_path, checkpoint.progress.episodes)
+    if repaired is not None:
+        changes.append(repaired)
     return ResumePlan(directory=directory, config=config, changes=changes, checkpoint=checkpoint)

@@ -81,6 +81,7 @@ from scheduler.pose_tracking import PoseTracker
 from scheduler.protocol import learner as proto
 from scheduler.runtime.bus import Bus
 from scheduler.runtime.clock import LoopClock
+from scheduler.runtime.errors import StartupError
 from scheduler.runtime.taskgroup import owned_tasks
 from scheduler.supervisor import Supervision, Supervisor
 from scheduler.watchdog import SafetyAction, SafetyCause, SafetyVerdict, Watchdog
@@ -88,7 +89,7 @@ from scheduler.watchdog import SafetyAction, SafetyCause, SafetyVerdict, Watchdo
 __all__ = ["NoMocapError", "Session"]
 
 
-class NoMocapError(RuntimeError):
+class NoMocapError(StartupError):
     """The mocap stream gave no usable frame: the robot's pose is unknown."""
 
 

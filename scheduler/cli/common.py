@@ -95,11 +95,18 @@ def load_config(path: Path | None, overrides: Sequence[str]) -> ExperimentConfig
         else:
             print(f"rfqd-rt: no ./{DEFAULT_CONFIG}: using the built-in defaults", file=sys.stderr)
             return parse_config("", overrides)
+    return parse_config(read_text(path, "config"), overrides, source=str(path))
+
+
+def read_text(path: Path, what: str) -> str:
+    """``path``'s text, or a one-line error naming ``what`` it is and why it cannot be read
+    (missing, a folder, unreadable, not UTF-8)."""
     try:
-        text = path.read_text(encoding="utf-8")
+        return path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as err:
+        raise CommandError(f"{what} {path}: not UTF-8 text (byte {err.start})") from None
     except OSError as err:
-        raise CommandError(f"cannot read config {path}: {err.strerror}") from None
-    return parse_config(text, overrides, source=str(path))
+        raise CommandError(f"cannot read {what} {path}: {err.strerror}") from None
 
 
 def daemon_name(args: argparse.Namespace) -> str | None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from rfqd_rt.config import parse_config
 from scheduler.cli.common import (
     CommandError,
     add_client_arguments,
@@ -49,6 +50,13 @@ def _command_learner(args: argparse.Namespace) -> int:
                 f"--set {name}: a learner takes the experiment's keys from its daemon; it may "
                 f"set only {', '.join(LOCAL_KEYS)}"
             )
+    device = parse_config("", args.overrides).model.device  # checked as every key is
+    if device != "cpu":
+        from rfqd_rt.model import device_problem
+
+        problem = device_problem(device)
+        if problem is not None:
+            raise CommandError(problem)
     if (args.fleet is None) != (not args.robots):
         raise CommandError("--fleet NAME and --robots NAME... go together (a fleet's learner)")
     if args.fleet is not None:

@@ -30,7 +30,7 @@ from scheduler.cli import (
     run,
 )
 from scheduler.cli.common import CommandError, parse_duration_s, parse_speed
-from scheduler.runtime.errors import BusError
+from scheduler.runtime.errors import StartupError
 
 __all__ = ["build_parser", "main", "parse_duration_s", "parse_speed"]
 
@@ -58,8 +58,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.handler(args)
-    except (ConfigError, CommandError, BusError, DriverError) as err:
+    except (ConfigError, CommandError, StartupError, DriverError) as err:
         print(f"rfqd-rt: error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:  # a folder or file the command was given, refused by the system
+        where = f"{err.filename}: " if err.filename else ""
+        print(f"rfqd-rt: error: {where}{err.strerror or err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("rfqd-rt: interrupted", file=sys.stderr)

@@ -8,9 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from rfqd_rt.config import (
-    RunConfig,
-)
+from rfqd_rt.config import ExperimentConfig, RunConfig
 from rfqd_rt.config_schema import choices_of
 from scheduler.cli.common import (
     CommandError,
@@ -116,6 +114,19 @@ def _run_overrides(args: argparse.Namespace) -> list[tuple[str, object]]:
     return [(key, getattr(args, a)) for a, key in flags.items() if getattr(args, a) is not None]
 
 
+def check_device(config: ExperimentConfig) -> None:
+    """Refuse in one line a ``model.device`` this torch cannot use (a model variant's)."""
+    from rfqd_rt.algorithm import VARIANTS
+
+    if config.model.device == "cpu" or not VARIANTS[config.run.variant].uses_model:
+        return
+    from rfqd_rt.model import device_problem
+
+    problem = device_problem(config.model.device)
+    if problem is not None:
+        raise CommandError(problem)
+
+
 def _command_run(args: argparse.Namespace) -> int:
     from scheduler.daemon import run_daemon
 
@@ -137,6 +148,7 @@ def _command_run(args: argparse.Namespace) -> int:
         config = resume.config
     else:
         config = load_config(args.config, overrides)
+    check_device(config)
     wall_start = time.perf_counter()
     try:
         summary = run_daemon(

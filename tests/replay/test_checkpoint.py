@@ -335,3 +335,65 @@ def test_a_concurrent_run_resumes_with_its_model_and_predicts_the_same(tmp_path:
     got = live.learner.model.rollout(states[0], genotypes)
     np.testing.assert_array_equal(got.descriptors, expected.descriptors)
     np.testing.assert_array_equal(got.disagreement, expected.disagreement)
+
+
+def _flip(path: Path, at: float = 0.5, count: int = 4096) -> None:
+    """Flip ``count`` bytes in the middle of ``path`` (damage, not truncation)."""
+    data = bytearray(path.read_bytes())
+    start = int(len(data) * at)
+    for i in range(start, min(len(data), start + count)):
+        data[i] ^= 0xFF
+    path.write_bytes(bytes(data))
+
+
+def test_damaged_weights_are_refused_in_one_line(finished: FinishedRun, tmp_path: Path) -> None:
+    run = copy_run(finished.directory.path, tmp_path / "copy")
+    (weights,) = (run / "checkpoint").glob("model-v*.safetensors")
+    _flip(weights)
+    with pytest.raises(CheckpointError, match=rf"{weights.name} is damaged"):
+        read_checkpoint(run / "checkpoint", finished.config)
+
+
+def test_a_damaged_transitions_log_is_refused_in_one_line(
+    finished: FinishedRun, tmp_path: Path
+) -> None:
+    run = copy_run(finished.directory.path, tmp_path / "copy")
+    _flip(run / "checkpoint" / TRANSITIONS_FILE, count=64)
+    with pytest.raises(CheckpointError, match=r"transitions.f64 is damaged \(rows"):
+        read_checkpoint(run / "checkpoint", finished.config)
+
+
+def test_an_unreadable_checkpoint_is_one_line(finished: FinishedRun, tmp_path: Path) -> None:
+    run = copy_run(finished.directory.path, tmp_path / "copy")
+    state = run / "checkpoint" / STATE_FILE
+    state.unlink()
+    state.mkdir()  # reading it fails as an unreadable file does, whoever runs the test
+    with pytest.raises(CheckpointError, match="cannot read the checkpoint"):
+        read_checkpoint(run / "checkpoint", finished.config)
+
+
+def test_the_transitions_log_stays_bounded_and_reads_back_the_buffer(tmp_path: Path) -> None:
+    from replay.buffer import TransitionBuffer
+    from replay.checkpoint import COMPACT_AT, RunProgress
+    from rfqd_rt.pose import Pose2D
+    from rfqd_rt.transitions import Transitions
+
+    config = small_config("model.buffer_capacity=100")
+    algorithm = RFQD(config)
+    buffer = TransitionBuffer(100)
+    writer = CheckpointWriter(tmp_path / "checkpoint", config, fsync=False)
+    rng = np.random.default_rng(0)
+    for execution in range(12):  # 12 x 30 rows through a buffer of 100
+        rows = Transitions(rng.random((30, 37)), rng.random((30, 24)), rng.random((30, 37)))
+        buffer.add(rows, execution)
+        progress = RunProgress(execution + 1, 0, 5.0 * execution, Pose2D(0, 0, 0),
+                               Pose2D(0, 0, 0), 1)  # fmt: skip
+        writer.write(algorithm, buffer, progress)
+        logs = list((tmp_path / "checkpoint").glob("transitions*.f64"))
+        assert len(logs) == 1
+        assert logs[0].stat().st_size <= (COMPACT_AT * 100 + 30) * (1 + 37 + 24 + 37) * 8
+    back = read_checkpoint(tmp_path / "checkpoint", config)
+    assert back.log_generation > 0
+    assert len(back.buffer) == len(buffer) == 100
+    np.testing.assert_array_equal(back.buffer.rows(back.buffer.first_row, 100)[0].states,
+                                  buffer.rows(buffer.first_row, 100)[0].states)  # fmt: skip

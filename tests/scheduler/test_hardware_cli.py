@@ -109,3 +109,24 @@ def test_a_bus_that_is_not_the_qutee_refuses_to_run(tmp_path: Path, capsys) -> N
         "rfqd-rt: error: wrong servo models (all 12 servos report model 1060): "
         "servos.model_number is 1200" in capsys.readouterr().err
     )
+
+
+def test_a_run_with_no_mocap_frames_is_one_line(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    """As a real user first meets it: the servos answer, the zenoh mocap source gets no
+    frame (no bridge publishing): one line, exit status 2, no traceback, torque off."""
+    with SimulatedServoBus(IDS) as bus:
+        code = main([
+            "run", "--robot", "qutee", "--variant", "random", "--evaluations", "1",
+            "--run-dir", str(tmp_path / "run"), *ANY_PORT, "--set", f"servos.port='{bus.port}'",
+            "--set", "servos.timeout_ms=250", "--set", "robot.stand_s=0.3",
+            "--set", "tracker.source='zenoh'",
+        ])  # fmt: skip
+        bus.wait_until_idle()
+        torque = [bus.torque(i) for i in IDS]
+    err = capsys.readouterr().err
+    assert code == 2
+    lines = [line for line in err.splitlines() if line.startswith("rfqd-rt: error:")]
+    assert len(lines) == 1, err
+    assert "no motion-capture frame" in lines[0]
+    assert "Traceback" not in err
+    assert not any(torque)
