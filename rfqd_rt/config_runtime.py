@@ -271,6 +271,9 @@ class LearnerConfig:
     fallback_candidates: int = key(
         256, "imagined candidates the daemon keeps to select from if the learner is lost", ge=0
     )
+    key_file: str = key(
+        "", "remote: the learner's shared key file (rfqd-rt learner --key-file); '': none"
+    )
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

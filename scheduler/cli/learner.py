@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from rfqd_rt.config import parse_config
 from scheduler.cli.common import (
@@ -37,12 +38,29 @@ def add_parser(commands: argparse._SubParsersAction) -> None:  # type: ignore[ty
     parser.add_argument(
         "--robots", nargs="+", default=[], metavar="NAME", help="the fleet's robots' run.name"
     )
+    parser.add_argument(
+        "--key-file", type=Path, metavar="FILE",
+        help="sign results with this shared key (64 hex digits; the daemon's learner.key_file)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--write-key", type=Path, metavar="FILE",
+        help="write a new key to FILE (readable by its owner only) and exit",
+    )  # fmt: skip
     parser.set_defaults(handler=_command_learner)
 
 
 def _command_learner(args: argparse.Namespace) -> int:
     from scheduler.learner.node import LOCAL_KEYS, run_learner_process
 
+    if args.write_key is not None:
+        from scheduler.protocol.auth import write_key
+
+        if args.write_key.exists():
+            raise CommandError(f"--write-key {args.write_key}: exists (a key is not replaced)")
+        write_key(args.write_key)
+        print(f"wrote a learner key to {args.write_key}: give it to the daemon "
+              "(learner.key_file) and the learner (--key-file)")  # fmt: skip
+        return 0
     for override in args.overrides:
         name = override.partition("=")[0].strip()
         if name not in LOCAL_KEYS:
@@ -61,9 +79,17 @@ def _command_learner(args: argparse.Namespace) -> int:
         raise CommandError("--fleet NAME and --robots NAME... go together (a fleet's learner)")
     if args.fleet is not None:
         _check_fleet_names(args.fleet, args.robots)
+    key = None
+    if args.key_file is not None:
+        from scheduler.protocol.auth import load_key
+
+        try:
+            key = load_key(args.key_file)
+        except ValueError as err:
+            raise CommandError(str(err)) from None
     bus, robot = client(argparse.Namespace(**{**vars(args), "overrides": []}))
     return run_learner_process(
-        robot, bus, args.overrides, fleet=args.fleet, fleet_robots=args.robots
+        robot, bus, args.overrides, fleet=args.fleet, fleet_robots=args.robots, key=key
     )
 
 

@@ -42,6 +42,7 @@ from typing import TextIO
 from rfqd_rt.config import BusConfig
 from rfqd_rt.config_runtime import is_bus_name
 from scheduler.protocol import learner as proto
+from scheduler.protocol.auth import write_key
 from scheduler.tools.monitor import FleetView, following_every_robot
 
 __all__ = ["FleetError", "FleetPlan", "run_fleet"]
@@ -160,10 +161,16 @@ def _processes(plan: FleetPlan, *, resume: bool) -> list[_Process]:
         "--set", f"bus.connect={json.dumps([plan.listen])}",
     ]  # fmt: skip
     router = _Process("router", [*CLI, "router", "--listen", plan.listen], logs / "router.log")
+    # The fleet learner's results are signed with a key its daemons share (from a file of
+    # the fleet's folder, readable by its owner only; kept for a resume).
+    key_file = plan.run_dir / "learner.key"
+    if not key_file.exists():
+        plan.run_dir.mkdir(parents=True, exist_ok=True)
+        write_key(key_file)
     learner = _Process(
         "learner",
         [*CLI, "learner", "--connect", plan.listen, "--fleet", plan.name,
-         "--robots", *plan.robot_names],
+         "--robots", *plan.robot_names, "--key-file", str(key_file)],
         logs / "learner.log",
     )  # fmt: skip
     daemons = []
@@ -172,6 +179,7 @@ def _processes(plan: FleetPlan, *, resume: bool) -> list[_Process]:
         where = ["--resume", str(folder)] if resume else ["--run-dir", str(folder)]
         argv = [
             *CLI, "run", *client, "--set", "learner.mode=remote", "--name", robot,
+            "--set", f"learner.key_file={json.dumps(str(key_file))}",
             *(() if resume else ("--seed", str(plan.seed + i))), *where, *plan.run_args,
         ]  # fmt: skip
         daemons.append(_Process(robot, argv, logs / f"{robot}.log"))

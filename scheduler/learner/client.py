@@ -65,6 +65,7 @@ import time
 import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -88,8 +89,8 @@ from rfqd_rt.imagination import Candidates
 from rfqd_rt.learning import Purpose, Selection, select_candidate
 from rfqd_rt.messages import pose_message
 from scheduler.learner.roster import LearnerRoster
+from scheduler.protocol import auth, topics
 from scheduler.protocol import learner as proto
-from scheduler.protocol import topics
 from scheduler.protocol.conversions import (
     candidates_from_block,
     delta_message,
@@ -106,6 +107,7 @@ from scheduler.protocol.payloads import (
 )
 from scheduler.runtime.bus import Bus, Subscription
 from scheduler.runtime.clock import Hold, SimulatedTimeEventLoop
+from scheduler.runtime.errors import StartupError
 
 __all__ = ["LearnerClient", "LearnerLostError", "LearnerState"]
 
@@ -252,6 +254,8 @@ class LearnerClient:
         self._loop: asyncio.AbstractEventLoop | None = None
         self.candidates_offered = 0  # the learner's latest count of candidates
         self._prefetched: tuple[_Job, np.ndarray, int] | None = None
+        self._key: bytes | None = None  # the learner's results must be signed with it
+        self.forged = 0  # results and payloads refused for their MAC
 
     # -- lifecycle -------------------------------------------------------------------------
 
@@ -280,6 +284,7 @@ class LearnerClient:
             b.subscribe_bytes(topics.FALLBACK_TOPIC, self._on_fallback),
         ]
         if b.remote:
+            self._key = self._session_key()
             self._subscriptions.append(b.watch_presence(topics.LIVELINESS_KEY, self._on_presence))
             if self.config.learner.mode == "local":
                 self._spawn()
@@ -287,6 +292,34 @@ class LearnerClient:
                 target=self._watch, name="learner-watchdog", daemon=True
             )
             self._watchdog.start()
+
+    def _session_key(self) -> bytes | None:
+        """The key the learner signs with: a new one for the learner this daemon spawns, the
+        shared ``learner.key_file`` for a remote one (none without it)."""
+        if self.config.learner.mode == "local":
+            return auth.new_key()
+        if self.config.learner.key_file:
+            try:
+                return auth.load_key(Path(self.config.learner.key_file))
+            except ValueError as err:
+                raise StartupError(str(err)) from None
+        return None
+
+    def _authentic(self, message: proto.LearnerResultMessage) -> bool:
+        if self._key is None or auth.verify(self._key, message):
+            return True
+        self.forged += 1
+        self.bus.dropped += 1
+        return False
+
+    def _unsealed(self, payload: bytes) -> bytes | None:
+        if self._key is None:
+            return payload
+        data = auth.unseal(self._key, payload)
+        if data is None:
+            self.forged += 1
+            self.bus.dropped += 1
+        return data
 
     def attach_in_process(self, name: str = "in-process") -> None:
         """A node on this bus (no zenoh): it is present from the start."""
@@ -304,7 +337,7 @@ class LearnerClient:
         self._process = context.Process(
             target=run_learner_process, name="rfqd-learner",
             args=(self.config.run.name, bus, _local_overrides(self.config)),
-            kwargs={"parent_pid": os.getpid(), "quiet": True}, daemon=True,
+            kwargs={"parent_pid": os.getpid(), "quiet": True, "key": self._key}, daemon=True,
         )  # fmt: skip
         self._process.start()
 
@@ -599,6 +632,8 @@ class LearnerClient:
         return entry
 
     def _on_result(self, message: proto.LearnerResultMessage) -> None:
+        if not self._authentic(message):
+            return  # forged: not the learner's (it does not even count as hearing from it)
         self._heard()
         if message.session != self._session:
             return  # a previous session's
@@ -622,7 +657,10 @@ class LearnerClient:
     def _on_blob(self, topic: str) -> Callable[[bytes], None]:
         kind = {topics.LEARNER_WEIGHTS_TOPIC: "weights", topics.LEARNER_STATE_TOPIC: "state"}[topic]
 
-        def on_blob(payload: bytes) -> None:
+        def on_blob(sealed: bytes) -> None:
+            payload = self._unsealed(sealed)
+            if payload is None:
+                return
             self._heard()
             try:
                 tagged = unpack_tagged(kind, payload)
@@ -691,7 +729,10 @@ class LearnerClient:
         if entry.timer is not None:
             entry.timer.cancel()
 
-    def _on_fallback(self, payload: bytes) -> None:
+    def _on_fallback(self, sealed: bytes) -> None:
+        payload = self._unsealed(sealed)
+        if payload is None:
+            return
         self._heard()
         try:
             candidates, tagged = unpack_candidates(payload)

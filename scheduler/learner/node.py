@@ -84,8 +84,8 @@ from rfqd_rt.learning import TrainingJob, run_training_job
 from rfqd_rt.pose import Pose2D
 from rfqd_rt.transitions import Transitions
 from scheduler.learner.core import FleetShare, LearnerCore, judge_into
+from scheduler.protocol import auth, topics
 from scheduler.protocol import learner as proto
-from scheduler.protocol import topics
 from scheduler.protocol.conversions import candidates_block, delta_from_message, select_outcome
 from scheduler.protocol.payloads import (
     SyncPayload,
@@ -162,9 +162,11 @@ class LearnerNode:
         name: str | None = None,
         out: Any = None,
         fleet: FleetShare | None = None,
+        key: bytes | None = None,
     ) -> None:
         self.bus = bus
         self.name = name or learner_id()
+        self._key = key  # results and payloads are signed with it (scheduler.protocol.auth)
         self._overrides = list(local_overrides)
         self._out = out
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -223,6 +225,8 @@ class LearnerNode:
             self._publish_status()
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(stop.wait(), _STATUS_PERIOD_S)
+        if not self._closed.is_set():  # a last status: a short run records its final figures
+            self._publish_status()
 
     def close(self) -> None:
         """Stop serving; work in flight finishes on its thread and is dropped."""
@@ -268,11 +272,14 @@ class LearnerNode:
             message = proto.LearnerResultMessage(
                 session=session, seq=seq, cost_s=cost, wall_s=wall_s, result=error
             )
+        if self._key is not None:
+            message = message.model_copy(update={"mac": auth.sign(self._key, message)})
         self.bus.publish(message)
 
     def _publish_bytes(self, topic: str, payload: bytes) -> None:
         if not self._closed.is_set():
-            self.bus.publish_bytes(topic, payload)
+            sealed = payload if self._key is None else auth.seal(self._key, payload)
+            self.bus.publish_bytes(topic, sealed)
 
     def _cost_measured(self) -> bool:
         state = self._state
@@ -724,6 +731,7 @@ def run_learner_process(
     quiet: bool = False,
     fleet: str | None = None,
     fleet_robots: Sequence[str] = (),
+    key: bytes | None = None,
 ) -> int:
     """``rfqd-rt learner`` and the daemon's spawned learner: serve ``robot`` (or, with
     ``fleet``, every robot of ``fleet_robots`` with one shared model and archive, published
@@ -756,7 +764,7 @@ def run_learner_process(
                           f"{', '.join(robots)} (shared archive on rfqd/{fleet}/fleet/archive)",
                           file=out, flush=True)  # fmt: skip
             nodes = [
-                LearnerNode(bus, local_overrides=local_overrides, out=out, fleet=share)
+                LearnerNode(bus, local_overrides=local_overrides, out=out, fleet=share, key=key)
                 for bus in buses[: len(robots)]
             ]
             for node in nodes:

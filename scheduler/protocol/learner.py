@@ -306,6 +306,9 @@ class LearnerResultMessage(Message):
     cost_s: Finite  # the cost model's, or the measured wall time (learner.cost)
     wall_s: Finite  # what it really took on the learner
     result: LearnerOutcome
+    # HMAC-SHA256 of the other fields with the session's key (scheduler.protocol.auth);
+    # None: an unauthenticated learner (no key), or a recording made before 2026-12-25.
+    mac: str | None = Field(default=None, min_length=64, max_length=64)
 
 
 class LearnerProgressMessage(Message):

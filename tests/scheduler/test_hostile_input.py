@@ -197,8 +197,34 @@ def _spray(endpoint: str, until: threading.Event, sent: list[int]) -> None:
             continue
 
 
+def _forged(job: bytes) -> bytes | None:
+    """A result for ``job`` (a learner/job payload) with its live session and number, as
+    anyone who reads learner/job could make it: an error asking for a resync, which would
+    change the run if the daemon took it."""
+    from scheduler.protocol import learner as proto
+
+    try:
+        message = proto.LearnerJobMessage.model_validate_json(job)
+    except ValueError:
+        return None
+    forged = proto.LearnerResultMessage(
+        session=message.session, seq=message.seq, cost_s=0.0, wall_s=0.0,
+        result=proto.ErrorOutcome(message="forged", resync=True), mac="0" * 64,
+    )  # fmt: skip
+    return forged.model_dump_json().encode()
+
+
 def _spray_on(session, until: threading.Event, sent: list[int]) -> None:  # type: ignore[no-untyped-def]
     publishers = [session.declare_publisher(f"rfqd/qutee/{k}") for k in KEYS]
+    results = session.declare_publisher("rfqd/qutee/learner/result")
+
+    def forge(sample) -> None:  # type: ignore[no-untyped-def]
+        forged = _forged(sample.payload.to_bytes())
+        if forged is not None:
+            results.put(forged)
+            sent[1] += 1
+
+    jobs = session.declare_subscriber("rfqd/qutee/learner/job", forge)
     rounds = 0
     # Hostile, not a flood: a round of every payload on every key twice a second, the
     # megabytes now and then (a flood is bus.max_backlog_bytes' job, test_bus.py).
@@ -211,6 +237,7 @@ def _spray_on(session, until: threading.Event, sent: list[int]) -> None:  # type
                 publisher.put(HUGE)
                 sent[0] += 1
         rounds += 1
+    jobs.undeclare()
 
 
 @pytest.mark.slow
@@ -219,7 +246,7 @@ def test_a_run_sprayed_with_hostile_payloads_records_the_same_numbers(tmp_path: 
     # (the golden runs' test keeps such files honest: a change of behaviour shows there too).
     endpoint = free_tcp_endpoint()
     sprayed = _run(tmp_path / "sprayed", endpoint)
-    stop, sent = threading.Event(), [0]
+    stop, sent = threading.Event(), [0, 0]  # hostile payloads, forged results
     sprayer = threading.Thread(target=_spray, args=(endpoint, stop, sent), daemon=True)
     sprayer.start()
     try:
@@ -229,7 +256,7 @@ def test_a_run_sprayed_with_hostile_payloads_records_the_same_numbers(tmp_path: 
         sprayer.join(timeout=30)
     assert sprayed.returncode == 0, out[-2000:]
     assert sent[0] > 0
-
+    assert sent[1] > 10  # results forged with the live session id and job number
     clean = (DATA / "golden" / "small-rfqd-s6.csv").read_text()
     assert (tmp_path / "sprayed" / "metrics.csv").read_text() == clean
     recording = read_recording(tmp_path / "sprayed" / "run.mcap", attachments=False)

@@ -704,3 +704,29 @@ def test_a_variant_without_a_model_states_no_factor() -> None:
     )
     assert statuses
     assert all(m.disagreement_scale is None for m in statuses)
+
+
+def test_the_learner_publishes_a_last_status_when_it_stops() -> None:
+    """A short run records the learner's final figures: its heartbeat is every second, so a
+    stop between two would lose the last of them."""
+    import asyncio
+    import time
+
+    from scheduler.learner.node import LearnerNode
+
+    async def main() -> list[float]:
+        bus = Bus("qutee")
+        node = LearnerNode(bus, name="last")
+        times: list[float] = []
+        bus.subscribe(proto.LearnerStatusMessage, lambda m: times.append(time.monotonic()))
+        node.start()
+        stop = asyncio.Event()
+        serving = asyncio.create_task(node.run(stop))
+        await asyncio.sleep(0)  # the first heartbeat
+        stop.set()
+        await asyncio.wait_for(serving, timeout=30)
+        node.close()
+        bus.close()
+        return times
+
+    assert len(asyncio.run(main())) == 2  # the first heartbeat and the last, at the stop
