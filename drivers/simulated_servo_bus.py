@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import enum
+import math
 import os
 import select
 import threading
@@ -63,7 +64,7 @@ class Fault(enum.Enum):
 class _Injected:
     fault: Fault
     remaining: int | None  # transactions still affected (None: for good)
-    delay_s: float
+    delay_s: float | None  # a slow answer's hold (None: until the client sends again)
     error: int
 
 
@@ -128,10 +129,14 @@ class SimulatedServoBus:
     # -- test controls -------------------------------------------------------------------------
 
     def inject(
-        self, servo_id: int, fault: Fault, *, times: int | None = None, delay_s: float = 0.05,
-        error: int = 0x01,
+        self, servo_id: int, fault: Fault, *, times: int | None = None,
+        delay_s: float | None = 0.05, error: int = 0x01,
     ) -> None:  # fmt: skip
-        """Make ``servo_id`` misbehave for its next ``times`` answers (None: for good)."""
+        """Make ``servo_id`` misbehave for its next ``times`` answers (None: for good).
+
+        A slow answer is held ``delay_s`` (wall s; ``math.inf``: until the bus closes), or
+        with ``delay_s=None`` until the next instruction arrives, the client's retry: a
+        late answer that lands in the retry however loaded the machine is."""
         with self._lock:
             self._faults[servo_id] = _Injected(fault, times, delay_s, error)
 
@@ -223,8 +228,18 @@ class SimulatedServoBus:
         if injected is not None and injected.fault is Fault.BAD_CRC:
             packet[-1] ^= 0xFF
         if injected is not None and injected.fault is Fault.SLOW:
-            self._stop.wait(injected.delay_s)  # a close ends the wait
+            self._hold(injected.delay_s)
         self._send(bytes(packet))
+
+    def _hold(self, delay_s: float | None) -> None:
+        """Hold a slow answer (see :meth:`inject`); a close ends the hold."""
+        if delay_s is None:
+            while not self._stop.is_set():
+                ready, _, _ = select.select([self._master], [], [], 0.05)
+                if ready:
+                    return
+        else:
+            self._stop.wait(None if math.isinf(delay_s) else delay_s)
 
     def _handle(self, packet: bytes) -> None:
         crc = int.from_bytes(packet[-2:], "little")
@@ -280,6 +295,7 @@ class SimulatedServoBus:
         # The servos answer in turn into one packet: a silent one leaves the packet short.
         answers = []
         corrupt = slow = False
+        delay: float | None = None
         for servo_id in ids:
             if servo_id not in self.servos:
                 break
@@ -305,7 +321,7 @@ class SimulatedServoBus:
         if corrupt:
             packet[-1] ^= 0xFF
         if slow:
-            self._stop.wait(delay)
+            self._hold(delay)
         self._send(bytes(packet))
 
     # -- lifetime ------------------------------------------------------------------------------

@@ -159,6 +159,18 @@ def wait_until(condition, what: str, timeout_s: float, *, poll_s: float = 0.05) 
         time.sleep(poll_s)
 
 
+async def wait_until_async(condition, what: str, timeout_s: float = 60.0) -> None:  # type: ignore[no-untyped-def]
+    """:func:`wait_until` on a running loop: other threads (zenoh's) make ``condition`` true."""
+    import asyncio
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            pytest.fail(f"not within {timeout_s} s: {what}")
+        await asyncio.sleep(0.02)
+
+
 def bench_module(name: str) -> ModuleType:
     """The bench script ``bench/<kind>/<name>.py`` as a module (``bench.<kind>.<name>``)."""
     found = sorted((ROOT / "bench").glob(f"*/{name}.py"))

@@ -98,6 +98,10 @@ class FoxgloveServer:
         host = "127.0.0.1" if self._host in ("0.0.0.0", "::", "") else self._host
         return f"ws://{host}:{self.port}"
 
+    def has_subscriber(self, topic: str) -> bool:
+        """True once a client's subscription to ``topic`` has reached the server."""
+        return self._channels[topic].has_sinks()
+
     def publish(self, outputs: Iterable[FoxgloveOutput], time_s: float) -> None:
         """Queue ``outputs`` for the clients, stamped ``time_s`` (never blocks)."""
         log_time_ns = max(0, int(time_s * 1e9))

@@ -24,15 +24,20 @@ from rfqd_rt.config import ExperimentConfig
 from rfqd_rt.state import STATE_DIM
 from rfqd_rt.transitions import Transitions
 
-__all__ = ["Calibration", "calibrate"]
+__all__ = ["Calibration", "calibrate", "fit_slice_cost"]
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
 class Calibration:
+    """The cost model's constants, and the medians they were fitted to."""
+
     train_s_per_sample_epoch: float
     rollout_s_per_call: float
     rollout_s_per_candidate: float
     threads: int
+    slices: tuple[tuple[int, float], tuple[int, float]]  # (batch, median s) small, large
+    train_s: float  # median s of one retraining
+    trained_samples: int  # transitions x epochs of that retraining
 
     def toml(self, config: ExperimentConfig) -> str:
         m = config.model
@@ -43,6 +48,17 @@ class Calibration:
             f"rollout_s_per_call = {self.rollout_s_per_call:.3g}\n"
             f"rollout_s_per_candidate = {self.rollout_s_per_candidate:.3g}\n"
         )
+
+
+def fit_slice_cost(small: tuple[int, float], large: tuple[int, float]) -> tuple[float, float]:
+    """``(rollout_s_per_call, rollout_s_per_candidate)``: the line through two timed slices
+    ``(batch, seconds)``. A slope that timing noise made zero or negative is floored at
+    1 ns per candidate, and the intercept at 0 (a cost is never negative)."""
+    (n_small, t_small), (n_large, t_large) = small, large
+    if not n_large > n_small:
+        raise ValueError(f"batches {n_small} and {n_large}: the second must be larger")
+    per_candidate = max((t_large - t_small) / (n_large - n_small), 1e-9)
+    return max(t_small - n_small * per_candidate, 0.0), per_candidate
 
 
 def _transitions(n: int, rng: np.random.Generator) -> Transitions:
@@ -101,14 +117,17 @@ def calibrate(
         print("timing slices of imagination...", file=out, flush=True)
     small, large = 64, 256
     t_small, t_large = slice_s(small), slice_s(large)
-    per_candidate = max((t_large - t_small) / (large - small), 1e-9)
-    per_call = max(t_small - small * per_candidate, 0.0)
+    per_call, per_candidate = fit_slice_cost((small, t_small), (large, t_large))
     assert isinstance(real, UnstructuredArchive)
+    # Per transition trained on: with model.mirror_augment every epoch also runs over the
+    # mirror images, which the cost model counts too (compute_cost.trained_transitions).
+    samples = trained_transitions(config, transitions) * epochs
     return Calibration(
-        # Per transition trained on: with model.mirror_augment every epoch also runs over the
-        # mirror images, which the cost model counts too (compute_cost.trained_transitions).
-        train_s_per_sample_epoch=train_s / (trained_transitions(config, transitions) * epochs),
+        train_s_per_sample_epoch=train_s / samples,
         rollout_s_per_call=per_call,
         rollout_s_per_candidate=per_candidate,
         threads=threads,
+        slices=((small, t_small), (large, t_large)),
+        train_s=train_s,
+        trained_samples=samples,
     )

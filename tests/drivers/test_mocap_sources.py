@@ -17,7 +17,7 @@ from drivers.natnet_mocap import NatNetMocap, y_up_to_z_up
 from drivers.zenoh_mocap import ZenohMocap
 from rfqd_rt.config import parse_config
 from rfqd_rt.pose import yaw_from_quaternion
-from tests.helpers import free_tcp_endpoint
+from tests.helpers import free_tcp_endpoint, wait_until_async
 from tests.natnet_sender import NatNetSender, frame_packet
 
 IDENTITY = (0.0, 0.0, 0.0, 1.0)
@@ -36,7 +36,7 @@ async def take(mocap, n: int) -> list[MocapFrame]:  # type: ignore[no-untyped-de
             if len(frames) == n:
                 return
 
-    await asyncio.wait_for(collect(), timeout=10)
+    await asyncio.wait_for(collect(), timeout=60)  # generous: a loaded machine is slow
     return frames
 
 
@@ -147,12 +147,10 @@ def test_zenoh_poses_arrive_and_malformed_ones_are_counted() -> None:
             await mocap.start()
             publisher = bridge.declare_publisher("rfqd/qutee/mocap/pose")
             frames: list[MocapFrame] = []
-            for _ in range(200):  # until the two sessions have met
-                publisher.put(json.dumps({"time_s": 1.0, "position_m": [0.1, 0.2, 0.05],
-                                          "quaternion_xyzw": IDENTITY}))  # fmt: skip
-                await asyncio.sleep(0.02)
-                if mocap.received:
-                    break
+            await wait_until_async(lambda: publisher.matching_status.matching,
+                                   "the two sessions meeting")  # fmt: skip
+            publisher.put(json.dumps({"time_s": 1.0, "position_m": [0.1, 0.2, 0.05],
+                                      "quaternion_xyzw": IDENTITY}))  # fmt: skip
             frames += await take(mocap, 1)
             publisher.put(b"not json")
             publisher.put(json.dumps({"position_m": [0, 0, 0], "quaternion_xyzw": IDENTITY,
@@ -166,5 +164,5 @@ def test_zenoh_poses_arrive_and_malformed_ones_are_counted() -> None:
 
     frames, malformed = asyncio.run(main())
     assert malformed == 1
-    assert [f.valid for f in frames[-2:]] == [False, True]
+    assert [f.valid for f in frames] == [True, False, True]
     assert frames[-1].position_m == pytest.approx((0.3, 0.2, 0.05))

@@ -127,10 +127,10 @@ def test_targets_beyond_the_limits_are_clamped_and_counted(sim_bus: SimulatedSer
 
 @pytest.mark.parametrize("fault", [Fault.NO_ANSWER, Fault.BAD_CRC, Fault.SLOW])
 def test_a_transient_fault_is_retried(sim_bus: SimulatedServoBus, fault: Fault) -> None:
-    # The slow answer lands 100 ms into the 200 ms of the first retry: wide margins both
-    # ways, so that a loaded machine cannot move it out of that window.
+    # The slow answer is held until the retry arrives: it lands in the retry, never in
+    # the first attempt, however loaded the machine.
     bus = DynamixelBus.open(sim_bus.port, 3_000_000, timeout_s=0.2, retries=2)
-    sim_bus.inject(22, fault, times=1, delay_s=0.3)
+    sim_bus.inject(22, fault, times=1, delay_s=None)
     data = bus.sync_read(XL330.PRESENT_VELOCITY, 8, IDS)
     assert len(data) == 12
     assert bus.stats.retries >= 1
@@ -138,13 +138,8 @@ def test_a_transient_fault_is_retried(sim_bus: SimulatedServoBus, fault: Fault) 
 
 
 NAMED_22 = r"after 3 attempts\); servo 22 does not answer a ping$"
-# How many pings a slow servo's held line swallows depends on the wall clock (each attempt
-# holds it 2 s): most of them on an idle machine (the bus is blamed), on a loaded one only
-# those up to and including the slow servo (they are named).
-SLOW_ANY = (
-    r"after 3 attempts\); (\d+ of 12 servos do not answer a ping: the bus"
-    r"|servos (\d+, )*22(, \d+)* do not answer a ping$)"
-)
+# A slow servo that never answers holds the line: no servo answers a ping, the bus is blamed.
+SLOW_HOLDS_THE_LINE = r"after 3 attempts\); 12 of 12 servos do not answer a ping: the bus"
 
 
 @pytest.mark.parametrize(
@@ -155,7 +150,7 @@ SLOW_ANY = (
     [
         (Fault.NO_ANSWER, r"(cut short|expected servo 22).*" + NAMED_22),
         (Fault.BAD_CRC, r"bad CRC.*" + NAMED_22),
-        (Fault.SLOW, SLOW_ANY),
+        (Fault.SLOW, SLOW_HOLDS_THE_LINE),
     ],
 )  # fmt: skip
 @pytest.mark.parametrize("fast", [True, False])
@@ -163,9 +158,9 @@ def test_a_lasting_fault_becomes_a_driver_fault_after_the_retries(
     sim_bus: SimulatedServoBus, fault: Fault, message: str, fast: bool
 ) -> None:
     # 200 ms per attempt: ten times what a loaded machine's servos need to answer; a slow
-    # answer far later than all three attempts (about 0.6 s), else it satisfies a retry.
+    # answer held until the bus closes, so that no retry is satisfied by it.
     bus = DynamixelBus.open(sim_bus.port, 3_000_000, timeout_s=0.2, retries=2)
-    sim_bus.inject(22, fault, delay_s=2.0)
+    sim_bus.inject(22, fault, delay_s=math.inf)
     with pytest.raises(ServoBusError, match=message) as raised:
         bus.sync_read(XL330.PRESENT_VELOCITY, 8, IDS, fast=fast)
     if fault is not Fault.SLOW:

@@ -9,6 +9,7 @@ bounds, never on a timing under test.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -47,6 +48,20 @@ def wait_for(condition, what: str, process: subprocess.Popen) -> None:  # type: 
     pytest.fail(f"never saw {what}")
 
 
+def the_learner_of(process: subprocess.Popen) -> int:
+    """The daemon's learner pid, once it is up: one look-up per try, so the pid returned is
+    the pid found (never a second look-up that may find nothing)."""
+    deadline = time.monotonic() + WAIT_S
+    while time.monotonic() < deadline:
+        pid = learner_of(process.pid)
+        if pid is not None:
+            return pid
+        if process.poll() is not None:
+            pytest.fail(f"the daemon exited ({process.returncode}) before its learner came up")
+        time.sleep(0.1)
+    pytest.fail("never saw its learner")
+
+
 def executions(run_dir: Path) -> int:
     try:
         return len(read_metrics(run_dir / "metrics.csv"))
@@ -67,9 +82,10 @@ def test_three_daemon_kills_and_a_learner_kill_leave_a_whole_run(tmp_path: Path)
         kills += 1
         process = daemon("run", "--resume", str(run_dir))
         if at == 6:  # the learner alone, once it is up: the daemon must start another
-            pid = process.pid
-            wait_for(lambda pid=pid: learner_of(pid) is not None, "its learner", process)
-            os.kill(learner_of(pid) or 0, signal.SIGKILL)
+            learner = the_learner_of(process)
+            assert learner > 0  # never os.kill(0, ...): that is the whole process group
+            with contextlib.suppress(ProcessLookupError):  # it may have ended by itself
+                os.kill(learner, signal.SIGKILL)
     _, errors = process.communicate(timeout=WAIT_S)
     assert process.returncode == 0, errors[-2000:]
     report = check_run(run_dir)

@@ -145,10 +145,10 @@ def test_recovery_variants_recover_and_update_the_controller(variant, robot_tran
     measured = np.array([0.3, 0.0])
     told = alg.tell(plan, Outcome(fitness=-0.2, descriptor=measured, heading_change_rad=0.4))
     assert told.mode is Mode.RECOVER
-    if told.verdict.kept:
-        i = alg.archive.index_of(plan.archive_id)
-        assert alg.archive.fitnesses[i] == pytest.approx(0.2 * before_f + 0.8 * -0.2)
-        np.testing.assert_allclose(alg.archive.descriptors[i], 0.2 * before_d + 0.8 * measured)
+    assert told.verdict.kept  # the recovery controller's entry is updated in place
+    i = alg.archive.index_of(plan.archive_id)
+    assert alg.archive.fitnesses[i] == pytest.approx(0.2 * before_f + 0.8 * -0.2)
+    np.testing.assert_allclose(alg.archive.descriptors[i], 0.2 * before_d + 0.8 * measured)
     assert alg.mode_counts[Mode.RECOVER] == 1
     # Still recovering until past the buffer, then exploring again.
     assert alg.ask(context(Pose2D(0.3, 0.0, np.pi))).mode is Mode.RECOVER

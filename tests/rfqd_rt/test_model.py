@@ -28,10 +28,12 @@ def ensemble(config: ModelConfig = SMALL, seed: int = 0) -> ProbabilisticEnsembl
     return ProbabilisticEnsemble(config, ControllerConfig(), control_hz=50.0, seed=seed)
 
 
-def linear_system(n: int, rng: np.random.Generator) -> Transitions:
-    """inv' = inv + A inv + B a: a known linear system on the invariant state, pose fixed."""
-    A = rng.normal(0.0, 0.05, (INVARIANT_DIM, INVARIANT_DIM))
-    B = rng.normal(0.0, 0.05, (INVARIANT_DIM, 24))
+def linear_system(n: int, rng: np.random.Generator, system_seed: int = 0) -> Transitions:
+    """inv' = inv + A inv + B a: a known linear system on the invariant state, pose fixed;
+    ``A`` and ``B`` come from ``system_seed``, the ``n`` points from ``rng``."""
+    system = np.random.default_rng(system_seed)
+    A = system.normal(0.0, 0.05, (INVARIANT_DIM, INVARIANT_DIM))
+    B = system.normal(0.0, 0.05, (INVARIANT_DIM, 24))
     inv = rng.normal(0.0, 1.0, (n, INVARIANT_DIM))
     actions = rng.normal(0.0, 1.0, (n, 24))
     pose = np.zeros((n, 3))
@@ -46,8 +48,8 @@ def test_learns_a_linear_system_far_below_the_data_variance() -> None:
     model = ensemble()
     report = model.train(data, rng)
     assert report.holdout_nll < report.holdout_nll_before
-    test = Transitions(*(a[:500] for a in (data.states, data.actions, data.next_states)))
-    test = linear_system(500, np.random.default_rng(0))  # same A, B (same seed), fresh points
+    test = linear_system(500, np.random.default_rng(100))  # the same A and B, fresh points
+    assert not {s.tobytes() for s in test.states} & {s.tobytes() for s in data.states}
     truth = model_targets(test.states, test.next_states)[:, 3:]
     mean, _ = model.predict(test.states, test.actions)
     error = ((mean.mean(axis=0)[:, 3:] - truth) ** 2).mean()

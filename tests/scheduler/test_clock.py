@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import asyncio
 import math
+import threading
+import time
 
 import pytest
 
@@ -234,6 +236,31 @@ def test_tick_period_must_be_positive() -> None:
         run_simulated(main, TimeOnlyWorld())
 
 
+def at_hold(loop: SimulatedTimeEventLoop, world: TimeOnlyWorld, past_s: float) -> float:
+    """From another thread: wait until the world is past ``past_s`` and the loop has then
+    sat at a hold (a held select ended since), and return where the world is.
+
+    Conditions with a generous deadline, never a wall-clock window, so a loaded machine only
+    makes it slower."""
+    deadline = time.monotonic() + 60.0
+
+    def until(condition) -> None:  # type: ignore[no-untyped-def]
+        while not condition():
+            assert time.monotonic() < deadline, "the loop never reached the hold"
+            time.sleep(0.005)
+
+    until(lambda: world.time_s > past_s)
+    held = loop.held_wall_s
+    until(lambda: loop.held_wall_s > held)
+    return world.time_s
+
+
+def in_thread(script) -> threading.Thread:  # type: ignore[no-untyped-def]
+    thread = threading.Thread(target=script, daemon=True)
+    thread.start()
+    return thread
+
+
 def test_a_hold_keeps_the_world_before_its_limit_until_released() -> None:
     world = TimeOnlyWorld(step_s=0.004)
     seen: list[float] = []
@@ -242,20 +269,13 @@ def test_a_hold_keeps_the_world_before_its_limit_until_released() -> None:
         loop = asyncio.get_running_loop()
         assert isinstance(loop, SimulatedTimeEventLoop)
         hold = loop.hold(1.0)
-        # A thread releases it after the loop has sat at the hold for a while (wall time):
-        # the world must not move meanwhile, and the timer at the limit must wait too.
         loop.call_at(1.0, lambda: seen.append(world.time_s))
 
-        def release_later() -> None:
-            import time
-
-            time.sleep(0.2)
-            seen.append(world.time_s)  # where the world waited
+        def script() -> None:  # the world waits at the hold, then a thread releases it
+            seen.append(at_hold(loop, world, past_s=0.9))
             loop.call_soon_threadsafe(hold.release)
 
-        import threading
-
-        threading.Thread(target=release_later).start()
+        in_thread(script)
         await asyncio.sleep(2.0)
         return world.time_s
 
@@ -272,59 +292,55 @@ def test_a_hold_moves_forward_and_several_holds_take_the_earliest() -> None:
         loop = asyncio.get_running_loop()
         assert isinstance(loop, SimulatedTimeEventLoop)
         first, second = loop.hold(0.5), loop.hold(3.0)
-        positions = []
+        positions: list[float] = []
+        done = asyncio.Event()
 
         async def watch() -> None:
             await asyncio.sleep(5.0)  # a timer past the holds: the world goes as far as it may
             positions.append(world.time_s)
 
+        def script() -> None:
+            positions.append(at_hold(loop, world, past_s=-1.0))
+            loop.call_soon_threadsafe(first.move_to, 1.0)
+            positions.append(at_hold(loop, world, past_s=0.5))
+            loop.call_soon_threadsafe(first.release)
+            positions.append(at_hold(loop, world, past_s=1.0))
+            loop.call_soon_threadsafe(second.release)
+            loop.call_soon_threadsafe(done.set)
+
         task = asyncio.create_task(watch())
-        await asyncio.sleep(0)
-
-        def step(action, then) -> None:  # type: ignore[no-untyped-def]
-            positions.append(world.time_s)
-            action()
-            loop.call_soon_threadsafe(then)
-
-        import threading
-
-        done = asyncio.Event()
-        threading.Timer(0.1, lambda: loop.call_soon_threadsafe(
-            step, lambda: first.move_to(1.0), lambda: None)).start()  # fmt: skip
-        threading.Timer(0.3, lambda: loop.call_soon_threadsafe(
-            step, first.release, lambda: None)).start()  # fmt: skip
-        threading.Timer(0.5, lambda: loop.call_soon_threadsafe(
-            step, second.release, done.set)).start()  # fmt: skip
+        in_thread(script)
         await done.wait()
         await task
         return positions
 
-    positions = run_simulated(main, world)
-    at_first, at_moved, at_second = positions[0], positions[1], positions[2]
+    at_first, at_moved, at_second, at_end = run_simulated(main, world)
     assert at_first == pytest.approx(0.5, abs=1e-5)
     assert at_first < 0.5
     assert at_moved == pytest.approx(1.0, abs=1e-5)
     assert at_moved < 1.0
     assert at_second == pytest.approx(3.0, abs=1e-5)
     assert at_second < 3.0
+    assert at_end == pytest.approx(5.0)
 
 
 def test_a_paced_loop_respects_holds_too() -> None:
     world = TimeOnlyWorld()
+    seen: list[float] = []
 
     async def main() -> float:
         loop = asyncio.get_running_loop()
         assert isinstance(loop, SimulatedTimeEventLoop)
         hold = loop.hold(0.05)
-        loop.call_later(0.0, lambda: None)
-        import threading
 
-        threading.Timer(0.3, lambda: loop.call_soon_threadsafe(hold.release)).start()
-        before = []
-        threading.Timer(0.25, lambda: before.append(world.time_s)).start()
+        def script() -> None:
+            seen.append(at_hold(loop, world, past_s=-1.0))
+            loop.call_soon_threadsafe(hold.release)
+
+        in_thread(script)
         await asyncio.sleep(0.1)
-        assert before
-        assert before[0] < 0.05
         return world.time_s
 
     assert run_simulated(main, world, speed=100.0) == pytest.approx(0.1)
+    assert seen[0] == pytest.approx(0.05, abs=1e-5)
+    assert seen[0] < 0.05

@@ -40,7 +40,7 @@ from scheduler.runtime.bus import open_zenoh
 from scheduler.session import Session
 from scheduler.simulated_run import run_simulated_session
 from scheduler.tools.playback import load_for_replay, republish
-from tests.helpers import free_tcp_endpoint, small_rfqd_config
+from tests.helpers import free_tcp_endpoint, small_rfqd_config, wait_until
 
 ROBOT = "qutee"
 TF = f"rfqd/{ROBOT}/foxglove/tf"
@@ -216,8 +216,7 @@ class _Client(threading.Thread):
                 subscriptions.append({"id": i, "channelId": self.channels[topic]["id"]})
                 by_id[i] = topic
             await ws.send(json.dumps({"op": "subscribe", "subscriptions": subscriptions}))
-            await asyncio.sleep(0.2)  # the server has taken the subscription
-            self.subscribed.set()
+            self.subscribed.set()  # sent; the test waits for the server to have taken it
             while not self.stop.is_set():
                 try:
                     data = await asyncio.wait_for(ws.recv(), 0.1)
@@ -227,7 +226,12 @@ class _Client(threading.Thread):
                     sub, log_time = struct.unpack_from("<IQ", data, 1)
                     self.received.append((by_id[sub], log_time, data[13:]))
             await ws.send(json.dumps({"op": "unsubscribe", "subscriptionIds": list(by_id)}))
-            await asyncio.sleep(0.2)  # the server has handled it
+
+
+def _arrived(client: _Client, stamp_ns: int) -> bool:
+    """Whether the body transform stamped ``stamp_ns`` (to the nanosecond a float keeps)
+    has reached ``client``."""
+    return any(abs(s - stamp_ns) < 2 for s in _body_translations(list(client.received)))
 
 
 def _body_translations(received: list[tuple[str, int, bytes]]) -> dict[int, tuple]:
@@ -247,8 +251,9 @@ def test_a_live_client_sees_the_robot_move_as_state_says(tmp_path: Path) -> None
     server = FoxgloveServer.start(ROBOT, FoxgloveConfig(port=0))
     client = _Client(server.url, {TF, f"rfqd/{ROBOT}/foxglove/zones"})
     client.start()
-    assert client.subscribed.wait(10)
+    assert client.subscribed.wait(30)
     assert client.error is None, client.error
+    wait_until(lambda: server.has_subscriber(TF), "the server taking the subscription", 30)
     schemas = {c["schemaName"] for c in client.channels.values()}
     assert schemas == SCHEMAS
     assert client.channels[TF]["encoding"] == "protobuf"
@@ -260,7 +265,9 @@ def test_a_live_client_sees_the_robot_move_as_state_says(tmp_path: Path) -> None
     config = small_rfqd_config("run.variant=random", "run.evaluations=2", "run.speed=5")
     try:
         run_simulated_session(config, foxglove=server, on_start=capture)
-        time.sleep(0.5)  # the last messages on their way (wall clock: a real socket)
+        last_s = states[-1].published_s
+        # Messages reach the client in order: once the last state's is there, all are.
+        wait_until(lambda: _arrived(client, round(last_s * 1e9)), "the last state", 60)
     finally:
         client.stop.set()
         client.join(5)
@@ -288,14 +295,12 @@ def test_a_late_client_gets_the_latched_scene_and_may_leave() -> None:
     client = _Client(server.url, {zones, description})
     client.start()
     try:
-        assert client.subscribed.wait(10)
-        deadline = time.monotonic() + 5
-        while len({t for t, _, _ in client.received}) < 2 and time.monotonic() < deadline:
-            time.sleep(0.05)
+        assert client.subscribed.wait(30)
+        wait_until(lambda: len({t for t, _, _ in client.received}) >= 2, "both latched", 30)
     finally:
         client.stop.set()
-        client.join(5)  # leaving: the server calls its listener's on_unsubscribe
-        time.sleep(0.2)
+        client.join(30)  # leaving: the server calls its listener's on_unsubscribe
+        wait_until(lambda: not server.has_subscriber(zones), "the client gone", 30)
         server.close()
     assert client.error is None, client.error
     got = {topic: (log_time, data) for topic, log_time, data in client.received}
@@ -397,11 +402,20 @@ def test_the_bridge_shows_a_replayed_recording(tmp_path: Path) -> None:
             assert "foxglove: serving robot qutee" in line, bridge.stderr.read()  # type: ignore[union-attr]
             client = _Client(f"ws://127.0.0.1:{port}", {TF})
             client.start()
-            assert client.subscribed.wait(10)
+            assert client.subscribed.wait(30)
             assert client.error is None, client.error
-            time.sleep(0.5)  # the bridge's subscription reaches this side
+            states = [m for m in messages if m.key == f"rfqd/{ROBOT}/state"]
+            first, last = (round(msg.StateMessage.model_validate_json(m.data).published_s * 1e9)
+                           for m in (states[0], states[-1]))  # fmt: skip
+            # The first state again and again until it comes through: the bridge's zenoh
+            # subscription and the client's subscription have both been taken.
+            for _ in range(600):
+                session.put(states[0].key, states[0].data)
+                if _arrived(client, first):
+                    break
+                time.sleep(0.05)
             republish(session, messages, speed=20.0)
-            time.sleep(1.0)  # the last messages through the bridge (a real socket)
+            wait_until(lambda: _arrived(client, last), "the last state through the bridge", 60)
             client.stop.set()
             client.join(5)
         finally:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import queue
+import re
 import signal
 import subprocess
 import sys
@@ -72,8 +73,10 @@ def test_a_daemon_survives_its_learner_and_adopts_the_next_one(tmp_path: Path) -
     endpoint = free_tcp_endpoint()
     robot = "lab1"
     learner = Process("learner", "--name", robot, "--connect", endpoint)
+    # No evaluation budget to race: the run goes on until the second learner has trained,
+    # however long a loaded machine takes to start it, and is then stopped with SIGINT.
     daemon = Process(
-        "run", "--speed", "4", "--evaluations", "26", "--seed", "2",
+        "run", "--speed", "4", "--evaluations", "10000", "--seed", "2",
         "--run-dir", str(tmp_path / "run"), "--set", f'bus.listen=["{endpoint}"]',
         "--set", f"run.name='{robot}'", "--set", "learner.mode='remote'", *SMALL,
     )  # fmt: skip
@@ -95,15 +98,18 @@ def test_a_daemon_survives_its_learner_and_adopts_the_next_one(tmp_path: Path) -
         back = daemon.wait_for("learner ready")
         assert str(second.popen.pid) in back
         daemon.wait_for("model trained")
+        daemon.popen.send_signal(signal.SIGINT)
         assert daemon.finish() == 0
     finally:
         for p in (learner, daemon, second):
             if p is not None:
                 p.kill()
-    assert "stopped after 26 evaluations" in daemon.seen[-1]
+    stopped = re.search(r"stopped after (\d+) evaluations(?: \(\+(\d+) preempted\))?",
+                        daemon.seen[-1])  # fmt: skip
+    assert stopped, daemon.seen[-5:]
     versions = [int(row["model_version"]) for row in read_metrics(tmp_path / "run" / "metrics.csv")]
     reasons = [row["reason"] for row in read_metrics(tmp_path / "run" / "metrics.csv")]
-    assert len(versions) == 26
+    assert len(versions) == int(stopped.group(1)) + int(stopped.group(2) or 0)  # rows: both
     assert versions == sorted(versions)
     assert versions[-1] >= 2
     # While it was gone the robot kept exploring with the last candidates the learner sent

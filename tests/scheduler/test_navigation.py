@@ -12,6 +12,7 @@ import pytest
 from drivers.sim_qutee import QuteeSimulation
 from replay.mcap_file import read_recording
 from replay.run_directory import RunDirectory
+from rfqd_rt import messages as msg
 from rfqd_rt.config import ConfigError, parse_config
 from rfqd_rt.maze import Box
 from rfqd_rt.pose import Pose2D
@@ -102,6 +103,21 @@ def test_navigate_runs_trials_and_records_them(small_run: Path, capsys) -> None:
     episodes = [m for m in read_recording(folder / "trial-0" / "run.mcap").messages
                 if m.key.endswith("/episode")]  # fmt: skip
     assert len(episodes) == int(rows[0]["actions"])
+    # In the simulated world, leg 3 is limp: dragged by the body, far from its targets.
+    measured, targets = recorded_joints(folder / "trial-0" / "run.mcap")
+    error = np.abs(measured - targets).mean(axis=0).reshape(4, 3).mean(axis=1)
+    assert error[2] > 3 * np.delete(error, 2).max(), error
+
+
+def recorded_joints(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """``(measured, commanded)`` joint angles of a recorded trial, ``(ticks, 12)`` each."""
+    messages = read_recording(path).messages
+    measured = [msg.JointsMessage.model_validate_json(m.data).positions_rad
+                for m in messages if m.key.endswith("/joints")]  # fmt: skip
+    commanded = [msg.CommandMessage.model_validate_json(m.data).targets_rad
+                 for m in messages if m.key.endswith("/command")]  # fmt: skip
+    assert len(measured) == len(commanded) >= 50  # an action or more at 50 Hz
+    return np.array(measured), np.array(commanded)
 
 
 def test_navigate_refuses_an_unreachable_goal_and_bad_input(
@@ -133,7 +149,13 @@ def test_navigate_with_a_locked_leg_says_so(tmp_path: Path, small_run: Path, cap
     out = capsys.readouterr().out
     assert code == 0, out
     assert "leg 2 damaged (locked)" in out
-    assert any(p.name.endswith("-damage-leg2-locked") for p in (small_run / "navigation").iterdir())
+    (folder,) = [p for p in (small_run / "navigation").iterdir() if p.name.endswith("-leg2-locked")]
+    # In the simulated world, leg 2 holds still whatever it is commanded; the others follow.
+    measured, targets = recorded_joints(folder / "trial-0" / "run.mcap")
+    assert np.ptp(measured[:, 3:6], axis=0).max() < 0.1
+    assert np.ptp(targets[:, 3:6], axis=0).max() > 0.2
+    error = np.abs(measured - targets).mean(axis=0).reshape(4, 3).mean(axis=1)
+    assert error[1] > 3 * np.delete(error, 1).max(), error
 
 
 def box_maze(half_width_m: float):  # type: ignore[no-untyped-def]

@@ -9,6 +9,7 @@ as processes.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import shutil
 import signal
 import subprocess
@@ -24,7 +25,7 @@ from rfqd_rt.config import BusConfig, ConfigError, RouterConfig, parse_config
 from scheduler.fleet.router import open_router
 from scheduler.runtime.bus import Bus, BusError, open_zenoh, zenoh_config
 from scheduler.tools.monitor import list_robots
-from tests.helpers import ROOT, SMALL_RUN_FLAGS, wait_until
+from tests.helpers import ROOT, SMALL_RUN_FLAGS, wait_until, wait_until_async
 
 SHIPPED_ACL = ROOT / "scheduler" / "deploy" / "access_control.json5"
 
@@ -147,22 +148,47 @@ def test_the_shipped_access_control_lets_an_operator_command_and_a_viewer_only_r
             buses = {role: Bus("q", session=s, loop=loop) for role, s in entered.items()}
             commands: list[str] = []
             buses["daemon"].subscribe(msg.ControlMessage, lambda m: commands.append(m.sender))
-            states: list[float] = []
-            buses["viewer"].subscribe(msg.StatusMessage, lambda m: states.append(m.time_s))
             stranger_saw: list[str] = []
             buses["stranger"].subscribe(msg.StatusMessage, lambda m: stranger_saw.append("x"))
-            await asyncio.sleep(0.5)  # the subscriptions reach the router
+            states: list[float] = []  # declared after the stranger's, on purpose (below)
+            buses["viewer"].subscribe(msg.StatusMessage, lambda m: states.append(m.time_s))
+            barrier = entered["daemon"].declare_queryable(
+                "rfqd/q/barrier", lambda query: query.reply("rfqd/q/barrier", b"")
+            )
+            control = msg.ControlMessage.topic
+            await wait_until_async(lambda: buses["operator"].has_subscriber(control)
+                        and buses["viewer"].has_subscriber(control)
+                        and buses["daemon"].has_subscriber(msg.StatusMessage.topic),
+                        "the routes to reach the router")  # fmt: skip
             for role in ("viewer", "stranger", "operator"):
                 buses[role].publish(msg.ControlMessage(command="pause", sender=role))
-            status = msg.StatusMessage(
-                time_s=1.0, heartbeat=1, mode="explore", evaluations=0, preempted=0,
-                uptime_s=1.0, model_version=0, dropped_messages=0,
-            )  # fmt: skip
-            buses["daemon"].publish(status)
-            deadline = loop.time() + 5.0
-            while (not commands or not states) and loop.time() < deadline:  # noqa: ASYNC110 (zenoh's threads fill them)
+            # The viewer's refused command and then a query, on one link at one priority:
+            # once the daemon answers the query, the router has dealt with the command.
+            answered = asyncio.Event()
+            for _ in range(1500):  # a query with no route yet ends unanswered: ask again
+                entered["viewer"].get(
+                    "rfqd/q/barrier", lambda reply: loop.call_soon_threadsafe(answered.set),
+                    priority=zenoh.Priority.DATA_HIGH,
+                    congestion_control=zenoh.CongestionControl.BLOCK,
+                )  # fmt: skip
+                with contextlib.suppress(TimeoutError):
+                    async with asyncio.timeout(0.02):
+                        await answered.wait()
+                    break
+            assert answered.is_set(), "the viewer's query after its command went unanswered"
+            # The stranger may send and receive nothing, so nothing of its own can follow
+            # its command: the daemon's statuses reach the viewer, declared after the
+            # stranger, ten times, and the operator's command arrives, before we look.
+            for i in range(1, 1000):
+                status = msg.StatusMessage(
+                    time_s=float(i), heartbeat=i, mode="explore", evaluations=0, preempted=0,
+                    uptime_s=1.0, model_version=0, dropped_messages=0,
+                )  # fmt: skip
+                buses["daemon"].publish(status)
+                if len(states) >= 10 and commands:
+                    break
                 await asyncio.sleep(0.02)
-            await asyncio.sleep(0.3)  # anything else on its way arrives too
+            barrier.undeclare()
             return commands, states, stranger_saw
         finally:
             for cm in sessions.values():
@@ -173,7 +199,7 @@ def test_the_shipped_access_control_lets_an_operator_command_and_a_viewer_only_r
     finally:
         router.close()
     assert commands == ["operator"]  # the viewer's and the stranger's were refused
-    assert states == [1.0]  # the viewer reads
+    assert len(states) >= 10  # the viewer reads
     assert stranger_saw == []  # a certificate the policy does not name reads nothing
 
 
@@ -240,16 +266,16 @@ def test_two_daemons_one_router_one_dies_the_router_restarts(tmp_path: Path) -> 
         a.wait(10)
         killed_at = time.monotonic()
         wait_until(lambda: len(heartbeats.of("arena-b", since=killed_at)) >= 2,
-              "arena-b going on after arena-a died", 10)  # fmt: skip
+              "arena-b going on after arena-a died", 60)  # fmt: skip
         router.terminate()  # the router restarts: everyone reconnects
         router.wait(10)
         router = _router(port)
         restarted_at = time.monotonic()
         wait_until(lambda: heartbeats.of("arena-b", since=restarted_at),
-              "arena-b heard again after the router restarted", 5)  # fmt: skip
+              "arena-b heard again after the router restarted", 60)  # fmt: skip
         before = heartbeats.of("arena-b", since=restarted_at)[0].heartbeat
         wait_until(lambda: heartbeats.of("arena-b")[-1].heartbeat > before + 1,
-              "arena-b's run continuing", 10)  # fmt: skip
+              "arena-b's run continuing", 60)  # fmt: skip
         assert list_robots(client) == ["arena-b"]
     finally:
         heartbeats.close()

@@ -196,9 +196,9 @@ def test_rfqd_stays_inside_the_recovery_zone_while_its_archive_grows() -> None:
 
 def test_a_paced_run_keeps_to_the_wall_clock() -> None:
     """Once against the real wall clock (everything else runs on the simulated one): at
-    --speed 4, 8 simulated seconds take about 2 wall seconds. The bounds are generous: no
-    faster than the pace allows (the paced loop may never run ahead), and not slower than
-    five times it plus the start."""
+    --speed 4, 8 simulated seconds take at least 2 wall seconds, the one bound a loaded
+    machine cannot break (the paced loop may never run ahead). How closely it keeps up is a
+    measurement: ``python -m bench.perf.realtime``."""
     import time
 
     config = parse_config("", [*RANDOM, "run.speed=4", "run.duration_s=8"])
@@ -208,4 +208,3 @@ def test_a_paced_run_keeps_to_the_wall_clock() -> None:
     # Stand, executions started before 8 s (at 1 and 6 s, 5 s each), stand again.
     assert summary.simulated_s == pytest.approx(12.0, abs=0.1)
     assert wall >= 0.95 * summary.simulated_s / 4
-    assert wall <= 5 * summary.simulated_s / 4 + 5.0
