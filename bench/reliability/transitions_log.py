@@ -24,7 +24,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from bench.common import ROOT, argument_parser
+from bench.common import ROOT, argument_parser, cli_of, commit_of
 from rfqd_rt.state import STATE_DIM
 from rfqd_rt.transitions import ACTION_DIM
 
@@ -45,19 +45,12 @@ class LogSize:
     wall_s: float
 
 
-def commit_of(repo: Path) -> str:
-    done = subprocess.run(["git", "-C", str(repo), "rev-parse", "--short", "HEAD"],
-                          capture_output=True, text=True)  # fmt: skip
-    return done.stdout.strip() or "unknown"
-
-
 def measure(repo: Path, *, evaluations: int, capacity: int, seed: int) -> LogSize:
     """One run of ``repo``'s own CLI, in its own interpreter if it has a ``.venv``."""
-    python = repo / ".venv" / "bin" / "python"
     with tempfile.TemporaryDirectory() as tmp:
         run_dir = Path(tmp) / "run"
         command = [
-            str(python if python.exists() else sys.executable), "-m", "scheduler.cli", "run",
+            *cli_of(repo), "run",
             "--variant", "map-elites", "--speed", "max", "--seed", str(seed),
             "--evaluations", str(evaluations), "--run-dir", str(run_dir),
             "--set", f"model.buffer_capacity={capacity}",
