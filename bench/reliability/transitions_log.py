@@ -1,7 +1,8 @@
 """The transitions log's size after a run longer than the replay buffer keeps.
 
 Runs ``rfqd-rt run`` as a user does (MAP-Elites: no model, so 1,000 evaluations take
-minutes, and every variant records the same log) with a small ``model.buffer_capacity``,
+minutes, and every variant records the same log; zones wide enough that only the budget
+ends it) with a small ``model.buffer_capacity``,
 once per ``--repo`` checkout (default: this one; give another's root to compare a
 commit before a change), and prints a markdown record: the rows the buffer keeps, the
 rows and bytes of the transitions log (``checkpoint/transitions*.f64``), and the
@@ -25,6 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from bench.common import ROOT, argument_parser, cli_of, commit_of
+from replay.run_directory import read_metrics
 from rfqd_rt.state import STATE_DIM
 from rfqd_rt.transitions import ACTION_DIM
 
@@ -54,6 +56,8 @@ def measure(repo: Path, *, evaluations: int, capacity: int, seed: int) -> LogSiz
             "--variant", "map-elites", "--speed", "max", "--seed", str(seed),
             "--evaluations", str(evaluations), "--run-dir", str(run_dir),
             "--set", f"model.buffer_capacity={capacity}",
+            # Wide zones: nothing but the budget ends the run (MAP-Elites never recovers).
+            "--set", "zones.exploration_radius_m=50", "--set", "zones.recovery_radius_m=100",
             "--set", "bus.listen=[]",  # no port: beside a daemon or a test, nothing clashes
         ]  # fmt: skip
         print(f"{repo}: {evaluations} evaluations ...", file=sys.stderr, flush=True)
@@ -62,6 +66,10 @@ def measure(repo: Path, *, evaluations: int, capacity: int, seed: int) -> LogSiz
         wall_s = time.perf_counter() - started
         if done.returncode != 0:
             raise SystemExit(f"{repo}: run failed ({done.returncode}): {done.stderr[-800:]}")
+        rows = read_metrics(run_dir / "metrics.csv")
+        made = int(rows[-1]["evaluations"]) if rows else 0
+        if made < evaluations:
+            raise SystemExit(f"{repo}: the run ended after {made} of {evaluations} evaluations")
         checkpoint = run_dir / "checkpoint"
         logs = list(checkpoint.glob("transitions*.f64"))
         return LogSize(
@@ -83,7 +91,7 @@ def record(sizes: list[LogSize], *, command: str) -> str:
         "|---|---|",
         f"| date | {dt.date.today().isoformat()} |",
         f"| command | `{command}` |",
-        f"| commit | {', '.join(f'{s.commit} ({s.repo})' for s in sizes)} |",
+        f"| commit | {', '.join(sorted({f'{s.commit} ({s.repo})' for s in sizes}))} |",
         f"| host | {socket.gethostname()} |",
         "",
         f"MAP-Elites at `--speed max`, seed {sizes[0].seed if sizes else 0}; the buffer keeps "
