@@ -48,14 +48,15 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--evaluations {args.evaluations}: must be at least 1")
     run_args = ["--variant", args.variant, "--seed", str(args.seed), "--speed", "max",
                 "--evaluations", str(args.evaluations), "--set", "bus.listen=[]"]  # fmt: skip
+    repos = {"before": args.before.resolve(), "after": args.after.resolve()}
+    commits = {side: commit_of(repo) for side, repo in repos.items()}  # as they start
     with tempfile.TemporaryDirectory() as tmp:
-        runs = {side: run_metrics(repo.resolve(), run_args, Path(tmp) / side)
-                for side, repo in (("before", args.before), ("after", args.after))}  # fmt: skip
+        runs = {side: run_metrics(repo, run_args, Path(tmp) / side)
+                for side, repo in repos.items()}  # fmt: skip
     same = runs["before"][0] == runs["after"][0]
     command = "python -m bench.reliability.same_run " + shlex.join(argv or sys.argv[1:])
-    repos = {"before": args.before.resolve(), "after": args.after.resolve()}
     rows = [
-        f"| {side} | {commit_of(repos[side])} | {len(data.splitlines()) - 1} | "
+        f"| {side} | {commits[side]} | {len(data.splitlines()) - 1} | "
         f"{hashlib.sha256(data).hexdigest()[:16]} | {wall_s:.0f} |"
         for side, (data, wall_s) in runs.items()
     ]
@@ -66,8 +67,7 @@ def main(argv: list[str] | None = None) -> int:
         "|---|---|",
         f"| date | {dt.date.today().isoformat()} |",
         f"| command | `{command.strip()}` |",
-        f"| commit | {commit_of(args.before.resolve())} (before), "
-        f"{commit_of(args.after.resolve())} (after) |",
+        f"| commit | {commits['before']} (before), {commits['after']} (after) |",
         f"| host | {socket.gethostname()} |",
         "",
         f"`rfqd-rt run {shlex.join(run_args)}` in each checkout.",

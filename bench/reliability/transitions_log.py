@@ -49,6 +49,7 @@ class LogSize:
 
 def measure(repo: Path, *, evaluations: int, capacity: int, seed: int) -> LogSize:
     """One run of ``repo``'s own CLI, in its own interpreter if it has a ``.venv``."""
+    commit = commit_of(repo)  # as it starts
     with tempfile.TemporaryDirectory() as tmp:
         run_dir = Path(tmp) / "run"
         command = [
@@ -73,7 +74,7 @@ def measure(repo: Path, *, evaluations: int, capacity: int, seed: int) -> LogSiz
         checkpoint = run_dir / "checkpoint"
         logs = list(checkpoint.glob("transitions*.f64"))
         return LogSize(
-            repo=str(repo), commit=commit_of(repo), evaluations=evaluations, capacity=capacity,
+            repo=str(repo), commit=commit, evaluations=evaluations, capacity=capacity,
             seed=seed,
             log_bytes=sum(p.stat().st_size for p in logs),
             checkpoint_bytes=sum(p.stat().st_size for p in checkpoint.rglob("*") if p.is_file()),
