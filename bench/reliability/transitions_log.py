@@ -96,7 +96,8 @@ def record(sizes: list[LogSize], *, command: str) -> str:
         f"| host | {socket.gethostname()} |",
         "",
         f"MAP-Elites at `--speed max`, seed {sizes[0].seed if sizes else 0}; the buffer keeps "
-        f"`model.buffer_capacity` rows. A row is {BYTES_PER_ROW} bytes.",
+        f"`model.buffer_capacity` rows. A row is {BYTES_PER_ROW} bytes. Wall seconds are "
+        "each run's as it ran, beside whatever else the host ran: not a speed measurement.",
         "",
         "| commit | buffer rows | evaluations | log rows | log MB | log / buffer | "
         "checkpoint MB | wall s |",
