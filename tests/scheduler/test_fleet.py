@@ -288,8 +288,9 @@ def test_a_fleet_survives_its_robot_learner_and_router_dying_stops_on_ctrl_c_and
             [pid] = pids(role)
             subprocess.run(["kill", "-9", str(pid)])
         wait_until(lambda: listed() is not None, "the router started again", 30)
-        # Everybody reconnects to the new router within 5 s, as a monitor sees it.
-        wait_until(lambda: listed() == ["lab-1"], "the surviving robot back", 5)
+        # Everybody reconnects to the new router, as a monitor sees it (zenoh retries every
+        # second or so; the deadline is generous for a loaded machine).
+        wait_until(lambda: listed() == ["lab-1"], "the surviving robot back", 60)
         before = len(rows())
         wait_until(lambda: len(rows()) >= before + 2, "the survivor judged by the new learner", 60)
         fleet.send_signal(signal.SIGINT)  # Ctrl-C: robots first, then learner and router

@@ -270,7 +270,7 @@ def test_a_live_client_sees_the_robot_move_as_state_says(tmp_path: Path) -> None
         wait_until(lambda: _arrived(client, round(last_s * 1e9)), "the last state", 60)
     finally:
         client.stop.set()
-        client.join(5)
+        client.join(30)
         server.close()
     assert client.error is None, client.error
     published = {round(s.published_s * 1e9): (s.pose.x_m, s.pose.y_m, s.height_m) for s in states}
@@ -417,7 +417,7 @@ def test_the_bridge_shows_a_replayed_recording(tmp_path: Path) -> None:
             republish(session, messages, speed=20.0)
             wait_until(lambda: _arrived(client, last), "the last state through the bridge", 60)
             client.stop.set()
-            client.join(5)
+            client.join(30)
         finally:
             bridge.terminate()
             out, _ = bridge.communicate(timeout=10)

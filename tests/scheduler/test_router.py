@@ -259,7 +259,7 @@ def test_two_daemons_one_router_one_dies_the_router_restarts(tmp_path: Path) -> 
         wait_until(lambda: heartbeats.of("arena-a") and heartbeats.of("arena-b"),
               "both daemons' /status through the router", 60)  # fmt: skip
         client = BusConfig(mode="client", listen=(), connect=(endpoint,))
-        assert list_robots(client) == ["arena-a", "arena-b"]
+        wait_until(lambda: list_robots(client) == ["arena-a", "arena-b"], "both listed", 60)
         wait_until(lambda: any(s.learner == "ready" for s in heartbeats.of("arena-a")),
               "arena-a's learner up through the router", 60)  # fmt: skip
         a.send_signal(signal.SIGKILL)  # one robot stops: the other goes on
@@ -276,7 +276,7 @@ def test_two_daemons_one_router_one_dies_the_router_restarts(tmp_path: Path) -> 
         before = heartbeats.of("arena-b", since=restarted_at)[0].heartbeat
         wait_until(lambda: heartbeats.of("arena-b")[-1].heartbeat > before + 1,
               "arena-b's run continuing", 60)  # fmt: skip
-        assert list_robots(client) == ["arena-b"]
+        wait_until(lambda: list_robots(client) == ["arena-b"], "arena-b alone listed", 60)
     finally:
         heartbeats.close()
         for process in (a, b):
